@@ -1,0 +1,35 @@
+"""The ``bayes-ccr`` command.
+
+Subcommands live beside the code they drive and are registered here, so this
+module stays an index. Every command exits non-zero with a one-line reason on
+bad input (``_fail``).
+"""
+
+from __future__ import annotations
+
+import typer
+
+app = typer.Typer(
+    name="bayes-ccr",
+    help="Bayesian uncertainty quantification for CCR model predictive control.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+data_app = typer.Typer(help="Inspect and validate datasets.", no_args_is_help=True)
+app.add_typer(data_app, name="data")
+
+
+def fail(message: str) -> None:
+    """Print a one-line reason to stderr and exit with status 2."""
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(code=2)
+
+
+def main() -> None:
+    """Entry point of the console script."""
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
