@@ -26,6 +26,11 @@ def fail(message: str) -> None:
     raise typer.Exit(code=2)
 
 
+from bayes_ccr.data.cli import inspect as _data_inspect  # noqa: E402
+
+data_app.command("inspect")(_data_inspect)
+
+
 def main() -> None:
     """Entry point of the console script."""
     app()

@@ -105,7 +105,9 @@ def _interval_arrays(
     lo = np.asarray(lower, dtype=float)
     hi = np.asarray(upper, dtype=float)
     if not (y.shape == lo.shape == hi.shape):
-        raise ValueError(f"shapes differ: y {y.shape}, lower {lo.shape}, upper {hi.shape}")
+        raise ValueError(
+            f"shapes differ: y {y.shape}, lower {lo.shape}, upper {hi.shape}"
+        )
     if y.size == 0:
         raise ValueError("empty input")
     if np.any(lo > hi):
@@ -142,11 +144,17 @@ def interval_score(
         raise ValueError(f"level must lie in (0, 1), got {level}")
     y, lo, hi = _interval_arrays(y, lower, upper)
     alpha = 1.0 - level
-    s = (hi - lo) + (2 / alpha) * np.maximum(lo - y, 0) + (2 / alpha) * np.maximum(y - hi, 0)
+    s = (
+        (hi - lo)
+        + (2 / alpha) * np.maximum(lo - y, 0)
+        + (2 / alpha) * np.maximum(y - hi, 0)
+    )
     return float(np.mean(s))
 
 
-def crps_gaussian(y: npt.ArrayLike, mean: npt.ArrayLike, std: npt.ArrayLike) -> np.ndarray:
+def crps_gaussian(
+    y: npt.ArrayLike, mean: npt.ArrayLike, std: npt.ArrayLike
+) -> np.ndarray:
     """CRPS of N(mean, std²) at ``y``, closed form (Gneiting et al. 2005).
 
     CRPS = σ [z (2Φ(z) - 1) + 2φ(z) - 1/√π], z = (y - μ)/σ. A zero ``std`` gives
@@ -234,7 +242,9 @@ def crps_sample(y: npt.ArrayLike, samples: npt.ArrayLike) -> np.ndarray:
     if y.ndim == 0:
         y = y[None]
     if x.ndim != 2 or x.shape[1] != y.shape[0]:
-        raise ValueError(f"samples must be (n_draws, n) with n = {y.shape[0]}, got {x.shape}")
+        raise ValueError(
+            f"samples must be (n_draws, n) with n = {y.shape[0]}, got {x.shape}"
+        )
     n_draws = x.shape[0]
     term1 = np.mean(np.abs(x - y[None, :]), axis=0)
     xs = np.sort(x, axis=0)
@@ -244,7 +254,9 @@ def crps_sample(y: npt.ArrayLike, samples: npt.ArrayLike) -> np.ndarray:
     return term1 - 0.5 * term2
 
 
-def pit_gaussian(y: npt.ArrayLike, mean: npt.ArrayLike, std: npt.ArrayLike) -> np.ndarray:
+def pit_gaussian(
+    y: npt.ArrayLike, mean: npt.ArrayLike, std: npt.ArrayLike
+) -> np.ndarray:
     """Probability integral transform F(y) of Gaussian predictives."""
     y, mu, sd = np.broadcast_arrays(
         np.asarray(y, float), np.asarray(mean, float), np.asarray(std, float)
@@ -270,7 +282,9 @@ def pit_mixture(
     return np.sum(w * special.ndtr((y[:, None] - m) / np.sqrt(v)), axis=1)
 
 
-def pit_uniformity(pit: npt.ArrayLike, n_bins: int | None = None) -> tuple[float, float]:
+def pit_uniformity(
+    pit: npt.ArrayLike, n_bins: int | None = None
+) -> tuple[float, float]:
     """Chi-square test of PIT values against U(0, 1).
 
     Returns ``(statistic, p_value)``. The number of bins defaults to about
@@ -278,7 +292,9 @@ def pit_uniformity(pit: npt.ArrayLike, n_bins: int | None = None) -> tuple[float
     """
     p = np.asarray(pit, dtype=float).ravel()
     if p.size < 25:
-        raise ValueError(f"need at least 25 PIT values for a chi-square test, got {p.size}")
+        raise ValueError(
+            f"need at least 25 PIT values for a chi-square test, got {p.size}"
+        )
     if np.any((p < 0) | (p > 1)) or not np.all(np.isfinite(p)):
         raise ValueError("PIT values must lie in [0, 1]")
     if n_bins is None:

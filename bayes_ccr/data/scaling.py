@@ -59,7 +59,8 @@ class MinMaxScaler:
             raise NotFittedError("MinMaxScaler is not fitted; call fit(X) first")
         if x.shape[1] != self.min_.shape[0]:
             raise ValueError(
-                f"X has {x.shape[1]} columns, the scaler was fitted on {self.min_.shape[0]}"
+                f"X has {x.shape[1]} columns, the scaler was fitted on "
+                f"{self.min_.shape[0]}"
             )
         return self.min_, self.scale_
 
@@ -81,9 +82,10 @@ class MinMaxScaler:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-data form for saving with a model (JSON-safe lists)."""
-        self._check(np.zeros((1, 0 if self.min_ is None else self.min_.shape[0])))
-        assert self.min_ is not None and self.scale_ is not None
-        assert self.constant_ is not None
+        if self.min_ is None or self.scale_ is None or self.constant_ is None:
+            from sklearn.exceptions import NotFittedError
+
+            raise NotFittedError("MinMaxScaler is not fitted; call fit(X) first")
         return {
             "min": self.min_.tolist(),
             "scale": self.scale_.tolist(),
@@ -100,9 +102,13 @@ class MinMaxScaler:
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"invalid scaler data: {exc}") from exc
         if not (lo.ndim == 1 and lo.shape == sc.shape == const.shape):
-            raise ValueError("invalid scaler data: min, scale, constant differ in shape")
+            raise ValueError(
+                "invalid scaler data: min, scale, constant differ in shape"
+            )
         if not np.all(np.isfinite(lo)) or not np.all(sc > 0):
-            raise ValueError("invalid scaler data: non-finite min or non-positive scale")
+            raise ValueError(
+                "invalid scaler data: non-finite min or non-positive scale"
+            )
         return cls(min_=lo, scale_=sc, constant_=const)
 
 

@@ -1,0 +1,130 @@
+"""The ``Dataset``: named inputs, controls and target on a time index."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from bayes_ccr.data.errors import DataError
+from bayes_ccr.data.schema import ColumnInfo
+
+__all__ = ["Dataset"]
+
+
+@dataclass(frozen=True)
+class Dataset:
+    """A validated table: inputs (exogenous, e.g. weather), controls and a target.
+
+    Attributes
+    ----------
+    frame : pandas.DataFrame
+        One row per time step, indexed by ``time`` (a DatetimeIndex, or a
+        RangeIndex named ``step`` when the file has no time column), with the
+        columns ``inputs + controls + (target,)`` under their stripped names.
+    inputs, controls : tuple of str
+        Feature columns; the model sees ``inputs + controls`` in that order.
+    target : str
+        The column to predict (room temperature in this toolkit).
+    columns : dict of str to ColumnInfo
+        Parsed headers (base name, unit, EnergyPlus frequency) per column.
+    source : str
+        Where the data came from (a path, or a description).
+    n_dropped : int
+        Rows removed on the caller's explicit request (``drop_invalid=True``).
+    notes : tuple of str
+        Things worth knowing that are not errors (constant columns, ...).
+    """
+
+    frame: pd.DataFrame
+    inputs: tuple[str, ...]
+    controls: tuple[str, ...]
+    target: str
+    columns: dict[str, ColumnInfo]
+    source: str = "<memory>"
+    n_dropped: int = 0
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def features(self) -> list[str]:
+        """Model inputs in order: ``inputs`` then ``controls``."""
+        return [*self.inputs, *self.controls]
+
+    @property
+    def X(self) -> pd.DataFrame:
+        """Feature table (n_samples, n_features)."""
+        return self.frame[self.features]
+
+    @property
+    def y(self) -> pd.Series:
+        """Target series (n_samples,)."""
+        return self.frame[self.target]
+
+    @property
+    def time(self) -> pd.Index:
+        """The time index."""
+        return self.frame.index
+
+    @property
+    def units(self) -> dict[str, str | None]:
+        """Unit of each column, None where the header gives none."""
+        return {name: info.unit for name, info in self.columns.items()}
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+    def to_numpy(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(X, y)`` as float64 arrays."""
+        return self.X.to_numpy(dtype=float), self.y.to_numpy(dtype=float)
+
+    def require_rows(self, n_min: int, use: str) -> None:
+        """Raise a DataError unless there are at least ``n_min`` rows for ``use``."""
+        if len(self) < n_min:
+            raise DataError(
+                f"{self.source}: {len(self)} rows, but {use} needs at least {n_min}"
+            )
+
+    def constant_columns(self) -> list[str]:
+        """Feature and target columns whose values do not vary."""
+        cols = [*self.features, self.target]
+        values = self.frame[cols].to_numpy(dtype=float)
+        spread = np.ptp(values, axis=0) if len(values) else np.zeros(len(cols))
+        return [c for c, s in zip(cols, spread, strict=True) if s == 0.0]
+
+    def require_range(self) -> None:
+        """Raise a DataError naming every constant column (scaling needs a range)."""
+        const = self.constant_columns()
+        if const:
+            raise DataError(
+                f"{self.source}: column(s) {', '.join(map(repr, const))} are constant; "
+                "min-max scaling needs a range (drop them from inputs or controls)"
+            )
+
+    def summary(self) -> dict[str, Any]:
+        """Schema and ranges as plain data (what ``bayes-ccr data inspect`` prints)."""
+
+        def describe(name: str, role: str) -> dict[str, Any]:
+            col = self.frame[name]
+            return {
+                "name": name,
+                "role": role,
+                "unit": self.columns[name].unit,
+                "min": float(col.min()),
+                "max": float(col.max()),
+                "mean": float(col.mean()),
+            }
+
+        idx = self.frame.index
+        return {
+            "source": self.source,
+            "n_rows": len(self),
+            "n_dropped": self.n_dropped,
+            "time_start": str(idx[0]) if len(idx) else None,
+            "time_end": str(idx[-1]) if len(idx) else None,
+            "columns": [describe(c, "input") for c in self.inputs]
+            + [describe(c, "control") for c in self.controls]
+            + [describe(self.target, "target")],
+            "notes": list(self.notes),
+        }
