@@ -165,14 +165,12 @@ def crps_gaussian(
     )
     if np.any(sd < 0):
         raise ValueError("std must be non-negative")
-    out = np.abs(y - mu)
-    pos = sd > 0
-    z = (y[pos] - mu[pos]) / sd[pos]
-    out = out.astype(float, copy=True)
-    out[pos] = sd[pos] * (
+    safe = np.where(sd > 0, sd, 1.0)
+    z = (y - mu) / safe
+    val = safe * (
         z * (2 * special.ndtr(z) - 1) + 2 * stats.norm.pdf(z) - 1 / np.sqrt(np.pi)
     )
-    return out
+    return np.where(sd > 0, val, np.abs(y - mu))
 
 
 def _abs_normal_mean(mu: np.ndarray, var: np.ndarray) -> np.ndarray:

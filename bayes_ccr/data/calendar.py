@@ -37,11 +37,11 @@ def calendar_features(index: pd.DatetimeIndex) -> pd.DataFrame:
     frame = pd.DataFrame(
         {
             "hour": index.hour + index.minute / 60.0,
-            "day_of_week": index.dayofweek,
+            "day_of_week": index.day_of_week,
             "quarter": index.quarter,
             "month": index.month,
             "year": index.year,
-            "day_of_year": index.dayofyear,
+            "day_of_year": index.day_of_year,
             "day_of_month": index.day,
             "week_of_year": index.isocalendar().week.to_numpy(),
         },
