@@ -1,0 +1,42 @@
+"""Build experts by name, and rebuild them from a saved state."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from bayes_ccr.ccr.experts.base import Expert
+from bayes_ccr.ccr.experts.poly import PolyExpert
+
+__all__ = ["EXPERTS", "expert_from_state", "make_expert"]
+
+EXPERTS: dict[str, type[Expert]] = {
+    PolyExpert.name: PolyExpert,
+}
+
+
+def make_expert(name: str, **params: Any) -> Expert:
+    """A new, unfitted expert.
+
+    Parameters
+    ----------
+    name : {"poly", "gp", "sparse_gp", "bnn"}
+        Which expert.
+    **params
+        Keyword arguments of that expert's class (e.g. ``degree`` for "poly",
+        ``random_state`` for all).
+    """
+    if name not in EXPERTS:
+        raise ValueError(
+            f"unknown expert name {name!r}; choose one of {sorted(EXPERTS)}"
+        )
+    return EXPERTS[name](**params)
+
+
+def expert_from_state(meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> Expert:
+    """Rebuild a fitted expert of any kind from ``get_state()`` output."""
+    name = meta.get("expert") if isinstance(meta, dict) else None
+    if name not in EXPERTS:
+        raise ValueError(f"state names unknown expert {name!r}")
+    return EXPERTS[name].from_state(meta, arrays)

@@ -1,0 +1,189 @@
+"""The contract every CCR expert keeps (bayes_ccr/ccr/CONTRACT.md), run per expert.
+
+Like gpytorch's base test cases: one set of checks, parametrised over the
+experts, each with settings small enough for the test budget.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+
+import numpy as np
+import pytest
+import torch
+from sklearn.exceptions import NotFittedError
+
+from bayes_ccr.ccr.experts import expert_from_state, make_expert
+from bayes_ccr.ccr.predictive import GaussianPredictive
+
+NOISE_SD = 0.2
+
+# Fast but honest settings per expert.
+CASES: dict[str, dict] = {
+    "poly": {"degree": 5},
+}
+SLOW = {"bnn", "sparse_gp"}
+
+
+def _params(name: str) -> list:
+    return [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n for n in CASES]
+
+
+def smooth(X: np.ndarray) -> np.ndarray:
+    return np.sin(3.0 * X[:, 0]) + X[:, 1] ** 2
+
+
+def make_data(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    X = rng.random((n, 2))
+    return X, smooth(X) + NOISE_SD * rng.standard_normal(n)
+
+
+def coverage_ok(y: np.ndarray, mean: np.ndarray, var: np.ndarray) -> bool:
+    """90% Gaussian intervals cover within the binomial 3-sigma band."""
+    half = 1.6448536269514722 * np.sqrt(var)
+    cov = np.mean(np.abs(y - mean) <= half)
+    return bool(abs(cov - 0.9) <= 3 * np.sqrt(0.9 * 0.1 / y.size))
+
+
+_FITTED: dict[str, object] = {}
+
+
+def fitted(name: str):
+    """One fit per expert on 400 rows, shared by the checks that only predict."""
+    if name not in _FITTED:
+        X, y = make_data(400, seed=1)
+        _FITTED[name] = make_expert(name, random_state=0, **CASES[name]).fit(X, y)
+    return _FITTED[name]
+
+
+@pytest.fixture(params=_params("all"))
+def name(request: pytest.FixtureRequest) -> str:
+    return request.param
+
+
+def test_calibrated_on_held_out_data_and_negative_control(name: str) -> None:
+    expert = fitted(name)
+    Xt, yt = make_data(1500, seed=2)
+    mean, var = expert.predict_moments(Xt)
+    assert mean.shape == var.shape == (1500,)
+    assert mean.dtype == var.dtype == np.float64
+    assert np.sqrt(np.mean((mean - smooth(Xt)) ** 2)) < 0.5 * NOISE_SD
+    assert coverage_ok(yt, mean, var)
+    # Negative control: intervals half as wide must fail the same check.
+    assert not coverage_ok(yt, mean, var / 4.0)
+    dist = expert.predict_dist(Xt)
+    assert isinstance(dist, GaussianPredictive)
+    np.testing.assert_array_equal(dist.var, var)
+
+
+def test_predictive_variance_shrinks_with_more_data(name: str) -> None:
+    X, y = make_data(800, seed=3)
+    Xt, _ = make_data(300, seed=4)
+    small = make_expert(name, random_state=0, **CASES[name]).fit(X[:40], y[:40])
+    large = make_expert(name, random_state=0, **CASES[name]).fit(X, y)
+    v_small = small.predict_moments(Xt)[1]
+    v_large = large.predict_moments(Xt)[1]
+    assert np.mean(v_large) < np.mean(v_small)
+    # With 800 rows the predictive variance is close to the noise variance.
+    assert np.mean(v_large) < 1.5 * NOISE_SD**2
+
+
+def test_torch_path_equals_numpy_path_and_gradients(name: str) -> None:
+    expert = fitted(name)
+    assert expert.supports_torch
+    Xt, _ = make_data(6, seed=5)
+    mean, var = expert.predict_moments(Xt)
+    Xtt = torch.tensor(Xt, requires_grad=True)
+    mean_t, var_t = expert.predict_moments_torch(Xtt)
+    assert mean_t.dtype == var_t.dtype == torch.float64
+    np.testing.assert_allclose(mean_t.detach().numpy(), mean, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(var_t.detach().numpy(), var, rtol=0, atol=1e-6)
+    # Rows are independent, so the gradient of the sums is the per-row gradient.
+    for out, idx in ((mean_t, 0), (var_t, 1)):
+        (grad,) = torch.autograd.grad(out.sum(), Xtt, retain_graph=True)
+        g = grad.numpy()
+        assert np.all(np.isfinite(g))
+        h = 1e-5
+        fd = np.empty_like(Xt)
+        for j in range(Xt.shape[1]):
+            e = np.zeros_like(Xt)
+            e[:, j] = h
+            up = expert.predict_moments(Xt + e)[idx]
+            down = expert.predict_moments(Xt - e)[idx]
+            fd[:, j] = (up - down) / (2 * h)
+        np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-6)
+
+
+def test_state_round_trip_gives_identical_predictions(name: str) -> None:
+    expert = fitted(name)
+    meta, arrays = expert.get_state()
+    meta2 = json.loads(json.dumps(meta))
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    buf.seek(0)
+    with np.load(buf, allow_pickle=False) as npz:
+        arrays2 = {k: npz[k] for k in npz.files}
+    clone = expert_from_state(meta2, arrays2)
+    assert type(clone) is type(expert)
+    Xt, _ = make_data(50, seed=6)
+    for a, b in zip(clone.predict_moments(Xt), expert.predict_moments(Xt), strict=True):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="version"):
+        expert_from_state({**meta2, "state_version": 999}, arrays2)
+
+
+def test_zero_one_weights_equal_subset_fit(name: str) -> None:
+    X, y = make_data(200, seed=7)
+    w = (np.random.default_rng(8).random(200) < 0.6).astype(float)
+    keep = w > 0
+    weighted = make_expert(name, random_state=0, **CASES[name]).fit(X, y, w)
+    subset = make_expert(name, random_state=0, **CASES[name]).fit(X[keep], y[keep])
+    Xt, _ = make_data(100, seed=9)
+    mw, vw = weighted.predict_moments(Xt)
+    ms, vs = subset.predict_moments(Xt)
+    np.testing.assert_allclose(mw, ms, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(vw, vs, rtol=1e-5)
+
+
+def test_same_seed_same_fit(name: str) -> None:
+    X, y = make_data(120, seed=10)
+    a = make_expert(name, random_state=3, **CASES[name]).fit(X, y)
+    b = make_expert(name, random_state=3, **CASES[name]).fit(X, y)
+    Xt, _ = make_data(20, seed=11)
+    np.testing.assert_array_equal(a.predict_moments(Xt)[0], b.predict_moments(Xt)[0])
+
+
+def test_bad_input_raises_clear_errors(name: str) -> None:
+    X, y = make_data(60, seed=12)
+    e = make_expert(name, random_state=0, **CASES[name])
+    with pytest.raises(NotFittedError):
+        e.predict_moments(X)
+    with pytest.raises(ValueError, match="X must be 2-D"):
+        e.fit(X[:, 0], y)
+    with pytest.raises(ValueError, match="y must be 1-D"):
+        e.fit(X, y[:-1])
+    Xn = X.copy()
+    Xn[3, 1] = np.nan
+    with pytest.raises(ValueError, match="X contains NaN"):
+        e.fit(Xn, y)
+    with pytest.raises(ValueError, match="sample_weight"):
+        e.fit(X, y, -np.ones(60))
+    with pytest.raises(ValueError, match="sample_weight"):
+        e.fit(X, y, np.ones(59))
+    k = e.min_samples
+    assert isinstance(k, int)
+    assert k >= 1
+    with pytest.raises(ValueError, match="at least"):
+        e.fit(X[: k - 1] if k > 1 else X[:0], y[: k - 1] if k > 1 else y[:0])
+    fitted_e = fitted(name)
+    with pytest.raises(ValueError, match="feature columns"):
+        fitted_e.predict_moments(np.zeros((3, 5)))
+    with pytest.raises(ValueError, match="float64"):
+        fitted_e.predict_moments_torch(torch.zeros(3, 2, dtype=torch.float32))
+
+
+def test_make_expert_unknown_name() -> None:
+    with pytest.raises(ValueError, match="unknown expert name"):
+        make_expert("spline")
