@@ -1,0 +1,230 @@
+"""Save and load a fitted :class:`~bayes_ccr.ccr.estimator.BayesianCCR` as data.
+
+A saved model is a directory with two files:
+
+* ``model.json`` — format name and version, the estimator's hyper-parameters,
+  fitted scalars, the scaler, and each part's JSON-safe meta (gate, experts);
+  plus sha256 digests of the arrays and of the meta itself.
+* ``arrays.npz`` — every numpy array of the parts (XGBoost gates keep their
+  model in XGBoost's own JSON format, stored as bytes), written with
+  ``np.savez`` and read with ``allow_pickle=False``.
+
+Nothing in either file is executed on load: no pickle, no class names looked up
+outside the fixed registries of gates and experts.  Loading checks the format
+name and version, then the digests, and raises :class:`ModelFormatError` (a
+``ValueError``) naming what is wrong: another version, a changed array or
+meta (tampered or corrupted), a missing file.  The digests detect accidents and
+edits, not a determined forger (who could recompute them).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from bayes_ccr.data.scaling import MinMaxScaler
+
+if TYPE_CHECKING:
+    from bayes_ccr.ccr.estimator import BayesianCCR
+
+__all__ = [
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "ModelFormatError",
+    "load_model",
+    "save_model",
+]
+
+FORMAT_NAME = "bayes_ccr.BayesianCCR"
+FORMAT_VERSION = 1
+_JSON = "model.json"
+_NPZ = "arrays.npz"
+_PARAMS = (
+    "gate",
+    "expert",
+    "n_clusters",
+    "gating",
+    "em_iter",
+    "random_state",
+    "expert_params",
+    "gate_params",
+    "max_clusters",
+    "cluster_weight",
+    "small_cluster",
+    "exact_gp_max_size",
+    "em_tol",
+)
+
+
+class ModelFormatError(ValueError):
+    """A saved model cannot be read: wrong format or version, tampered, missing."""
+
+
+def _digest_arrays(arrays: dict[str, np.ndarray]) -> str:
+    h = hashlib.sha256()
+    for k in sorted(arrays):
+        a = np.ascontiguousarray(arrays[k])
+        h.update(k.encode())
+        h.update(str(a.dtype.str).encode())
+        h.update(str(a.shape).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _digest_meta(meta: dict[str, Any]) -> str:
+    return hashlib.sha256(
+        json.dumps(meta, sort_keys=True, allow_nan=False).encode()
+    ).hexdigest()
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, np.integer):
+        return int(v)
+    if isinstance(v, np.floating):
+        return float(v)
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, list | tuple):
+        return [_jsonable(x) for x in v]
+    return v
+
+
+def save_model(model: BayesianCCR, path: str | Path) -> None:
+    """Write ``model`` to the directory ``path`` (created if needed).
+
+    Raises
+    ------
+    NotFittedError
+        If the model is not fitted.
+    ValueError
+        If the model uses a custom (callable) expert, which cannot be saved as data.
+    """
+    from sklearn.utils.validation import check_is_fitted
+
+    check_is_fitted(model, "experts_")
+    if callable(model.expert):
+        raise ValueError("a model with a custom (callable) expert cannot be saved")
+    arrays: dict[str, np.ndarray] = {}
+    g_meta, g_arr = model.gate_.get_state()
+    for k, a in g_arr.items():
+        arrays[f"gate.{k}"] = np.asarray(a)
+    e_metas = []
+    for i, e in enumerate(model.experts_):
+        m, arr = e.get_state()
+        e_metas.append(m)
+        for k, a in arr.items():
+            arrays[f"expert{i}.{k}"] = np.asarray(a)
+    arrays["labels"] = np.asarray(model.labels_, dtype=np.int64)
+    for k, a in arrays.items():
+        if a.dtype == object:
+            raise ValueError(f"array {k!r} has dtype object and cannot be saved safely")
+    meta = {
+        "params": _jsonable({k: getattr(model, k) for k in _PARAMS}),
+        "n_features_in": int(model.n_features_in_),
+        "feature_names_in": (
+            [str(c) for c in model.feature_names_in_]
+            if hasattr(model, "feature_names_in_")
+            else None
+        ),
+        "n_clusters": int(model.n_clusters_),
+        "cluster_sizes": [int(s) for s in model.cluster_sizes_],
+        "cluster_scores": {str(k): float(v) for k, v in model.cluster_scores_.items()},
+        "expert_names": list(model.expert_names_),
+        "loglik_history": [float(v) for v in model.loglik_history_],
+        "em_status": model.em_status_,
+        "em_rejected_loglik": model.em_rejected_loglik_,
+        "scaler": model.scaler_.to_dict(),
+        "gate": _jsonable(g_meta),
+        "experts": _jsonable(e_metas),
+    }
+    doc = {
+        "format": FORMAT_NAME,
+        "format_version": FORMAT_VERSION,
+        "meta": meta,
+        "meta_sha256": _digest_meta(meta),
+        "arrays_sha256": _digest_arrays(arrays),
+    }
+    p = Path(path)
+    p.mkdir(parents=True, exist_ok=True)
+    np.savez(p / _NPZ, **arrays)
+    (p / _JSON).write_text(json.dumps(doc, indent=1, allow_nan=False))
+
+
+def load_model(path: str | Path) -> BayesianCCR:
+    """Read a model written by :func:`save_model`.
+
+    Raises
+    ------
+    ModelFormatError
+        Missing files, another format or version, or digests that do not match.
+    """
+    from bayes_ccr.ccr.estimator import BayesianCCR
+    from bayes_ccr.ccr.experts import expert_from_state
+    from bayes_ccr.ccr.gates import gate_from_state
+
+    p = Path(path)
+    for f in (_JSON, _NPZ):
+        if not (p / f).is_file():
+            raise ModelFormatError(f"no saved model at {p}: {f} is missing")
+    try:
+        doc = json.loads((p / _JSON).read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ModelFormatError(f"{p / _JSON} is not valid JSON: {exc}") from exc
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT_NAME:
+        raise ModelFormatError(f"{p / _JSON} is not a saved {FORMAT_NAME} model")
+    version = doc.get("format_version")
+    if version != FORMAT_VERSION:
+        raise ModelFormatError(
+            f"{p} has format version {version!r}; this bayes_ccr reads version "
+            f"{FORMAT_VERSION}"
+        )
+    meta = doc.get("meta")
+    if not isinstance(meta, dict) or _digest_meta(meta) != doc.get("meta_sha256"):
+        raise ModelFormatError(
+            f"{p / _JSON} was modified after saving (meta sha256 does not match)"
+        )
+    try:
+        with np.load(p / _NPZ, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise ModelFormatError(f"{p / _NPZ} cannot be read safely: {exc}") from exc
+    if _digest_arrays(arrays) != doc.get("arrays_sha256"):
+        raise ModelFormatError(
+            f"{p / _NPZ} was modified after saving (arrays sha256 does not match)"
+        )
+    try:
+        model = BayesianCCR(**meta["params"])
+        g_arr = {k[5:]: a for k, a in arrays.items() if k.startswith("gate.")}
+        gate = gate_from_state(meta["gate"], g_arr)
+        experts = []
+        for i, em in enumerate(meta["experts"]):
+            pre = f"expert{i}."
+            e_arr = {k[len(pre) :]: a for k, a in arrays.items() if k.startswith(pre)}
+            experts.append(expert_from_state(em, e_arr))
+        model.n_features_in_ = int(meta["n_features_in"])
+        if meta.get("feature_names_in") is not None:
+            model.feature_names_in_ = np.asarray(meta["feature_names_in"], dtype=object)
+        model.scaler_ = MinMaxScaler.from_dict(meta["scaler"])
+        model.n_clusters_ = int(meta["n_clusters"])
+        model.cluster_sizes_ = np.asarray(meta["cluster_sizes"], dtype=np.int64)
+        model.cluster_scores_ = {
+            int(k): float(v) for k, v in meta["cluster_scores"].items()
+        }
+        model.labels_ = np.asarray(arrays["labels"], dtype=np.int64)
+        model.expert_names_ = list(meta["expert_names"])
+        model.loglik_history_ = [float(v) for v in meta["loglik_history"]]
+        model.em_status_ = str(meta["em_status"])
+        model.em_rejected_loglik_ = meta["em_rejected_loglik"]
+        model.gate_ = gate
+        model.experts_ = experts
+    except (KeyError, TypeError) as exc:
+        raise ModelFormatError(f"{p} is incomplete: {exc!r}") from exc
+    if len(experts) != model.n_clusters_:
+        raise ModelFormatError(
+            f"{p}: {len(experts)} experts for {model.n_clusters_} clusters"
+        )
+    return model
