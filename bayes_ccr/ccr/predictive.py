@@ -334,7 +334,8 @@ class MixturePredictive:
         Solved per (q, row) on the bracket [min_l Q_l(q), max_l Q_l(q)], which
         contains the answer because the mixture CDF is a convex combination of
         the component CDFs. Newton steps are kept inside the bracket (bisection
-        otherwise); converged to 1e-10 in y.
+        otherwise), until |F(x) - q| <= 1e-13 or x is pinned to machine
+        precision.
         """
         qa, scalar = _check_q(q)
         qq = np.atleast_1d(qa)[:, None]  # (k, 1)
@@ -343,22 +344,27 @@ class MixturePredictive:
         lo = comp_q.min(axis=-1)
         hi = comp_q.max(axis=-1)
         x = 0.5 * (lo + hi)
-        tol = 1e-10 * np.maximum(1.0, np.abs(x)) + 1e-12
-        for _ in range(200):
+        eps = np.finfo(float).eps
+        for _ in range(300):
             z = (x[..., None] - self._m) / sd
             f = np.sum(self._w * special.ndtr(z), axis=-1) - qq
+            xtol = 4 * eps * np.maximum(1.0, np.abs(x))
+            conv = (np.abs(f) <= 1e-13) | (hi - lo <= xtol)
+            if np.all(conv):
+                break
             dens = np.sum(
                 self._w * np.exp(-0.5 * z * z) / (np.sqrt(2 * np.pi) * sd), axis=-1
             )
             lo = np.where(f < 0, x, lo)
-            hi = np.where(f >= 0, x, hi)
+            hi = np.where(f > 0, x, hi)
             with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
                 newton = x - f / dens
-            ok = np.isfinite(newton) & (newton > lo) & (newton < hi)
+            ok = np.isfinite(newton) & (newton >= lo) & (newton <= hi)
             x_new = np.where(ok, newton, 0.5 * (lo + hi))
-            done = (np.abs(x_new - x) < tol) | (hi - lo < tol)
-            x = x_new
-            if np.all(done):
+            # A Newton step below machine precision is as good as it gets.
+            stalled = np.abs(x_new - x) <= xtol
+            x = np.where(conv, x, x_new)
+            if np.all(conv | stalled):
                 break
         return x[0] if scalar else x
 
