@@ -22,6 +22,7 @@ NOISE_SD = 0.2
 # Fast but honest settings per expert.
 CASES: dict[str, dict] = {
     "poly": {"degree": 5},
+    "gp": {},
 }
 SLOW = {"bnn", "sparse_gp"}
 

@@ -1,12 +1,23 @@
 """CCR experts: probabilistic regressors fitted one per cluster.
 
 - :class:`PolyExpert` ("poly"): Bayesian polynomial, conjugate NIG prior.
+- :class:`GPExpert` ("gp"): exact GP (gpytorch), marginal-likelihood fit;
+  switches to the sparse GP above ``max_exact_samples`` rows.
 - :func:`make_expert` builds one by name; :func:`expert_from_state` rebuilds a
   saved one; :class:`Expert` is the shared interface.
 """
 
 from bayes_ccr.ccr.experts.base import Expert
+from bayes_ccr.ccr.experts.gp import GPExpert, LargeClusterWarning
 from bayes_ccr.ccr.experts.poly import PolyExpert
 from bayes_ccr.ccr.experts.registry import EXPERTS, expert_from_state, make_expert
 
-__all__ = ["EXPERTS", "Expert", "PolyExpert", "expert_from_state", "make_expert"]
+__all__ = [
+    "EXPERTS",
+    "Expert",
+    "GPExpert",
+    "LargeClusterWarning",
+    "PolyExpert",
+    "expert_from_state",
+    "make_expert",
+]

@@ -1,0 +1,422 @@
+"""Exact Gaussian-process expert (gpytorch), hyper-parameters by marginal likelihood.
+
+Model (gpytorch's split: model / likelihood / objective kept apart):
+
+- model: ``ExactGP`` with ``ConstantMean`` and
+  ``ScaleKernel(MaternKernel(nu=2.5, ard_num_dims=d))`` (``kernel="rbf"`` for
+  the squared exponential). Matérn 5/2 is the default because the RBF's
+  infinite smoothness makes it over-confident between the regimes of building
+  data (heating on/off), while 5/2 is still twice differentiable, so the
+  torch path has gradients for NUTS.
+- likelihood: Gaussian, noise σ² >= ``noise_floor`` (in standardised-y
+  units); on training row i the noise is σ²/w_i with w_i the sample weight
+  (EM responsibility), so w acts as a precision multiplier as in weighted
+  least squares. Rows with w < 1e-3 are dropped.
+- objective: ``ExactMarginalLogLikelihood`` plus the log-priors (MAP type-II),
+  maximised by L-BFGS (strong Wolfe line search) for at most ``max_iter``
+  iterations from a fixed initialisation. On clusters above
+  ``hyper_subset`` rows (default 1000) the hyper-parameters are learned on a
+  random subset of that size (drawn from ``random_state``), since each
+  gradient costs O(n³); the predictive then conditions on every row.
+
+Priors, chosen for robustness on small clusters (inputs min-max scaled to
+[0, 1], y standardised internally): lengthscale LogNormal(√2 + ½ log d, √3)
+(the dimension-scaled prior of Hvarfner et al. 2024, BoTorch's default),
+outputscale Gamma(2, 0.15), noise Gamma(1.1, 0.05) (BoTorch's); the
+lengthscales start at 0.5·√d clipped to [0.2, 2], the noise at 0.1.
+
+Predictions are computed exactly from a Cholesky factor of the training
+covariance (no CG / Lanczos, no fast_pred_var), in float64, and equal
+gpytorch's ``likelihood(model(x))`` (tested). ``predict_moments`` calls the
+torch path under ``no_grad``, so both paths give the same numbers.
+
+Size limit: above ``max_exact_samples`` rows (default 2000) the exact GP's
+O(n³) fit is replaced, with a :class:`LargeClusterWarning`, by the sparse
+variational GP (:class:`~bayes_ccr.ccr.experts.sparse_gp.SparseGPExpert`);
+the expert keeps the name "gp" and delegates to it.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from typing import TYPE_CHECKING, Any, ClassVar, Self
+
+import numpy as np
+
+from bayes_ccr.ccr.experts.base import (
+    STATE_VERSION,
+    Expert,
+    check_state,
+    check_training_data,
+    check_X,
+    check_X_torch,
+    weighted_standardisation,
+)
+from bayes_ccr.ccr.experts.torch_utils import (
+    arrays_to_state_dict,
+    state_dict_to_arrays,
+)
+
+if TYPE_CHECKING:
+    import numpy.typing as npt
+    import torch
+
+__all__ = ["GPExpert", "LargeClusterWarning", "build_kernel", "weighted_likelihood"]
+
+# Rows with a weight below this are dropped: σ²/w would be huge and only cost time.
+MIN_WEIGHT = 1e-3
+_KERNELS = ("matern52", "rbf")
+
+
+class LargeClusterWarning(UserWarning):
+    """An exact GP was asked to fit more rows than ``max_exact_samples``."""
+
+
+def build_kernel(kernel: str, n_inputs: int) -> Any:
+    """``ScaleKernel(Matern 5/2 or RBF, ARD)`` with the priors of the module doc."""
+    import gpytorch
+    import torch
+
+    prior = gpytorch.priors.LogNormalPrior(
+        math.sqrt(2.0) + 0.5 * math.log(n_inputs), math.sqrt(3.0)
+    )
+    if kernel == "matern52":
+        base = gpytorch.kernels.MaternKernel(
+            nu=2.5, ard_num_dims=n_inputs, lengthscale_prior=prior
+        )
+    elif kernel == "rbf":
+        base = gpytorch.kernels.RBFKernel(
+            ard_num_dims=n_inputs, lengthscale_prior=prior
+        )
+    else:
+        raise ValueError(f"kernel must be one of {_KERNELS}, got {kernel!r}")
+    base.lengthscale = torch.full(
+        (1, n_inputs), float(np.clip(0.5 * math.sqrt(n_inputs), 0.2, 2.0))
+    )
+    scaled = gpytorch.kernels.ScaleKernel(
+        base, outputscale_prior=gpytorch.priors.GammaPrior(2.0, 0.15)
+    )
+    scaled.outputscale = 1.0
+    return scaled.double()
+
+
+def weighted_likelihood(noise_floor: float) -> Any:
+    """Gaussian likelihood whose noise on training rows is σ²/w (``weights=`` kwarg)."""
+    import gpytorch
+    from linear_operator.operators import DiagLinearOperator
+
+    class WeightedGaussianLikelihood(gpytorch.likelihoods.GaussianLikelihood):
+        def _shaped_noise_covar(
+            self, base_shape: Any, *params: Any, weights: Any = None, **kwargs: Any
+        ) -> Any:
+            noise = super()._shaped_noise_covar(base_shape, *params, **kwargs)
+            if weights is None:
+                return noise
+            return DiagLinearOperator(noise.diagonal(dim1=-1, dim2=-2) / weights)
+
+    lik = WeightedGaussianLikelihood(
+        noise_prior=gpytorch.priors.GammaPrior(1.1, 0.05),
+        noise_constraint=gpytorch.constraints.GreaterThan(noise_floor),
+    )
+    lik.noise = max(0.1, 2.0 * noise_floor)
+    return lik.double()
+
+
+def _exact_model(train_x: torch.Tensor, train_y: torch.Tensor, lik: Any, kernel: str):
+    import gpytorch
+
+    class ExactGPModel(gpytorch.models.ExactGP):
+        def __init__(self) -> None:
+            super().__init__(train_x, train_y, lik)
+            self.mean_module = gpytorch.means.ConstantMean()
+            self.covar_module = build_kernel(kernel, train_x.shape[1])
+
+        def forward(self, x: torch.Tensor) -> Any:
+            return gpytorch.distributions.MultivariateNormal(
+                self.mean_module(x), self.covar_module(x)
+            )
+
+    return ExactGPModel().double()
+
+
+class GPExpert(Expert):
+    """Exact GP expert; predictive moments include the observation noise.
+
+    Parameters
+    ----------
+    kernel : {"matern52", "rbf"}, default "matern52"
+        Stationary ARD kernel (see the module docstring for why Matérn 5/2).
+    noise_floor : float, default 1e-4
+        Smallest noise variance, in units of the standardised y.
+    max_iter : int, default 60
+        L-BFGS iterations for the hyper-parameters.
+    hyper_subset : int, default 1000
+        Most rows used to learn the hyper-parameters (a seeded random subset).
+    max_exact_samples : int, default 2000
+        Above this many training rows, switch to the sparse GP with a warning.
+    random_state : int, Generator or None
+        Seeds the hyper-parameter subset and the sparse GP a large cluster
+        switches to; the fit is deterministic on clusters of at most
+        ``hyper_subset`` rows whatever it is.
+    sparse_params : dict or None
+        Keyword arguments for that sparse GP.
+
+    Attributes
+    ----------
+    noise_ : float
+        Fitted noise variance σ² in y units (the predictive adds it).
+    lengthscale_ : ndarray (n_features_in_,)
+        Fitted ARD lengthscales (inputs as given).
+    delegate_ : SparseGPExpert or None
+        The sparse GP used instead for a large cluster.
+    """
+
+    name: ClassVar[str] = "gp"
+
+    def __init__(
+        self,
+        *,
+        kernel: str = "matern52",
+        noise_floor: float = 1e-4,
+        max_iter: int = 60,
+        hyper_subset: int = 1000,
+        max_exact_samples: int = 2000,
+        random_state: int | np.random.Generator | None = None,
+        sparse_params: dict[str, Any] | None = None,
+    ) -> None:
+        self.kernel = kernel
+        self.noise_floor = noise_floor
+        self.max_iter = max_iter
+        self.hyper_subset = hyper_subset
+        self.max_exact_samples = max_exact_samples
+        self.random_state = random_state
+        self.sparse_params = sparse_params
+
+    @property
+    def min_samples(self) -> int:
+        """3 rows: fewer cannot inform a mean, a scale and a noise level."""
+        return 3
+
+    def _check_params(self) -> None:
+        if self.kernel not in _KERNELS:
+            raise ValueError(f"kernel must be one of {_KERNELS}, got {self.kernel!r}")
+        if not self.noise_floor > 0:
+            raise ValueError(f"noise_floor must be positive, got {self.noise_floor!r}")
+        if int(self.max_iter) < 1:
+            raise ValueError(f"max_iter must be >= 1, got {self.max_iter!r}")
+        if int(self.hyper_subset) < self.min_samples:
+            raise ValueError(
+                f"hyper_subset must be >= {self.min_samples}, got {self.hyper_subset!r}"
+            )
+        if int(self.max_exact_samples) < self.min_samples:
+            raise ValueError(
+                f"max_exact_samples must be >= {self.min_samples}, "
+                f"got {self.max_exact_samples!r}"
+            )
+
+    def fit(
+        self,
+        X: npt.ArrayLike,
+        y: npt.ArrayLike,
+        sample_weight: npt.ArrayLike | None = None,
+    ) -> Self:
+        """Fit the hyper-parameters by MAP type-II and cache the Cholesky factor.
+
+        ``sample_weight`` w_i scales the noise to σ²/w_i; rows with w < 1e-3
+        are dropped, so 0/1 weights fit exactly the subset.
+        """
+        import gpytorch
+        import torch
+
+        self._check_params()
+        Xa, ya, w = check_training_data(X, y, sample_weight)
+        keep = w >= MIN_WEIGHT
+        self._check_min_samples(np.where(keep, w, 0.0))
+        if int(np.count_nonzero(keep)) > int(self.max_exact_samples):
+            from bayes_ccr.ccr.experts.sparse_gp import SparseGPExpert
+
+            warnings.warn(
+                f"{np.count_nonzero(keep)} rows exceed max_exact_samples="
+                f"{self.max_exact_samples} of the exact GP; fitting the sparse "
+                "variational GP ('sparse_gp') instead",
+                LargeClusterWarning,
+                stacklevel=2,
+            )
+            params = {"kernel": self.kernel, "noise_floor": self.noise_floor}
+            params.update(self.sparse_params or {})
+            self.delegate_ = SparseGPExpert(random_state=self.random_state, **params)
+            self.delegate_.fit(Xa, ya, w)
+            self.n_features_in_ = Xa.shape[1]
+            return self
+        self.delegate_ = None
+        Xk, yk, wk = Xa[keep], ya[keep], w[keep]
+        self.y_mean_, self.y_scale_ = weighted_standardisation(yk, wk)
+        train_x = torch.as_tensor(Xk)
+        train_z = torch.as_tensor((yk - self.y_mean_) / self.y_scale_)
+        train_w = torch.as_tensor(wk)
+        sub = np.arange(train_x.shape[0])
+        if sub.size > int(self.hyper_subset):
+            rng = np.random.default_rng(self.random_state)
+            sub = np.sort(rng.choice(sub.size, int(self.hyper_subset), replace=False))
+        hx, hz, hw = train_x[sub], train_z[sub], train_w[sub]
+        lik = weighted_likelihood(float(self.noise_floor))
+        model = _exact_model(hx, hz, lik, self.kernel)
+        model.train()
+        lik.train()
+        mll = gpytorch.mlls.ExactMarginalLogLikelihood(lik, model)
+        opt = torch.optim.LBFGS(
+            model.parameters(),
+            lr=1.0,
+            max_iter=int(self.max_iter),
+            line_search_fn="strong_wolfe",
+        )
+
+        def closure() -> torch.Tensor:
+            opt.zero_grad()
+            loss = -mll(model(hx), hz, weights=hw)
+            loss.backward()
+            return loss
+
+        with gpytorch.settings.max_cholesky_size(10**9):
+            opt.step(closure)
+            final = -mll(model(hx), hz, weights=hw)
+        self.neg_mll_ = float(final.detach())
+        model.set_train_data(inputs=train_x, targets=train_z, strict=False)
+        self._set_fitted(model, train_x, train_z, train_w)
+        self.n_features_in_ = Xa.shape[1]
+        return self
+
+    def _set_fitted(
+        self,
+        model: Any,
+        train_x: torch.Tensor,
+        train_z: torch.Tensor,
+        train_w: torch.Tensor,
+    ) -> None:
+        """Freeze the model and cache L (Cholesky) and α = K⁻¹(z - m)."""
+        import torch
+
+        model.eval()
+        model.likelihood.eval()
+        for p in model.parameters():
+            p.requires_grad_(False)
+        self.model_ = model
+        self._train_x = train_x
+        self._train_z = train_z
+        self._train_w = train_w
+        with torch.no_grad():
+            noise = model.likelihood.noise.reshape(())
+            K = model.covar_module(train_x).to_dense()
+            K = K + torch.diag(noise / train_w)
+            self._chol = torch.linalg.cholesky(K)
+            resid = (train_z - model.mean_module.constant.reshape(())).unsqueeze(-1)
+            self._alpha = torch.cholesky_solve(resid, self._chol).squeeze(-1)
+        self.noise_ = float(noise) * self.y_scale_**2
+        self.lengthscale_ = (
+            model.covar_module.base_kernel.lengthscale.detach().numpy().ravel().copy()
+        )
+
+    def predict_moments_torch(
+        self, X: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Predictive mean and variance (latent + noise), differentiable in X."""
+        import torch
+
+        self._check_fitted()
+        if self.delegate_ is not None:
+            return self.delegate_.predict_moments_torch(X)
+        Xt = check_X_torch(X, self.n_features_in_)
+        model = self.model_
+        kern = model.covar_module
+        k_star = kern(Xt, self._train_x).to_dense()  # (n, n_train)
+        mean_z = model.mean_module.constant.reshape(()) + k_star @ self._alpha
+        v = torch.linalg.solve_triangular(self._chol, k_star.T, upper=False)
+        prior_var = kern(Xt, diag=True)
+        latent = (prior_var - (v * v).sum(0)).clamp_min(0.0)
+        var_z = latent + model.likelihood.noise.reshape(())
+        return self.y_mean_ + self.y_scale_ * mean_z, self.y_scale_**2 * var_z
+
+    def predict_moments(self, X: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Predictive mean and variance (noise included), numpy float64 (n,)."""
+        import torch
+
+        self._check_fitted()
+        if self.delegate_ is not None:
+            return self.delegate_.predict_moments(X)
+        Xa = check_X(X, self.n_features_in_)
+        means, variances = [], []
+        with torch.no_grad():
+            # Chunks keep the (n, n_train) cross-covariance small.
+            for start in range(0, max(Xa.shape[0], 1), 4096):
+                m, v = self.predict_moments_torch(
+                    torch.as_tensor(Xa[start : start + 4096])
+                )
+                means.append(m.numpy())
+                variances.append(v.numpy())
+        return np.concatenate(means), np.concatenate(variances)
+
+    def get_params(self) -> dict[str, Any]:
+        """Constructor arguments, JSON-safe (random_state is not kept)."""
+        return {
+            "kernel": self.kernel,
+            "noise_floor": float(self.noise_floor),
+            "max_iter": int(self.max_iter),
+            "hyper_subset": int(self.hyper_subset),
+            "max_exact_samples": int(self.max_exact_samples),
+            "sparse_params": self.sparse_params,
+        }
+
+    def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """(meta, arrays): training rows, weights and hyper-parameters."""
+        self._check_fitted()
+        meta: dict[str, Any] = {
+            "expert": self.name,
+            "state_version": STATE_VERSION,
+            "params": self.get_params(),
+            "n_features_in": int(self.n_features_in_),
+        }
+        if self.delegate_ is not None:
+            sub_meta, sub_arrays = self.delegate_.get_state()
+            meta["delegate"] = sub_meta
+            return meta, sub_arrays
+        meta["fitted"] = {
+            "y_mean": self.y_mean_,
+            "y_scale": self.y_scale_,
+            "neg_mll": self.neg_mll_,
+        }
+        arrays = {
+            "train_x": self._train_x.numpy().copy(),
+            "train_z": self._train_z.numpy().copy(),
+            "train_w": self._train_w.numpy().copy(),
+        }
+        arrays.update(state_dict_to_arrays(self.model_.state_dict(), "param:"))
+        return meta, arrays
+
+    @classmethod
+    def from_state(cls, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> Self:
+        """Rebuild the fitted GP; the Cholesky factor is recomputed identically."""
+        import torch
+
+        check_state(meta, cls.name)
+        self = cls(**meta["params"])
+        self.n_features_in_ = int(meta["n_features_in"])
+        if "delegate" in meta:
+            from bayes_ccr.ccr.experts.sparse_gp import SparseGPExpert
+
+            self.delegate_ = SparseGPExpert.from_state(meta["delegate"], arrays)
+            return self
+        self.delegate_ = None
+        f = meta["fitted"]
+        self.y_mean_, self.y_scale_ = float(f["y_mean"]), float(f["y_scale"])
+        self.neg_mll_ = float(f["neg_mll"])
+        train_x = torch.as_tensor(np.array(arrays["train_x"], dtype=np.float64))
+        train_z = torch.as_tensor(np.array(arrays["train_z"], dtype=np.float64))
+        train_w = torch.as_tensor(np.array(arrays["train_w"], dtype=np.float64))
+        if train_x.ndim != 2 or train_x.shape[1] != self.n_features_in_:
+            raise ValueError("gp expert state: train_x has the wrong shape")
+        lik = weighted_likelihood(float(self.noise_floor))
+        model = _exact_model(train_x, train_z, lik, self.kernel)
+        model.load_state_dict(arrays_to_state_dict(arrays, "param:"), strict=True)
+        self._set_fitted(model, train_x, train_z, train_w)
+        return self

@@ -1,0 +1,102 @@
+"""Exact GP expert: agreement with gpytorch, weights, negative control."""
+
+from __future__ import annotations
+
+import gpytorch
+import numpy as np
+import pytest
+import torch
+
+from bayes_ccr.ccr.experts import GPExpert, expert_from_state
+
+
+def _data(n: int, seed: int, noise: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    X = rng.random((n, 2))
+    return X, np.sin(3 * X[:, 0]) + X[:, 1] ** 2 + noise * rng.standard_normal(n)
+
+
+def _covers(y: np.ndarray, mean: np.ndarray, var: np.ndarray) -> bool:
+    cov = np.mean(np.abs(y - mean) <= 1.6448536269514722 * np.sqrt(var))
+    return bool(abs(cov - 0.9) <= 3 * np.sqrt(0.09 / y.size))
+
+
+@pytest.mark.parametrize("kernel", ["matern52", "rbf"])
+def test_equals_gpytorch_likelihood_of_model(kernel: str) -> None:
+    """Our Cholesky predictive is gpytorch's likelihood(model(x)) (unit weights)."""
+    X, y = _data(150, seed=0)
+    e = GPExpert(kernel=kernel).fit(X, y)
+    Xt, _ = _data(40, seed=1)
+    mean, var = e.predict_moments(Xt)
+    with (
+        torch.no_grad(),
+        gpytorch.settings.fast_pred_var(False),
+        gpytorch.settings.max_cholesky_size(10**9),
+    ):
+        pred = e.model_.likelihood(e.model_(torch.as_tensor(Xt)))
+    np.testing.assert_allclose(
+        mean, e.y_mean_ + e.y_scale_ * pred.mean.numpy(), rtol=1e-6, atol=1e-8
+    )
+    np.testing.assert_allclose(var, e.y_scale_**2 * pred.variance.numpy(), rtol=1e-6)
+
+
+@pytest.mark.parametrize("kernel", ["matern52", "rbf"])
+def test_gradient_finite_at_training_points(kernel: str) -> None:
+    """Matérn uses a distance sqrt(r²): its gradient at r = 0 must not be NaN."""
+    X, y = _data(60, seed=2)
+    e = GPExpert(kernel=kernel).fit(X, y)
+    Xq = torch.tensor(X[:5], requires_grad=True)
+    mean, var = e.predict_moments_torch(Xq)
+    (g,) = torch.autograd.grad(mean.sum() + var.sum(), Xq)
+    assert torch.all(torch.isfinite(g))
+
+
+def test_negative_control_noise_forced_too_small_fails_coverage() -> None:
+    X, y = _data(300, seed=3)
+    e = GPExpert().fit(X, y)
+    Xt, yt = _data(1500, seed=4)
+    assert _covers(yt, *e.predict_moments(Xt))
+    meta, arrays = e.get_state()
+    key = "param:likelihood.noise_covar.raw_noise"
+    arrays = {**arrays, key: np.full_like(arrays[key], -30.0)}  # σ² -> noise floor
+    wrong = expert_from_state(meta, arrays)
+    assert wrong.noise_ < 1e-3 * e.noise_
+    assert not _covers(yt, *wrong.predict_moments(Xt))
+
+
+def test_weights_scale_the_noise_precision() -> None:
+    """Weight c on every row means noise σ²/c: the fitted σ² scales by c."""
+    X, y = _data(300, seed=5)
+    full = GPExpert().fit(X, y)
+    half = GPExpert().fit(X, y, np.full(300, 0.5))
+    assert half.noise_ == pytest.approx(0.5 * full.noise_, rel=0.1)
+    # Near-zero weights are dropped, not given a huge noise.
+    w = np.ones(300)
+    w[:100] = 1e-6
+    dropped = GPExpert().fit(X, y, w)
+    assert dropped._train_x.shape[0] == 200
+
+
+def test_hyper_subset_is_seeded_and_conditions_on_all_rows() -> None:
+    X, y = _data(260, seed=6)
+    a = GPExpert(hyper_subset=100, random_state=1).fit(X, y)
+    b = GPExpert(hyper_subset=100, random_state=1).fit(X, y)
+    assert a._train_x.shape[0] == 260
+    Xt, _ = _data(30, seed=7)
+    np.testing.assert_array_equal(a.predict_moments(Xt)[1], b.predict_moments(Xt)[1])
+
+
+@pytest.mark.parametrize(
+    ("params", "match"),
+    [
+        ({"kernel": "linear"}, "kernel"),
+        ({"noise_floor": 0.0}, "noise_floor"),
+        ({"max_iter": 0}, "max_iter"),
+        ({"hyper_subset": 1}, "hyper_subset"),
+        ({"max_exact_samples": 2}, "max_exact_samples"),
+    ],
+)
+def test_bad_parameters(params: dict, match: str) -> None:
+    X, y = _data(20, seed=8)
+    with pytest.raises(ValueError, match=match):
+        GPExpert(**params).fit(X, y)
