@@ -1,0 +1,61 @@
+"""``bayes-ccr simulate``: write a dataset from the plant emulator."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from bayes_ccr.data.errors import DataError
+
+__all__ = ["simulate"]
+
+
+def _fail(message: str) -> None:
+    # Imported here: bayes_ccr.cli imports this module to register the command.
+    from bayes_ccr.cli import fail
+
+    fail(message)
+
+
+def simulate(
+    out: Annotated[Path, typer.Option("--out", help="Output file, .csv or .parquet.")],
+    weather: Annotated[
+        str, typer.Option(help="'greensboro', 'sandpoint' or a weather CSV.")
+    ] = "greensboro",
+    days: Annotated[float, typer.Option(help="Length of the run in days.")] = 60.0,
+    start: Annotated[
+        str | None,
+        typer.Option(help="First day as MM-DD (default: the weather's first row)."),
+    ] = None,
+    step: Annotated[str, typer.Option(help="Time step; must divide 1 h.")] = "15min",
+    seed: Annotated[int, typer.Option(help="Seed of the excitation and noise.")] = 0,
+    heat_pump: Annotated[
+        str, typer.Option("--heat-pump", help="'gshp' or 'ashp'.")
+    ] = "gshp",
+) -> None:
+    """Simulate the default house under exciting inputs; write the experiment-2 table.
+
+    Exits with status 2 and a one-line reason on bad input.
+    """
+    from bayes_ccr.data.weather import load_weather
+    from bayes_ccr.plant.generator import generate_dataset, write_dataset
+    from bayes_ccr.plant.heat_pump import HeatPump
+
+    if out.suffix.lower() not in (".csv", ".parquet", ".pq"):
+        _fail(f"--out must end in .csv or .parquet, got {out.name!r}")
+    if not days > 0:
+        _fail(f"--days must be positive, got {days}")
+    if heat_pump not in ("gshp", "ashp"):
+        _fail(f"--heat-pump must be 'gshp' or 'ashp', got {heat_pump!r}")
+    try:
+        wx = load_weather(weather, step=step)
+        data = generate_dataset(
+            wx, days=days, start=start, heat_pump=HeatPump.default(heat_pump), seed=seed
+        )
+        path = write_dataset(data, out)
+    except (DataError, ValueError, OSError) as exc:
+        _fail(str(exc))
+        return
+    typer.echo(f"wrote {len(data)} rows to {path}")
