@@ -14,13 +14,17 @@ cluster).  One EM iteration:
   ``sample_weight = r_il``.
 
 The training log-likelihood ℓ = Σ_i log Σ_l g_l(x_i) N(y_i; μ_l, σ_l²) is
-recorded after every accepted iteration.  An exact M-step cannot lower ℓ, but
-ours are approximate (boosted trees, GP hyper-parameters re-optimised, a BNN's
-SVI), so the guarantee is enforced: if an M-step lowers ℓ, its parameters are
-discarded, the previous gate and experts are kept, and EM stops with status
-``"rejected"``.  ``loglik_history`` is therefore non-decreasing by
-construction.  EM also stops when the relative gain is below ``tol``
-(``"converged"``) or after ``max_iter`` iterations (``"max_iter"``).
+recorded after every iteration.  An exact M-step cannot lower ℓ, but ours are
+approximate (boosted trees, a polynomial's evidence-tuned prior, GP
+hyper-parameters re-optimised, a BNN's SVI), and on the step data a full M-step
+does lower ℓ by about one nat.  So the M-step is split into conditional
+maximisation steps, as in ECM (Meng & Rubin 1993): first the gate, then each
+expert in turn, each evaluated on ℓ with the other parts held fixed and
+**accepted only if ℓ does not decrease**; a refused step keeps the previous
+part and is listed in ``rejected_steps``.  ``loglik_history`` is therefore
+non-decreasing by construction.  EM stops with status ``"rejected"`` when no
+step of an iteration was accepted, ``"converged"`` when the gain of an
+iteration is below ``tol`` (relative), or ``"max_iter"``.
 """
 
 from __future__ import annotations
@@ -85,6 +89,9 @@ class EMResult:
     kept_experts : list of int
         Clusters whose expert was not refitted in some iteration because fewer
         than its ``min_samples`` rows had weight >= ``min_weight``.
+    rejected_steps : list of str
+        The conditional-maximisation steps that were undone ("iteration 2:
+        expert 0", ...).
     """
 
     gate: Any
@@ -94,6 +101,7 @@ class EMResult:
     rejected_loglik: float | None = None
     responsibilities: np.ndarray | None = None
     kept_experts: list[int] = field(default_factory=list)
+    rejected_steps: list[str] = field(default_factory=list)
 
 
 def _moments(experts: Sequence[Any], X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -133,6 +141,7 @@ def run_em(
         Rows with r_il below it are left out of expert l's refit.
     """
     L = len(experts)
+    experts = list(experts)
     G = gate.predict_proba(X)
     M, V = _moments(experts, X)
     ll = log_likelihood(G, M, V, y)
@@ -140,42 +149,60 @@ def run_em(
     R = responsibilities(G, M, V, y)
     if L < 2 or max_iter < 1:
         status = "skipped" if L < 2 else "max_iter"
-        return EMResult(gate, list(experts), history, status, responsibilities=R)
+        return EMResult(gate, experts, history, status, responsibilities=R)
     kept: list[int] = []
+    rejected_steps: list[str] = []
     status = "max_iter"
     rejected = None
-    for _ in range(int(max_iter)):
+    for it in range(int(max_iter)):
+        ll_start = ll
+        accepted = 0
+        best_rejected = -np.inf
+        # CM-step 1: the gate on the soft labels.
         g_new = new_gate().fit(X, R, n_classes=L)
-        e_new = []
+        G_n = g_new.predict_proba(X)
+        ll_g = log_likelihood(G_n, M, V, y)
+        if np.isfinite(ll_g) and ll_g >= ll:
+            gate, G, ll = g_new, G_n, ll_g
+            accepted += 1
+        else:
+            rejected_steps.append(f"iteration {it + 1}: gate")
+            best_rejected = max(best_rejected, ll_g)
+        # CM-steps 2..L+1: each expert on its responsibilities.
         for l_idx in range(L):
             w = R[:, l_idx]
             rows = w >= min_weight
             e = new_expert(l_idx)
             if np.count_nonzero(rows) < e.min_samples:
                 kept.append(l_idx)
-                e_new.append(experts[l_idx])
                 continue
-            e_new.append(e.fit(X[rows], y[rows], sample_weight=w[rows]))
-        G_n = g_new.predict_proba(X)
-        M_n, V_n = _moments(e_new, X)
-        ll_new = log_likelihood(G_n, M_n, V_n, y)
-        if not np.isfinite(ll_new) or ll_new < ll:
+            e = e.fit(X[rows], y[rows], sample_weight=w[rows])
+            m_l, v_l = e.predict_moments(X)
+            M_n, V_n = M.copy(), V.copy()
+            M_n[:, l_idx], V_n[:, l_idx] = m_l, v_l
+            ll_e = log_likelihood(G, M_n, V_n, y)
+            if np.isfinite(ll_e) and ll_e >= ll:
+                experts[l_idx], M, V, ll = e, M_n, V_n, ll_e
+                accepted += 1
+            else:
+                rejected_steps.append(f"iteration {it + 1}: expert {l_idx}")
+                best_rejected = max(best_rejected, ll_e)
+        if accepted == 0:
             status = "rejected"
-            rejected = float(ll_new)
+            rejected = float(best_rejected)
             break
-        gain = ll_new - ll
-        gate, experts, ll = g_new, e_new, ll_new
         history.append(ll)
-        R = responsibilities(G_n, M_n, V_n, y)
-        if gain <= tol * max(1.0, abs(history[-2])):
+        R = responsibilities(G, M, V, y)
+        if ll - ll_start <= tol * max(1.0, abs(ll_start)):
             status = "converged"
             break
     return EMResult(
         gate,
-        list(experts),
+        experts,
         history,
         status,
         rejected_loglik=rejected,
         responsibilities=R,
         kept_experts=sorted(set(kept)),
+        rejected_steps=rejected_steps,
     )

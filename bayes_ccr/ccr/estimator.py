@@ -14,8 +14,9 @@ Fit, in the order of the paper:
 4. **Classify** — the gate (:mod:`bayes_ccr.ccr.gates`) is fitted on the cluster
    labels and returns probabilities g_l(x).
 5. **Regress** — one expert per cluster (:mod:`bayes_ccr.ccr.experts`) on the
-   scaled inputs of its rows.  With ``expert="gp"`` a cluster above
-   ``exact_gp_max_size`` rows gets a sparse variational GP instead.
+   scaled inputs of its rows.  The "gp" expert itself switches to a sparse
+   variational GP above its ``max_exact_samples`` rows (default 2000; pass it in
+   ``expert_params``), with a warning.
 6. **EM** (optional, ``em_iter > 0``) — the CCR-MM refinement
    (:mod:`bayes_ccr.ccr.em`); ``loglik_history_`` never decreases.
 
@@ -119,9 +120,6 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         C of Eqn 28 (``None``: 10·d).
     small_cluster : {"merge", "simplify"}
         What to do with a cluster below its expert's ``min_samples``.
-    exact_gp_max_size : int
-        With ``expert="gp"``, clusters with more rows get a ``"sparse_gp"``
-        expert (exact GP training is O(n³) per hyper-parameter step).
     em_tol : float
         Relative tolerance on the log-likelihood gain that stops EM.
 
@@ -140,12 +138,16 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
     gate_ : gate object
     experts_ : list of expert objects
     expert_names_ : list of str
-        Expert actually used per cluster (fallbacks and GP→sparse switches show here).
+        Expert actually used per cluster (fallbacks show here).
     loglik_history_ : list of float
         Training mixture log-likelihood before EM and after each accepted EM
         iteration (non-decreasing); one entry without EM.
     em_status_ : str
         How EM ended ("skipped", "converged", "max_iter", "rejected").
+    em_rejected_loglik_ : float or None
+        Best ℓ among the steps of the last, fully refused EM iteration.
+    em_rejected_steps_ : list of str
+        EM steps undone because they would have lowered ℓ.
     """
 
     def __init__(
@@ -161,7 +163,6 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         max_clusters: int = 8,
         cluster_weight: float | None = None,
         small_cluster: str = "merge",
-        exact_gp_max_size: int = 2000,
         em_tol: float = 1e-6,
     ) -> None:
         self.gate = gate
@@ -175,7 +176,6 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         self.max_clusters = max_clusters
         self.cluster_weight = cluster_weight
         self.small_cluster = small_cluster
-        self.exact_gp_max_size = exact_gp_max_size
         self.em_tol = em_tol
 
     # ------------------------------------------------------------------ checks
@@ -213,16 +213,13 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
             )
         if self.max_clusters < 2:
             raise ValueError(f"max_clusters must be >= 2, got {self.max_clusters}")
-        if self.exact_gp_max_size < 1:
-            raise ValueError(
-                f"exact_gp_max_size must be >= 1, got {self.exact_gp_max_size}"
-            )
         for pname in ("expert_params", "gate_params"):
             v = getattr(self, pname)
             if v is not None and not isinstance(v, dict):
                 raise TypeError(
                     f"{pname} must be a dict or None, got {type(v).__name__}"
                 )
+        make_gate(self.gate, **dict(self.gate_params or {}))  # checks gate_params
 
     # ----------------------------------------------------------------- experts
     def _expert_for(self, name: str | None, n_rows: int) -> tuple[str, Any]:
@@ -232,9 +229,6 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
             if callable(self.expert):
                 return "custom", self.expert(**params)
             name = str(self.expert)
-            if name == "gp" and n_rows > self.exact_gp_max_size:
-                name = "sparse_gp"
-                params = {k: v for k, v in params.items() if _accepts(name, k)}
         else:
             params = dict(_FALLBACK[1]) if name == _FALLBACK[0] else {}
         if self.random_state is not None and _accepts(name, "random_state"):
@@ -269,7 +263,8 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         _fb_name, fb = self._expert_for(_FALLBACK[0], 0)
         if n < min(min_n, fb.min_samples):
             raise ValueError(
-                f"BayesianCCR needs at least {min(min_n, fb.min_samples)} rows, got {n}"
+                f"BayesianCCR needs at least {min(min_n, fb.min_samples)} rows, "
+                f"got n_samples = {n}"
             )
         n_cl = self.n_clusters
         if n_cl is not None and n_cl > n:
@@ -343,7 +338,7 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
                 self.gate, random_state=seed, **dict(self.gate_params or {})
             ),
             new_expert=lambda c: self._expert_for(
-                names[c] if names[c] != str(self.expert) else None,
+                _FALLBACK[0] if c in simplify else None,
                 int(self.cluster_sizes_[c]),
             )[1],
             max_iter=int(self.em_iter),
@@ -354,6 +349,7 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         self.loglik_history_ = [float(v) for v in em.loglik_history]
         self.em_status_ = em.status
         self.em_rejected_loglik_ = em.rejected_loglik
+        self.em_rejected_steps_ = list(em.rejected_steps)
         return self
 
     # ----------------------------------------------------------------- predict

@@ -55,7 +55,6 @@ _PARAMS = (
     "max_clusters",
     "cluster_weight",
     "small_cluster",
-    "exact_gp_max_size",
     "em_tol",
 )
 
@@ -137,6 +136,7 @@ def save_model(model: BayesianCCR, path: str | Path) -> None:
         "loglik_history": [float(v) for v in model.loglik_history_],
         "em_status": model.em_status_,
         "em_rejected_loglik": model.em_rejected_loglik_,
+        "em_rejected_steps": list(model.em_rejected_steps_),
         "scaler": model.scaler_.to_dict(),
         "gate": _jsonable(g_meta),
         "experts": _jsonable(e_metas),
@@ -219,6 +219,7 @@ def load_model(path: str | Path) -> BayesianCCR:
         model.loglik_history_ = [float(v) for v in meta["loglik_history"]]
         model.em_status_ = str(meta["em_status"])
         model.em_rejected_loglik_ = meta["em_rejected_loglik"]
+        model.em_rejected_steps_ = list(meta["em_rejected_steps"])
         model.gate_ = gate
         model.experts_ = experts
     except (KeyError, TypeError) as exc:

@@ -1,0 +1,213 @@
+"""BayesianCCR: mixture predictive, calibration on a step, gating, small clusters."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from scipy import stats
+from sklearn.exceptions import NotFittedError
+
+from bayes_ccr.ccr import BayesianCCR, MixturePredictive, SmallClusterWarning
+from bayes_ccr.ccr.experts import EXPERTS, PolyExpert, make_expert
+from bayes_ccr.metrics import coverage
+
+POLY5 = {"expert": "poly", "expert_params": {"degree": 5}}
+
+
+def _coverage_band(n: int, level: float = 0.9, z: float = 3.5) -> tuple[float, float]:
+    """Binomial tolerance of an empirical coverage on n independent points."""
+    sd = np.sqrt(level * (1 - level) / n)
+    return level - z * sd, level + z * sd
+
+
+@pytest.fixture(scope="module")
+def ccr_poly(step_train):
+    return BayesianCCR(gate="xgboost", random_state=0, **POLY5).fit(*step_train)
+
+
+def test_predict_dist_is_a_mixture_with_gate_weights(ccr_poly, step_test):
+    X, _ = step_test
+    d = ccr_poly.predict_dist(X[:50])
+    assert isinstance(d, MixturePredictive)
+    assert d.weights.shape == (50, ccr_poly.n_clusters_) == d.means.shape
+    np.testing.assert_allclose(d.weights, ccr_poly.gate_proba(X[:50]))
+    np.testing.assert_allclose(ccr_poly.predict(X[:50]), d.mean)
+    for c, e in enumerate(ccr_poly.experts_):
+        m, v = e.predict_moments(ccr_poly.scaler_.transform(X[:50]))
+        np.testing.assert_allclose(d.means[:, c], m)
+        np.testing.assert_allclose(d.variances[:, c], v)
+
+
+def test_mixture_of_identical_experts_equals_the_expert(step_train, step_test):
+    X, y = step_train
+    model = BayesianCCR(gate="forest", n_clusters=3, random_state=0, **POLY5).fit(X, y)
+    single = model.experts_[0]
+    model.experts_ = [single, single, single]
+    Xt = step_test[0][:200]
+    d = model.predict_dist(Xt)
+    m, v = single.predict_moments(model.scaler_.transform(Xt))
+    np.testing.assert_allclose(d.mean, m, rtol=1e-12)
+    np.testing.assert_allclose(d.var, v, rtol=1e-10)
+    lo, hi = d.interval(0.9)
+    np.testing.assert_allclose(lo, m - stats.norm.ppf(0.95) * np.sqrt(v), atol=1e-7)
+    np.testing.assert_allclose(hi, m + stats.norm.ppf(0.95) * np.sqrt(v), atol=1e-7)
+
+
+def test_one_cluster_is_the_single_expert(step_train, step_test):
+    X, y = step_train
+    model = BayesianCCR(n_clusters=1, random_state=0, **POLY5).fit(X, y)
+    e = make_expert("poly", degree=5, random_state=0).fit(model.scaler_.transform(X), y)
+    Xt = step_test[0][:100]
+    m, v = e.predict_moments(model.scaler_.transform(Xt))
+    d = model.predict_dist(Xt)
+    np.testing.assert_allclose(d.mean, m, rtol=1e-12)
+    np.testing.assert_allclose(d.var, v, rtol=1e-12)
+
+
+def test_step_intervals_are_calibrated_and_overconfident_ones_fail(ccr_poly, step_test):
+    X, y = step_test
+    d = ccr_poly.predict_dist(X)
+    lo_band, hi_band = _coverage_band(len(y))
+    cov = coverage(y, *d.interval(0.9))
+    assert lo_band <= cov <= hi_band
+    # Negative control: the same mixture with expert variances 10x too small.
+    shrunk = MixturePredictive(d.weights, d.means, d.variances / 10.0)
+    cov_bad = coverage(y, *shrunk.interval(0.9))
+    assert not lo_band <= cov_bad <= hi_band
+
+
+def test_ccr_beats_one_polynomial_on_crps(ccr_poly, step_train, step_test):
+    """A single smooth expert cannot follow the jump; CCR's mixture can."""
+    single = BayesianCCR(n_clusters=1, random_state=0, **POLY5).fit(*step_train)
+    X, y = step_test
+    ccr = ccr_poly.predict_dist(X).crps(y).mean()
+    one = single.predict_dist(X).crps(y).mean()
+    assert ccr < 0.7 * one
+
+
+@pytest.mark.slow
+@pytest.mark.skipif("gp" not in EXPERTS, reason="GP expert not available")
+def test_gp_ccr_calibrated_and_beats_single_gp_on_crps(step_train, step_test):
+    X, y = step_train
+    ccr = BayesianCCR(gate="xgboost", expert="gp", random_state=0).fit(X, y)
+    one = BayesianCCR(expert="gp", n_clusters=1, random_state=0).fit(X, y)
+    Xt, yt = step_test
+    d = ccr.predict_dist(Xt)
+    lo_band, hi_band = _coverage_band(len(yt))
+    assert lo_band <= coverage(yt, *d.interval(0.9)) <= hi_band
+    crps_ccr = d.crps(yt).mean()
+    crps_one = one.predict_dist(Xt).crps(yt).mean()
+    assert crps_ccr < crps_one
+    shrunk = MixturePredictive(d.weights, d.means, d.variances / 10.0)
+    assert not lo_band <= coverage(yt, *shrunk.interval(0.9)) <= hi_band
+
+
+def test_soft_gating_widens_between_regimes_hard_gating_is_argmax(ccr_poly, step_train):
+    """Across the step the soft mixture is wider than away from it; hard is one-hot."""
+    near = np.column_stack([np.full(200, 0.5), np.linspace(0, 1, 200)])
+    far = np.column_stack([np.full(200, 0.1), np.linspace(0, 1, 200)])
+    assert ccr_poly.gate_proba(near).max(axis=1).min() < 0.9  # unsure at the step
+    assert (
+        ccr_poly.predict_dist(far).std.mean() < ccr_poly.predict_dist(near).std.mean()
+    )
+    hard = BayesianCCR(gating="hard", gate="xgboost", random_state=0, **POLY5)
+    dh = hard.fit(*step_train).predict_dist(near)
+    assert set(np.unique(dh.weights)) <= {0.0, 1.0}
+    ds = ccr_poly.predict_dist(near)
+    np.testing.assert_allclose(dh.mean, ds.hard().mean)
+    np.testing.assert_allclose(dh.var, ds.hard().var)
+
+
+class _NeedsManyRows(PolyExpert):
+    """A polynomial expert that claims to need 60 rows (to force small clusters)."""
+
+    @property
+    def min_samples(self) -> int:
+        return 60
+
+
+def _lopsided(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(size=(300, 2))
+    y = 5.0 * (X[:, 0] > 0.9) + X[:, 1] + 0.05 * rng.standard_normal(300)
+    return X, y  # the upper regime has about 30 rows
+
+
+def test_small_cluster_is_merged_with_a_warning():
+    X, y = _lopsided()
+    model = BayesianCCR(n_clusters=2, expert=_NeedsManyRows, random_state=0)
+    with pytest.warns(SmallClusterWarning, match="merged"):
+        model.fit(X, y)
+    assert model.n_clusters_ == 1
+    assert np.all(np.isfinite(model.predict_dist(X).var))
+
+
+def test_small_cluster_is_simplified_with_a_warning():
+    X, y = _lopsided()
+    model = BayesianCCR(
+        n_clusters=2, expert=_NeedsManyRows, small_cluster="simplify", random_state=0
+    )
+    with pytest.warns(SmallClusterWarning, match="degree 1"):
+        model.fit(X, y)
+    assert model.n_clusters_ == 2
+    assert sorted(model.expert_names_) == ["custom", "poly"]
+    small = int(np.argmin(model.cluster_sizes_))
+    assert model.expert_names_[small] == "poly"
+    assert model.experts_[small].degree == 1
+    d = model.predict_dist(X)
+    assert np.all(np.isfinite(d.mean))
+    assert np.all(np.isfinite(d.var))
+
+
+def test_no_warning_when_clusters_are_large(step_train):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SmallClusterWarning)
+        BayesianCCR(n_clusters=2, random_state=0, **POLY5).fit(*step_train)
+
+
+def test_same_seed_same_model(step_train, step_test):
+    a = BayesianCCR(random_state=3, **POLY5).fit(*step_train)
+    b = BayesianCCR(random_state=3, **POLY5).fit(*step_train)
+    np.testing.assert_array_equal(a.predict(step_test[0]), b.predict(step_test[0]))
+
+
+@pytest.mark.parametrize(
+    ("params", "exc", "match"),
+    [
+        ({"gate": "svm"}, ValueError, "unknown gate 'svm'"),
+        ({"expert": "spline"}, ValueError, "unknown expert 'spline'"),
+        ({"n_clusters": 0}, ValueError, "n_clusters must be >= 1"),
+        ({"n_clusters": -2}, ValueError, "n_clusters must be >= 1"),
+        ({"n_clusters": 1.5}, TypeError, "n_clusters must be an int"),
+        ({"gating": "argmax"}, ValueError, "gating must be"),
+        ({"em_iter": -1}, ValueError, "em_iter must be >= 0"),
+        ({"small_cluster": "drop"}, ValueError, "small_cluster"),
+        ({"expert_params": [1]}, TypeError, "expert_params must be a dict"),
+        ({"gate_params": {"depth": 2}}, ValueError, "unknown gate_params"),
+    ],
+)
+def test_bad_hyperparameters_raise(step_train, params, exc, match):
+    with pytest.raises(exc, match=match):
+        BayesianCCR(**params).fit(*step_train)
+
+
+def test_bad_data_raises(ccr_poly, step_train):
+    X, y = step_train
+    with pytest.raises(NotFittedError):
+        BayesianCCR(**POLY5).predict(X)
+    with pytest.raises(NotFittedError):
+        BayesianCCR(**POLY5).predict_dist(X)
+    with pytest.raises(ValueError, match="features"):
+        ccr_poly.predict(np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="NaN"):
+        ccr_poly.predict(np.full((3, 2), np.nan))
+    Xn = X.copy()
+    Xn[5, 1] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        BayesianCCR(**POLY5).fit(Xn, y)
+    with pytest.raises(ValueError, match="n_clusters=500 is larger"):
+        BayesianCCR(n_clusters=500, **POLY5).fit(X, y)
+    with pytest.raises(ValueError, match="inconsistent numbers of samples"):
+        BayesianCCR(**POLY5).fit(X, y[:-1])

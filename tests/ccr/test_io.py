@@ -1,0 +1,108 @@
+"""Save/load: JSON + npz, no pickle, exact round trip, clear errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from sklearn.exceptions import NotFittedError
+
+from bayes_ccr.ccr import BayesianCCR, ModelFormatError
+from bayes_ccr.ccr.experts import PolyExpert
+
+POLY5 = {"expert": "poly", "expert_params": {"degree": 5}}
+
+
+@pytest.fixture(scope="module", params=["xgboost", "forest", "softmax"])
+def saved(request, step_train, tmp_path_factory):
+    gp = {"max_iter": 60} if request.param == "softmax" else {"n_estimators": 30}
+    model = BayesianCCR(
+        gate=request.param, gate_params=gp, em_iter=2, random_state=0, **POLY5
+    ).fit(*step_train)
+    path = tmp_path_factory.mktemp(request.param) / "model"
+    model.save(path)
+    return model, path
+
+
+def test_round_trip_predictions_identical(saved, step_test):
+    model, path = saved
+    back = BayesianCCR.load(path)
+    X = step_test[0]
+    a, b = model.predict_dist(X), back.predict_dist(X)
+    np.testing.assert_array_equal(a.weights, b.weights)
+    np.testing.assert_array_equal(a.means, b.means)
+    np.testing.assert_array_equal(a.variances, b.variances)
+    assert back.get_params() == model.get_params()
+    assert back.loglik_history_ == model.loglik_history_
+    assert back.n_clusters_ == model.n_clusters_
+
+
+def test_files_are_data_only(saved):
+    _, path = saved
+    assert sorted(p.name for p in path.iterdir()) == ["arrays.npz", "model.json"]
+    with np.load(path / "arrays.npz", allow_pickle=False) as z:
+        assert all(z[k].dtype != object for k in z.files)
+
+
+def _edit_json(path, fn):
+    doc = json.loads((path / "model.json").read_text())
+    fn(doc)
+    (path / "model.json").write_text(json.dumps(doc))
+
+
+def _copy(path, tmp_path):
+    import shutil
+
+    dst = tmp_path / "copy"
+    shutil.copytree(path, dst)
+    return dst
+
+
+def test_other_version_raises(saved, tmp_path):
+    p = _copy(saved[1], tmp_path)
+    _edit_json(p, lambda d: d.update(format_version=99))
+    with pytest.raises(ModelFormatError, match="format version 99"):
+        BayesianCCR.load(p)
+
+
+def test_tampered_meta_raises(saved, tmp_path):
+    p = _copy(saved[1], tmp_path)
+    _edit_json(p, lambda d: d["meta"]["scaler"]["min"].__setitem__(0, 0.123))
+    with pytest.raises(ModelFormatError, match="meta sha256"):
+        BayesianCCR.load(p)
+
+
+def test_tampered_arrays_raise(saved, tmp_path):
+    p = _copy(saved[1], tmp_path)
+    with np.load(p / "arrays.npz", allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    key = next(k for k in arrays if k.startswith("expert0."))
+    arrays[key] = arrays[key] + 1e-9
+    np.savez(p / "arrays.npz", **arrays)
+    with pytest.raises(ModelFormatError, match="arrays sha256"):
+        BayesianCCR.load(p)
+
+
+def test_missing_and_foreign_files_raise(saved, tmp_path):
+    with pytest.raises(ModelFormatError, match=r"model\.json is missing"):
+        BayesianCCR.load(tmp_path / "nowhere")
+    p = _copy(saved[1], tmp_path)
+    (p / "arrays.npz").unlink()
+    with pytest.raises(ModelFormatError, match=r"arrays\.npz is missing"):
+        BayesianCCR.load(p)
+    q = tmp_path / "foreign"
+    q.mkdir()
+    (q / "model.json").write_text('{"format": "something else"}')
+    np.savez(q / "arrays.npz", a=np.zeros(1))
+    with pytest.raises(ModelFormatError, match="not a saved"):
+        BayesianCCR.load(q)
+
+
+def test_unfitted_or_custom_model_cannot_be_saved(step_train, tmp_path):
+    with pytest.raises(NotFittedError):
+        BayesianCCR(**POLY5).save(tmp_path / "a")
+    custom = BayesianCCR(expert=PolyExpert, n_clusters=2, random_state=0)
+    custom.fit(*step_train)
+    with pytest.raises(ValueError, match="custom"):
+        custom.save(tmp_path / "b")

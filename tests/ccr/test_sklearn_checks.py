@@ -1,0 +1,31 @@
+"""scikit-learn estimator checks for BayesianCCR (poly experts keep them fast).
+
+All checks that apply pass; none is expected to fail (``expected_failed_checks``
+is empty).  NaN inputs are rejected on purpose (``allow_nan`` tag False).
+"""
+
+from __future__ import annotations
+
+from sklearn.utils.estimator_checks import parametrize_with_checks
+
+from bayes_ccr.ccr import BayesianCCR
+
+EXPECTED_FAILED: dict[str, str] = {}
+
+
+@parametrize_with_checks(
+    [
+        BayesianCCR(expert="poly", expert_params={"degree": 2}, random_state=0),
+        BayesianCCR(
+            gate="forest",
+            expert="poly",
+            n_clusters=2,
+            expert_params={"degree": 1},
+            gate_params={"n_estimators": 10},
+            random_state=0,
+        ),
+    ],
+    expected_failed_checks=lambda est: EXPECTED_FAILED,
+)
+def test_sklearn_compatible(estimator, check):
+    check(estimator)
