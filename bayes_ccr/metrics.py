@@ -21,19 +21,25 @@ if TYPE_CHECKING:
     import numpy.typing as npt
 
 __all__ = [
+    "cost_tot",
     "coverage",
     "crps_gaussian",
     "crps_mixture",
     "crps_sample",
     "discomfort",
+    "ener_tot",
     "interval_score",
     "kelvin_hours",
     "mean_width",
+    "n_switches",
+    "peak_power",
     "pit_gaussian",
     "pit_mixture",
     "pit_uniformity",
     "r2",
     "rmse",
+    "tdis_tot",
+    "time_rat",
 ]
 
 
@@ -300,3 +306,155 @@ def pit_uniformity(
     counts, _ = np.histogram(p, bins=n_bins, range=(0.0, 1.0))
     res = stats.chisquare(counts)
     return float(res.statistic), float(res.pvalue)
+
+
+# --- Building KPIs (BOPTEST semantics) ---
+#
+# BOPTEST (Blum et al. 2021, J. Build. Perf. Simul. 14:586) integrates its
+# output samples with the trapezoid rule and reports energy, cost and peak
+# demand per m² of floor area. Our plant holds each power over its control
+# step, so "hold" (the rectangle sum) is its exact integral; "trapezoid" gives
+# BOPTEST's rule on the same samples.
+
+
+def _power_series(power: npt.ArrayLike, name: str = "power") -> np.ndarray:
+    p = np.asarray(power, dtype=float)
+    if p.ndim != 1 or p.size == 0:
+        raise ValueError(f"{name} must be a non-empty 1-D array, got shape {p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise ValueError(f"{name} has NaN or infinite values")
+    return p
+
+
+def _positive(value: float, name: str) -> float:
+    v = float(value)
+    if not (np.isfinite(v) and v > 0):
+        raise ValueError(f"{name} must be positive, got {value}")
+    return v
+
+
+def _integrate(values: np.ndarray, step_hours: float, rule: str) -> float:
+    if rule == "hold":
+        return float(np.sum(values) * step_hours)
+    if rule == "trapezoid":
+        if values.size < 2:
+            raise ValueError("the trapezoid rule needs at least 2 samples")
+        return float(np.trapezoid(values, dx=step_hours))
+    raise ValueError(f"rule must be 'hold' or 'trapezoid', got {rule!r}")
+
+
+def tdis_tot(
+    temperature: npt.ArrayLike,
+    lower: npt.ArrayLike,
+    upper: npt.ArrayLike,
+    step_hours: float,
+) -> float:
+    """Thermal discomfort in K·h, BOPTEST's ``tdis_tot`` for one zone.
+
+    The trapezoidal integral of the deviation below ``lower`` and above
+    ``upper`` (the same as :func:`kelvin_hours`).
+    """
+    return kelvin_hours(temperature, lower, upper, step_hours)
+
+
+def ener_tot(
+    power: npt.ArrayLike, step_hours: float, floor_area: float, *, rule: str = "hold"
+) -> float:
+    """Electrical energy per floor area (kWh/m²), BOPTEST's ``ener_tot``.
+
+    Parameters
+    ----------
+    power : array (n,)
+        Electrical power (kW), one sample per step.
+    step_hours : float
+        Sample spacing (h).
+    floor_area : float
+        Floor area (m²).
+    rule : {"hold", "trapezoid"}
+        ``"hold"``: each power held over its step (``Σ P_k h``), exact for the
+        plant; ``"trapezoid"``: the trapezoid rule on the samples.
+    """
+    p = _power_series(power)
+    step_hours = _positive(step_hours, "step_hours")
+    return _integrate(p, step_hours, rule) / _positive(floor_area, "floor_area")
+
+
+def cost_tot(
+    power: npt.ArrayLike,
+    price: npt.ArrayLike,
+    step_hours: float,
+    floor_area: float,
+    *,
+    rule: str = "hold",
+) -> float:
+    """Operational cost per floor area (currency/m²), BOPTEST's ``cost_tot``.
+
+    ``price`` (currency per kWh) is a number or one value per sample;
+    ``rule`` as in :func:`ener_tot`.
+    """
+    p = _power_series(power)
+    c = np.broadcast_to(np.asarray(price, dtype=float), p.shape)
+    if not np.all(np.isfinite(c)):
+        raise ValueError("price has NaN or infinite values")
+    step_hours = _positive(step_hours, "step_hours")
+    return _integrate(p * c, step_hours, rule) / _positive(floor_area, "floor_area")
+
+
+def peak_power(
+    power: npt.ArrayLike,
+    step_hours: float,
+    *,
+    window_hours: float = 0.25,
+    floor_area: float | None = None,
+) -> float:
+    """Peak electrical demand: the largest mean power over consecutive 15-min windows.
+
+    Windows start at the first sample and do not overlap; a trailing partial
+    window is dropped. BOPTEST's ``pele_tot`` is this value per m²: pass
+    ``floor_area`` to get kW/m², else kW.
+
+    Raises
+    ------
+    ValueError
+        If ``window_hours`` is not a whole multiple of ``step_hours`` or the
+        series is shorter than one window.
+    """
+    p = _power_series(power)
+    step_hours = _positive(step_hours, "step_hours")
+    window_hours = _positive(window_hours, "window_hours")
+    ratio = window_hours / step_hours
+    per = round(ratio)
+    if per < 1 or abs(ratio - per) > 1e-9 * max(ratio, 1.0):
+        raise ValueError(
+            f"window_hours = {window_hours} must be a whole multiple of "
+            f"step_hours = {step_hours}"
+        )
+    n = p.size // per
+    if n == 0:
+        raise ValueError(f"{p.size} samples are fewer than one window of {per}")
+    peak = float(p[: n * per].reshape(n, per).mean(axis=1).max())
+    return peak if floor_area is None else peak / _positive(floor_area, "floor_area")
+
+
+def time_rat(compute_seconds: npt.ArrayLike, step_seconds: float) -> float:
+    """Computational time ratio, BOPTEST's ``time_rat``.
+
+    Mean controller compute time per control step over the step length
+    (both in seconds).
+    """
+    t = _power_series(compute_seconds, "compute_seconds")
+    if np.any(t < 0):
+        raise ValueError("compute_seconds must be >= 0")
+    return float(np.mean(t)) / _positive(step_seconds, "step_seconds")
+
+
+def n_switches(power: npt.ArrayLike, threshold: float = 0.0) -> int:
+    """Number of on/off switches: changes of ``power > threshold`` between samples.
+
+    An on-off-on sequence counts 2. Starting on counts nothing.
+    """
+    p = _power_series(power)
+    if not np.isfinite(threshold) or threshold < 0:
+        raise ValueError(f"threshold must be >= 0, got {threshold}")
+    on = p > threshold
+    return int(np.count_nonzero(on[1:] != on[:-1]))
