@@ -31,6 +31,11 @@ from bayes_ccr.data.cli import inspect as _data_inspect  # noqa: E402
 data_app.command("inspect")(_data_inspect)
 
 
+from bayes_ccr.plant.cli import simulate  # noqa: E402
+
+app.command("simulate")(simulate)
+
+
 def main() -> None:
     """Entry point of the console script."""
     app()
