@@ -17,6 +17,7 @@ from bayes_ccr.plant.generator import (
     write_dataset,
 )
 from bayes_ccr.plant.heat_pump import COP_COEFFICIENTS, HeatPump
+from bayes_ccr.plant.kpis import closed_loop_kpis
 from bayes_ccr.plant.plant import Controller, Plant, run_closed_loop
 from bayes_ccr.plant.scenario import Scenario
 from bayes_ccr.plant.windows import ScenarioWindow, heating_windows, scenario_window
@@ -36,6 +37,7 @@ __all__ = [
     "Scenario",
     "ScenarioWindow",
     "Thermostat",
+    "closed_loop_kpis",
     "generate_dataset",
     "heating_windows",
     "run_closed_loop",

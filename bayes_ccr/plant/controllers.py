@@ -7,7 +7,10 @@ clock. ``for_plant`` builds one aligned with a :class:`~bayes_ccr.plant.plant.Pl
 Thermostat
     On at ``p_on`` when ``y < setpoint - hysteresis``, off when
     ``y > setpoint + hysteresis``, unchanged in between (0.25 K by default, the
-    project's baseline rule). Starts off.
+    project's baseline rule). Starts off. With the default house it holds a
+    [setpoint - 1, setpoint + 2] K band through the coldest Greensboro week at
+    5-minute steps; at 15-minute steps it reacts too late for the fast air
+    mode and dips up to about 0.3 K below the band.
 
 PI controller
     ``u = clip(Kp·e + Kp/Ti·∫e dt, 0, p_max)`` with ``e = setpoint - y``, in

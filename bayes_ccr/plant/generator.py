@@ -235,10 +235,9 @@ def _parse_start(
 ) -> pd.Timestamp:
     if start is None:
         return weather.index[0]
+    text: str | pd.Timestamp = start
     if isinstance(start, str) and len(start) == 5 and start[2] == "-":
         text = f"{weather.index[0].year}-{start}"
-    else:
-        text = start
     try:
         ts = pd.Timestamp(text)
     except (ValueError, TypeError) as exc:

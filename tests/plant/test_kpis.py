@@ -78,3 +78,33 @@ def test_n_switches_by_hand():
 def test_bad_kpi_inputs(call, match):
     with pytest.raises(ValueError, match=match):
         call()
+
+
+def test_closed_loop_kpis_match_the_metrics(greensboro):
+    from bayes_ccr.plant import (
+        HeatPump,
+        Plant,
+        RCBuilding,
+        Thermostat,
+        closed_loop_kpis,
+        run_closed_loop,
+    )
+
+    w = greensboro.iloc[: 96 * 3]
+    p = Plant(RCBuilding(), HeatPump.gshp(), w, seed=2)
+    h = run_closed_loop(p, Thermostat.for_plant(p), len(w))
+    start = w.index[96]
+    k = closed_loop_kpis(h, 120.0, start=start)
+    s = h[h.index >= start]
+    assert k["energy_kwh"] == pytest.approx(s["power"].sum() * 0.25)
+    assert k["ener_tot"] == pytest.approx(k["energy_kwh"] / 120.0)
+    assert k["cost_tot"] == pytest.approx((s["power"] * s["price"]).sum() * 0.25 / 120)
+    assert k["tdis_tot"] == pytest.approx(
+        kelvin_hours(
+            s["room_temperature"], s["comfort_lower"], s["comfort_upper"], 0.25
+        )
+    )
+    assert k["peak_power_kw"] == pytest.approx(1.5)  # the thermostat runs at p_max
+    assert k["n_switches"] == n_switches(s["power"])
+    with pytest.raises(ValueError, match="2 scored steps"):
+        closed_loop_kpis(h, 120.0, start=w.index[-1])
