@@ -163,7 +163,7 @@ class PIController:
         """SIMC gains ``(kp [kW/K], ti [h])`` for ``plant`` (module docstring)."""
         b, hp = plant.building, plant.heat_pump
         tc = np.sort(b.time_constants())
-        src = float(np.mean(plant._src))
+        src = float(np.mean(plant.source_temperature))
         cop = float(hp.cop(25.0 + hp.supply_offset, src))
         gain = cop * b.rie
         tau = float(tc[-2])  # the emitter mode

@@ -14,9 +14,12 @@ column                                 meaning
 ``diffuse_irradiance [W/m2]``          diffuse horizontal irradiance (DHI)
 ``heat_supply [kW]``                   heat delivered by the heat pump
 ``electrical_load [kW]``               electrical power of the heat pump
-``internal_temperature [C]``           measured room temperature (with noise)
 ``setpoint [C]``                       setpoint of the scenario
+``internal_temperature [C]``           measured room temperature (with noise)
 ====================================== ==========================================
+
+The target comes last, as in the paper's files, so a loader that takes the
+last column as the target finds it.
 
 Row ``k`` holds the weather at ``t_k``, the measurement taken at ``t_k``, and
 the heat and electrical power held over ``[t_k, t_k + step)``; the effect of
@@ -64,8 +67,8 @@ EXPERIMENT2_COLUMNS = {
     "dhi": "diffuse_irradiance [W/m2]",
     "heat": "heat_supply [kW]",
     "power": "electrical_load [kW]",
-    "measured_temperature": "internal_temperature [C]",
     "setpoint": "setpoint [C]",
+    "measured_temperature": "internal_temperature [C]",
 }
 
 _LEVELS = (0.0, 0.25, 0.5, 0.75, 1.0)

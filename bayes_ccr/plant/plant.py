@@ -139,6 +139,11 @@ class Plant:
         return self._x.copy()
 
     @property
+    def source_temperature(self) -> np.ndarray:
+        """Heat-pump source temperature (°C) at every step of the run (a copy)."""
+        return self._src.copy()
+
+    @property
     def time(self) -> pd.Timestamp:
         """Current time ``t_k``."""
         return self.index[self.k]
@@ -196,7 +201,15 @@ class Plant:
         return self.y
 
     def history(self) -> pd.DataFrame:
-        """One row per step taken (columns in the module docstring)."""
+        """One row per step taken, indexed by ``time`` (``t_k``).
+
+        Columns: the true states ``t_air, t_envelope, t_emitter, t_sensor`` at
+        ``t_k`` (°C), ``measured_temperature`` (``y_k``, °C), ``power`` and
+        ``heat`` over the step (kW), ``cop``, ``t_supply`` (°C), the weather
+        ``t_ambient, t_ground`` (°C) and ``ghi`` (W/m²), ``setpoint``,
+        ``comfort_lower``, ``comfort_upper`` (°C), ``price`` (per kWh),
+        ``internal_gains`` (kW) and ``room_temperature`` (= ``t_sensor``).
+        """
         df = pd.DataFrame(self._rows, columns=list(_HISTORY))
         df["room_temperature"] = df["t_sensor"]
         return df.set_index("time")
