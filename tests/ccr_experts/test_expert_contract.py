@@ -23,7 +23,10 @@ NOISE_SD = 0.2
 CASES: dict[str, dict] = {
     "poly": {"degree": 5},
     "gp": {},
+    "sparse_gp": {"n_inducing": 32, "n_steps": 250, "lr": 0.05, "batch_size": 128},
 }
+# Fewer steps where a check only compares two fits with each other.
+QUICK: dict[str, dict] = {"sparse_gp": {"n_steps": 40}}
 SLOW = {"bnn", "sparse_gp"}
 
 
@@ -80,14 +83,14 @@ def test_calibrated_on_held_out_data_and_negative_control(name: str) -> None:
 
 
 def test_predictive_variance_shrinks_with_more_data(name: str) -> None:
-    X, y = make_data(800, seed=3)
+    X, y = make_data(400, seed=3)
     Xt, _ = make_data(300, seed=4)
     small = make_expert(name, random_state=0, **CASES[name]).fit(X[:40], y[:40])
     large = make_expert(name, random_state=0, **CASES[name]).fit(X, y)
     v_small = small.predict_moments(Xt)[1]
     v_large = large.predict_moments(Xt)[1]
     assert np.mean(v_large) < np.mean(v_small)
-    # With 800 rows the predictive variance is close to the noise variance.
+    # With 400 rows the predictive variance is close to the noise variance.
     assert np.mean(v_large) < 1.5 * NOISE_SD**2
 
 
@@ -139,8 +142,9 @@ def test_zero_one_weights_equal_subset_fit(name: str) -> None:
     X, y = make_data(200, seed=7)
     w = (np.random.default_rng(8).random(200) < 0.6).astype(float)
     keep = w > 0
-    weighted = make_expert(name, random_state=0, **CASES[name]).fit(X, y, w)
-    subset = make_expert(name, random_state=0, **CASES[name]).fit(X[keep], y[keep])
+    params = {**CASES[name], **QUICK.get(name, {})}
+    weighted = make_expert(name, random_state=0, **params).fit(X, y, w)
+    subset = make_expert(name, random_state=0, **params).fit(X[keep], y[keep])
     Xt, _ = make_data(100, seed=9)
     mw, vw = weighted.predict_moments(Xt)
     ms, vs = subset.predict_moments(Xt)
@@ -150,8 +154,9 @@ def test_zero_one_weights_equal_subset_fit(name: str) -> None:
 
 def test_same_seed_same_fit(name: str) -> None:
     X, y = make_data(120, seed=10)
-    a = make_expert(name, random_state=3, **CASES[name]).fit(X, y)
-    b = make_expert(name, random_state=3, **CASES[name]).fit(X, y)
+    params = {**CASES[name], **QUICK.get(name, {})}
+    a = make_expert(name, random_state=3, **params).fit(X, y)
+    b = make_expert(name, random_state=3, **params).fit(X, y)
     Xt, _ = make_data(20, seed=11)
     np.testing.assert_array_equal(a.predict_moments(Xt)[0], b.predict_moments(Xt)[0])
 

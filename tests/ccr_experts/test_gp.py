@@ -7,7 +7,12 @@ import numpy as np
 import pytest
 import torch
 
-from bayes_ccr.ccr.experts import GPExpert, expert_from_state
+from bayes_ccr.ccr.experts import (
+    GPExpert,
+    LargeClusterWarning,
+    SparseGPExpert,
+    expert_from_state,
+)
 
 
 def _data(n: int, seed: int, noise: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
@@ -100,3 +105,25 @@ def test_bad_parameters(params: dict, match: str) -> None:
     X, y = _data(20, seed=8)
     with pytest.raises(ValueError, match=match):
         GPExpert(**params).fit(X, y)
+
+
+def test_large_cluster_switches_to_sparse_gp_with_a_warning() -> None:
+    X, y = _data(80, seed=9)
+    e = GPExpert(
+        max_exact_samples=50,
+        random_state=0,
+        sparse_params={"n_inducing": 8, "n_steps": 60, "batch_size": 40},
+    )
+    with pytest.warns(LargeClusterWarning, match="sparse_gp"):
+        e.fit(X, y)
+    assert isinstance(e.delegate_, SparseGPExpert)
+    assert e.delegate_.inducing_points_.shape == (8, 2)
+    meta, arrays = e.get_state()
+    clone = expert_from_state(meta, arrays)
+    assert isinstance(clone, GPExpert)
+    Xt, _ = _data(10, seed=10)
+    np.testing.assert_array_equal(
+        clone.predict_moments(Xt)[1], e.predict_moments(Xt)[1]
+    )
+    mean_t, _ = clone.predict_moments_torch(torch.as_tensor(Xt))
+    np.testing.assert_allclose(mean_t.numpy(), e.predict_moments(Xt)[0], atol=1e-12)

@@ -3,6 +3,8 @@
 - :class:`PolyExpert` ("poly"): Bayesian polynomial, conjugate NIG prior.
 - :class:`GPExpert` ("gp"): exact GP (gpytorch), marginal-likelihood fit;
   switches to the sparse GP above ``max_exact_samples`` rows.
+- :class:`SparseGPExpert` ("sparse_gp"): SVGP (gpytorch), k-means inducing
+  points, minibatch ELBO.
 - :func:`make_expert` builds one by name; :func:`expert_from_state` rebuilds a
   saved one; :class:`Expert` is the shared interface.
 """
@@ -11,6 +13,7 @@ from bayes_ccr.ccr.experts.base import Expert
 from bayes_ccr.ccr.experts.gp import GPExpert, LargeClusterWarning
 from bayes_ccr.ccr.experts.poly import PolyExpert
 from bayes_ccr.ccr.experts.registry import EXPERTS, expert_from_state, make_expert
+from bayes_ccr.ccr.experts.sparse_gp import SparseGPExpert
 
 __all__ = [
     "EXPERTS",
@@ -18,6 +21,7 @@ __all__ = [
     "GPExpert",
     "LargeClusterWarning",
     "PolyExpert",
+    "SparseGPExpert",
     "expert_from_state",
     "make_expert",
 ]

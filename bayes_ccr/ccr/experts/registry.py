@@ -9,12 +9,14 @@ import numpy as np
 from bayes_ccr.ccr.experts.base import Expert
 from bayes_ccr.ccr.experts.gp import GPExpert
 from bayes_ccr.ccr.experts.poly import PolyExpert
+from bayes_ccr.ccr.experts.sparse_gp import SparseGPExpert
 
 __all__ = ["EXPERTS", "expert_from_state", "make_expert"]
 
 EXPERTS: dict[str, type[Expert]] = {
     PolyExpert.name: PolyExpert,
     GPExpert.name: GPExpert,
+    SparseGPExpert.name: SparseGPExpert,
 }
 
 

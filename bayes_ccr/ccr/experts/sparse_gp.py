@@ -1,0 +1,296 @@
+"""Sparse variational GP expert (gpytorch SVGP) for clusters too large for the exact GP.
+
+Model (Hensman et al. 2013, "Gaussian processes for big data"), in gpytorch's
+parts:
+
+- model: ``ApproximateGP`` with a whitened ``VariationalStrategy`` over M
+  inducing points (``CholeskyVariationalDistribution``,
+  ``learn_inducing_locations=True``), the inducing inputs initialised at the
+  k-means centres of the training inputs (seeded; weighted by sample_weight);
+  ``ConstantMean`` and the same ARD kernel and priors as the exact GP
+  (:func:`~bayes_ccr.ccr.experts.gp.build_kernel`).
+- likelihood: Gaussian, noise σ² >= ``noise_floor``, σ²/w_i on training row i
+  (as the exact GP: weights are noise precisions; rows with w < 1e-3 dropped).
+- objective: ``VariationalELBO`` with ``num_data`` = the number of rows kept,
+  maximised by Adam on minibatches of ``batch_size`` rows for ``n_steps``
+  steps; minibatch order from a torch.Generator seeded by ``random_state``.
+
+The predictive is gpytorch's ``likelihood(model(x))``: latent SVGP variance
+plus σ². ``predict_moments`` calls the torch path under ``no_grad``.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any, ClassVar, Self
+
+import numpy as np
+
+from bayes_ccr.ccr.experts.base import (
+    STATE_VERSION,
+    Expert,
+    check_state,
+    check_training_data,
+    check_X,
+    check_X_torch,
+    weighted_standardisation,
+)
+from bayes_ccr.ccr.experts.gp import MIN_WEIGHT, build_kernel, weighted_likelihood
+from bayes_ccr.ccr.experts.torch_utils import (
+    arrays_to_state_dict,
+    state_dict_to_arrays,
+    torch_seed,
+)
+
+if TYPE_CHECKING:
+    import numpy.typing as npt
+    import torch
+
+__all__ = ["SparseGPExpert"]
+
+_KERNELS = ("matern52", "rbf")
+
+
+def _svgp_model(inducing: torch.Tensor, kernel: str) -> Any:
+    import gpytorch
+
+    class SVGPModel(gpytorch.models.ApproximateGP):
+        def __init__(self) -> None:
+            dist = gpytorch.variational.CholeskyVariationalDistribution(
+                inducing.shape[0]
+            )
+            strategy = gpytorch.variational.VariationalStrategy(
+                self, inducing, dist, learn_inducing_locations=True
+            )
+            super().__init__(strategy)
+            self.mean_module = gpytorch.means.ConstantMean()
+            self.covar_module = build_kernel(kernel, inducing.shape[1])
+
+        def forward(self, x: torch.Tensor) -> Any:
+            return gpytorch.distributions.MultivariateNormal(
+                self.mean_module(x), self.covar_module(x)
+            )
+
+    return SVGPModel().double()
+
+
+class SparseGPExpert(Expert):
+    """Sparse variational GP expert; predictive moments include observation noise.
+
+    Parameters
+    ----------
+    n_inducing : int, default 128
+        Number of inducing points M (at most the number of training rows).
+    kernel : {"matern52", "rbf"}, default "matern52"
+        ARD kernel, as for the exact GP.
+    noise_floor : float, default 1e-4
+        Smallest noise variance, in units of the standardised y.
+    n_steps : int, default 600
+        Adam steps.
+    batch_size : int, default 256
+        Minibatch size.
+    lr : float, default 0.03
+        Adam learning rate.
+    random_state : int, Generator or None
+        Seeds the k-means initialisation and the minibatch order.
+
+    Attributes
+    ----------
+    noise_ : float
+        Fitted noise variance σ² in y units.
+    elbo_ : list of float
+        ELBO per 100 steps (per row, standardised y), for diagnostics.
+    """
+
+    name: ClassVar[str] = "sparse_gp"
+
+    def __init__(
+        self,
+        *,
+        n_inducing: int = 128,
+        kernel: str = "matern52",
+        noise_floor: float = 1e-4,
+        n_steps: int = 600,
+        batch_size: int = 256,
+        lr: float = 0.03,
+        random_state: int | np.random.Generator | None = None,
+    ) -> None:
+        self.n_inducing = n_inducing
+        self.kernel = kernel
+        self.noise_floor = noise_floor
+        self.n_steps = n_steps
+        self.batch_size = batch_size
+        self.lr = lr
+        self.random_state = random_state
+
+    @property
+    def min_samples(self) -> int:
+        """10 rows: below that an exact GP or a polynomial is the right tool."""
+        return 10
+
+    def _check_params(self) -> None:
+        if self.kernel not in _KERNELS:
+            raise ValueError(f"kernel must be one of {_KERNELS}, got {self.kernel!r}")
+        if int(self.n_inducing) < 1:
+            raise ValueError(f"n_inducing must be >= 1, got {self.n_inducing!r}")
+        if not self.noise_floor > 0:
+            raise ValueError(f"noise_floor must be positive, got {self.noise_floor!r}")
+        if int(self.n_steps) < 1:
+            raise ValueError(f"n_steps must be >= 1, got {self.n_steps!r}")
+        if int(self.batch_size) < 1:
+            raise ValueError(f"batch_size must be >= 1, got {self.batch_size!r}")
+        if not self.lr > 0:
+            raise ValueError(f"lr must be positive, got {self.lr!r}")
+
+    def fit(
+        self,
+        X: npt.ArrayLike,
+        y: npt.ArrayLike,
+        sample_weight: npt.ArrayLike | None = None,
+    ) -> Self:
+        """Maximise the ELBO over variational and kernel parameters.
+
+        ``sample_weight`` w_i scales the noise of row i to σ²/w_i; rows with
+        w < 1e-3 are dropped, so 0/1 weights fit exactly the subset.
+        """
+        import gpytorch
+        import torch
+        from sklearn.cluster import KMeans
+
+        self._check_params()
+        Xa, ya, w = check_training_data(X, y, sample_weight)
+        keep = w >= MIN_WEIGHT
+        self._check_min_samples(np.where(keep, w, 0.0))
+        Xk, yk, wk = Xa[keep], ya[keep], w[keep]
+        n = Xk.shape[0]
+        self.y_mean_, self.y_scale_ = weighted_standardisation(yk, wk)
+        seed = torch_seed(self.random_state)
+        m = min(int(self.n_inducing), n)
+        km = KMeans(n_clusters=m, n_init=1, random_state=seed % (2**32))
+        km.fit(Xk, sample_weight=wk)
+        inducing = torch.as_tensor(km.cluster_centers_, dtype=torch.float64)
+        # gpytorch jitters the initial variational mean with the global torch
+        # RNG: seed it, inside fork_rng so the caller's stream is untouched.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            lik = weighted_likelihood(float(self.noise_floor))
+            model = _svgp_model(inducing, self.kernel)
+            model.train()
+            lik.train()
+            train_x = torch.as_tensor(Xk)
+            train_z = torch.as_tensor((yk - self.y_mean_) / self.y_scale_)
+            train_w = torch.as_tensor(wk)
+            elbo = gpytorch.mlls.VariationalELBO(lik, model, num_data=n)
+            opt = torch.optim.Adam([*model.parameters(), *lik.parameters()], lr=self.lr)
+            gen = torch.Generator().manual_seed(seed)
+            bs = min(int(self.batch_size), n)
+            perm = torch.randperm(n, generator=gen)
+            pos = 0
+            trace: list[float] = []
+            for step in range(int(self.n_steps)):
+                if pos + bs > n:
+                    perm = torch.randperm(n, generator=gen)
+                    pos = 0
+                idx = perm[pos : pos + bs]
+                pos += bs
+                opt.zero_grad()
+                loss = -elbo(model(train_x[idx]), train_z[idx], weights=train_w[idx])
+                loss.backward()
+                opt.step()
+                if step % 100 == 0 or step == int(self.n_steps) - 1:
+                    trace.append(-float(loss.detach()))
+        self.elbo_ = trace
+        self._set_fitted(model, lik)
+        self.n_features_in_ = Xa.shape[1]
+        return self
+
+    def _set_fitted(self, model: Any, lik: Any) -> None:
+        model.eval()
+        lik.eval()
+        for p in [*model.parameters(), *lik.parameters()]:
+            p.requires_grad_(False)
+        self.model_ = model
+        self.likelihood_ = lik
+        self.noise_ = float(lik.noise.reshape(())) * self.y_scale_**2
+        self.inducing_points_ = (
+            model.variational_strategy.inducing_points.detach().numpy().copy()
+        )
+
+    def predict_moments_torch(
+        self, X: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Predictive mean and variance (latent + noise), differentiable in X."""
+        import gpytorch
+
+        self._check_fitted()
+        Xt = check_X_torch(X, self.n_features_in_)
+        with gpytorch.settings.fast_pred_var(False):
+            pred = self.likelihood_(self.model_(Xt))
+            mean, var = pred.mean, pred.variance
+        return self.y_mean_ + self.y_scale_ * mean, self.y_scale_**2 * var
+
+    def predict_moments(self, X: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Predictive mean and variance (noise included), numpy float64 (n,)."""
+        import torch
+
+        self._check_fitted()
+        Xa = check_X(X, self.n_features_in_)
+        means, variances = [], []
+        with torch.no_grad():
+            for start in range(0, max(Xa.shape[0], 1), 4096):
+                m, v = self.predict_moments_torch(
+                    torch.as_tensor(Xa[start : start + 4096])
+                )
+                means.append(m.numpy())
+                variances.append(v.numpy())
+        return np.concatenate(means), np.concatenate(variances)
+
+    def get_params(self) -> dict[str, Any]:
+        """Constructor arguments, JSON-safe (random_state is not kept)."""
+        return {
+            "n_inducing": int(self.n_inducing),
+            "kernel": self.kernel,
+            "noise_floor": float(self.noise_floor),
+            "n_steps": int(self.n_steps),
+            "batch_size": int(self.batch_size),
+            "lr": float(self.lr),
+        }
+
+    def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """(meta, arrays): model and likelihood parameters."""
+        self._check_fitted()
+        meta = {
+            "expert": self.name,
+            "state_version": STATE_VERSION,
+            "params": self.get_params(),
+            "n_features_in": int(self.n_features_in_),
+            "fitted": {
+                "y_mean": self.y_mean_,
+                "y_scale": self.y_scale_,
+                "elbo": list(self.elbo_),
+            },
+        }
+        arrays = state_dict_to_arrays(self.model_.state_dict(), "model:")
+        arrays.update(state_dict_to_arrays(self.likelihood_.state_dict(), "lik:"))
+        return meta, arrays
+
+    @classmethod
+    def from_state(cls, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> Self:
+        """Rebuild the fitted sparse GP from :meth:`get_state`'s output."""
+        import torch
+
+        check_state(meta, cls.name)
+        self = cls(**meta["params"])
+        d = int(meta["n_features_in"])
+        f = meta["fitted"]
+        self.y_mean_, self.y_scale_ = float(f["y_mean"]), float(f["y_scale"])
+        self.elbo_ = [float(v) for v in f["elbo"]]
+        key = "model:variational_strategy.inducing_points"
+        if key not in arrays or np.ndim(arrays[key]) != 2 or arrays[key].shape[1] != d:
+            raise ValueError("sparse_gp expert state: inducing points missing or wrong")
+        model = _svgp_model(torch.as_tensor(np.array(arrays[key])), self.kernel)
+        model.load_state_dict(arrays_to_state_dict(arrays, "model:"), strict=True)
+        lik = weighted_likelihood(float(self.noise_floor))
+        lik.load_state_dict(arrays_to_state_dict(arrays, "lik:"), strict=True)
+        self._set_fitted(model, lik)
+        self.n_features_in_ = d
+        return self
