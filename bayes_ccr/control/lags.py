@@ -1,0 +1,161 @@
+"""ARX-style features: the building's thermal inertia carried by lagged values.
+
+The paper maps weather and controls at time t straight to the room temperature
+at t (a static map). A room at 15-minute resolution mostly remembers where it
+was, so the dynamic forward model adds lags: the feature row for step t is
+
+    [ exogenous_t (E) | controls_t (C) | controls_{t-1..t-u_lags} (C·u_lags)
+      | y_{t-1..t-y_lags} ]
+
+and the target is y_t. ``y_lags=0, u_lags=0`` gives the paper's static map.
+Rows follow the plant's convention: row k's control acts over [t_k, t_k + step),
+so its effect on y shows from row k + 1 on; with ``u_lags >= 1`` the model sees it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+__all__ = ["LagSpec", "make_lagged"]
+
+
+@dataclass(frozen=True)
+class LagSpec:
+    """Which columns feed the dynamic forward model, and how many lags.
+
+    Parameters
+    ----------
+    exogenous : tuple of str
+        Uncontrolled inputs used at time t (weather: forecast during planning).
+    controls : tuple of str
+        Manipulated inputs (heat-pump electrical power), used at t and lags.
+    target : str
+        The room temperature column.
+    y_lags, u_lags : int
+        Number of lagged targets and lagged controls (>= 0).
+    """
+
+    exogenous: tuple[str, ...]
+    controls: tuple[str, ...]
+    target: str
+    y_lags: int = 2
+    u_lags: int = 1
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "exogenous", tuple(self.exogenous))
+        object.__setattr__(self, "controls", tuple(self.controls))
+        if not self.controls:
+            raise ValueError("LagSpec needs at least one control column")
+        for name in ("y_lags", "u_lags"):
+            v = getattr(self, name)
+            if int(v) != v or v < 0:
+                raise ValueError(f"{name} must be a non-negative integer, got {v}")
+        cols = [*self.exogenous, *self.controls, self.target]
+        if len(set(cols)) != len(cols):
+            raise ValueError(f"a column appears twice in the LagSpec: {cols}")
+
+    @property
+    def n_exogenous(self) -> int:
+        """E, the number of exogenous columns."""
+        return len(self.exogenous)
+
+    @property
+    def n_controls(self) -> int:
+        """C, the number of control columns."""
+        return len(self.controls)
+
+    @property
+    def max_lag(self) -> int:
+        """Rows of history needed before the first predicted step."""
+        return max(self.y_lags, self.u_lags)
+
+    @property
+    def n_features(self) -> int:
+        """Width of a feature row."""
+        return self.n_exogenous + self.n_controls * (1 + self.u_lags) + self.y_lags
+
+    def feature_names(self) -> list[str]:
+        """Names of the feature columns, in row order."""
+        names = [*self.exogenous, *self.controls]
+        names += [
+            f"{c} (t-{k})" for k in range(1, self.u_lags + 1) for c in self.controls
+        ]
+        names += [f"{self.target} (t-{k})" for k in range(1, self.y_lags + 1)]
+        return names
+
+    def to_dict(self) -> dict[str, object]:
+        """Plain data, for saving beside a model."""
+        return {
+            "exogenous": list(self.exogenous),
+            "controls": list(self.controls),
+            "target": self.target,
+            "y_lags": self.y_lags,
+            "u_lags": self.u_lags,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, object]) -> LagSpec:
+        """Inverse of :meth:`to_dict`."""
+        try:
+            return cls(
+                exogenous=tuple(data["exogenous"]),  # type: ignore[arg-type]
+                controls=tuple(data["controls"]),  # type: ignore[arg-type]
+                target=str(data["target"]),
+                y_lags=int(data["y_lags"]),  # type: ignore[call-overload]
+                u_lags=int(data["u_lags"]),  # type: ignore[call-overload]
+            )
+        except (KeyError, TypeError) as exc:
+            raise ValueError(f"invalid LagSpec data: {exc}") from exc
+
+
+def make_lagged(
+    frame: pd.DataFrame, spec: LagSpec
+) -> tuple[np.ndarray, np.ndarray, pd.Index]:
+    """Feature rows and targets for fitting the dynamic model.
+
+    Parameters
+    ----------
+    frame : DataFrame
+        Consecutive rows in time containing every column of ``spec``.
+    spec : LagSpec
+
+    Returns
+    -------
+    X : ndarray (n_rows - max_lag, n_features)
+    y : ndarray (n_rows - max_lag,)
+    index : the time index of the returned rows
+    """
+    missing = [
+        c for c in (*spec.exogenous, *spec.controls, spec.target) if c not in frame
+    ]
+    if missing:
+        raise ValueError(
+            f"columns {missing} of the LagSpec are not in the data; "
+            f"it has {list(frame)}"
+        )
+    k = spec.max_lag
+    n = len(frame)
+    if n <= k:
+        raise ValueError(f"{n} rows cannot make lagged features with max lag {k}")
+    E = frame[list(spec.exogenous)].to_numpy(dtype=float)
+    U = frame[list(spec.controls)].to_numpy(dtype=float)
+    Y = frame[spec.target].to_numpy(dtype=float)
+    rows = np.arange(k, n)
+    parts: list[np.ndarray] = [E[rows], U[rows]]
+    parts += [U[rows - j] for j in range(1, spec.u_lags + 1)]
+    parts += [Y[rows - j, None] for j in range(1, spec.y_lags + 1)]
+    return np.hstack(parts), Y[rows], frame.index[rows]
+
+
+def feature_row_block(
+    exog: np.ndarray,
+    u_now: np.ndarray,
+    u_past: Sequence[np.ndarray],
+    y_past: Sequence[np.ndarray],
+) -> np.ndarray:
+    """One step's feature rows for all members, in the LagSpec order (numpy)."""
+    return np.hstack([exog, u_now, *u_past, *(y[:, None] for y in y_past)])

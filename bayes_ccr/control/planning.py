@@ -1,0 +1,181 @@
+"""``plan``: solve a control problem with any inverse method and summarise it."""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from bayes_ccr.control.problem import ControlProblem
+from bayes_ccr.control.rollout import rollout
+
+__all__ = ["METHODS", "Plan", "plan"]
+
+# method name -> (module, function) in the model-agnostic inference package
+METHODS = {
+    "lm_ies": ("inference.ies", "lm_ies"),
+    "esmda": ("inference.esmda", "esmda"),
+    "nuts": ("inference.mcmc", "nuts"),
+    "random_walk": ("inference.mcmc", "random_walk"),
+    "nelder_mead": ("inference.optimize", "nelder_mead"),
+    "lbfgs": ("inference.optimize", "lbfgs"),
+}
+GRADIENT_METHODS = {"nuts", "lbfgs"}
+QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A posterior over the control trajectory and what it predicts.
+
+    Attributes
+    ----------
+    posterior : inference.Posterior
+        Draws of the block controls (chain, draw, n_params).
+    controls : ndarray (n_draws, horizon, n_controls)
+        Posterior draws expanded to per-step controls.
+    temperature : ndarray (n_paths, horizon)
+        Posterior predictive room temperature: sampled rollouts (mixture component,
+        noise and, if given, forecast sample paths) under posterior control draws.
+    problem : ControlProblem
+    """
+
+    posterior: Any
+    controls: np.ndarray
+    temperature: np.ndarray
+    problem: ControlProblem
+
+    @property
+    def method(self) -> str:
+        """Name of the inverse method."""
+        return str(self.posterior.method)
+
+    def control_quantiles(
+        self, levels: tuple[float, ...] = QUANTILES
+    ) -> dict[str, np.ndarray]:
+        """Per-step control quantiles, ``{"0.05": (horizon, n_controls), ...}``."""
+        q = np.quantile(self.controls, levels, axis=0)
+        return {_key(lv): q[i] for i, lv in enumerate(levels)}
+
+    def temperature_quantiles(
+        self, levels: tuple[float, ...] = QUANTILES
+    ) -> dict[str, np.ndarray]:
+        """Per-step quantiles of the predicted room temperature (horizon,) each."""
+        q = np.quantile(self.temperature, levels, axis=0)
+        return {_key(lv): q[i] for i, lv in enumerate(levels)}
+
+    def first_control(self, summary: str = "median") -> np.ndarray:
+        """The control to apply now: posterior median (default), mean or MAP."""
+        first = self.controls[:, 0, :]
+        if summary == "median":
+            return np.median(first, axis=0)  # type: ignore[no-any-return]
+        if summary == "mean":
+            return first.mean(axis=0)  # type: ignore[no-any-return]
+        if summary == "map":
+            if self.posterior.map is None:
+                raise ValueError(f"{self.method} gives no MAP; use 'median' or 'mean'")
+            return self.problem.expand(self.posterior.map)[0, 0]
+        raise ValueError(f"summary must be 'median', 'mean' or 'map', got {summary!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``plan.json`` content (lists, JSON-safe)."""
+        lo, hi = self.problem.control_bounds
+        diag = self.posterior.diagnostics()
+        return {
+            "method": self.method,
+            "horizon": self.problem.horizon,
+            "step": self.problem.step,
+            "control_bands": {
+                k: v.tolist() for k, v in self.control_quantiles().items()
+            },
+            "temperature_intervals": {
+                k: v.tolist() for k, v in self.temperature_quantiles().items()
+            },
+            "setpoint": self.problem.setpoint_path.tolist(),
+            "comfort_band": [b.tolist() for b in self.problem.band_path],
+            "bounds": [lo.tolist(), hi.tolist()],
+            "n_forward_evals": int(self.posterior.n_forward_evals),
+            "wall_time_s": float(self.posterior.wall_time_s),
+            "diagnostics": _jsonable(diag),
+        }
+
+
+def _key(level: float) -> str:
+    return f"{level:g}"
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if np.isfinite(obj) else None
+    if isinstance(obj, (np.integer, int)) and not isinstance(obj, bool):
+        return int(obj)
+    return obj
+
+
+def plan(
+    problem: ControlProblem,
+    method: str = "lm_ies",
+    *,
+    seed: int | np.random.Generator | None = None,
+    n_predictive: int = 200,
+    **settings: Any,
+) -> Plan:
+    """Posterior over the control trajectory of ``problem`` with ``method``.
+
+    Parameters
+    ----------
+    problem : ControlProblem
+    method : {"lm_ies", "esmda", "nuts", "random_walk", "nelder_mead", "lbfgs"}
+    seed : int, Generator or None
+        Seeds the method and the posterior predictive sampling.
+    n_predictive : int
+        Sampled temperature trajectories for the predictive intervals.
+    **settings
+        Passed to the method (``n_members``, ``n_draws``, ``max_iter``, ...).
+
+    Returns
+    -------
+    Plan
+    """
+    if method not in METHODS:
+        raise ValueError(
+            f"unknown method {method!r}; choose one of {', '.join(METHODS)}"
+        )
+    if method in GRADIENT_METHODS and not getattr(
+        problem.model, "supports_torch", False
+    ):
+        raise ValueError(
+            f"{method} needs gradients, but this model has no torch path (use a "
+            "softmax gate and torch-capable experts, or a gradient-free method)"
+        )
+    module, name = METHODS[method]
+    solver = getattr(importlib.import_module(module), name)
+    rng = np.random.default_rng(seed)
+    method_seed = int(rng.integers(2**31))
+    posterior = solver(problem.to_inverse_problem(), seed=method_seed, **settings)
+    flat = posterior.draws.reshape(-1, posterior.draws.shape[-1])
+    controls = problem.expand(flat)
+    pick = rng.choice(len(flat), size=n_predictive, replace=len(flat) < n_predictive)
+    f = np.asarray(problem.forecast, dtype=float)
+    # One forecast sample path per predictive trajectory, when there are paths.
+    exog = f[rng.integers(f.shape[0], size=n_predictive)] if f.ndim == 3 else f
+    temps = rollout(
+        problem.model,
+        problem.spec,
+        problem.history,
+        exog,
+        controls[pick],
+        sample=True,
+        seed=rng,
+    ).y
+    return Plan(
+        posterior=posterior, controls=controls, temperature=temps, problem=problem
+    )

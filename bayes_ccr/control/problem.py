@@ -1,0 +1,490 @@
+"""The control problem: which heat-pump signals track the setpoint, at what cost?
+
+``ControlProblem`` declares the horizon, the setpoint, the comfort band, the
+price and the weights; :meth:`ControlProblem.to_inverse_problem` turns it into
+an :class:`inference.InverseProblem` over the control trajectory, so any
+inverse method gives a posterior over controls.
+
+The posterior (bounded controls, uniform prior inside the bounds) is
+
+    p(u | setpoint) ∝ exp(-½ Σ_t (T_t(u) - s_t)² / (σ_track² + v_t)      tracking
+                           -½ Σ_t (band_t(T_t(u)) / σ_band)²             comfort band
+                           - w_E Σ_t price_t · P_t(u) · Δt               energy cost
+                           -½ w_S Σ_t (u_t - u_{t-1})²                   smoothness
+                           -½ w_G Σ_t out_t(u)²)                         guard
+
+with T(u) the mean rollout of the forward model, v_t the model's predictive
+variance along a nominal rollout (so far-ahead steps, where the model knows
+less, constrain the controls less), band_t the distance outside the comfort
+band, and out_t how far the model's inputs leave the training range (in units of
+that range). Every term is written as a residual with a unit-noise
+pseudo-observation, so the Gaussian ensemble smoothers (which take no
+``log_penalty``) optimise exactly the same posterior as MCMC: the energy term,
+linear in P, is the residual sqrt(2 w_E price_t Δt P_t), which is real because
+P >= 0.
+
+The controls are piecewise constant over ``blocking`` steps (move blocking), so
+the posterior's dimension, horizon / blocking × n_controls, stays within what an
+ensemble can resolve.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+
+from bayes_ccr.control.lags import LagSpec
+from bayes_ccr.control.rollout import History, rollout, rollout_torch
+
+__all__ = ["ControlProblem", "ControlWeights"]
+
+
+@dataclass(frozen=True)
+class ControlWeights:
+    """Weights of the control objective (see the module docstring).
+
+    Parameters
+    ----------
+    comfort_std : float
+        σ_track in K: how far from the setpoint is "acceptable". Smaller is a
+        tighter comfort weight.
+    band_std : float
+        σ_band in K: softness of the comfort-band walls.
+    energy : float
+        w_E, weight on the energy cost (per unit of currency).
+    smoothness : float
+        w_S in 1/kW², weight on squared control moves between blocks.
+    guard : float
+        w_G, weight of the extrapolation guard (0 = off).
+    model_variance : bool
+        Add the model's predictive variance v_t to σ_track² per step.
+    """
+
+    comfort_std: float = 0.5
+    band_std: float = 0.2
+    energy: float = 1.0
+    smoothness: float = 0.0
+    guard: float = 0.0
+    model_variance: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("comfort_std", "band_std"):
+            if not getattr(self, name) > 0:
+                raise ValueError(
+                    f"weights.{name} must be positive, got {getattr(self, name)}"
+                )
+        for name in ("energy", "smoothness", "guard"):
+            v = getattr(self, name)
+            if not (v >= 0 and np.isfinite(v)):
+                raise ValueError(f"weights.{name} must be finite and >= 0, got {v}")
+
+
+def _step_hours(step: str | pd.Timedelta) -> float:
+    try:
+        td = pd.Timedelta(step)
+    except ValueError as exc:
+        raise ValueError(f"step {step!r} is not a time step like '15min'") from exc
+    if td <= pd.Timedelta(0):
+        raise ValueError(f"step must be positive, got {step!r}")
+    return td.total_seconds() / 3600.0
+
+
+def _per_step(value: Any, horizon: int, name: str) -> np.ndarray:
+    a = np.asarray(value, dtype=float)
+    if a.ndim == 0:
+        a = np.full(horizon, float(a))
+    if a.ndim != 1 or a.shape[0] < horizon:
+        raise ValueError(
+            f"{name} must be a scalar or cover the horizon ({horizon} steps); "
+            f"got shape {np.shape(value)}"
+        )
+    a = a[:horizon]
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} contains NaN or inf")
+    return a
+
+
+@dataclass(frozen=True)
+class ControlProblem:
+    """A finite-horizon control problem over a fitted dynamic forward model.
+
+    Parameters
+    ----------
+    model : DynamicModel (or an object with ``predict_dist`` and a ``spec``)
+    forecast : array (n_steps, E) or (n_samples, n_steps, E)
+        Exogenous inputs over at least ``horizon`` steps in ``model.spec.exogenous``
+        order: one deterministic path, or sample paths (their mean drives the
+        planning rollout; the paths feed the posterior predictive).
+    setpoint : float or array (horizon,)
+        Room temperature setpoint per step (°C).
+    bounds : (lower, upper)
+        Physical limits of each control (scalars or per control), e.g. (0, P_max).
+    horizon : int
+        Steps planned ahead (96 = 24 h at 15 min).
+    step : str
+        Step length, for energy in kWh (``"15min"``).
+    comfort_band : (below, above) or (lower array, upper array)
+        Offsets from the setpoint in K (scalars), or absolute bounds per step.
+    price : float or array (horizon,)
+        Electricity price per kWh.
+    weights : ControlWeights
+    blocking : int or None
+        Steps per control block (must divide the horizon); None = every step.
+    history : History
+        Measured past at the origin (last targets and controls).
+    """
+
+    model: Any
+    forecast: Any
+    setpoint: Any
+    bounds: tuple[Any, Any]
+    horizon: int = 96
+    step: str = "15min"
+    comfort_band: tuple[Any, Any] = (-1.0, 1.0)
+    price: Any = 0.2
+    weights: ControlWeights = field(default_factory=ControlWeights)
+    blocking: int | None = None
+    history: History | None = None
+
+    def __post_init__(self) -> None:
+        spec = self.spec
+        h = self.horizon
+        if int(h) != h or h < 1:
+            raise ValueError(f"horizon must be a positive integer, got {h}")
+        blk = 1 if self.blocking is None else self.blocking
+        if int(blk) != blk or blk < 1:
+            raise ValueError(f"blocking must be a positive integer or None, got {blk}")
+        if h % blk:
+            raise ValueError(f"blocking {blk} does not divide the horizon {h}")
+        f = np.asarray(self.forecast, dtype=float)
+        if f.ndim not in (2, 3) or f.shape[-1] != spec.n_exogenous:
+            raise ValueError(
+                f"forecast must be (n_steps, {spec.n_exogenous}) or "
+                f"(n_samples, n_steps, {spec.n_exogenous}); got shape {f.shape}"
+            )
+        if f.shape[-2] < h:
+            raise ValueError(
+                f"the horizon ({h} steps) is longer than the forecast "
+                f"({f.shape[-2]} steps)"
+            )
+        if not np.all(np.isfinite(f)):
+            raise ValueError("forecast contains NaN or inf")
+        lo = np.broadcast_to(np.asarray(self.bounds[0], float), (spec.n_controls,))
+        hi = np.broadcast_to(np.asarray(self.bounds[1], float), (spec.n_controls,))
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise ValueError("control bounds must be finite")
+        if np.any(lo >= hi):
+            raise ValueError(f"infeasible control bounds: lower {lo} >= upper {hi}")
+        if np.any(lo < 0):
+            raise ValueError("control bounds must be >= 0 (electrical power)")
+        if self.history is None:
+            raise ValueError("history is required: the measured past at the origin")
+        self.history.check(spec)
+        sp = _per_step(self.setpoint, h, "setpoint")
+        band_lo, band_hi = self.comfort_band
+        if np.ndim(band_lo) == 0 and np.ndim(band_hi) == 0:
+            if not band_lo <= 0 <= band_hi:
+                raise ValueError(
+                    "comfort_band offsets must satisfy below <= 0 <= above"
+                )
+            lo_t, hi_t = sp + float(band_lo), sp + float(band_hi)
+        else:
+            lo_t = _per_step(band_lo, h, "comfort_band lower")
+            hi_t = _per_step(band_hi, h, "comfort_band upper")
+            if np.any(lo_t > hi_t):
+                raise ValueError("comfort band lower bound above upper bound")
+        price = _per_step(self.price, h, "price")
+        if np.any(price < 0):
+            raise ValueError("price must be >= 0")
+        dt = _step_hours(self.step)
+        cache = {
+            "lo": lo.copy(),
+            "hi": hi.copy(),
+            "setpoint": sp,
+            "band": (lo_t, hi_t),
+            "price": price,
+            "dt": dt,
+            "forecast_mean": f.mean(axis=0) if f.ndim == 3 else f,
+        }
+        object.__setattr__(self, "_cache", cache)
+
+    # ---------------------------------------------------------------- shapes
+    @property
+    def spec(self) -> LagSpec:
+        """The model's LagSpec."""
+        return self.model.spec  # type: ignore[no-any-return]
+
+    @property
+    def n_blocks(self) -> int:
+        """Number of control blocks over the horizon."""
+        return self.horizon // (self.blocking or 1)
+
+    @property
+    def n_params(self) -> int:
+        """Dimension of the control posterior: n_blocks × n_controls."""
+        return self.n_blocks * self.spec.n_controls
+
+    @property
+    def setpoint_path(self) -> np.ndarray:
+        """Setpoint per step (horizon,)."""
+        return self._cache["setpoint"]  # type: ignore[no-any-return]
+
+    @property
+    def band_path(self) -> tuple[np.ndarray, np.ndarray]:
+        """Comfort band (lower, upper) per step."""
+        return self._cache["band"]  # type: ignore[no-any-return]
+
+    @property
+    def price_path(self) -> np.ndarray:
+        """Price per step (horizon,)."""
+        return self._cache["price"]  # type: ignore[no-any-return]
+
+    @property
+    def step_hours(self) -> float:
+        """Step length in hours."""
+        return self._cache["dt"]  # type: ignore[no-any-return]
+
+    @property
+    def control_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-control (lower, upper)."""
+        return self._cache["lo"], self._cache["hi"]
+
+    def expand(self, theta: npt.ArrayLike) -> np.ndarray:
+        """Block parameters (n, n_params) -> per-step controls (n, horizon, C)."""
+        th = np.asarray(theta, dtype=float)
+        if th.ndim == 1:
+            th = th[None]
+        if th.shape[1] != self.n_params:
+            raise ValueError(
+                f"theta must have {self.n_params} columns, got {th.shape[1]}"
+            )
+        blocks = th.reshape(th.shape[0], self.n_blocks, self.spec.n_controls)
+        return np.repeat(blocks, self.blocking or 1, axis=1)
+
+    def _expand_torch(self, theta: Any) -> Any:
+        blocks = theta.reshape(theta.shape[0], self.n_blocks, self.spec.n_controls)
+        return blocks.repeat_interleave(self.blocking or 1, dim=1)
+
+    # ------------------------------------------------------------- posterior
+    def _nominal_variance(self) -> np.ndarray:
+        lo, hi = self.control_bounds
+        mid = np.broadcast_to(0.5 * (lo + hi), (1, self.horizon, self.spec.n_controls))
+        res = rollout(
+            self.model,
+            self.spec,
+            self.history,
+            self._cache["forecast_mean"],
+            mid,
+            sample=False,
+        )
+        return res.var[0]  # type: ignore[index]
+
+    def _tracking_std(self) -> np.ndarray:
+        w = self.weights
+        key = "tracking_std"
+        if key not in self._cache:
+            var = w.comfort_std**2 + (
+                self._nominal_variance() if w.model_variance else 0.0
+            )
+            self._cache[key] = np.sqrt(var)
+        return self._cache[key]  # type: ignore[no-any-return]
+
+    def _guard_scale(self) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = self.model.training_range()
+        span = np.where(hi > lo, hi - lo, 1.0)
+        return lo, span
+
+    def residual_layout(self) -> dict[str, slice]:
+        """Where each term sits in the forward output."""
+        h, w = self.horizon, self.weights
+        parts = [("temperature", h), ("band", h), ("energy", h)]
+        if w.smoothness > 0:
+            parts.append(("smoothness", self.n_params))
+        if w.guard > 0:
+            parts.append(("guard", h))
+        out, start = {}, 0
+        for name, n in parts:
+            out[name] = slice(start, start + n)
+            start += n
+        return out
+
+    def _residuals(self, T: Any, U: Any, feats: Any, theta: Any, xp: Any) -> Any:
+        """Forward output rows from mean temperatures, controls and features."""
+        w = self.weights
+        lo_t, hi_t = (xp.asarray(a) for a in self.band_path)
+        relu = xp.relu
+        parts = [T, relu(lo_t - T) + relu(T - hi_t)]
+        coef = xp.asarray(np.sqrt(2.0 * w.energy * self.price_path * self.step_hours))
+        power = U.sum(-1)
+        parts.append(coef * xp.sqrt(xp.clip(power, 0.0)))
+        if w.smoothness > 0:
+            prev = xp.asarray(
+                self.history.u[-1] if self.spec.u_lags else self.control_bounds[0]
+            )  # type: ignore[union-attr]
+            blocks = theta.reshape(theta.shape[0], self.n_blocks, self.spec.n_controls)
+            first = blocks[:, :1] - prev
+            moves = xp.cat([first, blocks[:, 1:] - blocks[:, :-1]], 1)
+            parts.append(np.sqrt(w.smoothness) * moves.reshape(theta.shape[0], -1))
+        if w.guard > 0:
+            glo, gspan = (xp.asarray(a) for a in self._guard_scale())
+            z = (feats - glo) / gspan
+            out = (relu(-z) + relu(z - 1.0)).sum(-1)
+            parts.append(np.sqrt(w.guard) * out)
+        return xp.cat(parts, 1)
+
+    def forward(self, theta: npt.ArrayLike) -> np.ndarray:
+        """Batched forward (n_members, n_params) -> (n_members, n_obs), numpy."""
+        th = np.asarray(theta, dtype=float)
+        U = self.expand(th)
+        res = rollout(
+            self.model,
+            self.spec,
+            self.history,
+            self._cache["forecast_mean"],
+            U,
+            sample=False,
+        )
+        return np.asarray(self._residuals(res.y, U, res.features, th, _NP))
+
+    def torch_forward(self, theta: Any) -> Any:
+        """The same forward in torch, differentiable in ``theta``."""
+        import torch
+
+        U = self._expand_torch(theta)
+        T, _ = rollout_torch(
+            self.model, self.spec, self.history, self._cache["forecast_mean"], U
+        )
+        feats = None
+        if self.weights.guard > 0:
+            feats = _torch_features(self, U, T)
+        return self._residuals(T, U, feats, theta, _Torch(torch))
+
+    def observations(self) -> np.ndarray:
+        """Pseudo-observations: the setpoint, then zeros for every penalty term."""
+        n_obs = self.residual_layout()
+        total = max(s.stop for s in n_obs.values())
+        d = np.zeros(total)
+        d[n_obs["temperature"]] = self.setpoint_path
+        return d
+
+    def noise_std(self) -> np.ndarray:
+        """Per-residual noise: tracking std, band softness, then ones."""
+        layout = self.residual_layout()
+        sd = np.ones(max(s.stop for s in layout.values()))
+        sd[layout["temperature"]] = self._tracking_std()
+        sd[layout["band"]] = self.weights.band_std
+        return sd
+
+    def to_inverse_problem(self) -> Any:
+        """The equivalent :class:`inference.InverseProblem` over block controls."""
+        from inference.problem import InverseProblem
+
+        lo, hi = self.control_bounds
+        torch_fwd = (
+            self.torch_forward if getattr(self.model, "supports_torch", False) else None
+        )
+        return InverseProblem(
+            forward=self.forward,
+            observations=self.observations(),
+            noise_std=self.noise_std(),
+            lower=np.tile(lo, self.n_blocks),
+            upper=np.tile(hi, self.n_blocks),
+            torch_forward=torch_fwd,
+        )
+
+    def energy_kwh(self, theta: npt.ArrayLike) -> np.ndarray:
+        """Planned electrical energy per member (kWh) over the horizon."""
+        return self.expand(theta).sum(axis=(1, 2)) * self.step_hours
+
+    def energy_cost(self, theta: npt.ArrayLike) -> np.ndarray:
+        """Planned energy cost per member over the horizon."""
+        U = self.expand(theta).sum(axis=2)
+        return (U * self.price_path * self.step_hours).sum(axis=1)  # type: ignore[no-any-return]
+
+
+class _NPOps:
+    """numpy spellings of the few array operations the residuals need."""
+
+    @staticmethod
+    def asarray(a: Any) -> Any:
+        return np.asarray(a, dtype=float)
+
+    @staticmethod
+    def relu(a: Any) -> Any:
+        return np.maximum(a, 0.0)
+
+    @staticmethod
+    def sqrt(a: Any) -> Any:
+        return np.sqrt(a)
+
+    @staticmethod
+    def clip(a: Any, lo: float) -> Any:
+        return np.maximum(a, lo)
+
+    @staticmethod
+    def cat(parts: list[Any], axis: int) -> Any:
+        return np.concatenate(parts, axis=axis)
+
+
+class _Torch:
+    """torch spellings of the same operations."""
+
+    def __init__(self, torch: Any) -> None:
+        self.t = torch
+
+    def asarray(self, a: Any) -> Any:
+        return self.t.as_tensor(np.asarray(a, dtype=float), dtype=self.t.float64)
+
+    def relu(self, a: Any) -> Any:
+        return self.t.relu(a)
+
+    def sqrt(self, a: Any) -> Any:
+        # sqrt'(0) is infinite; a tiny floor keeps gradients finite at P = 0.
+        return self.t.sqrt(a + 1e-12)
+
+    def clip(self, a: Any, lo: float) -> Any:
+        return self.t.clamp(a, min=lo)
+
+    def cat(self, parts: list[Any], axis: int) -> Any:
+        return self.t.cat(parts, dim=axis)
+
+
+_NP = _NPOps()
+
+
+def _torch_features(problem: ControlProblem, U: Any, T: Any) -> Any:
+    """Feature rows along the mean path, in torch (for the guard term)."""
+    import torch
+
+    spec = problem.spec
+    hist = problem.history
+    assert hist is not None
+    n, h = T.shape
+    e = torch.as_tensor(
+        np.broadcast_to(
+            problem._cache["forecast_mean"][None, :h], (n, h, spec.n_exogenous)
+        ).copy(),
+        dtype=torch.float64,
+    )
+    y_all = torch.cat(
+        [torch.as_tensor(hist.y, dtype=torch.float64).expand(n, -1), T], 1
+    )
+    u_all = torch.cat(
+        [
+            torch.as_tensor(hist.u, dtype=torch.float64).expand(n, -1, -1),
+            U.to(torch.float64),
+        ],
+        1,
+    )
+    ky, ku = spec.y_lags, spec.u_lags
+    rows = []
+    for t in range(h):
+        parts = [e[:, t], u_all[:, ku + t]]
+        parts += [u_all[:, ku + t - j] for j in range(1, ku + 1)]
+        parts += [y_all[:, ky + t - j].unsqueeze(-1) for j in range(1, ky + 1)]
+        rows.append(torch.cat(parts, 1))
+    return torch.stack(rows, 1)

@@ -1,0 +1,264 @@
+"""Multi-step rollout of a one-step forward model over the planning horizon.
+
+The dynamic model predicts y_t from features that include y_{t-1..t-k}; over a
+horizon it is fed its own outputs. Two ways, both batched over ensemble members
+(one model call per step for all members, never a loop over members):
+
+- :func:`rollout` with ``sample=True`` propagates uncertainty by sampling: at
+  each step every member draws a mixture component and Gaussian noise from the
+  predictive p(y_t | x_t), and the drawn value becomes the next lag. Weather
+  may be a set of forecast sample paths, one per member. The spread of these
+  trajectories grows with lead time, as it should.
+- ``sample=False`` (and :func:`rollout_torch`) propagate the mean: the predictive
+  mean is fed back, and the per-step predictive variance is reported beside it
+  (a first-order approximation that ignores how earlier errors compound; the
+  sampled rollout is the reference for intervals). The torch version is
+  differentiable in the controls, so L-BFGS and NUTS get gradients through the
+  whole horizon.
+
+A member whose fed-back temperature leaves a wide plausible range (the
+training range of the lagged target widened by twice its span on each side)
+has diverged: the model is extrapolating without bound. Its trajectory is NaN
+from that step on, and the inverse methods reject it; the other members go on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from bayes_ccr.control.lags import LagSpec
+
+if TYPE_CHECKING:
+    import torch
+
+__all__ = ["History", "RolloutResult", "rollout", "rollout_torch"]
+
+
+class ForwardModel(Protocol):
+    """What a rollout needs of a fitted model (BayesianCCR satisfies it)."""
+
+    n_features_in_: int
+
+    def predict_dist(self, X: npt.ArrayLike) -> Any: ...
+
+
+@dataclass(frozen=True)
+class History:
+    """The recent past a rollout starts from.
+
+    Attributes
+    ----------
+    y : ndarray (y_lags,)
+        Last measured targets, oldest first (``y[-1]`` is y at the origin - 1).
+    u : ndarray (u_lags, n_controls)
+        Last applied controls, oldest first.
+    """
+
+    y: np.ndarray
+    u: np.ndarray
+
+    @classmethod
+    def from_frame(cls, frame: Any, spec: LagSpec) -> History:
+        """The last ``max_lag`` rows of a DataFrame holding the spec's columns."""
+        y = frame[spec.target].to_numpy(dtype=float)
+        u = frame[list(spec.controls)].to_numpy(dtype=float)
+        if len(y) < spec.max_lag:
+            raise ValueError(
+                f"history has {len(y)} rows; the model's lags need {spec.max_lag}"
+            )
+        return cls(
+            y=y[len(y) - spec.y_lags :],
+            u=u[len(u) - spec.u_lags :].reshape(-1, u.shape[1]),
+        )
+
+    def check(self, spec: LagSpec) -> None:
+        """Raise a ValueError unless the shapes fit ``spec``."""
+        if np.shape(self.y) != (spec.y_lags,):
+            raise ValueError(
+                f"history.y must have shape ({spec.y_lags},), got {np.shape(self.y)}"
+            )
+        if np.shape(self.u) != (spec.u_lags, spec.n_controls):
+            raise ValueError(
+                f"history.u must have shape ({spec.u_lags}, {spec.n_controls}), "
+                f"got {np.shape(self.u)}"
+            )
+        if not (np.all(np.isfinite(self.y)) and np.all(np.isfinite(self.u))):
+            raise ValueError("history contains NaN or inf")
+
+
+@dataclass(frozen=True)
+class RolloutResult:
+    """Trajectories over the horizon.
+
+    Attributes
+    ----------
+    y : ndarray (n_members, horizon)
+        Sampled trajectories (``sample=True``) or propagated means.
+    var : ndarray (n_members, horizon) or None
+        Per-step predictive variance along the mean path (mean propagation only).
+    features : ndarray (n_members, horizon, n_features)
+        The model inputs used at each step (for the extrapolation guard).
+    """
+
+    y: np.ndarray
+    var: np.ndarray | None
+    features: np.ndarray
+
+
+def _check_inputs(
+    spec: LagSpec, history: History, exog: npt.ArrayLike, U: npt.ArrayLike
+) -> tuple[np.ndarray, np.ndarray]:
+    history.check(spec)
+    u = np.asarray(U, dtype=float)
+    if u.ndim == 2 and spec.n_controls == 1:
+        u = u[:, :, None]
+    if u.ndim != 3 or u.shape[2] != spec.n_controls:
+        raise ValueError(
+            f"U must be (n_members, horizon, {spec.n_controls}), "
+            f"got shape {np.shape(U)}"
+        )
+    n, h, _ = u.shape
+    e = np.asarray(exog, dtype=float)
+    if e.ndim == 2:
+        e = np.broadcast_to(e[None], (n, *e.shape))
+    if e.ndim != 3 or e.shape[0] != n or e.shape[2] != spec.n_exogenous:
+        raise ValueError(
+            f"exogenous inputs must be (horizon, {spec.n_exogenous}) or "
+            f"(n_members, horizon, {spec.n_exogenous}); got shape {np.shape(exog)}"
+        )
+    if e.shape[1] < h:
+        raise ValueError(f"the forecast covers {e.shape[1]} steps, the horizon is {h}")
+    return e[:, :h], u
+
+
+def rollout(
+    model: ForwardModel,
+    spec: LagSpec,
+    history: History,
+    exog: npt.ArrayLike,
+    U: npt.ArrayLike,
+    *,
+    sample: bool = True,
+    seed: int | np.random.Generator | None = None,
+) -> RolloutResult:
+    """Roll the one-step model over the horizon for every member at once.
+
+    Parameters
+    ----------
+    model : fitted model with ``predict_dist`` (mixture or Gaussian predictive)
+    spec : LagSpec used to fit the model
+    history : History at the origin
+    exog : array (horizon, E) or (n_members, horizon, E)
+        Exogenous inputs (forecast mean, or one forecast sample path per member).
+    U : array (n_members, horizon, C), or (n_members, horizon) for one control
+    sample : bool
+        Sample component and noise at each step (True) or propagate the mean.
+    seed : int, Generator or None
+
+    Returns
+    -------
+    RolloutResult
+    """
+    e, u = _check_inputs(spec, history, exog, U)
+    n, h, _ = u.shape
+    rng = np.random.default_rng(seed)
+    y_ok = _plausible_range(model, spec)
+    alive = np.ones(n, dtype=bool)
+    y_lag = [np.full(n, v) for v in history.y]  # oldest first
+    u_lag = [np.broadcast_to(r, (n, spec.n_controls)) for r in history.u]
+    out = np.empty((n, h))
+    var = None if sample else np.empty((n, h))
+    feats = np.empty((n, h, spec.n_features))
+    for t in range(h):
+        parts = [e[:, t], u[:, t]]
+        parts += [u_lag[-j] for j in range(1, spec.u_lags + 1)]
+        parts += [y_lag[-j][:, None] for j in range(1, spec.y_lags + 1)]
+        x = np.hstack(parts)
+        feats[:, t] = x
+        y_t = np.full(n, np.nan)
+        if alive.any():
+            dist = model.predict_dist(x[alive])
+            if sample:
+                y_t[alive] = dist.sample(1, rng)[0]
+            else:
+                y_t[alive] = dist.mean
+                var[alive, t] = dist.var  # type: ignore[index]
+        if var is not None:
+            var[~alive, t] = np.nan
+        alive &= np.isfinite(y_t) & (y_t >= y_ok[0]) & (y_t <= y_ok[1])
+        out[:, t] = y_t
+        # Dead members keep a harmless lag so their rows stay finite.
+        y_t = np.where(alive, y_t, history.y[-1] if spec.y_lags else 0.0)
+        out[~alive, t] = np.nan
+        if spec.y_lags:
+            y_lag = [*y_lag[1:], y_t]
+        if spec.u_lags:
+            u_lag = [*u_lag[1:], u[:, t]]
+    return RolloutResult(y=out, var=var, features=feats)
+
+
+def _plausible_range(model: Any, spec: LagSpec) -> tuple[float, float]:
+    get = getattr(model, "training_range", None)
+    if get is None or spec.y_lags == 0:
+        return -np.inf, np.inf
+    lo, hi = get()
+    k = spec.n_features - spec.y_lags  # first lagged-target column
+    y_lo, y_hi = float(np.min(lo[k:])), float(np.max(hi[k:]))
+    span = max(y_hi - y_lo, 1.0)
+    return y_lo - 2 * span, y_hi + 2 * span
+
+
+def rollout_torch(
+    model: Any,
+    spec: LagSpec,
+    history: History,
+    exog: npt.ArrayLike,
+    U: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean propagation in torch, differentiable in ``U``.
+
+    Same numbers as ``rollout(..., sample=False)``; needs
+    ``model.predict_moments_torch``.
+
+    Returns
+    -------
+    mean, var : torch.Tensor (n_members, horizon)
+    """
+    import torch
+
+    history.check(spec)
+    if U.ndim == 2 and spec.n_controls == 1:
+        U = U.unsqueeze(-1)
+    if U.ndim != 3 or U.shape[2] != spec.n_controls:
+        raise ValueError(f"U must be (n_members, horizon, {spec.n_controls})")
+    n, h, _ = U.shape
+    e_np = np.asarray(exog, dtype=float)
+    if e_np.ndim == 2:
+        e_np = np.broadcast_to(e_np[None], (n, *e_np.shape))
+    if e_np.shape[1] < h:
+        raise ValueError(
+            f"the forecast covers {e_np.shape[1]} steps, the horizon is {h}"
+        )
+    e = torch.as_tensor(np.ascontiguousarray(e_np[:, :h]), dtype=torch.float64)
+    U = U.to(torch.float64)
+    y_lag = [torch.full((n,), float(v), dtype=torch.float64) for v in history.y]
+    u_hist = torch.as_tensor(history.u, dtype=torch.float64)
+    u_lag = [u_hist[i].expand(n, spec.n_controls) for i in range(spec.u_lags)]
+    means, varis = [], []
+    for t in range(h):
+        parts = [e[:, t], U[:, t]]
+        parts += [u_lag[-j] for j in range(1, spec.u_lags + 1)]
+        parts += [y_lag[-j].unsqueeze(-1) for j in range(1, spec.y_lags + 1)]
+        x = torch.cat(parts, dim=1)
+        m, v = model.predict_moments_torch(x)
+        means.append(m)
+        varis.append(v)
+        if spec.y_lags:
+            y_lag = [*y_lag[1:], m]
+        if spec.u_lags:
+            u_lag = [*u_lag[1:], U[:, t]]
+    return torch.stack(means, dim=1), torch.stack(varis, dim=1)
