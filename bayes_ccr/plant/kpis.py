@@ -9,15 +9,6 @@ from __future__ import annotations
 
 import pandas as pd
 
-from bayes_ccr.metrics import (
-    cost_tot,
-    discomfort,
-    ener_tot,
-    n_switches,
-    peak_power,
-    tdis_tot,
-)
-
 __all__ = ["closed_loop_kpis"]
 
 
@@ -45,6 +36,17 @@ def closed_loop_kpis(
         ``pele_tot`` (peak 15-min electrical power, kW/m²), ``peak_power_kw``,
         ``energy_kwh``, ``discomfort`` (Eqn 49, K²), ``n_switches``.
     """
+    # Imported on use: bayes_ccr.metrics loads scipy.stats (about 1 s), which
+    # `bayes-ccr simulate` would otherwise pay through bayes_ccr.plant.
+    from bayes_ccr.metrics import (
+        cost_tot,
+        discomfort,
+        ener_tot,
+        n_switches,
+        peak_power,
+        tdis_tot,
+    )
+
     h = history if start is None else history.loc[history.index >= pd.Timestamp(start)]
     if len(h) < 2:
         raise ValueError("need at least 2 scored steps for KPIs")
