@@ -69,14 +69,23 @@ def test_negative_control_noise_forced_too_small_fails_coverage() -> None:
     assert not _covers(yt, *wrong.predict_moments(Xt))
 
 
-def test_weights_scale_the_noise_precision() -> None:
-    """Weight c on every row means noise σ²/c: the fitted σ² scales by c."""
-    X, y = _data(300, seed=5)
+def test_weights_are_relative_noise_precisions() -> None:
+    """Uniform weights change nothing; down-weighted noisy rows stop inflating σ²."""
+    rng = np.random.default_rng(5)
+    X = rng.random((300, 2))
+    f = np.sin(3 * X[:, 0]) + X[:, 1] ** 2
+    sd = np.where(np.arange(300) < 150, 0.05, 0.5)
+    y = f + sd * rng.standard_normal(300)
     full = GPExpert().fit(X, y)
     half = GPExpert().fit(X, y, np.full(300, 0.5))
-    assert half.noise_ == pytest.approx(0.5 * full.noise_, rel=0.1)
+    Xt, _ = _data(20, seed=50)
+    np.testing.assert_allclose(half.predict_moments(Xt)[1], full.predict_moments(Xt)[1])
+    w = np.where(np.arange(300) < 150, 1.0, 0.01)
+    weighted = GPExpert().fit(X, y, w)
+    # σ² ≈ Σ w r² / Σ w = (0.05² + 0.01 · 0.5²) / 1.01 ≈ 0.005, unweighted ≈ 0.126.
+    assert full.noise_ == pytest.approx(0.126, rel=0.3)
+    assert weighted.noise_ == pytest.approx(0.005, rel=0.5)
     # Near-zero weights are dropped, not given a huge noise.
-    w = np.ones(300)
     w[:100] = 1e-6
     dropped = GPExpert().fit(X, y, w)
     assert dropped._train_x.shape[0] == 200

@@ -9,9 +9,11 @@ Model (gpytorch's split: model / likelihood / objective kept apart):
   data (heating on/off), while 5/2 is still twice differentiable, so the
   torch path has gradients for NUTS.
 - likelihood: Gaussian, noise σ² >= ``noise_floor`` (in standardised-y
-  units); on training row i the noise is σ²/w_i with w_i the sample weight
-  (EM responsibility), so w acts as a precision multiplier as in weighted
-  least squares. Rows with w < 1e-3 are dropped.
+  units); on training row i the noise is σ²·w̄/w_i, with w_i the sample
+  weight (EM responsibility) and w̄ their mean: weights are relative noise
+  precisions, as in weighted least squares. Scaling all weights changes
+  nothing, and σ² then estimates the weighted noise Σw r²/Σw, as the EM
+  M-step's weighted likelihood does. Rows with w < 1e-3 are dropped.
 - objective: ``ExactMarginalLogLikelihood`` plus the log-priors (MAP type-II),
   maximised by L-BFGS (strong Wolfe line search) for at most ``max_iter``
   iterations from a fixed initialisation. On clusters above
@@ -102,7 +104,7 @@ def build_kernel(kernel: str, n_inputs: int) -> Any:
 
 
 def weighted_likelihood(noise_floor: float) -> Any:
-    """Gaussian likelihood whose noise on training rows is σ²/w (``weights=`` kwarg)."""
+    """Gaussian likelihood with noise σ²/w on rows given ``weights=`` (else σ²)."""
     import gpytorch
     from linear_operator.operators import DiagLinearOperator
 
@@ -223,8 +225,8 @@ class GPExpert(Expert):
     ) -> Self:
         """Fit the hyper-parameters by MAP type-II and cache the Cholesky factor.
 
-        ``sample_weight`` w_i scales the noise to σ²/w_i; rows with w < 1e-3
-        are dropped, so 0/1 weights fit exactly the subset.
+        ``sample_weight`` w_i sets the noise of row i to σ²·w̄/w_i; rows with
+        w < 1e-3 are dropped, so 0/1 weights fit exactly the subset.
         """
         import gpytorch
         import torch
@@ -254,7 +256,7 @@ class GPExpert(Expert):
         self.y_mean_, self.y_scale_ = weighted_standardisation(yk, wk)
         train_x = torch.as_tensor(Xk)
         train_z = torch.as_tensor((yk - self.y_mean_) / self.y_scale_)
-        train_w = torch.as_tensor(wk)
+        train_w = torch.as_tensor(wk / wk.mean())
         sub = np.arange(train_x.shape[0])
         if sub.size > int(self.hyper_subset):
             rng = np.random.default_rng(self.random_state)

@@ -9,8 +9,9 @@ parts:
   k-means centres of the training inputs (seeded; weighted by sample_weight);
   ``ConstantMean`` and the same ARD kernel and priors as the exact GP
   (:func:`~bayes_ccr.ccr.experts.gp.build_kernel`).
-- likelihood: Gaussian, noise σ² >= ``noise_floor``, σ²/w_i on training row i
-  (as the exact GP: weights are noise precisions; rows with w < 1e-3 dropped).
+- likelihood: Gaussian, noise σ² >= ``noise_floor``, σ²·w̄/w_i on training
+  row i (as the exact GP: weights are relative noise precisions; rows with
+  w < 1e-3 dropped).
 - objective: ``VariationalELBO`` with ``num_data`` = the number of rows kept,
   maximised by Adam on minibatches of ``batch_size`` rows for ``n_steps``
   steps; minibatch order from a torch.Generator seeded by ``random_state``.
@@ -149,7 +150,7 @@ class SparseGPExpert(Expert):
     ) -> Self:
         """Maximise the ELBO over variational and kernel parameters.
 
-        ``sample_weight`` w_i scales the noise of row i to σ²/w_i; rows with
+        ``sample_weight`` w_i sets the noise of row i to σ²·w̄/w_i; rows with
         w < 1e-3 are dropped, so 0/1 weights fit exactly the subset.
         """
         import gpytorch
@@ -178,7 +179,7 @@ class SparseGPExpert(Expert):
             lik.train()
             train_x = torch.as_tensor(Xk)
             train_z = torch.as_tensor((yk - self.y_mean_) / self.y_scale_)
-            train_w = torch.as_tensor(wk)
+            train_w = torch.as_tensor(wk / wk.mean())
             elbo = gpytorch.mlls.VariationalELBO(lik, model, num_data=n)
             opt = torch.optim.Adam([*model.parameters(), *lik.parameters()], lr=self.lr)
             gen = torch.Generator().manual_seed(seed)
