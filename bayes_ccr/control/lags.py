@@ -2,19 +2,25 @@
 
 The paper maps weather and controls at time t straight to the room temperature
 at t (a static map). A room at 15-minute resolution mostly remembers where it
-was, so the dynamic forward model adds lags: the feature row for step t is
+was, so the dynamic forward model adds lags: with delay d = ``control_delay``
+the feature row for step t is
 
-    [ exogenous_t (E) | controls_t (C) | controls_{t-1..t-u_lags} (C·u_lags)
+    [ exogenous_t (E) | controls_{t-d} (C) | controls_{t-d-1..t-d-u_lags} (C·u_lags)
       | y_{t-1..t-y_lags} ]
 
-and the target is y_t. ``y_lags=0, u_lags=0`` gives the paper's static map.
-Rows follow the plant's convention: row k's control acts over [t_k, t_k + step),
-so its effect on y shows from row k + 1 on; with ``u_lags >= 1`` the model sees it.
+and the target is y_t. ``y_lags=0, u_lags=0, control_delay=0`` is the paper's
+static map (daily data, where a day's energy and its mean temperature coincide).
+
+The delay matters. In the plant's 15-minute data, row k holds the measurement
+taken at t_k and the power applied *after* it, over [t_k, t_k + step): that
+power cannot have caused y_k, but a thermostat chose it *because of* y_k, so a
+model given u_k for y_k learns that heating goes with cold rooms and a planner
+would believe it. ``control_delay=1`` (the default) feeds only powers that
+acted before the measurement.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -36,7 +42,9 @@ class LagSpec:
     target : str
         The room temperature column.
     y_lags, u_lags : int
-        Number of lagged targets and lagged controls (>= 0).
+        Number of lagged targets, and of control lags beyond the first (>= 0).
+    control_delay : int
+        Steps between a control and the first target it can affect (0 or more).
     """
 
     exogenous: tuple[str, ...]
@@ -44,13 +52,14 @@ class LagSpec:
     target: str
     y_lags: int = 2
     u_lags: int = 1
+    control_delay: int = 1
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "exogenous", tuple(self.exogenous))
         object.__setattr__(self, "controls", tuple(self.controls))
         if not self.controls:
             raise ValueError("LagSpec needs at least one control column")
-        for name in ("y_lags", "u_lags"):
+        for name in ("y_lags", "u_lags", "control_delay"):
             v = getattr(self, name)
             if int(v) != v or v < 0:
                 raise ValueError(f"{name} must be a non-negative integer, got {v}")
@@ -71,7 +80,7 @@ class LagSpec:
     @property
     def max_lag(self) -> int:
         """Rows of history needed before the first predicted step."""
-        return max(self.y_lags, self.u_lags)
+        return max(self.y_lags, self.control_delay + self.u_lags)
 
     @property
     def n_features(self) -> int:
@@ -80,9 +89,12 @@ class LagSpec:
 
     def feature_names(self) -> list[str]:
         """Names of the feature columns, in row order."""
-        names = [*self.exogenous, *self.controls]
+        d = self.control_delay
+        names = list(self.exogenous)
         names += [
-            f"{c} (t-{k})" for k in range(1, self.u_lags + 1) for c in self.controls
+            c if k == 0 else f"{c} (t-{k})"
+            for k in range(d, d + self.u_lags + 1)
+            for c in self.controls
         ]
         names += [f"{self.target} (t-{k})" for k in range(1, self.y_lags + 1)]
         return names
@@ -95,6 +107,7 @@ class LagSpec:
             "target": self.target,
             "y_lags": self.y_lags,
             "u_lags": self.u_lags,
+            "control_delay": self.control_delay,
         }
 
     @classmethod
@@ -107,6 +120,7 @@ class LagSpec:
                 target=str(data["target"]),
                 y_lags=int(data["y_lags"]),  # type: ignore[call-overload]
                 u_lags=int(data["u_lags"]),  # type: ignore[call-overload]
+                control_delay=int(data["control_delay"]),  # type: ignore[call-overload]
             )
         except (KeyError, TypeError) as exc:
             raise ValueError(f"invalid LagSpec data: {exc}") from exc
@@ -145,17 +159,8 @@ def make_lagged(
     U = frame[list(spec.controls)].to_numpy(dtype=float)
     Y = frame[spec.target].to_numpy(dtype=float)
     rows = np.arange(k, n)
-    parts: list[np.ndarray] = [E[rows], U[rows]]
-    parts += [U[rows - j] for j in range(1, spec.u_lags + 1)]
+    d = spec.control_delay
+    parts: list[np.ndarray] = [E[rows]]
+    parts += [U[rows - d - j] for j in range(spec.u_lags + 1)]
     parts += [Y[rows - j, None] for j in range(1, spec.y_lags + 1)]
     return np.hstack(parts), Y[rows], frame.index[rows]
-
-
-def feature_row_block(
-    exog: np.ndarray,
-    u_now: np.ndarray,
-    u_past: Sequence[np.ndarray],
-    y_past: Sequence[np.ndarray],
-) -> np.ndarray:
-    """One step's feature rows for all members, in the LagSpec order (numpy)."""
-    return np.hstack([exog, u_now, *u_past, *(y[:, None] for y in y_past)])

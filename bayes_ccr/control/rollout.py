@@ -53,9 +53,9 @@ class History:
     Attributes
     ----------
     y : ndarray (y_lags,)
-        Last measured targets, oldest first (``y[-1]`` is y at the origin - 1).
+        Last measured targets, oldest first (``y[-1]`` is the newest).
     u : ndarray (u_lags, n_controls)
-        Last applied controls, oldest first.
+        The ``u_lags`` controls before the first planned one, oldest first.
     """
 
     y: np.ndarray
@@ -155,6 +155,9 @@ def rollout(
     exog : array (horizon, E) or (n_members, horizon, E)
         Exogenous inputs (forecast mean, or one forecast sample path per member).
     U : array (n_members, horizon, C), or (n_members, horizon) for one control
+        ``U[j]`` is the control ``control_delay`` steps before target ``j``: with
+        delay 1, the controls applied from the origin on, and the targets are
+        the ``horizon`` measurements after the origin.
     sample : bool
         Sample component and noise at each step (True) or propagate the mean.
     seed : int, Generator or None

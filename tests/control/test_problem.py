@@ -78,6 +78,7 @@ def test_tighter_comfort_weight_narrows_temperature_intervals(room, history, for
     dev_loose = np.abs(pl.temperature - SETPOINT).mean()
     dev_tight = np.abs(pt.temperature - SETPOINT).mean()
     assert dev_tight < dev_loose
+
     def width(p):
         q = p.temperature_quantiles()
         return q["0.95"] - q["0.05"]

@@ -96,7 +96,14 @@ def test_bad_inputs(room, history, forecast):
 def test_make_lagged_layout():
     import pandas as pd
 
-    spec = LagSpec(exogenous=("e",), controls=("u",), target="y", y_lags=2, u_lags=1)
+    spec = LagSpec(
+        exogenous=("e",),
+        controls=("u",),
+        target="y",
+        y_lags=2,
+        u_lags=1,
+        control_delay=0,
+    )
     frame = pd.DataFrame(
         {"e": [1.0, 2, 3, 4], "u": [10.0, 20, 30, 40], "y": [5.0, 6, 7, 8]}
     )
@@ -105,6 +112,12 @@ def test_make_lagged_layout():
     np.testing.assert_array_equal(y, [7, 8])
     assert list(idx) == [2, 3]
     assert spec.feature_names() == ["e", "u", "u (t-1)", "y (t-1)", "y (t-2)"]
+    causal = LagSpec(exogenous=("e",), controls=("u",), target="y", y_lags=1, u_lags=1)
+    Xc, yc, _ = make_lagged(frame, causal)
+    # control_delay=1: the row for y_t carries u_{t-1} and u_{t-2}, never u_t.
+    np.testing.assert_array_equal(Xc, [[3, 20, 10, 6], [4, 30, 20, 7]])
+    np.testing.assert_array_equal(yc, [7, 8])
+    assert causal.feature_names() == ["e", "u (t-1)", "u (t-2)", "y (t-1)"]
     with pytest.raises(ValueError, match="not in the data"):
         make_lagged(frame.drop(columns="e"), spec)
     with pytest.raises(ValueError, match="at least one control"):
