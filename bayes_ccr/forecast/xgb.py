@@ -1,0 +1,299 @@
+"""XGBoost weather forecaster on the 8 calendar pseudo-inputs (paper §4).
+
+One gradient-boosted tree model per weather variable, as in the paper. On the
+calendar features alone such a model can only learn climatology, and on a
+single TMY year it cannot even do that for days of the year it never saw
+(trees extrapolate as constants). The paper's sequential re-learning feeds it
+the recently observed weather; here that is explicit, as a *direct
+multi-horizon* model with the lead time as an input:
+
+    z(t + ℓ) = f(calendar(t + ℓ), ℓ, z(t), z(t) - z(t - 1 h), mean z over the
+               last 24 h, z at the target's slot on the last observed day,
+               climatological mean and spread at t + ℓ)
+
+where ``z = (y - clim mean) / clim spread`` is the standardised anomaly from
+:class:`~bayes_ccr.forecast.climatology.KernelClimatology`. The forecast is
+``clim mean + clim spread · f``. Direct rather than recursive: one model
+serves every lead, errors do not compound through fed-back predictions, and a
+forecast costs one batched prediction per variable. Lead time is an input, so
+the model itself learns how the anomaly's memory decays, from persistence at
+short leads to climatology at long ones.
+
+Probabilistic output: residual quantiles per lead time. The models are first
+fitted on the training data minus its last ``calibration_fraction`` (a block
+in time), their standardised errors on that block give quantiles per lead
+(:func:`~bayes_ccr.forecast.residuals.lead_quantiles`) and the copula
+correlation; then the models are refitted on all the data. Errors of the
+refitted model are, if anything, smaller, so intervals err on the wide side.
+Residual quantiles were chosen over xgboost's quantile loss because they
+cost one model per variable instead of one per level, cannot cross, and are
+calibrated on held-out data by construction.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from bayes_ccr.data.calendar import calendar_features
+from bayes_ccr.forecast.base import DEFAULT_LEVELS, Forecaster, as_rng
+from bayes_ccr.forecast.climatology import KernelClimatology
+from bayes_ccr.forecast.residuals import (
+    copula_correlation,
+    daily_source,
+    lead_quantiles,
+)
+
+__all__ = ["XGBoostForecaster"]
+
+FEATURES = (
+    "lead_hours",
+    "last_minus_daily",
+    "trend_1h",
+    "change_24h",
+    "daily_anomaly",
+    "clim_mean",
+    "clim_spread",
+)
+
+
+# The linear part uses the recent changes, which must extrapolate to events
+# larger than any in training. Climatology stays out of it: a day of the year
+# far from the training data has a biased climatology, and only the trees (whose
+# corrections are bounded) may use it.
+_RIDGE = 1e-3
+
+
+def _linear(coef: np.ndarray, x: np.ndarray, leads: np.ndarray) -> np.ndarray:
+    """Linear part: per-lead intercept + coefficients · anomaly features."""
+    c = coef[leads - 1]
+    return c[:, 0] + np.sum(c[:, 1:] * _linear_inputs(x), axis=1)
+
+
+def _linear_inputs(x: np.ndarray) -> np.ndarray:
+    # The anomaly features follow the calendar inputs and the lead; the last
+    # two columns (climatological mean and spread) and the one before them
+    # (anomaly of daily persistence against climatology) are left out.
+    return x[:, -6:-3]
+
+
+class XGBoostForecaster(Forecaster):
+    """Direct multi-horizon XGBoost forecaster, one model per variable.
+
+    Parameters
+    ----------
+    max_horizon : int
+        Longest lead (steps) trained for; longer horizons raise.
+    n_estimators, max_depth, learning_rate : int, int, float
+        XGBoost settings.
+    n_origins : int
+        Training origins drawn (evenly spaced in time) per fit.
+    leads_per_origin : int
+        Random leads per training origin (rows = n_origins · leads_per_origin).
+    calibration_fraction : float
+        Trailing fraction of the training data held out for the error quantiles.
+    bandwidth_days : float
+        Kernel width of the climatology.
+    sequential : bool
+        Refit with the history's new observations before each forecast.
+    levels : sequence of float
+        Stored quantile levels.
+    seed : int or None
+        Seed of the row subsampling and of xgboost.
+    """
+
+    def __init__(
+        self,
+        max_horizon: int = 96,
+        n_estimators: int = 100,
+        max_depth: int = 4,
+        learning_rate: float = 0.05,
+        min_child_weight: float = 200.0,
+        n_origins: int = 3000,
+        leads_per_origin: int = 8,
+        calibration_fraction: float = 0.2,
+        bandwidth_days: float = 10.0,
+        sequential: bool = False,
+        levels=DEFAULT_LEVELS,
+        calendar: tuple[str, ...] = ("hour",),
+        seed: int | None = 0,
+    ):
+        self.max_horizon = max_horizon
+        self.n_estimators = n_estimators
+        self.max_depth = max_depth
+        self.learning_rate = learning_rate
+        self.min_child_weight = min_child_weight
+        self.n_origins = n_origins
+        self.leads_per_origin = leads_per_origin
+        self.calibration_fraction = calibration_fraction
+        self.bandwidth_days = bandwidth_days
+        self.sequential = sequential
+        self.levels = levels
+        self.calendar = calendar
+        self.seed = seed
+
+    # -- features -----------------------------------------------------------
+    def _design(
+        self,
+        y: np.ndarray,
+        times: pd.DatetimeIndex,
+        clim: KernelClimatology,
+        origins: np.ndarray,
+        leads: np.ndarray,
+        j: int,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Features, daily persistence and spread for variable j at (origin, lead).
+
+        Returns ``x`` (n, n_features), ``p`` (n,) and ``s`` (n,); the model's
+        target is ``(y(t + ℓ) - p) / s``.
+        """
+        d = self.steps_per_day_
+        ix = pd.DatetimeIndex(times[origins] + leads * self.step_)
+        cal = calendar_features(ix)[list(self.calendar)].to_numpy()
+        yj = y[:, j]
+        c, s = clim.mean_at(ix)[:, j], clim.spread_at(ix)[:, j]
+        p = yj[origins + daily_source(leads, d)]
+        now = yj[origins]
+        cols = [
+            leads * (self.step_ / pd.Timedelta("1h")),
+            (now - p) / s,
+            (now - yj[origins - self.steps_per_hour_]) / s,
+            (now - yj[origins - d]) / s,
+            (p - c) / s,
+            c,
+            s,
+        ]
+        return np.column_stack([cal, *cols]), p, s
+
+    def _new_model(self, rng: np.random.Generator):
+        from xgboost import XGBRegressor
+
+        return XGBRegressor(
+            n_estimators=self.n_estimators,
+            max_depth=self.max_depth,
+            learning_rate=self.learning_rate,
+            subsample=0.8,
+            min_child_weight=self.min_child_weight,
+            tree_method="hist",
+            n_jobs=1,
+            random_state=int(rng.integers(2**31 - 1)),
+        )
+
+    def _fit_models(self, y, times, clim, end: int, rng) -> tuple[list, np.ndarray]:
+        """Fit the linear part and one tree model per variable (targets < ``end``).
+
+        Returns the models and the linear coefficients (max_horizon, n_vars, 4).
+        """
+        h = int(self.max_horizon)
+        first = self.min_history - 1
+        last = end - 1 - h
+        if last - first < 10:
+            raise ValueError(
+                f"too little training data: {end} rows for max_horizon={h} and "
+                f"{self.min_history} rows of history"
+            )
+        n_o = min(int(self.n_origins), last - first + 1)
+        grid = np.linspace(first, last, n_o).round().astype(int)
+        origins = np.repeat(grid, int(self.leads_per_origin))
+        leads = rng.integers(1, h + 1, size=origins.size)
+        all_o = np.repeat(grid, h)
+        all_l = np.tile(np.arange(1, h + 1), grid.size)
+        coef = np.empty((h, y.shape[1], 4))
+        models = []
+        for j in range(y.shape[1]):
+            # Linear part, per lead, on every lead of the origin grid.
+            x, p, s = self._design(y, times, clim, all_o, all_l, j)
+            r = ((y[all_o + all_l, j] - p) / s).reshape(grid.size, h)
+            a = np.concatenate(
+                [np.ones((all_o.size, 1)), _linear_inputs(x)], axis=1
+            ).reshape(grid.size, h, -1)
+            ok = np.isfinite(r) & np.all(np.isfinite(a), axis=2)  # gaps
+            r, a = np.where(ok, r, 0.0), np.where(ok[..., None], a, 0.0)
+            gram = np.einsum("nhi,nhk->hik", a, a) + _RIDGE * np.eye(a.shape[2])
+            coef[:, j] = np.linalg.solve(
+                gram, np.einsum("nhi,nh->hi", a, r)[..., None]
+            )[..., 0]
+            # Trees on what the linear part leaves.
+            x, p, s = self._design(y, times, clim, origins, leads, j)
+            target = (y[origins + leads, j] - p) / s - _linear(coef[:, j], x, leads)
+            ok = np.isfinite(target) & np.all(np.isfinite(x), axis=1)
+            if ok.sum() < 100:
+                raise ValueError("fewer than 100 complete training rows; use more data")
+            model = self._new_model(rng)
+            model.fit(x[ok], target[ok])
+            models.append(model)
+        return models, coef
+
+    def _predict_y(
+        self, models, coef, y, times, clim, origins
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Point forecasts and spreads, each (n_origins, max_horizon, n_vars)."""
+        h = int(self.max_horizon)
+        o = np.repeat(origins, h)
+        leads = np.tile(np.arange(1, h + 1), origins.size)
+        mean = np.empty((origins.size, h, y.shape[1]))
+        spread = np.empty_like(mean)
+        for j, model in enumerate(models):
+            x, p, s = self._design(y, times, clim, o, leads, j)
+            r = _linear(coef[:, j], x, leads) + model.predict(x)
+            mean[:, :, j] = (p + s * r).reshape(origins.size, h)
+            spread[:, :, j] = s.reshape(origins.size, h)
+        return mean, spread
+
+    def _fit(self) -> None:
+        if int(self.max_horizon) != self.max_horizon or self.max_horizon < 1:
+            raise ValueError(
+                f"max_horizon must be a positive integer, got {self.max_horizon}"
+            )
+        if not 0.0 < self.calibration_fraction < 1.0:
+            raise ValueError(
+                "calibration_fraction must lie in (0, 1), "
+                f"got {self.calibration_fraction}"
+            )
+        self.steps_per_day_ = int(pd.Timedelta("1D") / self.step_)
+        self.steps_per_hour_ = max(1, int(pd.Timedelta("1h") / self.step_))
+        self.min_history = self.steps_per_day_ + 1
+        rng = as_rng(self.seed)
+        times = pd.DatetimeIndex(self.train_.index)
+        y = self.train_.to_numpy(float)
+        n = len(y)
+        h = int(self.max_horizon)
+        # Held-out block: the models and climatology see only rows before it.
+        split = round(n * (1.0 - self.calibration_fraction))
+        clim_early = KernelClimatology(
+            self.train_.iloc[:split], self.step_, self.bandwidth_days
+        )
+        models, coef = self._fit_models(y, times, clim_early, split, rng)
+        cal_origins = np.arange(
+            max(split, self.min_history - 1), n - h, self.steps_per_hour_
+        )
+        if cal_origins.size < 20:
+            raise ValueError(
+                f"the calibration block ({n - split} rows) is too short for "
+                f"max_horizon={h}; use more data or a larger calibration_fraction"
+            )
+        pred, _ = self._predict_y(models, coef, y, times, clim_early, cal_origins)
+        clim = KernelClimatology(self.train_, self.step_, self.bandwidth_days)
+        target = cal_origins[:, None] + np.arange(1, h + 1)
+        # Standardise by the final climatology, the one forecasts will use.
+        err = (y[target] - pred) / clim.spread_at(times)[target]
+        self.error_quantiles_ = lead_quantiles(err, np.asarray(self.levels, float))
+        self.rho_ = copula_correlation(err)
+        self.climatology_ = clim
+        self.models_, self.linear_coef_ = self._fit_models(y, times, clim, n, rng)
+
+    def _predict(self, history, horizon, index):
+        hist = history.iloc[-self.min_history :]
+        y = hist.to_numpy(float)
+        times = pd.DatetimeIndex(hist.index)
+        mean, spread = self._predict_y(
+            self.models_,
+            self.linear_coef_,
+            y,
+            times,
+            self.climatology_,
+            np.array([len(y) - 1]),
+        )
+        mean, spread = mean[0, :horizon], spread[0, :horizon]
+        quant = mean[None] + spread[None] * self.error_quantiles_[:, :horizon]
+        return mean, np.asarray(self.levels, float), quant, self.rho_
