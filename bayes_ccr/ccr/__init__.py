@@ -9,7 +9,7 @@
 """
 
 from bayes_ccr.ccr.cluster import ClusterResult, SmallClusterWarning, fit_clusters
-from bayes_ccr.ccr.estimator import BayesianCCR
+from bayes_ccr.ccr.estimator import BayesianCCR, ExpertFitWarning
 from bayes_ccr.ccr.experts import EXPERTS, Expert, expert_from_state, make_expert
 from bayes_ccr.ccr.gates import ForestGate, SoftmaxGate, XGBoostGate, make_gate
 from bayes_ccr.ccr.io import ModelFormatError
@@ -20,6 +20,7 @@ __all__ = [
     "BayesianCCR",
     "ClusterResult",
     "Expert",
+    "ExpertFitWarning",
     "ForestGate",
     "GaussianPredictive",
     "MixturePredictive",

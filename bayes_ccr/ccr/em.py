@@ -176,7 +176,11 @@ def run_em(
             if np.count_nonzero(rows) < e.min_samples:
                 kept.append(l_idx)
                 continue
-            e = e.fit(X[rows], y[rows], sample_weight=w[rows])
+            try:
+                e = e.fit(X[rows], y[rows], sample_weight=w[rows])
+            except (RuntimeError, np.linalg.LinAlgError, FloatingPointError):
+                rejected_steps.append(f"iteration {it + 1}: expert {l_idx} (failed)")
+                continue
             m_l, v_l = e.predict_moments(X)
             M_n, V_n = M.copy(), V.copy()
             M_n[:, l_idx], V_n[:, l_idx] = m_l, v_l

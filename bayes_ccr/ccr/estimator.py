@@ -11,6 +11,8 @@ Fit, in the order of the paper:
    ``min_samples`` is merged into the nearest cluster (``small_cluster="merge"``)
    or gets a Bayesian polynomial expert of degree 1 (``"simplify"``); both warn
    with :class:`~bayes_ccr.ccr.cluster.SmallClusterWarning`.  Never a crash or a NaN.
+   An expert whose fit fails numerically (``NUMERICAL_ERRORS``, e.g. a GP's
+   Cholesky) gets the same degree-1 fallback, with an :class:`ExpertFitWarning`.
 4. **Classify** — the gate (:mod:`bayes_ccr.ccr.gates`) is fitted on the cluster
    labels and returns probabilities g_l(x).
 5. **Regress** — one expert per cluster (:mod:`bayes_ccr.ccr.experts`) on the
@@ -82,7 +84,17 @@ if TYPE_CHECKING:
     import numpy.typing as npt
     import torch
 
-__all__ = ["EXPERT_NAMES", "BayesianCCR"]
+__all__ = ["EXPERT_NAMES", "NUMERICAL_ERRORS", "BayesianCCR", "ExpertFitWarning"]
+
+# Numerical failures of an expert fit (a GP's Cholesky, a solver): caught, warned
+# about, and answered with the degree-1 polynomial fallback.  NotPSDError of
+# linear_operator is a RuntimeError.
+NUMERICAL_ERRORS = (RuntimeError, np.linalg.LinAlgError, FloatingPointError)
+
+
+class ExpertFitWarning(UserWarning):
+    """An expert failed to fit numerically and was replaced by the fallback."""
+
 
 EXPERT_NAMES = ("gp", "sparse_gp", "bnn", "poly")
 _FALLBACK = ("poly", {"degree": 1})
@@ -122,6 +134,17 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         What to do with a cluster below its expert's ``min_samples``.
     em_tol : float
         Relative tolerance on the log-likelihood gain that stops EM.
+    calibration : {None, "blocked_cv"}
+        ``"blocked_cv"``: after the fit, refit on ``calibration_folds``
+        contiguous folds of the training rows (time order as given), predict
+        each held-out fold, and choose one factor c that multiplies every
+        expert variance by minimising the mean out-of-fold CRPS over a grid
+        c in [1/4, 400]; stored in ``variance_scale_``.  This widens the
+        experts' in-sample uncertainty to what they achieve on an unseen block
+        of time (blocked CV is what the experiments score on).  Costs
+        ``calibration_folds`` extra fits.  ``None``: c = 1.
+    calibration_folds : int
+        Contiguous folds of the calibration (>= 2).
 
     Attributes
     ----------
@@ -148,6 +171,8 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         Best ℓ among the steps of the last, fully refused EM iteration.
     em_rejected_steps_ : list of str
         EM steps undone because they would have lowered ℓ.
+    variance_scale_ : float
+        Factor on every expert variance (1 unless ``calibration`` is set).
     """
 
     def __init__(
@@ -164,6 +189,8 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         cluster_weight: float | None = None,
         small_cluster: str = "merge",
         em_tol: float = 1e-6,
+        calibration: str | None = None,
+        calibration_folds: int = 5,
     ) -> None:
         self.gate = gate
         self.expert = expert
@@ -177,6 +204,8 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         self.cluster_weight = cluster_weight
         self.small_cluster = small_cluster
         self.em_tol = em_tol
+        self.calibration = calibration
+        self.calibration_folds = calibration_folds
 
     # ------------------------------------------------------------------ checks
     def _validate_params_ccr(self) -> None:
@@ -220,6 +249,14 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
                     f"{pname} must be a dict or None, got {type(v).__name__}"
                 )
         make_gate(self.gate, **dict(self.gate_params or {}))  # checks gate_params
+        if self.calibration not in (None, "blocked_cv"):
+            raise ValueError(
+                f"calibration must be None or 'blocked_cv', got {self.calibration!r}"
+            )
+        if int(self.calibration_folds) < 2:
+            raise ValueError(
+                f"calibration_folds must be >= 2, got {self.calibration_folds}"
+            )
 
     # ----------------------------------------------------------------- experts
     def _expert_for(self, name: str | None, n_rows: int) -> tuple[str, Any]:
@@ -326,7 +363,20 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
             name, e = self._expert_for(
                 _FALLBACK[0] if c in simplify else None, int(rows.sum())
             )
-            experts.append(e.fit(Xs[rows], ya[rows]))
+            try:
+                e = e.fit(Xs[rows], ya[rows])
+            except NUMERICAL_ERRORS as exc:
+                warnings.warn(
+                    f"the {name!r} expert of cluster {c} ({int(rows.sum())} rows) "
+                    f"failed to fit ({type(exc).__name__}: {exc}); it uses a "
+                    "Bayesian polynomial expert of degree 1 instead",
+                    ExpertFitWarning,
+                    stacklevel=2,
+                )
+                name, e = self._expert_for(_FALLBACK[0], 0)
+                e = e.fit(Xs[rows], ya[rows])
+                simplify.add(c)
+            experts.append(e)
             names.append(name)
         self.expert_names_ = names
         em = run_em(
@@ -350,7 +400,50 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         self.em_status_ = em.status
         self.em_rejected_loglik_ = em.rejected_loglik
         self.em_rejected_steps_ = list(em.rejected_steps)
+        self.variance_scale_ = 1.0
+        self.calibration_scores_: dict[float, float] = {}
+        if self.calibration == "blocked_cv":
+            self._calibrate(Xa, ya)
         return self
+
+    def _calibrate(self, X: np.ndarray, y: np.ndarray) -> None:
+        """Variance factor minimising the out-of-fold CRPS on contiguous folds."""
+        from sklearn.base import clone
+        from sklearn.model_selection import KFold
+
+        from bayes_ccr.metrics import crps_mixture
+
+        k = min(int(self.calibration_folds), X.shape[0] // 2)
+        if k < 2:
+            return
+        inner = clone(self).set_params(calibration=None)
+        W, M, V, Y = [], [], [], []
+        for tr, te in KFold(k, shuffle=False).split(X):
+            with warnings.catch_warnings():
+                # The small-cluster story repeats per fold; the outer fit told it.
+                warnings.simplefilter("ignore", SmallClusterWarning)
+                d = clone(inner).fit(X[tr], y[tr]).predict_dist(X[te])
+            W.append(d.weights)
+            M.append(d.means)
+            V.append(d.variances)
+            Y.append(y[te])
+        L = max(w.shape[1] for w in W)
+
+        def pad(a: np.ndarray, fill: float) -> np.ndarray:
+            out = np.full((a.shape[0], L), fill)
+            out[:, : a.shape[1]] = a
+            return out
+
+        Wc = np.vstack([pad(w, 0.0) for w in W])
+        Mc = np.vstack([pad(m, 0.0) for m in M])
+        Vc = np.vstack([pad(v, 1.0) for v in V])
+        Yc = np.concatenate(Y)
+        grid = np.geomspace(0.25, 400.0, 97)
+        scores = {
+            float(c): float(np.mean(crps_mixture(Yc, Wc, Mc, Vc * c))) for c in grid
+        }
+        self.calibration_scores_ = scores
+        self.variance_scale_ = min(scores, key=scores.__getitem__)
 
     # ----------------------------------------------------------------- predict
     def _scaled(self, X: npt.ArrayLike) -> np.ndarray:
@@ -379,7 +472,7 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         W = self._weights(self.gate_.predict_proba(Xs))
         mv = [e.predict_moments(Xs) for e in self.experts_]
         M = np.column_stack([m for m, _ in mv])
-        V = np.column_stack([v for _, v in mv])
+        V = np.column_stack([v for _, v in mv]) * self.variance_scale_
         return MixturePredictive(W, M, V)
 
     def predict(self, X: npt.ArrayLike) -> np.ndarray:
@@ -426,7 +519,7 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
             W = self.gate_.predict_proba_torch(Xs)
         mv = [e.predict_moments_torch(Xs) for e in self.experts_]
         M = torch.stack([m for m, _ in mv], dim=1)
-        V = torch.stack([v for _, v in mv], dim=1)
+        V = torch.stack([v for _, v in mv], dim=1) * float(self.variance_scale_)
         mean, var = mixture_moments(W, M, V)
         return mean, var
 

@@ -56,6 +56,8 @@ _PARAMS = (
     "cluster_weight",
     "small_cluster",
     "em_tol",
+    "calibration",
+    "calibration_folds",
 )
 
 
@@ -137,6 +139,7 @@ def save_model(model: BayesianCCR, path: str | Path) -> None:
         "em_status": model.em_status_,
         "em_rejected_loglik": model.em_rejected_loglik_,
         "em_rejected_steps": list(model.em_rejected_steps_),
+        "variance_scale": float(model.variance_scale_),
         "scaler": model.scaler_.to_dict(),
         "gate": _jsonable(g_meta),
         "experts": _jsonable(e_metas),
@@ -220,6 +223,8 @@ def load_model(path: str | Path) -> BayesianCCR:
         model.em_status_ = str(meta["em_status"])
         model.em_rejected_loglik_ = meta["em_rejected_loglik"]
         model.em_rejected_steps_ = list(meta["em_rejected_steps"])
+        model.variance_scale_ = float(meta["variance_scale"])
+        model.calibration_scores_ = {}
         model.gate_ = gate
         model.experts_ = experts
     except (KeyError, TypeError) as exc:

@@ -211,3 +211,52 @@ def test_bad_data_raises(ccr_poly, step_train):
         BayesianCCR(n_clusters=500, **POLY5).fit(X, y)
     with pytest.raises(ValueError, match="inconsistent numbers of samples"):
         BayesianCCR(**POLY5).fit(X, y[:-1])
+
+
+class _FailsOnBigClusters(PolyExpert):
+    """Raises a numerical error (as a GP's Cholesky can) on more than 150 rows."""
+
+    def fit(self, X, y, sample_weight=None):
+        if len(y) > 150:
+            raise RuntimeError("matrix not positive definite")
+        return super().fit(X, y, sample_weight)
+
+
+def test_expert_that_fails_numerically_is_replaced_with_a_warning(step_train):
+    from bayes_ccr.ccr import ExpertFitWarning
+
+    model = BayesianCCR(n_clusters=2, expert=_FailsOnBigClusters, random_state=0)
+    with pytest.warns(ExpertFitWarning, match="failed to fit"):
+        model.fit(*step_train)
+    assert "poly" in model.expert_names_
+    assert np.all(np.isfinite(model.predict_dist(step_train[0]).var))
+
+
+def test_blocked_cv_calibration_widens_overconfident_experts(step_train, step_test):
+    """Experts 10x too confident: the CV factor restores coverage; none is 1."""
+
+    class _Overconfident(PolyExpert):
+        def predict_moments(self, X):
+            m, v = super().predict_moments(X)
+            return m, v / 10.0
+
+    X, y = step_train
+    kw = {"expert": _Overconfident, "n_clusters": 2, "random_state": 0}
+    raw = BayesianCCR(**kw).fit(X, y)
+    cal = BayesianCCR(calibration="blocked_cv", **kw).fit(X, y)
+    assert raw.variance_scale_ == 1.0
+    assert 3.0 < cal.variance_scale_ < 30.0
+    Xt, yt = step_test
+    lo_band, hi_band = _coverage_band(len(yt))
+    assert not lo_band <= coverage(yt, *raw.predict_dist(Xt).interval(0.9)) <= hi_band
+    assert lo_band <= coverage(yt, *cal.predict_dist(Xt).interval(0.9)) <= hi_band
+    np.testing.assert_array_equal(cal.predict(Xt), raw.predict(Xt))
+
+
+def test_bad_calibration_params_raise(step_train):
+    with pytest.raises(ValueError, match="calibration must be"):
+        BayesianCCR(calibration="conformal", **POLY5).fit(*step_train)
+    with pytest.raises(ValueError, match="calibration_folds must be >= 2"):
+        BayesianCCR(calibration="blocked_cv", calibration_folds=1, **POLY5).fit(
+            *step_train
+        )

@@ -1,0 +1,1 @@
+"""Runnable experiments; each writes its tables under ``reports/``."""
