@@ -19,15 +19,19 @@ forecast costs one batched prediction per variable. Lead time is an input, so
 the model itself learns how the anomaly's memory decays, from persistence at
 short leads to climatology at long ones.
 
-Probabilistic output: residual quantiles per lead time. The models are first
-fitted on the training data minus its last ``calibration_fraction`` (a block
-in time), their standardised errors on that block give quantiles per lead
-(:func:`~bayes_ccr.forecast.residuals.lead_quantiles`) and the copula
-correlation; then the models are refitted on all the data. Errors of the
-refitted model are, if anything, smaller, so intervals err on the wide side.
-Residual quantiles were chosen over xgboost's quantile loss because they
-cost one model per variable instead of one per level, cannot cross, and are
-calibrated on held-out data by construction.
+Probabilistic output: residual quantiles per lead time, cross-fitted. The
+training data is cut into ``n_folds`` contiguous blocks
+(:func:`bayes_ccr.data.blocked_splits`, gap = max_horizon); for each block the
+models and the climatology are fitted on the other blocks and forecast from
+hourly origins inside it. The pooled standardised errors give quantiles per
+lead (:func:`~bayes_ccr.forecast.residuals.lead_quantiles`) and the copula
+correlation; then the models are refitted on all the data. Cross-fitting uses
+every season for the error distribution (a single trailing block of a TMY year
+holds one season and about fifty days, too few for the 5 % and 95 % quantiles
+at long leads). Residual quantiles were chosen over xgboost's quantile loss
+because they cost one model per variable instead of one per level, cannot
+cross, and are calibrated on held-out data by construction. Cost: n_folds + 1
+fits.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ import numpy as np
 import pandas as pd
 
 from bayes_ccr.data.calendar import calendar_features
+from bayes_ccr.data.splits import blocked_splits
 from bayes_ccr.forecast.base import DEFAULT_LEVELS, Forecaster, as_rng
 from bayes_ccr.forecast.climatology import KernelClimatology
 from bayes_ccr.forecast.residuals import (
@@ -90,8 +95,8 @@ class XGBoostForecaster(Forecaster):
         Training origins drawn (evenly spaced in time) per fit.
     leads_per_origin : int
         Random leads per training origin (rows = n_origins · leads_per_origin).
-    calibration_fraction : float
-        Trailing fraction of the training data held out for the error quantiles.
+    n_folds : int
+        Blocked folds (in time) for the cross-fitted error quantiles.
     bandwidth_days : float
         Kernel width of the climatology.
     sequential : bool
@@ -111,7 +116,7 @@ class XGBoostForecaster(Forecaster):
         min_child_weight: float = 200.0,
         n_origins: int = 3000,
         leads_per_origin: int = 8,
-        calibration_fraction: float = 0.2,
+        n_folds: int = 3,
         bandwidth_days: float = 10.0,
         sequential: bool = False,
         levels=DEFAULT_LEVELS,
@@ -125,7 +130,7 @@ class XGBoostForecaster(Forecaster):
         self.min_child_weight = min_child_weight
         self.n_origins = n_origins
         self.leads_per_origin = leads_per_origin
-        self.calibration_fraction = calibration_fraction
+        self.n_folds = n_folds
         self.bandwidth_days = bandwidth_days
         self.sequential = sequential
         self.levels = levels
@@ -245,11 +250,8 @@ class XGBoostForecaster(Forecaster):
             raise ValueError(
                 f"max_horizon must be a positive integer, got {self.max_horizon}"
             )
-        if not 0.0 < self.calibration_fraction < 1.0:
-            raise ValueError(
-                "calibration_fraction must lie in (0, 1), "
-                f"got {self.calibration_fraction}"
-            )
+        if int(self.n_folds) != self.n_folds or self.n_folds < 2:
+            raise ValueError(f"n_folds must be an integer >= 2, got {self.n_folds}")
         self.steps_per_day_ = int(pd.Timedelta("1D") / self.step_)
         self.steps_per_hour_ = max(1, int(pd.Timedelta("1h") / self.step_))
         self.min_history = self.steps_per_day_ + 1
@@ -258,25 +260,32 @@ class XGBoostForecaster(Forecaster):
         y = self.train_.to_numpy(float)
         n = len(y)
         h = int(self.max_horizon)
-        # Held-out block: the models and climatology see only rows before it.
-        split = round(n * (1.0 - self.calibration_fraction))
-        clim_early = KernelClimatology(
-            self.train_.iloc[:split], self.step_, self.bandwidth_days
-        )
-        models, coef = self._fit_models(y, times, clim_early, split, rng)
-        cal_origins = np.arange(
-            max(split, self.min_history - 1), n - h, self.steps_per_hour_
-        )
-        if cal_origins.size < 20:
+        if n < self.n_folds * (h + self.min_history + 10):
             raise ValueError(
-                f"the calibration block ({n - split} rows) is too short for "
-                f"max_horizon={h}; use more data or a larger calibration_fraction"
+                f"too little training data: {n} rows for max_horizon={h}, "
+                f"{self.min_history} rows of history and n_folds={self.n_folds}"
             )
-        pred, _ = self._predict_y(models, coef, y, times, clim_early, cal_origins)
         clim = KernelClimatology(self.train_, self.step_, self.bandwidth_days)
-        target = cal_origins[:, None] + np.arange(1, h + 1)
-        # Standardise by the final climatology, the one forecasts will use.
-        err = (y[target] - pred) / clim.spread_at(times)[target]
+        spread = clim.spread_at(times)
+        errors = []
+        # Cross-fitting over blocked folds: each block's errors come from models
+        # (and a climatology) that never saw it; the block itself is observed
+        # history at forecast time, as it would be in use.
+        for keep, held in blocked_splits(n, self.n_folds, gap=h):
+            y_fold = np.full_like(y, np.nan)
+            y_fold[keep] = y[keep]
+            frame = pd.DataFrame(y_fold, index=times, columns=self.train_.columns)
+            clim_fold = KernelClimatology(frame, self.step_, self.bandwidth_days)
+            models, coef = self._fit_models(y_fold, times, clim_fold, n, rng)
+            start = max(held[0], self.min_history - 1)
+            origins = np.arange(start, held[-1] - h, self.steps_per_hour_)
+            if origins.size == 0:
+                continue
+            pred, _ = self._predict_y(models, coef, y, times, clim_fold, origins)
+            target = origins[:, None] + np.arange(1, h + 1)
+            # Standardise by the final climatology, the one forecasts will use.
+            errors.append((y[target] - pred) / spread[target])
+        err = np.concatenate(errors)
         self.error_quantiles_ = lead_quantiles(err, np.asarray(self.levels, float))
         self.rho_ = copula_correlation(err)
         self.climatology_ = clim

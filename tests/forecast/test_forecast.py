@@ -82,8 +82,8 @@ def _coverage(fc_list, truth, shrink=1.0):
     return float(np.mean(hits))
 
 
-def _stationary_coverage():
-    w = synthetic()
+def _stationary_coverage(seed: int = 0):
+    w = synthetic(seed=seed)
     split = 24 * 270
     f = XGBoostForecaster(max_horizon=24, n_estimators=60, seed=1).fit(w.iloc[:split])
     origins = np.arange(split + 24, len(w) - 25, 24)
@@ -106,19 +106,6 @@ def _stationary_coverage():
 
 
 @pytest.mark.slow
-def test_interval_coverage_sanity_band_and_shrunk_control():
-    """Coverage of 90 % intervals is in a wide sanity band; shrunk 4x it collapses."""
-    fcs, truth, _ = _stationary_coverage()
-    assert 0.7 < _coverage(fcs, truth) < 0.99
-    assert _coverage(fcs, truth, shrink=4.0) < 0.5
-
-
-@pytest.mark.slow
-@pytest.mark.xfail(
-    reason="known defect: held-out 90 % coverage is about 0.78 (under-dispersed "
-    "residual quantiles); see the forecast report",
-    strict=True,
-)
 def test_interval_coverage_on_stationary_data_and_shrunk_control():
     """90 % intervals cover 90 % of held-out truths; intervals shrunk 4x do not.
 
@@ -126,26 +113,8 @@ def test_interval_coverage_on_stationary_data_and_shrunk_control():
     0.08) and leads 6, 12, 24 h; the tolerance is 3 binomial standard errors
     with n = number of origins (conservative: leads of one origin correlate).
     """
-    w = synthetic()
-    split = 24 * 270
-    f = XGBoostForecaster(max_horizon=24, n_estimators=60, seed=1).fit(w.iloc[:split])
-    origins = np.arange(split + 24, len(w) - 25, 24)
-    leads = np.array([6, 12, 24]) - 1
-    fcs, truth = [], []
-    for o in origins:
-        fc = f.forecast(w.iloc[: o + 1], 24)
-        fcs.append(
-            WeatherForecast(
-                fc.index[leads],
-                fc.columns,
-                fc.mean[leads],
-                fc.levels,
-                fc.quantiles[:, leads],
-                fc.lead_correlation,
-            )
-        )
-        truth.append(w.to_numpy()[o + 1 + leads])
-    tol = 3 * np.sqrt(0.9 * 0.1 / origins.size)
+    fcs, truth, n_origins = _stationary_coverage()
+    tol = 3 * np.sqrt(0.9 * 0.1 / n_origins)
     cov = _coverage(fcs, truth)
     assert abs(cov - 0.9) < tol, (cov, tol)
     assert abs(_coverage(fcs, truth, shrink=4.0) - 0.9) > tol
