@@ -15,7 +15,7 @@ import torch
 from sklearn.exceptions import NotFittedError
 
 from bayes_ccr.ccr.experts import expert_from_state, make_expert
-from bayes_ccr.ccr.predictive import GaussianPredictive
+from bayes_ccr.ccr.predictive import GaussianPredictive, MixturePredictive
 
 NOISE_SD = 0.2
 
@@ -24,9 +24,13 @@ CASES: dict[str, dict] = {
     "poly": {"degree": 5},
     "gp": {},
     "sparse_gp": {"n_inducing": 32, "n_steps": 250, "lr": 0.05, "batch_size": 128},
+    "bnn": {},
 }
+# Training rows of the shared fit: mean-field VI needs more rows to be
+# calibrated (its intervals are too wide on small clusters).
+N_TRAIN: dict[str, int] = {"bnn": 1000}
 # Fewer steps where a check only compares two fits with each other.
-QUICK: dict[str, dict] = {"sparse_gp": {"n_steps": 40}}
+QUICK: dict[str, dict] = {"sparse_gp": {"n_steps": 40}, "bnn": {"n_steps": 40}}
 SLOW = {"bnn", "sparse_gp"}
 
 
@@ -55,9 +59,9 @@ _FITTED: dict[str, object] = {}
 
 
 def fitted(name: str):
-    """One fit per expert on 400 rows, shared by the checks that only predict."""
+    """One fit per expert, shared by the checks that only predict."""
     if name not in _FITTED:
-        X, y = make_data(400, seed=1)
+        X, y = make_data(N_TRAIN.get(name, 400), seed=1)
         _FITTED[name] = make_expert(name, random_state=0, **CASES[name]).fit(X, y)
     return _FITTED[name]
 
@@ -77,20 +81,21 @@ def test_calibrated_on_held_out_data_and_negative_control(name: str) -> None:
     assert coverage_ok(yt, mean, var)
     # Negative control: intervals half as wide must fail the same check.
     assert not coverage_ok(yt, mean, var / 4.0)
+    # predict_dist: Gaussian, or (BNN) the mixture over draws, same moments.
     dist = expert.predict_dist(Xt)
-    assert isinstance(dist, GaussianPredictive)
-    np.testing.assert_array_equal(dist.var, var)
+    assert isinstance(dist, (GaussianPredictive, MixturePredictive))
+    np.testing.assert_allclose(dist.mean, mean, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(dist.var, var, rtol=1e-10)
 
 
 def test_predictive_variance_shrinks_with_more_data(name: str) -> None:
-    X, y = make_data(400, seed=3)
+    X, y = make_data(N_TRAIN.get(name, 400), seed=1)
     Xt, _ = make_data(300, seed=4)
     small = make_expert(name, random_state=0, **CASES[name]).fit(X[:40], y[:40])
-    large = make_expert(name, random_state=0, **CASES[name]).fit(X, y)
     v_small = small.predict_moments(Xt)[1]
-    v_large = large.predict_moments(Xt)[1]
+    v_large = fitted(name).predict_moments(Xt)[1]
     assert np.mean(v_large) < np.mean(v_small)
-    # With 400 rows the predictive variance is close to the noise variance.
+    # With hundreds of rows the predictive variance is close to the noise.
     assert np.mean(v_large) < 1.5 * NOISE_SD**2
 
 

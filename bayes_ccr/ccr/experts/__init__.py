@@ -5,11 +5,14 @@
   switches to the sparse GP above ``max_exact_samples`` rows.
 - :class:`SparseGPExpert` ("sparse_gp"): SVGP (gpytorch), k-means inducing
   points, minibatch ELBO.
+- :class:`BNNExpert` ("bnn"): one-hidden-layer Bayesian network (pyro),
+  SVI with an AutoNormal guide; predictive over stored posterior draws.
 - :func:`make_expert` builds one by name; :func:`expert_from_state` rebuilds a
   saved one; :class:`Expert` is the shared interface.
 """
 
 from bayes_ccr.ccr.experts.base import Expert
+from bayes_ccr.ccr.experts.bnn import BNNExpert
 from bayes_ccr.ccr.experts.gp import GPExpert, LargeClusterWarning
 from bayes_ccr.ccr.experts.poly import PolyExpert
 from bayes_ccr.ccr.experts.registry import EXPERTS, expert_from_state, make_expert
@@ -17,6 +20,7 @@ from bayes_ccr.ccr.experts.sparse_gp import SparseGPExpert
 
 __all__ = [
     "EXPERTS",
+    "BNNExpert",
     "Expert",
     "GPExpert",
     "LargeClusterWarning",

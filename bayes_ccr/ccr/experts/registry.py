@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 
 from bayes_ccr.ccr.experts.base import Expert
+from bayes_ccr.ccr.experts.bnn import BNNExpert
 from bayes_ccr.ccr.experts.gp import GPExpert
 from bayes_ccr.ccr.experts.poly import PolyExpert
 from bayes_ccr.ccr.experts.sparse_gp import SparseGPExpert
@@ -17,6 +18,7 @@ EXPERTS: dict[str, type[Expert]] = {
     PolyExpert.name: PolyExpert,
     GPExpert.name: GPExpert,
     SparseGPExpert.name: SparseGPExpert,
+    BNNExpert.name: BNNExpert,
 }
 
 
