@@ -70,7 +70,7 @@ def _check_q(q: npt.ArrayLike) -> tuple[np.ndarray, bool]:
     if qa.ndim > 1:
         raise ValueError(f"q must be a float or a 1-D array, got shape {qa.shape}")
     if not np.all((qa > 0.0) & (qa < 1.0)):
-        raise ValueError(f"q must lie strictly inside (0, 1), got {q}")
+        raise ValueError(f"q must lie strictly inside (0, 1), got {qa.tolist()!r}")
     return qa, qa.ndim == 0
 
 

@@ -64,6 +64,8 @@ if TYPE_CHECKING:
     import numpy.typing as npt
     import torch
 
+    from bayes_ccr.ccr.experts.sparse_gp import SparseGPExpert
+
 __all__ = ["GPExpert", "LargeClusterWarning", "build_kernel", "weighted_likelihood"]
 
 # Rows with a weight below this are dropped: σ²/w would be huge and only cost time.
@@ -194,6 +196,7 @@ class GPExpert(Expert):
         self.max_exact_samples = max_exact_samples
         self.random_state = random_state
         self.sparse_params = sparse_params
+        self.delegate_: SparseGPExpert | None
 
     @property
     def min_samples(self) -> int:
@@ -245,7 +248,10 @@ class GPExpert(Expert):
                 LargeClusterWarning,
                 stacklevel=2,
             )
-            params = {"kernel": self.kernel, "noise_floor": self.noise_floor}
+            params: dict[str, Any] = {
+                "kernel": self.kernel,
+                "noise_floor": self.noise_floor,
+            }
             params.update(self.sparse_params or {})
             self.delegate_ = SparseGPExpert(random_state=self.random_state, **params)
             self.delegate_.fit(Xa, ya, w)
