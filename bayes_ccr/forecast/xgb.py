@@ -231,19 +231,21 @@ class XGBoostForecaster(Forecaster):
 
     def _predict_y(
         self, models, coef, y, times, clim, origins
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Point forecasts and spreads, each (n_origins, max_horizon, n_vars)."""
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Linear-part forecasts, tree corrections (both in units of y) and
+        spreads, each (n_origins, max_horizon, n_vars)."""
         h = int(self.max_horizon)
         o = np.repeat(origins, h)
         leads = np.tile(np.arange(1, h + 1), origins.size)
-        mean = np.empty((origins.size, h, y.shape[1]))
-        spread = np.empty_like(mean)
+        base = np.empty((origins.size, h, y.shape[1]))
+        tree = np.empty_like(base)
+        spread = np.empty_like(base)
         for j, model in enumerate(models):
             x, p, s = self._design(y, times, clim, o, leads, j)
-            r = _linear(coef[:, j], x, leads) + model.predict(x)
-            mean[:, :, j] = (p + s * r).reshape(origins.size, h)
-            spread[:, :, j] = s.reshape(origins.size, h)
-        return mean, spread
+            base[:, :, j] = (p + s * _linear(coef[:, j], x, leads)).reshape(-1, h)
+            tree[:, :, j] = (s * model.predict(x)).reshape(-1, h)
+            spread[:, :, j] = s.reshape(-1, h)
+        return base, tree, spread
 
     def _fit(self) -> None:
         if int(self.max_horizon) != self.max_horizon or self.max_horizon < 1:
@@ -267,7 +269,7 @@ class XGBoostForecaster(Forecaster):
             )
         clim = KernelClimatology(self.train_, self.step_, self.bandwidth_days)
         spread = clim.spread_at(times)
-        errors = []
+        targets, bases, trees = [], [], []
         # Cross-fitting over blocked folds: each block's errors come from models
         # (and a climatology) that never saw it; the block itself is observed
         # history at forecast time, as it would be in use.
@@ -281,11 +283,25 @@ class XGBoostForecaster(Forecaster):
             origins = np.arange(start, held[-1] - h, self.steps_per_hour_)
             if origins.size == 0:
                 continue
-            pred, _ = self._predict_y(models, coef, y, times, clim_fold, origins)
+            base, tree, _ = self._predict_y(models, coef, y, times, clim_fold, origins)
             target = origins[:, None] + np.arange(1, h + 1)
-            # Standardise by the final climatology, the one forecasts will use.
-            errors.append((y[target] - pred) / spread[target])
-        err = np.concatenate(errors)
+            targets.append(target)
+            bases.append(base)
+            trees.append(tree)
+        target = np.concatenate(targets)
+        e_base, tree = y[target] - np.concatenate(bases), np.concatenate(trees)
+        # Weight of the trees per lead and variable, least squares on held-out
+        # errors, in [0, 1]: at short leads the linear part is near-optimal and
+        # the trees' season-bound corrections only add noise.
+        ok = np.isfinite(e_base) & np.isfinite(tree)
+        e0, t0 = np.where(ok, e_base, 0.0), np.where(ok, tree, 0.0)
+        den = np.sum(t0 * t0, axis=0)
+        alpha = np.where(
+            den > 0, np.sum(e0 * t0, axis=0) / np.where(den > 0, den, 1), 0
+        )
+        self.tree_weight_ = np.clip(alpha, 0.0, 1.0)  # (max_horizon, n_vars)
+        # Standardise by the final climatology, the one forecasts will use.
+        err = (e_base - self.tree_weight_ * tree) / spread[target]
         self.error_quantiles_ = lead_quantiles(err, np.asarray(self.levels, float))
         self.rho_ = copula_correlation(err)
         self.climatology_ = clim
@@ -295,7 +311,7 @@ class XGBoostForecaster(Forecaster):
         hist = history.iloc[-self.min_history :]
         y = hist.to_numpy(float)
         times = pd.DatetimeIndex(hist.index)
-        mean, spread = self._predict_y(
+        base, tree, spread = self._predict_y(
             self.models_,
             self.linear_coef_,
             y,
@@ -303,6 +319,7 @@ class XGBoostForecaster(Forecaster):
             self.climatology_,
             np.array([len(y) - 1]),
         )
-        mean, spread = mean[0, :horizon], spread[0, :horizon]
+        mean = (base[0] + self.tree_weight_ * tree[0])[:horizon]
+        spread = spread[0, :horizon]
         quant = mean[None] + spread[None] * self.error_quantiles_[:, :horizon]
         return mean, np.asarray(self.levels, float), quant, self.rho_

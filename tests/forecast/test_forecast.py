@@ -110,11 +110,13 @@ def test_interval_coverage_on_stationary_data_and_shrunk_control():
     """90 % intervals cover 90 % of held-out truths; intervals shrunk 4x do not.
 
     One origin per day (errors a day apart are nearly independent: 0.9**24 =
-    0.08) and leads 6, 12, 24 h; the tolerance is 3 binomial standard errors
-    with n = number of origins (conservative: leads of one origin correlate).
+    0.08) and leads 6, 12, 24 h. The tolerance is 3 standard errors of two
+    binomial sources: the test sample (n = number of origins; leads of one
+    origin correlate, so not 3x that) and the error quantiles themselves,
+    estimated from about one independent error per training day (270).
     """
     fcs, truth, n_origins = _stationary_coverage()
-    tol = 3 * np.sqrt(0.9 * 0.1 / n_origins)
+    tol = 3 * np.sqrt(0.9 * 0.1 / n_origins + 0.9 * 0.1 / 270)
     cov = _coverage(fcs, truth)
     assert abs(cov - 0.9) < tol, (cov, tol)
     assert abs(_coverage(fcs, truth, shrink=4.0) - 0.9) > tol
