@@ -1,4 +1,4 @@
-"""Probabilistic weather forecasters (paper §4 XGBoost) and their baselines.
+"""Probabilistic weather forecasters (XGBoost, paper §4; LSTM, §3.2) and baselines.
 
 ``fit(weather, columns) -> self``; ``forecast(history, horizon, n_samples, seed)
 -> WeatherForecast`` (mean, quantiles, intervals, copula sample paths);
@@ -15,6 +15,7 @@ from bayes_ccr.forecast.base import (
 )
 from bayes_ccr.forecast.baselines import PerfectForecast, PersistenceForecaster
 from bayes_ccr.forecast.climatology import ClimatologyForecaster, KernelClimatology
+from bayes_ccr.forecast.lstm import LSTMForecaster
 from bayes_ccr.forecast.skill import default_baselines, forecast_skill
 from bayes_ccr.forecast.xgb import XGBoostForecaster
 
@@ -24,6 +25,7 @@ __all__ = [
     "ClimatologyForecaster",
     "Forecaster",
     "KernelClimatology",
+    "LSTMForecaster",
     "NotFittedError",
     "PerfectForecast",
     "PersistenceForecaster",
