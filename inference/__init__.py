@@ -1,13 +1,14 @@
 """inference: model-agnostic inverse uncertainty quantification.
 
-Build an :class:`InverseProblem` (batched forward, observations, Gaussian noise, Gaussian
-prior and/or box bounds, optional torch forward and log-penalty), run a method, get a
-:class:`Posterior` (draws in the bounded space, bands, diagnostics, arviz output).
+Build an :class:`InverseProblem` (batched forward, observations, Gaussian noise,
+Gaussian prior and/or box bounds, optional torch forward and log-penalty), run a
+method, get a :class:`Posterior` (draws in the bounded space, bands, diagnostics,
+arviz output).
 
 Methods
 -------
 lm_ies        Levenberg-Marquardt iterative ensemble smoother (Chen & Oliver 2013).
-esmda         Ensemble smoother with multiple data assimilation (Emerick & Reynolds 2013).
+esmda         Ensemble smoother, multiple data assimilation (Emerick & Reynolds 2013).
 nuts          pyro's No-U-Turn sampler on the torch forward.
 random_walk   Adaptive Metropolis, batched over chains, for black-box forwards.
 nelder_mead   MAP by Nelder-Mead (the paper's baseline).

@@ -71,7 +71,9 @@ def to_inference_data(post: Posterior) -> az.InferenceData:
         "attrs": attrs,
     }
     if post.sample_stats:
-        kwargs["sample_stats"] = {k: np.asarray(v) for k, v in post.sample_stats.items()}
+        kwargs["sample_stats"] = {
+            k: np.asarray(v) for k, v in post.sample_stats.items()
+        }
     if post.predictive is not None:
         kwargs["posterior_predictive"] = {"y": post.predictive}
     if post.observations is not None:

@@ -56,13 +56,17 @@ def inflation_factors(
     """
     if alphas is None:
         if int(n_assimilations) != n_assimilations or n_assimilations < 1:
-            raise ValueError(f"n_assimilations must be a positive int; got {n_assimilations}")
+            raise ValueError(
+                f"n_assimilations must be a positive int; got {n_assimilations}"
+            )
         return np.full(int(n_assimilations), float(n_assimilations))
     a = np.asarray(alphas, dtype=float).reshape(-1)
     if a.size == 0 or not np.all(np.isfinite(a)) or np.any(a <= 0):
         raise ValueError("alphas must be a non-empty sequence of positive numbers")
     if not np.isclose(np.sum(1 / a), 1.0, rtol=0, atol=1e-8):
-        raise ValueError(f"the inverses of alphas must sum to 1; they sum to {np.sum(1 / a)}")
+        raise ValueError(
+            f"the inverses of alphas must sum to 1; they sum to {np.sum(1 / a)}"
+        )
     return a
 
 
@@ -84,7 +88,7 @@ def prior_ensemble(
 def perturbations(
     problem: InverseProblem, n_members: int, rng: np.random.Generator, center: bool
 ) -> Array:
-    """Whitened observation perturbations ``N(0, I)`` (n_members, n_obs), centred if asked."""
+    """Whitened perturbations ``N(0, I)`` (n_members, n_obs), centred if asked."""
     e = rng.standard_normal((n_members, problem.n_obs))
     if center:
         e = e - e.mean(0)
@@ -159,9 +163,11 @@ def esmda(
         z, y, ids = z[keep], y[keep], ids[keep]
         y_white = problem.whiten(y)
         mismatch.append(_mismatch(y_white, d_white))
-        # Emerick & Reynolds (2013) Eqn 3 with d_j = d + sqrt(alpha) e_j, e_j ~ N(0, C_D),
+        # Emerick & Reynolds (2013) Eqn 3, d_j = d + sqrt(alpha) e_j, e_j ~ N(0, C_D),
         # written in whitened data space where C_D = I.
-        perturbed = d_white + np.sqrt(a) * perturbations(problem, z.shape[0], rng, center)
+        perturbed = d_white + np.sqrt(a) * perturbations(
+            problem, z.shape[0], rng, center
+        )
         with blas_limit(blas_threads):
             if loc is None:
                 k = gain(anomalies(z), anomalies(y_white), float(a), truncation)

@@ -5,7 +5,8 @@ smoother for efficient history matching and uncertainty quantification", Computa
 Geosciences 17:689-703. Each member ``j`` minimises its randomised-maximum-likelihood
 objective
 
-    O_j(z) = (z - z_j^pr)^T C_M^{-1} (z - z_j^pr) + (g(z) - d_j)^T C_D^{-1} (g(z) - d_j),
+    O_j(z) = (z - z_j^pr)^T C_M^{-1} (z - z_j^pr)
+             + (g(z) - d_j)^T C_D^{-1} (g(z) - d_j),
 
 ``z_j^pr`` a prior draw and ``d_j = d + e_j`` perturbed data, by Levenberg-Marquardt
 steps in which the prior term of the Gauss-Newton Hessian is scaled by ``1 + lambda``
@@ -107,7 +108,7 @@ def lm_ies(
         Maximum number of trial iterations (accepted or rejected).
     seed : int, Generator or None
     localization : Localization or array_like (n_params, n_obs), optional
-        Covariance localisation of the gain (see :class:`inference.linalg.Localization`).
+        Covariance localisation of the gain (:class:`inference.linalg.Localization`).
     truncation : float in (0, 1]
         Energy fraction kept in the SVD of the whitened sensitivity (unlocalised gain).
     lambda_init : float, optional
@@ -218,10 +219,13 @@ def lm_ies(
         bad = nonfinite_rows(y_try)
         if bad.size:
             warn_rejected(
-                "lm_ies", ids[bad], "their trial steps are rejected (previous state kept)"
+                "lm_ies",
+                ids[bad],
+                "their trial steps are rejected (previous state kept)",
             )
             rejected_members.update(ids[bad].tolist())
-            z_try[bad], y_try[bad] = z[bad], problem.to_bounded(z[bad]) * np.nan
+            z_try[bad] = z[bad]
+            y_try[bad] = 0.0  # replaced by the kept state's predictions below
         y_try_white = problem.whiten(y_try)
         if bad.size:
             y_try_white[bad] = y_white[bad]
@@ -245,7 +249,10 @@ def lm_ies(
             if max_step < step_tol:
                 stop_reason = "step"
                 break
-            if data_mismatch_tol is not None and rec["data_mismatch"][-1] <= data_mismatch_tol:
+            if (
+                data_mismatch_tol is not None
+                and rec["data_mismatch"][-1] <= data_mismatch_tol
+            ):
                 stop_reason = "data_mismatch"
                 break
         elif lam > lambda_max:
@@ -275,9 +282,7 @@ def lm_ies(
     )
 
 
-def _prior_whitener(
-    problem: InverseProblem, a: Array, a_pinv: Array, localized: bool
-):  # type: ignore[no-untyped-def]
+def _prior_whitener(problem: InverseProblem, a: Array, a_pinv: Array, localized: bool):  # type: ignore[no-untyped-def]
     """Map ``z - z_pr`` rows to coordinates whose squared norm is the prior term.
 
     Without localisation the update stays in the prior ensemble's subspace and the

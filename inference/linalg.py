@@ -1,8 +1,8 @@
 """Ensemble linear algebra shared by the smoothers, with naive references for tests.
 
 All ensembles are rows first: parameters ``(n_members, n_params)``, predictions
-``(n_members, n_obs)``. Predictions are whitened by the noise Cholesky factor before they
-reach these kernels, so the noise covariance is the identity here (``C_D = I``).
+``(n_members, n_obs)``. Predictions are whitened by the noise Cholesky factor before
+they reach these kernels, so the noise covariance is the identity here (``C_D = I``).
 
 The Kalman-type gain of both smoothers is
 
@@ -43,7 +43,7 @@ def anomalies(ensemble: Array) -> Array:
 
 
 def tsvd(matrix: Array, truncation: float) -> tuple[Array, Array, Array]:
-    """Thin SVD keeping the leading singular values that hold ``truncation`` of the energy.
+    """Thin SVD keeping the leading singular values with ``truncation`` of the energy.
 
     Parameters
     ----------
@@ -113,7 +113,13 @@ def gaspari_cohn(r: npt.ArrayLike) -> Array:
     out[a] = -0.25 * ra**5 + 0.5 * ra**4 + 0.625 * ra**3 - 5 / 3 * ra**2 + 1
     rb = r[b]
     out[b] = (
-        rb**5 / 12 - 0.5 * rb**4 + 0.625 * rb**3 + 5 / 3 * rb**2 - 5 * rb + 4 - 2 / (3 * rb)
+        rb**5 / 12
+        - 0.5 * rb**4
+        + 0.625 * rb**3
+        + 5 / 3 * rb**2
+        - 5 * rb
+        + 4
+        - 2 / (3 * rb)
     )
     return np.clip(out, 0.0, 1.0)
 
@@ -221,7 +227,7 @@ def as_localization(
 def localized_gain(
     dz: Array, dd: Array, alpha: float, noise_cov: Array, loc: Localization
 ) -> Array:
-    """``(rho_zd o dZ^T dD)(rho_dd o dD^T dD + alpha C_D)^{-1}``, predictions unwhitened.
+    """``(rho_zd o dZ^T dD)(rho_dd o dD^T dD + alpha C_D)^{-1}``, raw predictions.
 
     Parameters
     ----------

@@ -132,7 +132,9 @@ def nuts(
         for name in ("lp", "acceptance_rate", "step_size", "n_steps")
     }
     diverging = np.zeros((n_chains, n_draws), dtype=bool)
-    saved = (torch.get_rng_state(), np.random.get_state(), random.getstate())
+    # pyro.set_rng_seed seeds the global torch / numpy / random generators; keep the
+    # caller's states and put them back.
+    saved = (torch.get_rng_state(), np.random.get_state(), random.getstate())  # noqa: NPY002
     try:
         for c in range(n_chains):
             pyro.set_rng_seed(int(chain_seeds[c]))
@@ -144,14 +146,25 @@ def nuts(
             )
             state = {"prev_mean": 0.0, "prev_count": counter["n"]}
 
-            def hook(kern: Any, params: Any, stage: str, i: int, c: int = c) -> None:
+            def hook(
+                kern: Any,
+                params: Any,
+                stage: str,
+                i: int,
+                c: int = c,
+                state: dict[str, float] = state,
+            ) -> None:
                 n_calls = counter["n"] - state["prev_count"]
                 state["prev_count"] = counter["n"]
                 mean_acc = float(kern._mean_accept_prob)
                 if stage.startswith("Sample"):
                     # pyro keeps a running mean of the acceptance probability; undo it.
                     n = i + 1
-                    acc = n * mean_acc - (n - 1) * state["prev_mean"] if n > 1 else mean_acc
+                    acc = (
+                        n * mean_acc - (n - 1) * state["prev_mean"]
+                        if n > 1
+                        else mean_acc
+                    )
                     draws[c, i] = params["z"].detach().numpy()
                     stats["acceptance_rate"][c, i] = acc
                     stats["step_size"][c, i] = float(kern.step_size)
@@ -179,7 +192,7 @@ def nuts(
                     diverging[c, idx] = True
     finally:
         torch.set_rng_state(saved[0])
-        np.random.set_state(saved[1])
+        np.random.set_state(saved[1])  # noqa: NPY002
         random.setstate(saved[2])
     sample_stats = dict(stats)
     sample_stats["diverging"] = diverging
@@ -268,7 +281,9 @@ def random_walk(
         n_evals += n_chains
         n_nonfinite += int(np.sum(~np.isfinite(lp_prop)))
         with np.errstate(over="ignore", invalid="ignore"):
-            acc = np.where(np.isfinite(lp_prop), np.minimum(1.0, np.exp(lp_prop - lp)), 0.0)
+            acc = np.where(
+                np.isfinite(lp_prop), np.minimum(1.0, np.exp(lp_prop - lp)), 0.0
+            )
         move = rng.random(n_chains) < acc
         z = np.where(move[:, None], prop, z)
         lp = np.where(move, lp_prop, lp)

@@ -83,7 +83,9 @@ def nelder_mead(
         return -val if np.isfinite(val) else np.inf
 
     if not np.isfinite(f(z0)):
-        raise NonFiniteForwardError("nelder_mead: the log posterior is not finite at init")
+        raise NonFiniteForwardError(
+            "nelder_mead: the log posterior is not finite at init"
+        )
     res = optimize.minimize(
         f,
         z0,
@@ -123,7 +125,8 @@ def lbfgs(
     """
     if problem.torch_forward is None:
         raise ValueError(
-            "lbfgs needs gradients: build the InverseProblem with torch_forward=..., or "
+            "lbfgs needs gradients: build the InverseProblem with torch_forward=..., "
+            "or "
             "use nelder_mead"
         )
     import torch

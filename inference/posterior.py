@@ -72,7 +72,8 @@ class Posterior:
         self.draws = np.asarray(self.draws, dtype=float)
         if self.draws.ndim != 3:
             raise ValueError(
-                f"draws must have shape (n_chains, n_draws, n_params); got {self.draws.shape}"
+                "draws must have shape (n_chains, n_draws, n_params); "
+                f"got {self.draws.shape}"
             )
         if self.kind not in KINDS:
             raise ValueError(f"kind must be one of {KINDS}; got {self.kind!r}")
@@ -151,7 +152,9 @@ class Posterior:
         """
         problem = problem if problem is not None else self.problem
         if problem is None:
-            raise ValueError("pass the InverseProblem: this Posterior does not hold one")
+            raise ValueError(
+                "pass the InverseProblem: this Posterior does not hold one"
+            )
         y = problem.evaluate(self.flat_draws())
         if include_noise:
             y = y + problem.sample_noise(y.shape[0], seed)
@@ -182,7 +185,7 @@ class Posterior:
 
     # ------------------------------------------------------------------ I/O
     def to_arviz(self) -> arviz.InferenceData:
-        """The posterior as an arviz ``InferenceData`` (see :mod:`inference.arviz_io`)."""
+        """The posterior as an arviz ``InferenceData`` (see ``inference.arviz_io``)."""
         from inference.arviz_io import to_inference_data
 
         return to_inference_data(self)

@@ -1,17 +1,17 @@
 """The inverse problem: forward model, observations, noise, prior and bounds.
 
 An :class:`InverseProblem` is everything an inverse method needs and nothing more. It
-knows no physics: the forward is a batched callable ``forward(X) -> Y`` with ``X`` shaped
-``(n_members, n_params)`` and ``Y`` shaped ``(n_members, n_obs)``.
+knows no physics: the forward is a batched callable ``forward(X) -> Y`` with ``X``
+shaped ``(n_members, n_params)`` and ``Y`` shaped ``(n_members, n_obs)``.
 
 Priors
 ------
-* Gaussian prior only (``prior_mean`` with ``prior_std`` or ``prior_cov``): that Gaussian.
+* Gaussian prior only (``prior_mean``, ``prior_std`` or ``prior_cov``): that Gaussian.
 * Box bounds only (``lower`` and ``upper``, both finite for every parameter): uniform on
   the box.
 * Gaussian prior and bounds (bounds may be one-sided or infinite for some parameters):
-  the Gaussian truncated to the box, i.e. density proportional to the Gaussian inside the
-  box and zero outside.
+  the Gaussian truncated to the box, i.e. density proportional to the Gaussian inside
+  the box and zero outside.
 
 Free space
 ----------
@@ -49,7 +49,9 @@ def _as_vector(value: Any, n: int, name: str) -> Array:
     if arr.ndim == 0:
         arr = np.full(n, float(arr))
     if arr.shape != (n,):
-        raise ValueError(f"{name} must be a scalar or have shape ({n},); got {arr.shape}")
+        raise ValueError(
+            f"{name} must be a scalar or have shape ({n},); got {arr.shape}"
+        )
     return arr
 
 
@@ -73,13 +75,13 @@ class InverseProblem:
     forward : callable
         ``forward(X) -> Y``, ``X`` a float array of shape (n_members, n_params) in the
         bounded (physical) space, ``Y`` of shape (n_members, n_obs). Rows whose output
-        is NaN or inf are treated as failed evaluations by every method (never averaged).
+        is NaN or inf are failed evaluations for every method (never averaged).
     observations : array_like, shape (n_obs,)
         The data ``d``.
     noise_std : float or array_like of shape (n_obs,), optional
         Standard deviation of independent Gaussian observation noise.
     noise_cov : array_like, shape (n_obs, n_obs), optional
-        Full noise covariance ``C_D``. Give exactly one of ``noise_std`` / ``noise_cov``.
+        Full noise covariance ``C_D``. Give one of ``noise_std`` / ``noise_cov``.
     prior_mean : array_like, shape (n_params,), optional
         Mean of the Gaussian prior (before truncation by the bounds).
     prior_std : float or array_like of shape (n_params,), optional
@@ -87,8 +89,8 @@ class InverseProblem:
     prior_cov : array_like, shape (n_params, n_params), optional
         Full prior covariance.
     lower, upper : float or array_like of shape (n_params,), optional
-        Box bounds (``-inf`` / ``inf`` for none). With a Gaussian prior they truncate it;
-        without one they define a uniform prior and must then be finite everywhere.
+        Box bounds (``-inf`` / ``inf`` for none). With a Gaussian prior they truncate
+        it; without one they define a uniform prior and must then be finite everywhere.
     torch_forward : callable, optional
         Differentiable torch version of ``forward`` with the same shapes (tensors in,
         tensors out). Needed by gradient methods (``nuts``, ``lbfgs``).
@@ -135,7 +137,9 @@ class InverseProblem:
             raise TypeError("forward must be callable: forward(X) -> Y")
         d = np.asarray(self.observations, dtype=float)
         if d.ndim != 1 or d.size == 0:
-            raise ValueError(f"observations must be a non-empty 1-D array; got {d.shape}")
+            raise ValueError(
+                f"observations must be a non-empty 1-D array; got {d.shape}"
+            )
         if not np.all(np.isfinite(d)):
             raise ValueError("observations contain NaN or inf")
         n_obs = d.size
@@ -211,11 +215,15 @@ class InverseProblem:
             set_("_prior_chol", None)
 
         # Bounds.
-        lo = np.full(n_params, -np.inf) if self.lower is None else _as_vector(
-            self.lower, n_params, "lower"
+        lo = (
+            np.full(n_params, -np.inf)
+            if self.lower is None
+            else _as_vector(self.lower, n_params, "lower")
         )
-        hi = np.full(n_params, np.inf) if self.upper is None else _as_vector(
-            self.upper, n_params, "upper"
+        hi = (
+            np.full(n_params, np.inf)
+            if self.upper is None
+            else _as_vector(self.upper, n_params, "upper")
         )
         if np.any(np.isnan(lo)) or np.any(np.isnan(hi)):
             raise ValueError("lower / upper contain NaN (use -inf / inf for no bound)")
@@ -223,11 +231,14 @@ class InverseProblem:
             raise ValueError("lower must be < inf and upper > -inf")
         bad = np.flatnonzero(lo >= hi)
         if bad.size:
-            raise ValueError(f"lower must be < upper; violated for parameters {bad.tolist()}")
+            raise ValueError(
+                f"lower must be < upper; violated for parameters {bad.tolist()}"
+            )
         if not has_gauss and not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
             missing = np.flatnonzero(~(np.isfinite(lo) & np.isfinite(hi)))
             raise ValueError(
-                "without prior_mean the prior is uniform on the box, so lower and upper "
+                "without prior_mean the prior is uniform on the box, so lower and "
+                "upper "
                 f"must be finite; parameters {missing.tolist()} are unbounded"
             )
         kind = np.full(n_params, _FREE)
@@ -356,7 +367,8 @@ class InverseProblem:
         y = np.asarray(self.forward(x), dtype=float)
         if y.shape != (x.shape[0], self.n_obs):
             raise ValueError(
-                f"forward returned shape {y.shape}; expected ({x.shape[0]}, {self.n_obs})"
+                f"forward returned shape {y.shape}; "
+                f"expected ({x.shape[0]}, {self.n_obs})"
             )
         return y
 
@@ -381,7 +393,7 @@ class InverseProblem:
         return np.where(np.isfinite(ll), ll, -np.inf)
 
     def log_prior(self, x: npt.ArrayLike) -> Array:
-        """Unnormalised log prior density in the bounded space, (..., n_params) -> (...).
+        """Unnormalised log prior density, bounded space, (..., n_params) -> (...).
 
         Gaussian (truncated by the bounds when both are given) or uniform on the box;
         ``-inf`` outside the box.
@@ -426,7 +438,7 @@ class InverseProblem:
         return np.where(np.isnan(lp), -np.inf, lp)
 
     def log_density_free(self, z: npt.ArrayLike) -> Array:
-        """Log posterior density of free-space ``z`` (n, n_params), Jacobian included."""
+        """Log posterior density of free-space ``z`` (n, n_params), with Jacobian."""
         z = np.atleast_2d(np.asarray(z, dtype=float))
         return self.log_posterior(self.to_bounded(z)) + self.log_det_jacobian(z)
 
@@ -455,7 +467,9 @@ class InverseProblem:
         if self._mean is not None:
             out["mean"] = t(self._mean)
             out["prior_sd"] = t(self._prior_sd)
-            out["prior_chol"] = None if self._prior_chol is None else t(self._prior_chol)
+            out["prior_chol"] = (
+                None if self._prior_chol is None else t(self._prior_chol)
+            )
         self.__dict__[key] = out  # a cache, not state: the dataclass stays immutable
         return out
 
@@ -469,11 +483,13 @@ class InverseProblem:
         low = c["lo"] + torch.exp(torch.where(k == _LOWER, z, torch.zeros_like(z)))
         up = c["hi"] - torch.exp(torch.where(k == _UPPER, -z, torch.zeros_like(z)))
         return torch.where(
-            k == _TWO_SIDED, two, torch.where(k == _LOWER, low, torch.where(k == _UPPER, up, z))
+            k == _TWO_SIDED,
+            two,
+            torch.where(k == _LOWER, low, torch.where(k == _UPPER, up, z)),
         )
 
     def torch_log_density_free(self, z: Any) -> Any:
-        """Torch log posterior in free space, Jacobian included; (..., n_params) -> (...).
+        """Torch log posterior in free space, with Jacobian; (..., n_params) -> (...).
 
         Needs ``torch_forward``. Non-finite forward outputs give ``-inf``/NaN, which
         samplers treat as rejected proposals.
@@ -559,7 +575,8 @@ class InverseProblem:
             tried += batch
             if tried > 1000 * n and got < 1e-3 * tried:
                 raise ValueError(
-                    "the bounds hold too little prior mass for rejection sampling of the "
+                    "the bounds hold too little prior mass for rejection sampling of "
+                    "the "
                     "truncated Gaussian prior (acceptance < 0.1%)"
                 )
         return np.concatenate(out)[:n]

@@ -68,12 +68,16 @@ def thinned(draws: Array, n: int) -> Array:
     """``n`` draws evenly spaced through the flattened chains (n, n_params)."""
     flat = draws.reshape(-1, draws.shape[-1])
     if flat.shape[0] < n:
-        raise ValueError(f"need at least n_rank_draws={n} draws; the method gave {flat.shape[0]}")
+        raise ValueError(
+            f"need at least n_rank_draws={n} draws; the method gave {flat.shape[0]}"
+        )
     idx = np.linspace(0, flat.shape[0] - 1, n).round().astype(int)
     return flat[idx]
 
 
-def stack_problems(problem: InverseProblem, observations: npt.ArrayLike) -> InverseProblem:
+def stack_problems(
+    problem: InverseProblem, observations: npt.ArrayLike
+) -> InverseProblem:
     """One problem made of ``S`` independent copies of ``problem`` with their own data.
 
     Parameters
@@ -181,10 +185,14 @@ def sbc(
     noise = problem.sample_noise(n_sims, rng)
     data = problem.evaluate(truths) + noise
     ranks = np.empty((n_sims, problem.n_params), dtype=int)
-    covered = {float(lv): np.zeros((n_sims, problem.n_params), dtype=bool) for lv in levels}
+    covered = {
+        float(lv): np.zeros((n_sims, problem.n_params), dtype=bool) for lv in levels
+    }
     if stacked:
         post = method(stack_problems(problem, data), rng.spawn(1)[0])
-        blocks = post.draws.reshape(post.n_chains, post.n_draws, n_sims, problem.n_params)
+        blocks = post.draws.reshape(
+            post.n_chains, post.n_draws, n_sims, problem.n_params
+        )
         per_sim = [blocks[:, :, i] for i in range(n_sims)]
     else:
         child_seeds = rng.spawn(n_sims)
@@ -200,10 +208,15 @@ def sbc(
             covered[level][i] = (lo <= truths[i]) & (truths[i] <= hi)
     width = (n_rank_draws + 1) // n_bins
     hist = np.stack(
-        [np.bincount(ranks[:, j] // width, minlength=n_bins) for j in range(problem.n_params)],
+        [
+            np.bincount(ranks[:, j] // width, minlength=n_bins)
+            for j in range(problem.n_params)
+        ],
         axis=1,
     )
-    p_values = np.array([stats.chisquare(hist[:, j]).pvalue for j in range(problem.n_params)])
+    p_values = np.array(
+        [stats.chisquare(hist[:, j]).pvalue for j in range(problem.n_params)]
+    )
     return SBCResult(
         ranks=ranks,
         histogram=hist,

@@ -28,7 +28,7 @@ class LinearGaussianCase:
     Attributes
     ----------
     problem : InverseProblem
-        Forward ``X @ G.T`` (numpy and torch), Gaussian prior, Gaussian noise, no bounds.
+        Forward ``X @ G.T`` (numpy and torch), Gaussian prior and noise, no bounds.
     G : array, shape (n_obs, n_params)
     truth : array, shape (n_params,)
         The parameters the data were simulated from (a prior draw).

@@ -25,7 +25,9 @@ def test_inference_never_imports_bayes_ccr() -> None:
     files = sorted(PACKAGE.rglob("*.py"))
     assert len(files) >= 8  # the walk found the package
     offenders = {
-        str(f.relative_to(PACKAGE)): sorted(m for m in imported_modules(f) if m.split(".")[0] == "bayes_ccr")
+        str(f.relative_to(PACKAGE)): sorted(
+            m for m in imported_modules(f) if m.split(".")[0] == "bayes_ccr"
+        )
         for f in files
     }
     assert {k: v for k, v in offenders.items() if v} == {}

@@ -25,7 +25,9 @@ def test_gain_equals_naive(seed: int) -> None:
     dz = anomalies(rng.normal(size=(n, p)))
     dd = anomalies(rng.normal(size=(n, m)))
     alpha = float(rng.uniform(0.1, 10))
-    np.testing.assert_allclose(gain(dz, dd, alpha), gain_naive(dz, dd, alpha), atol=1e-10)
+    np.testing.assert_allclose(
+        gain(dz, dd, alpha), gain_naive(dz, dd, alpha), atol=1e-10
+    )
 
 
 def test_truncation_changes_the_gain() -> None:
@@ -44,13 +46,16 @@ def test_localized_gain_equals_naive(seed: int) -> None:
     a = rng.normal(size=(m, m))
     cd = a @ a.T + m * np.eye(m)
     np.testing.assert_allclose(
-        localized_gain(dz, dd, 2.0, cd, loc), localized_gain_naive(dz, dd, 2.0, cd, loc), rtol=1e-9
+        localized_gain(dz, dd, 2.0, cd, loc),
+        localized_gain_naive(dz, dd, 2.0, cd, loc),
+        rtol=1e-9,
     )
 
 
 def test_gaspari_cohn_known_values() -> None:
     assert gaspari_cohn(0.0) == pytest.approx(1.0)
-    assert gaspari_cohn(2.0) == 0.0 and gaspari_cohn(5.0) == 0.0
+    assert gaspari_cohn(2.0) == 0.0
+    assert gaspari_cohn(5.0) == 0.0
     eps = 1e-9
     assert gaspari_cohn(1 - eps) == pytest.approx(gaspari_cohn(1 + eps), abs=1e-6)
     r = np.linspace(0, 2, 50)
@@ -60,7 +65,8 @@ def test_gaspari_cohn_known_values() -> None:
 def test_horizon_taper_shape_and_support() -> None:
     rho = horizon_taper(np.repeat(np.arange(4.0), 2), np.arange(4.0), radius=2.0)
     assert rho.shape == (8, 4)
-    assert rho[0, 0] == 1.0 and rho[0, 2] == 0.0  # distance 2 = radius
+    assert rho[0, 0] == 1.0
+    assert rho[0, 2] == 0.0
 
 
 def test_tsvd_keeps_energy() -> None:

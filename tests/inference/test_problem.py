@@ -37,7 +37,10 @@ def bounded_problem(**kw: object) -> InverseProblem:
         ({"noise_std": None}, "noise_std or noise_cov"),
         ({"noise_cov": np.eye(4)}, "noise_std or noise_cov"),
         ({"noise_std": -1.0}, "noise_std"),
-        ({"noise_std": None, "noise_cov": np.ones((4, 4))}, "noise_cov must be positive"),
+        (
+            {"noise_std": None, "noise_cov": np.ones((4, 4))},
+            "noise_cov must be positive",
+        ),
         ({"noise_std": None, "noise_cov": np.eye(3)}, "noise_cov must have shape"),
         ({"observations": [1.0, np.nan, 0.0, 0.0]}, "observations"),
         ({"prior_std": None}, "prior_std or prior_cov"),
@@ -67,11 +70,13 @@ def test_transform_round_trip_and_bounds() -> None:
     z = rng.normal(scale=3.0, size=(500, 4))
     x = pb.to_bounded(z)
     lo, hi = pb.bounds
-    assert np.all(x >= lo) and np.all(x <= hi)
+    assert np.all(x >= lo)
+    assert np.all(x <= hi)
     np.testing.assert_allclose(pb.to_free(x), z, atol=1e-8)
     # Extreme free values saturate at the bound, never beyond it.
     far = pb.to_bounded(np.full((1, 4), 1e3))
-    assert np.all(far <= hi) and np.all(far >= lo)
+    assert np.all(far <= hi)
+    assert np.all(far >= lo)
 
 
 def test_log_jacobian_matches_finite_differences() -> None:
@@ -114,7 +119,8 @@ def test_log_penalty_enters_the_posterior() -> None:
 def test_nonfinite_forward_gives_minus_inf_density() -> None:
     pb = bounded_problem(forward=lambda x: np.where(x[:, :1] > 0, np.nan, x))
     lp = pb.log_posterior(np.array([[0.5, 1, 0, 0], [-0.5, 1, 0, 0]]))
-    assert lp[0] == -np.inf and np.isfinite(lp[1])
+    assert lp[0] == -np.inf
+    assert np.isfinite(lp[1])
 
 
 def test_truncated_prior_sampling_matches_scipy() -> None:
@@ -123,7 +129,8 @@ def test_truncated_prior_sampling_matches_scipy() -> None:
     pb = bounded_problem()
     x = pb.sample_prior(20000, seed=4)
     lo, hi = pb.bounds
-    assert np.all(x >= lo) and np.all(x <= hi)
+    assert np.all(x >= lo)
+    assert np.all(x <= hi)
     # Parameter 0: N(0, 1) truncated to [-1, 2]; its mean within 4 standard errors.
     ref = stats.truncnorm(-1, 2)
     se = ref.std() / np.sqrt(x.shape[0])
@@ -133,18 +140,26 @@ def test_truncated_prior_sampling_matches_scipy() -> None:
 def test_full_cov_truncated_prior_by_rejection() -> None:
     cov = np.array([[1.0, 0.8], [0.8, 1.0]])
     pb = InverseProblem(
-        forward=identity, observations=[0.0, 0.0], noise_std=1.0,
-        prior_mean=[0.0, 0.0], prior_cov=cov, lower=[0.0, -np.inf],
+        forward=identity,
+        observations=[0.0, 0.0],
+        noise_std=1.0,
+        prior_mean=[0.0, 0.0],
+        prior_cov=cov,
+        lower=[0.0, -np.inf],
     )
     x = pb.sample_prior(1000, seed=5)
-    assert x.shape == (1000, 2) and np.all(x[:, 0] >= 0)
+    assert x.shape == (1000, 2)
+    assert np.all(x[:, 0] >= 0)
     assert np.corrcoef(x.T)[0, 1] > 0.4  # correlation survives truncation
 
 
 def test_uniform_prior_when_only_bounds() -> None:
-    pb = InverseProblem(forward=identity, observations=[0.0], noise_std=1.0, lower=[1.0], upper=[3.0])
+    pb = InverseProblem(
+        forward=identity, observations=[0.0], noise_std=1.0, lower=[1.0], upper=[3.0]
+    )
     x = pb.sample_prior(5000, seed=6)
-    assert 1 <= x.min() and x.max() <= 3
+    assert x.min() >= 1
+    assert x.max() <= 3
     assert abs(x.mean() - 2.0) < 4 * (2 / np.sqrt(12)) / np.sqrt(5000)
     assert np.all(pb.log_prior(x) == 0.0)
 
@@ -157,4 +172,6 @@ def test_forward_shape_is_checked() -> None:
 
 def test_banana_problem_is_valid() -> None:
     pb = banana_problem()
-    assert pb.n_params == 2 and pb.n_obs == 1 and pb.has_bounds
+    assert pb.n_params == 2
+    assert pb.n_obs == 1
+    assert pb.has_bounds

@@ -1,0 +1,122 @@
+"""NUTS and the adaptive-Metropolis sampler."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from inference import InverseProblem, lbfgs, nuts, random_walk
+from inference.testing import linear_gaussian_case
+
+
+def small_gaussian() -> tuple[InverseProblem, np.ndarray, np.ndarray]:
+    """3 correlated parameters, 4 observations; exact posterior returned too."""
+    rng = np.random.default_rng(21)
+    g = rng.normal(size=(4, 3))
+    d = rng.normal(size=4)
+    sd = 0.5
+    prec = np.eye(3) + g.T @ g / sd**2
+    cov = np.linalg.inv(prec)
+    mean = cov @ g.T @ d / sd**2
+    pb = InverseProblem(
+        forward=lambda x: x @ g.T,
+        observations=d,
+        noise_std=sd,
+        prior_mean=np.zeros(3),
+        prior_std=1.0,
+        torch_forward=lambda x: x @ __import__("torch").as_tensor(g).T,
+    )
+    return pb, mean, cov
+
+
+def test_random_walk_recovers_small_gaussian_posterior() -> None:
+    pb, mean, cov = small_gaussian()
+    post = random_walk(pb, n_chains=4, n_draws=2000, n_warmup=1000, seed=0)
+    diag = post.diagnostics()
+    ess = diag["ess_bulk"]
+    sd = np.sqrt(np.diag(cov))
+    # Mean within 4 Monte Carlo standard errors; std within 4 of its own.
+    assert np.all(np.abs(post.mean() - mean) < 4 * sd / np.sqrt(ess))
+    assert np.all(np.abs(post.std() / sd - 1) < 4 / np.sqrt(2 * ess))
+    assert np.all(diag["r_hat"] < 1.05)
+    assert 0.1 < post.sample_stats["acceptance_rate"].mean() < 0.5
+
+
+def test_nuts_small_gaussian_and_stats_names() -> None:
+    pb, mean, cov = small_gaussian()
+    post = nuts(pb, n_chains=2, n_draws=150, n_warmup=100, seed=0)
+    ess = post.diagnostics()["ess_bulk"]
+    sd = np.sqrt(np.diag(cov))
+    assert np.all(np.abs(post.mean() - mean) < 4 * sd / np.sqrt(ess))
+    assert set(post.sample_stats) >= {
+        "lp",
+        "acceptance_rate",
+        "diverging",
+        "step_size",
+        "tree_depth",
+    }
+    assert post.sample_stats["diverging"].dtype == bool
+    assert post.n_forward_evals > 500
+
+
+def test_nuts_needs_torch_forward() -> None:
+    pb = InverseProblem(
+        forward=lambda x: x,
+        observations=[0.0],
+        noise_std=1.0,
+        prior_mean=[0.0],
+        prior_std=1.0,
+    )
+    with pytest.raises(ValueError, match="torch_forward"):
+        nuts(pb, seed=0)
+
+
+def test_nuts_restores_global_rng_state() -> None:  # the legacy global RNG on purpose
+    import torch
+
+    pb, _, _ = small_gaussian()
+    np.random.seed(123)  # noqa: NPY002
+    torch.manual_seed(123)
+    nuts(pb, n_chains=1, n_draws=5, n_warmup=5, seed=0)
+    after = (np.random.random(), torch.rand(1).item())  # noqa: NPY002
+    np.random.seed(123)  # noqa: NPY002
+    torch.manual_seed(123)
+    assert after == (np.random.random(), torch.rand(1).item())  # noqa: NPY002
+
+
+def test_random_walk_rejects_nonfinite_region() -> None:
+    """Proposals where the forward is NaN have zero density and are never accepted."""
+
+    def forward(x: np.ndarray) -> np.ndarray:
+        y = x.copy()
+        y[x[:, 0] > 0.5] = np.nan
+        return y
+
+    pb = InverseProblem(
+        forward=forward,
+        observations=[0.0],
+        noise_std=1.0,
+        prior_mean=[0.0],
+        prior_std=1.0,
+    )
+    post = random_walk(pb, n_chains=2, n_draws=500, n_warmup=300, seed=1, init=[0.0])
+    assert post.draws.max() <= 0.5
+    assert post.info["n_nonfinite"] > 0
+
+
+@pytest.mark.slow
+def test_nuts_192_parameter_linear_gaussian() -> None:
+    """The issue's check: relative error < 5%, every std ratio in [0.85, 1.15].
+
+    4 chains x 200 draws (bulk ESS ~ 1500 per parameter on this problem) keep the
+    Monte Carlo error of the mean near 3% and of each std near 2%, so the tolerance holds
+    with margin while the test stays under a minute; started at the L-BFGS MAP.
+    """
+    case = linear_gaussian_case()
+    start = lbfgs(case.problem, seed=0).map
+    post = nuts(case.problem, n_chains=4, n_draws=200, n_warmup=150, seed=0, init=start)
+    assert case.relative_error(post.mean()) < 0.05
+    ratios = case.std_ratios(post.std())
+    assert ratios.min() >= 0.85
+    assert ratios.max() <= 1.15
+    assert post.diagnostics()["r_hat"].max() < 1.05

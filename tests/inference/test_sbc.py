@@ -1,0 +1,130 @@
+"""Simulation-based calibration on the 2-parameter non-Gaussian (banana) problem.
+
+Positive control: sampling-importance-resampling from many prior draws, a consistent
+sampler, must pass. Negative control: the same posterior shrunk to half its spread
+around its mean (overconfident) must fail. Then the MCMC samplers, whose SBC p-values
+must exceed 0.01 and whose 90% bands must cover the truth 85-95% of the time.
+Ensemble coverage on this problem is measured and reported (printed), not asserted.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from inference import InverseProblem, Posterior, esmda, lm_ies, nuts, random_walk, sbc
+from inference.testing import banana_problem
+
+
+def sir(
+    problem: InverseProblem,
+    rng: np.random.Generator,
+    n_prior: int = 20000,
+    n_out: int = 400,
+) -> Posterior:
+    """Sampling-importance-resampling: prior draws weighted by the likelihood."""
+    x = problem.sample_prior(n_prior, rng)
+    logw = problem.log_likelihood_from_pred(problem.evaluate(x))
+    w = np.exp(logw - logw.max())
+    idx = rng.choice(n_prior, size=n_out, p=w / w.sum())
+    return Posterior(draws=x[idx][None], method="sir", kind="ensemble")
+
+
+def shrunk(problem: InverseProblem, rng: np.random.Generator) -> Posterior:
+    post = sir(problem, rng)
+    m = post.mean()
+    return Posterior(
+        draws=m + 0.5 * (post.draws - m), method="overconfident", kind="ensemble"
+    )
+
+
+@pytest.fixture(scope="module")
+def problem() -> InverseProblem:
+    return banana_problem()
+
+
+def test_sbc_positive_control_passes(problem) -> None:  # type: ignore[no-untyped-def]
+    res = sbc(problem, sir, n_sims=300, n_rank_draws=19, n_bins=10, seed=2)
+    assert res.min_p_value > 0.01
+    assert res.ranks.shape == (300, 2)
+    assert res.histogram.sum(0).tolist() == [300, 300]
+
+
+def test_sbc_negative_control_fails(problem) -> None:  # type: ignore[no-untyped-def]
+    res = sbc(problem, shrunk, n_sims=300, n_rank_draws=19, n_bins=10, seed=2)
+    assert res.min_p_value < 0.01
+    assert np.all(res.coverage[0.9] < 0.85)
+
+
+def test_sbc_stacked_equals_per_simulation_for_a_blockwise_method(problem) -> None:  # type: ignore[no-untyped-def]
+    """Stacking changes only how the method is called: for the prior itself (a method
+    that ignores the data, drawn blockwise) ranks are the same uniform statistic."""
+
+    def prior_method(p: InverseProblem, rng: np.random.Generator) -> Posterior:
+        return Posterior(
+            draws=p.sample_prior(100, rng)[None], method="prior", kind="ensemble"
+        )
+
+    res = sbc(
+        problem,
+        prior_method,
+        n_sims=200,
+        n_rank_draws=19,
+        n_bins=5,
+        seed=3,
+        stacked=True,
+    )
+    assert res.ranks.shape == (200, 2)
+    assert res.min_p_value > 0.01
+
+
+@pytest.mark.slow
+def test_random_walk_sbc(problem) -> None:  # type: ignore[no-untyped-def]
+    res = sbc(
+        problem,
+        lambda p, rng: random_walk(p, n_chains=2, n_draws=250, n_warmup=250, seed=rng),
+        n_sims=200,
+        n_rank_draws=19,
+        n_bins=10,
+        seed=1,
+    )
+    assert res.min_p_value > 0.01
+    assert np.all((res.coverage[0.9] >= 0.85) & (res.coverage[0.9] <= 0.95))
+
+
+@pytest.mark.slow
+def test_nuts_sbc_stacked(problem) -> None:  # type: ignore[no-untyped-def]
+    """NUTS on all 60 simulations at once (120 parameters): pyro's per-step overhead
+    makes 60 separate runs several times slower (see inference.sbc)."""
+    res = sbc(
+        problem,
+        lambda p, rng: nuts(p, n_chains=1, n_draws=200, n_warmup=200, seed=rng),
+        n_sims=60,
+        n_rank_draws=19,
+        n_bins=5,
+        seed=1,
+        stacked=True,
+    )
+    assert res.min_p_value > 0.01
+    # 90% coverage pooled over both parameters (120 indicators).
+    assert 0.85 <= float(np.mean(res.coverage[0.9])) <= 0.95
+
+
+def test_ensemble_coverage_is_measured(problem, capsys) -> None:  # type: ignore[no-untyped-def]
+    out = {}
+    for name, fn in {"esmda": esmda, "lm_ies": lm_ies}.items():
+        res = sbc(
+            problem,
+            lambda p, rng, fn=fn: fn(p, n_members=100, seed=rng),
+            n_sims=40,
+            n_rank_draws=19,
+            n_bins=5,
+            seed=4,
+        )
+        out[name] = res.coverage[0.9]
+        assert np.all((res.coverage[0.9] >= 0) & (res.coverage[0.9] <= 1))
+    with capsys.disabled():
+        print(
+            "\nensemble 90% coverage on the banana problem:",
+            {k: v.round(2).tolist() for k, v in out.items()},
+        )
