@@ -30,7 +30,7 @@ def test_param_store_and_global_torch_rng_are_untouched() -> None:
     SparseGPExpert(random_state=1, n_steps=5, n_inducing=4).fit(X, y)
     np.testing.assert_array_equal(torch.rand(3).numpy(), expected_next.numpy())
     assert list(pyro.get_param_store().keys()) == ["user_param"]
-    assert float(pyro.param("user_param")) == 1.5
+    assert float(pyro.param("user_param").detach()) == 1.5
     # A second BNN trained in between does not change the first one.
     Xt, _ = _data(10, seed=1)
     before = a.predict_moments(Xt)

@@ -6,6 +6,9 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 from scipy import stats
 
 from bayes_ccr.ccr.experts import PolyExpert, make_expert
@@ -130,3 +133,22 @@ def test_constant_target_is_finite() -> None:
     np.testing.assert_allclose(mean, 3.0, atol=1e-6)
     assert np.all(np.isfinite(var))
     assert np.all(var > 0)
+
+
+_FIT = PolyExpert(degree=5).fit(*_data(100, seed=10))
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    arrays(
+        np.float64,
+        (4, 2),
+        elements=st.floats(-1.0, 2.0, allow_nan=False, allow_infinity=False),
+    )
+)
+def test_predictive_variance_positive_anywhere(X: np.ndarray) -> None:
+    """Even outside the data, the predictive variance exceeds the noise part."""
+    mean, var = _FIT.predict_moments(X)
+    assert np.all(np.isfinite(mean))
+    floor = _FIT.y_scale_**2 * _FIT.b_n_ / _FIT.a_n_
+    assert np.all(var >= floor * (1 - 1e-9))

@@ -17,7 +17,7 @@ Model (gpytorch's split: model / likelihood / objective kept apart):
 - objective: ``ExactMarginalLogLikelihood`` plus the log-priors (MAP type-II),
   maximised by L-BFGS (strong Wolfe line search) for at most ``max_iter``
   iterations from a fixed initialisation. On clusters above
-  ``hyper_subset`` rows (default 1000) the hyper-parameters are learned on a
+  ``hyper_subset`` rows (default 500) the hyper-parameters are learned on a
   random subset of that size (drawn from ``random_state``), since each
   gradient costs O(n³); the predictive then conditions on every row.
 
@@ -153,9 +153,9 @@ class GPExpert(Expert):
         Stationary ARD kernel (see the module docstring for why Matérn 5/2).
     noise_floor : float, default 1e-4
         Smallest noise variance, in units of the standardised y.
-    max_iter : int, default 60
+    max_iter : int, default 50
         L-BFGS iterations for the hyper-parameters.
-    hyper_subset : int, default 1000
+    hyper_subset : int, default 500
         Most rows used to learn the hyper-parameters (a seeded random subset).
     max_exact_samples : int, default 2000
         Above this many training rows, switch to the sparse GP with a warning.
@@ -183,8 +183,8 @@ class GPExpert(Expert):
         *,
         kernel: str = "matern52",
         noise_floor: float = 1e-4,
-        max_iter: int = 60,
-        hyper_subset: int = 1000,
+        max_iter: int = 50,
+        hyper_subset: int = 500,
         max_exact_samples: int = 2000,
         random_state: int | np.random.Generator | None = None,
         sparse_params: dict[str, Any] | None = None,

@@ -320,7 +320,8 @@ class PolyExpert(Expert):
         Xa = check_X(X, self.n_features_in_)
         phi = _design_numpy(Xa, self.powers_)
         loc = phi @ self.coef_
-        lev = np.einsum("ij,jk,ik->i", phi, self.coef_cov_, phi)
+        # φᵀΛ_n⁻¹φ row by row, as one BLAS product (einsum here is 50x slower).
+        lev = np.sum((phi @ self.coef_cov_) * phi, axis=1)
         scale2 = self._scale2() * (1.0 + lev)
         return (
             self.y_mean_ + self.y_scale_ * loc,
