@@ -1,7 +1,7 @@
 """Weather forecast skill per lead time and fit/forecast times.
 
 ``python -m benchmarks.bench_forecast``. For Greensboro and Sand Point (TMY3,
-hourly), the XGBoost forecaster and its baselines are fitted on the year minus
+hourly), the XGBoost and LSTM forecasters and the baselines are fitted on the year minus
 a held-out block (15 Oct - 15 Nov, with 2-day gaps either side) and scored
 from origins every 6 h inside the block: RMSE, CRPS and 90 % coverage at 1 h,
 6 h and 24 h leads for air temperature and GHI. Then the fit time at 15 min
@@ -16,9 +16,10 @@ import time
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import pandas as pd
+import torch
 
 from bayes_ccr.data.weather import load_weather
-from bayes_ccr.forecast import XGBoostForecaster, forecast_skill
+from bayes_ccr.forecast import LSTMForecaster, XGBoostForecaster, forecast_skill
 
 TEST_START, TEST_END = "2021-10-15", "2021-11-15"
 GAP_START, GAP_END = "2021-10-13", "2021-11-18"
@@ -34,13 +35,19 @@ def skill_table(site: str) -> pd.DataFrame:
     t0 = time.perf_counter()
     f = XGBoostForecaster(max_horizon=24, seed=0).fit(_split(w), COLUMNS)
     fit_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    g = LSTMForecaster(max_horizon=24, seed=0).fit(_split(w), COLUMNS)
+    fit_lstm_s = time.perf_counter() - t0
     origins = w.loc[TEST_START:TEST_END].index[::6]
     t0 = time.perf_counter()
     table = forecast_skill(f, w, origins, 24, COLUMNS, leads=[1, 6, 24])
+    lstm = forecast_skill(g, w, origins, 24, COLUMNS, leads=[1, 6, 24], baselines={})
+    table = pd.concat([table, lstm], ignore_index=True)
     table.insert(0, "site", site)
     print(
-        f"{site}: XGBoost fit {fit_s:.1f} s (hourly, 2 variables); "
-        f"skill over {len(origins)} origins {time.perf_counter() - t0:.1f} s"
+        f"{site}: fit (hourly, 2 variables) XGBoost {fit_s:.1f} s, LSTM "
+        f"{fit_lstm_s:.1f} s; skill over {len(origins)} origins "
+        f"{time.perf_counter() - t0:.1f} s"
     )
     return table
 
@@ -65,6 +72,7 @@ def timing_15min() -> None:
 
 
 def main() -> None:
+    torch.set_num_threads(1)
     pd.set_option("display.width", 140)
     tables = [skill_table(site) for site in ("greensboro", "sandpoint")]
     table = pd.concat(tables, ignore_index=True)

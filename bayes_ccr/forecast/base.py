@@ -268,7 +268,7 @@ class Forecaster:
         values = weather[cols].to_numpy(dtype=float)
         if not np.all(np.isfinite(values)):
             raise ValueError("weather has missing or non-finite values in the columns")
-        self.step_ = _grid_step(weather.index)
+        self.step_ = _grid_step(pd.DatetimeIndex(weather.index))
         if pd.Timedelta("1D") % self.step_ != pd.Timedelta(0):
             raise ValueError(f"the weather step {self.step_} must divide one day")
         self.columns_ = tuple(cols)
@@ -307,7 +307,11 @@ class Forecaster:
                 f"(training ends {self.train_.index[-1]}, "
                 f"new rows start {new.index[0]})"
             )
-        if len(new) > 1 and _infer_step(new.index, "new_observations") != self.step_:
+        if (
+            len(new) > 1
+            and _infer_step(pd.DatetimeIndex(new.index), "new_observations")
+            != self.step_
+        ):
             raise ValueError(f"new_observations must have the step {self.step_}")
         if not np.all(np.isfinite(new.to_numpy(float))):
             raise ValueError("new_observations has missing or non-finite values")
@@ -364,6 +368,13 @@ class Forecaster:
         return fc
 
     # -- helpers for subclasses ---------------------------------------------
+    def _max_h(self) -> int:
+        """``max_horizon`` as a validated positive int."""
+        h = self.max_horizon
+        if isinstance(h, bool) or h is None or int(h) != h or h < 1:
+            raise ValueError(f"max_horizon must be a positive integer, got {h}")
+        return int(h)
+
     def _check_fitted(self) -> None:
         if not hasattr(self, "train_"):
             raise NotFittedError(f"{type(self).__name__} is not fitted; call fit first")
@@ -391,7 +402,10 @@ class Forecaster:
                 f"history has {len(history)} rows; {type(self).__name__} needs "
                 f"at least {self.min_history}"
             )
-        if len(history) > 1 and _infer_step(history.index, "history") != self.step_:
+        if (
+            len(history) > 1
+            and _infer_step(pd.DatetimeIndex(history.index), "history") != self.step_
+        ):
             raise ValueError(f"history must have the training step {self.step_}")
         h = history[list(self.columns_)]
         if not np.all(np.isfinite(h.to_numpy(float)[-self.min_history :])):
@@ -422,7 +436,7 @@ class Forecaster:
         The fallback night mask when the site's coordinates are unknown.
         """
         irr = [c for c in self.columns_ if c in NIGHT_ZERO]
-        slot = slot_of_day(self.train_.index, self.step_)
+        slot = slot_of_day(pd.DatetimeIndex(self.train_.index), self.step_)
         n = int(pd.Timedelta("1D") / self.step_)
         vals = np.nan_to_num(self.train_[irr].to_numpy(float)).max(axis=1)
         peak = np.zeros(n)

@@ -102,15 +102,12 @@ class PersistenceForecaster(Forecaster):
     def _fit(self) -> None:
         if self.mode not in ("daily", "last"):
             raise ValueError(f"mode must be 'daily' or 'last', got {self.mode!r}")
-        if int(self.max_horizon) != self.max_horizon or self.max_horizon < 1:
-            raise ValueError(
-                f"max_horizon must be a positive integer, got {self.max_horizon}"
-            )
+        self._max_h()  # validates
         self.steps_per_day_ = int(pd.Timedelta("1D") / self.step_)
         self.min_history = self.steps_per_day_ if self.mode == "daily" else 1
         clim = KernelClimatology(self.train_, self.step_, self.bandwidth_days)
         y = self.train_.to_numpy(float)
-        h = int(self.max_horizon)
+        h = self._max_h()
         leads = np.arange(1, h + 1)
         origins = np.arange(self.min_history - 1, len(y) - h)
         if origins.size < 2:
@@ -120,7 +117,7 @@ class PersistenceForecaster(Forecaster):
             )
         target = origins[:, None] + leads
         pred = y[origins[:, None] + self._offsets(leads)]
-        spread = clim.spread_at(self.train_.index)[target]
+        spread = clim.spread_at(pd.DatetimeIndex(self.train_.index))[target]
         err = (y[target] - pred) / spread
         self.climatology_ = clim
         self.error_quantiles_ = lead_quantiles(err, np.asarray(self.levels, float))

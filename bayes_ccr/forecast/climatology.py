@@ -46,9 +46,10 @@ class KernelClimatology:
         self.step = step
         self.bandwidth_days = float(bandwidth_days)
         self.n_slots = int(pd.Timedelta("1D") / step)
-        days = frame.index.normalize()
+        ix = pd.DatetimeIndex(frame.index)
+        days = ix.normalize()
         day_codes, uniq = pd.factorize(days, sort=True)
-        slot = slot_of_day(frame.index, step)
+        slot = slot_of_day(ix, step)
         v = frame.to_numpy(float)
         values = np.full((len(uniq), self.n_slots, v.shape[1]), np.nan)
         values[day_codes, slot] = v

@@ -126,7 +126,7 @@ class LSTMForecaster(Forecaster):
     def _baseline(self, y, times, origins, index_fn):
         """Anomaly persistence and the spread at the targets, (n, H, V) each."""
         clim = self.climatology_
-        h = int(self.max_horizon)
+        h = self._max_h()
         target_times = index_fn(origins)
         c_t = clim.mean_at(target_times).reshape(origins.size, h, -1)
         s_t = clim.spread_at(target_times).reshape(origins.size, h, -1)
@@ -134,7 +134,7 @@ class LSTMForecaster(Forecaster):
         return y[origins][:, None] + c_t - c_o[:, None], s_t
 
     def _target_times(self, times: pd.DatetimeIndex):
-        h = int(self.max_horizon)
+        h = self._max_h()
         step = self.step_
 
         def index_fn(origins: np.ndarray) -> pd.DatetimeIndex:
@@ -151,10 +151,7 @@ class LSTMForecaster(Forecaster):
     def _fit(self) -> None:
         import torch
 
-        if int(self.max_horizon) != self.max_horizon or self.max_horizon < 1:
-            raise ValueError(
-                f"max_horizon must be a positive integer, got {self.max_horizon}"
-            )
+        self._max_h()  # validates
         if int(self.lookback) != self.lookback or self.lookback < 2:
             raise ValueError(f"lookback must be an integer >= 2, got {self.lookback}")
         if not 0.0 < self.validation_fraction < 1.0:
@@ -163,7 +160,7 @@ class LSTMForecaster(Forecaster):
                 f"got {self.validation_fraction}"
             )
         self.min_history = int(self.lookback)
-        h = int(self.max_horizon)
+        h = self._max_h()
         self.climatology_ = KernelClimatology(
             self.train_, self.step_, self.bandwidth_days
         )
@@ -233,7 +230,7 @@ class LSTMForecaster(Forecaster):
         x = torch.as_tensor(self._inputs(y, times, o), dtype=torch.float32)
         with torch.no_grad():
             mu, lv = self.network_(x)
-        h = int(self.max_horizon)
+        h = self._max_h()
         base, s_t = self._baseline(y, times, o, self._target_times(times))
         mu = mu.numpy().reshape(h, -1)
         sd = np.sqrt(np.exp(lv.numpy().reshape(h, -1)) * self.variance_factor_)

@@ -95,7 +95,7 @@ def forecast_skill(
     )
     if not lead_list or min(lead_list) < 1 or max(lead_list) > horizon:
         raise ValueError(f"leads must lie in 1..{horizon}, got {leads}")
-    pos = weather.index.get_indexer(pd.DatetimeIndex(origins))
+    pos = weather.index.get_indexer(pd.DatetimeIndex(list(origins)))
     if len(pos) == 0 or np.any(pos < 0):
         raise ValueError("every origin must be a timestamp of weather")
     if np.any(pos + horizon >= len(weather)):

@@ -189,7 +189,7 @@ class XGBoostForecaster(Forecaster):
 
         Returns the models and the linear coefficients (max_horizon, n_vars, 4).
         """
-        h = int(self.max_horizon)
+        h = self._max_h()
         first = self.min_history - 1
         last = end - 1 - h
         if last - first < 10:
@@ -234,7 +234,7 @@ class XGBoostForecaster(Forecaster):
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Linear-part forecasts, tree corrections (both in units of y) and
         spreads, each (n_origins, max_horizon, n_vars)."""
-        h = int(self.max_horizon)
+        h = self._max_h()
         o = np.repeat(origins, h)
         leads = np.tile(np.arange(1, h + 1), origins.size)
         base = np.empty((origins.size, h, y.shape[1]))
@@ -248,10 +248,7 @@ class XGBoostForecaster(Forecaster):
         return base, tree, spread
 
     def _fit(self) -> None:
-        if int(self.max_horizon) != self.max_horizon or self.max_horizon < 1:
-            raise ValueError(
-                f"max_horizon must be a positive integer, got {self.max_horizon}"
-            )
+        self._max_h()  # validates
         if int(self.n_folds) != self.n_folds or self.n_folds < 2:
             raise ValueError(f"n_folds must be an integer >= 2, got {self.n_folds}")
         self.steps_per_day_ = int(pd.Timedelta("1D") / self.step_)
@@ -261,7 +258,7 @@ class XGBoostForecaster(Forecaster):
         times = pd.DatetimeIndex(self.train_.index)
         y = self.train_.to_numpy(float)
         n = len(y)
-        h = int(self.max_horizon)
+        h = self._max_h()
         if n < self.n_folds * (h + self.min_history + 10):
             raise ValueError(
                 f"too little training data: {n} rows for max_horizon={h}, "
