@@ -198,3 +198,23 @@ def test_bad_input_raises_clear_errors(name: str) -> None:
 def test_make_expert_unknown_name() -> None:
     with pytest.raises(ValueError, match="unknown expert name"):
         make_expert("spline")
+
+
+@pytest.mark.parametrize("case", ["constant_y", "duplicated_rows", "identical_x"])
+def test_degenerate_clusters_give_finite_predictions(name: str, case: str) -> None:
+    """A cluster can be odd (a heating-off month is constant): never NaN."""
+    rng = np.random.default_rng(13)
+    X = rng.random((30, 2))
+    y = rng.standard_normal(30)
+    if case == "constant_y":
+        y = np.full(30, 21.0)
+    elif case == "duplicated_rows":
+        X = np.repeat(X[:5], 6, axis=0)
+    else:
+        X = np.full((30, 2), 0.5)
+    params = {**CASES[name], **QUICK.get(name, {})}
+    e = make_expert(name, random_state=0, **params).fit(X, y)
+    mean, var = e.predict_moments(rng.random((10, 2)))
+    assert np.all(np.isfinite(mean))
+    assert np.all(np.isfinite(var))
+    assert np.all(var > 0)

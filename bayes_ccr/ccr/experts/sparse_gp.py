@@ -165,7 +165,8 @@ class SparseGPExpert(Expert):
         n = Xk.shape[0]
         self.y_mean_, self.y_scale_ = weighted_standardisation(yk, wk)
         seed = torch_seed(self.random_state)
-        m = min(int(self.n_inducing), n)
+        # No more inducing points than distinct rows: duplicates make K_uu singular.
+        m = min(int(self.n_inducing), int(np.unique(Xk, axis=0).shape[0]))
         km = KMeans(n_clusters=m, n_init=1, random_state=seed % (2**32))
         km.fit(Xk, sample_weight=wk)
         inducing = torch.as_tensor(km.cluster_centers_, dtype=torch.float64)
