@@ -5,19 +5,26 @@ calendar features alone such a model can only learn climatology, and on a
 single TMY year it cannot even do that for days of the year it never saw
 (trees extrapolate as constants). The paper's sequential re-learning feeds it
 the recently observed weather; here that is explicit, as a *direct
-multi-horizon* model with the lead time as an input:
+multi-horizon* model with the lead time ℓ as an input. For origin t, with p
+the daily persistence (the value at the target's slot of the day on the last
+observed day), c and s the climatological mean and spread
+(:class:`~bayes_ccr.forecast.climatology.KernelClimatology`), the target is
 
-    z(t + ℓ) = f(calendar(t + ℓ), ℓ, z(t), z(t) - z(t - 1 h), mean z over the
-               last 24 h, z at the target's slot on the last observed day,
-               climatological mean and spread at t + ℓ)
+    r(t, ℓ) = (y(t + ℓ) - p) / s(t + ℓ)
 
-where ``z = (y - clim mean) / clim spread`` is the standardised anomaly from
-:class:`~bayes_ccr.forecast.climatology.KernelClimatology`. The forecast is
-``clim mean + clim spread · f``. Direct rather than recursive: one model
-serves every lead, errors do not compound through fed-back predictions, and a
-forecast costs one batched prediction per variable. Lead time is an input, so
-the model itself learns how the anomaly's memory decays, from persistence at
-short leads to climatology at long ones.
+and the inputs are the 8 calendar features of t + ℓ (``calendar``), ℓ in
+hours, (y(t) - p)/s, the 1-h trend (y(t) - y(t - 1 h))/s, the change over a
+day (y(t) - y(t - 24 h))/s, the climatological anomaly (p - c)/s, c and s
+(all at t + ℓ). The model is r = linear(ℓ) + w(ℓ)·trees: a per-lead least
+squares fit on the three recent-change inputs (it extrapolates to fronts larger
+than any in training, which trees cannot), then the trees on what it leaves,
+weighted per lead by w(ℓ) in [0, 1] fitted on cross-fitted held-out errors
+(the trees help at long leads and only add noise at the shortest). The
+forecast is p + s·r. Direct rather than recursive: one model serves every
+lead, errors do not compound through fed-back predictions, and a forecast
+costs one batched prediction per variable. Measured on held-out TMY days
+(benchmarks/bench_forecast.py), the full 8 calendar inputs and the hour alone
+score within a few percent of each other; the paper's 8 are the default.
 
 Probabilistic output: residual quantiles per lead time, cross-fitted. The
 training data is cut into ``n_folds`` contiguous blocks
@@ -39,7 +46,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from bayes_ccr.data.calendar import calendar_features
+from bayes_ccr.data.calendar import CALENDAR_FEATURES, calendar_features
 from bayes_ccr.data.splits import blocked_splits
 from bayes_ccr.forecast.base import DEFAULT_LEVELS, Forecaster, as_rng
 from bayes_ccr.forecast.climatology import KernelClimatology
@@ -89,8 +96,9 @@ class XGBoostForecaster(Forecaster):
     ----------
     max_horizon : int
         Longest lead (steps) trained for; longer horizons raise.
-    n_estimators, max_depth, learning_rate : int, int, float
-        XGBoost settings.
+    n_estimators, max_depth, learning_rate, min_child_weight : int, int, float, float
+        XGBoost settings (a large ``min_child_weight`` keeps the trees from
+        memorising single days of a one-year record through the calendar).
     n_origins : int
         Training origins drawn (evenly spaced in time) per fit.
     leads_per_origin : int
@@ -103,6 +111,8 @@ class XGBoostForecaster(Forecaster):
         Refit with the history's new observations before each forecast.
     levels : sequence of float
         Stored quantile levels.
+    calendar : tuple of str
+        Calendar inputs (names from ``bayes_ccr.data.CALENDAR_FEATURES``).
     seed : int or None
         Seed of the row subsampling and of xgboost.
     """
@@ -120,7 +130,7 @@ class XGBoostForecaster(Forecaster):
         bandwidth_days: float = 10.0,
         sequential: bool = False,
         levels=DEFAULT_LEVELS,
-        calendar: tuple[str, ...] = ("hour",),
+        calendar: tuple[str, ...] = CALENDAR_FEATURES,
         seed: int | None = 0,
     ):
         self.max_horizon = max_horizon
@@ -249,6 +259,11 @@ class XGBoostForecaster(Forecaster):
 
     def _fit(self) -> None:
         self._max_h()  # validates
+        unknown = [c for c in self.calendar if c not in CALENDAR_FEATURES]
+        if unknown:
+            raise ValueError(
+                f"calendar names {unknown} are not among {list(CALENDAR_FEATURES)}"
+            )
         if int(self.n_folds) != self.n_folds or self.n_folds < 2:
             raise ValueError(f"n_folds must be an integer >= 2, got {self.n_folds}")
         self.steps_per_day_ = int(pd.Timedelta("1D") / self.step_)

@@ -157,6 +157,8 @@ def test_bad_inputs_raise_clear_errors(greensboro, train, xgb):
         PersistenceForecaster().fit(train, ["wind_direction"])
     with pytest.raises(ValueError, match="mode"):
         PersistenceForecaster(mode="yesterday").fit(train, ["temp_air"])
+    with pytest.raises(ValueError, match="calendar names"):
+        XGBoostForecaster(calendar=("hour", "moon")).fit(train, ["temp_air"])
     with pytest.raises(ValueError, match="too little training data"):
         XGBoostForecaster(max_horizon=24).fit(train.iloc[:60], ["temp_air"])
     with pytest.raises(ValueError, match="cover"):
