@@ -1,0 +1,351 @@
+"""Closed-loop runs on the plant emulator: every controller judged by what the room did.
+
+``run_closed_loop_experiment(config)`` builds the default house on TMY weather,
+fits a CCR model on emulator data from *before* the evaluation window when none
+is given, runs the chosen controller in a receding-horizon loop and scores the
+true room temperature (BOPTEST-style KPIs from :mod:`bayes_ccr.plant.kpis`).
+
+One cost definition for every controller:
+
+    total_cost = energy_cost + DISCOMFORT_PRICE · discomfort_kh
+
+with ``energy_cost`` the electricity bill under the scenario's price (currency),
+``discomfort_kh`` the K·h outside the comfort band, and ``DISCOMFORT_PRICE``
+(currency per K·h) documented below.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from bayes_ccr.control.lags import LagSpec
+from bayes_ccr.control.model import DynamicModel
+from bayes_ccr.control.mpc import CCRMPC, MPCSettings, PerfectForecast
+from bayes_ccr.control.problem import ControlWeights
+
+__all__ = [
+    "CONTROLLERS",
+    "DISCOMFORT_PRICE",
+    "ClosedLoopConfig",
+    "default_spec",
+    "fit_default_model",
+    "run_closed_loop_experiment",
+]
+
+#: Currency per K·h outside the comfort band, in total_cost. One K·h costs about
+#: what 3-7 kWh of electricity cost at the default prices (0.15-0.30 per kWh).
+DISCOMFORT_PRICE = 1.0
+
+CONTROLLERS = (
+    "thermostat",
+    "pi",
+    "oracle",
+    "ccr-nm",
+    "ccr-ies",
+    "ccr-esmda",
+    "ccr-nuts",
+)
+_METHOD = {
+    "ccr-nm": "nelder_mead",
+    "ccr-ies": "lm_ies",
+    "ccr-esmda": "esmda",
+    "ccr-nuts": "nuts",
+}
+
+
+def default_spec() -> LagSpec:
+    """The default dynamic model inputs on the plant's experiment-2 schema."""
+    return LagSpec(
+        exogenous=("ambient_temperature [C]", "global_irradiance [W/m2]"),
+        controls=("electrical_load [kW]",),
+        target="internal_temperature [C]",
+        y_lags=2,
+        u_lags=1,
+        control_delay=1,
+    )
+
+
+@dataclass(frozen=True)
+class ClosedLoopConfig:
+    """A closed-loop run (the ``bayes-ccr closed-loop`` options).
+
+    Parameters
+    ----------
+    weather : "greensboro", "sandpoint" or a weather CSV path
+    start : "MM-DD" of the evaluation window's first day
+    days : length of the evaluation window (days)
+    controller : one of :data:`CONTROLLERS`
+    heat_pump : "gshp" or "ashp"
+    train_days : days of emulator data before ``start`` to fit a model on
+    horizon, blocking : planning horizon and move blocking (steps)
+    method_settings : keywords of the inverse method (e.g. ``n_members``)
+    expert, gate : BayesianCCR expert and gate of a model fitted here
+    n_clusters : clusters of a model fitted here
+    weights : the control objective's weights (same for every controller)
+    seed : one seed for the data, the model, the plant noise and the planner
+    """
+
+    weather: str = "greensboro"
+    start: str = "01-15"
+    days: float = 2.0
+    controller: str = "ccr-ies"
+    heat_pump: str = "gshp"
+    train_days: float = 28.0
+    horizon: int = 96
+    blocking: int | None = 4
+    method_settings: dict[str, Any] = field(default_factory=dict)
+    expert: str = "gp"
+    gate: str = "softmax"
+    n_clusters: int | None = 2
+    weights: ControlWeights = field(default_factory=ControlWeights)
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.controller not in CONTROLLERS:
+            raise ValueError(
+                f"unknown controller {self.controller!r}; "
+                f"choose one of {', '.join(CONTROLLERS)}"
+            )
+        if not self.days > 0:
+            raise ValueError(f"days must be positive, got {self.days}")
+        if not self.train_days > 0:
+            raise ValueError(f"train_days must be positive, got {self.train_days}")
+        if self.heat_pump not in ("gshp", "ashp"):
+            raise ValueError(f"heat_pump must be gshp or ashp, got {self.heat_pump!r}")
+
+
+def _start_time(start: str, weather: pd.DataFrame) -> pd.Timestamp:
+    year = weather.index[0].year
+    try:
+        ts = pd.Timestamp(f"{year}-{start}")
+    except ValueError as exc:
+        raise ValueError(f"start must be MM-DD, got {start!r}") from exc
+    return ts
+
+
+def fit_default_model(
+    weather: pd.DataFrame,
+    end: pd.Timestamp,
+    days: float,
+    *,
+    heat_pump: Any = None,
+    expert: str = "gp",
+    gate: str = "softmax",
+    n_clusters: int | None = 2,
+    seed: int = 0,
+) -> tuple[DynamicModel, pd.DataFrame]:
+    """Simulate ``days`` of exciting emulator data ending at ``end`` and fit on it.
+
+    Returns the fitted model and the training data (the model never sees
+    anything at or after ``end``).
+    """
+    from bayes_ccr.ccr import BayesianCCR
+    from bayes_ccr.plant.generator import generate_dataset
+
+    begin = end - pd.Timedelta(days=days)
+    if begin < weather.index[0]:
+        # A TMY file is one typical year: the days before its 1 January are
+        # taken from the end of the same file.
+        before = weather.copy()
+        before.index = before.index - pd.Timedelta(days=365)
+        weather = pd.concat([before[before.index < weather.index[0]], weather])
+        if begin < weather.index[0]:
+            raise ValueError(f"{days} training days are more than a year of weather")
+    data = generate_dataset(
+        weather, days=days, start=begin, heat_pump=heat_pump, seed=seed
+    )
+    data = data.set_index("time")
+    assert data.index[-1] < end
+    est = BayesianCCR(
+        gate=gate, expert=expert, n_clusters=n_clusters, random_state=seed
+    )
+    model = DynamicModel(est, default_spec()).fit(data)
+    return model, data
+
+
+def check_model_columns(model: DynamicModel, spec: LagSpec) -> None:
+    """Raise a clear error when a loaded model was fitted on other columns."""
+    if model.spec != spec:
+        raise ValueError(
+            "the model was fitted on other columns than the plant provides: "
+            f"model {model.spec.to_dict()}, plant {spec.to_dict()}"
+        )
+
+
+def run_closed_loop_experiment(
+    config: ClosedLoopConfig,
+    *,
+    model: DynamicModel | None = None,
+    out_dir: str | Path | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict[str, Any]:
+    """Run one controller over the evaluation window and score it on the plant.
+
+    Returns the results dictionary (also written to ``out_dir/results.json``,
+    with the trajectories in ``out_dir/trajectories.csv``).
+    """
+    from bayes_ccr.data.weather import load_weather
+    from bayes_ccr.plant import (
+        HeatPump,
+        PIController,
+        Plant,
+        RCBuilding,
+        Scenario,
+        Thermostat,
+    )
+
+    weather = load_weather(config.weather)
+    t0 = _start_time(config.start, weather)
+    step = weather.index[1] - weather.index[0]
+    n_steps = round(pd.Timedelta(days=config.days) / step)
+    end_needed = t0 + step * (n_steps + config.horizon + 1)
+    if t0 < weather.index[0] or end_needed > weather.index[-1]:
+        raise ValueError(
+            f"the window {t0} + {config.days} days "
+            f"(+ the {config.horizon}-step horizon) "
+            f"lies outside the weather year {weather.index[0]} .. {weather.index[-1]}"
+        )
+    hp = HeatPump.default(config.heat_pump)
+    scenario = Scenario()
+    plant = Plant(RCBuilding(), hp, weather, scenario, start=t0, seed=config.seed + 1)
+    name = config.controller
+    fit_info: dict[str, Any] = {}
+    if name == "thermostat":
+        controller: Any = Thermostat.for_plant(plant)
+    elif name == "pi":
+        controller = PIController.for_plant(plant)
+    elif name == "oracle":
+        from bayes_ccr.control.oracle import OracleMPC
+
+        controller = OracleMPC(
+            plant, weather, horizon=config.horizon, blocking=1, weights=config.weights
+        )
+    else:
+        if model is None:
+            tic = time.perf_counter()
+            model, data = fit_default_model(
+                weather,
+                t0,
+                config.train_days,
+                heat_pump=hp,
+                expert=config.expert,
+                gate=config.gate,
+                n_clusters=config.n_clusters,
+                seed=config.seed,
+            )
+            fit_info = {
+                "fitted_here": True,
+                "train_rows": len(data),
+                "train_end": str(data.index[-1]),
+                "fit_time_s": time.perf_counter() - tic,
+            }
+        else:
+            check_model_columns(model, default_spec())
+            fit_info = {"fitted_here": False}
+        settings = MPCSettings(
+            horizon=config.horizon,
+            blocking=config.blocking,
+            method=_METHOD[name],
+            method_settings=dict(config.method_settings),
+            weights=config.weights,
+        )
+        controller = CCRMPC(
+            model,
+            PerfectForecast(weather, model.spec.exogenous),
+            scenario,
+            start=t0,
+            bounds=(0.0, hp.p_max),
+            settings=settings,
+            fallback=Thermostat.for_plant(plant),
+            step=str(step),
+            seed=config.seed + 2,
+        )
+    times = []
+    y = plant.observe()
+    for k in range(n_steps):
+        tic = time.perf_counter()
+        u = controller.make_step(y)
+        times.append(time.perf_counter() - tic)
+        y = plant.make_step(u)
+        if progress is not None:
+            progress(k + 1, n_steps)
+    history = plant.history()
+    results = score(history, plant, controller, times, config)
+    results["fit"] = fit_info
+    if out_dir is not None:
+        write_results(results, history, controller, out_dir)
+    return results
+
+
+def score(
+    history: pd.DataFrame, plant: Any, controller: Any, times: list[float], config: Any
+) -> dict[str, Any]:
+    """The results.json numbers for a finished run."""
+    from bayes_ccr.plant import closed_loop_kpis
+
+    area = plant.building.floor_area
+    k = closed_loop_kpis(history, area)
+    energy_cost = k["cost_tot"] * area
+    records = getattr(controller, "records", None)
+    coverage = None
+    if records:
+        measured = np.r_[history["measured_temperature"].to_numpy(), plant.observe()]
+        hits = [
+            r["lead1_lo90"] <= measured[r["k"] + 1] <= r["lead1_hi90"]
+            for r in records
+            if "lead1_lo90" in r
+        ]
+        coverage = float(np.mean(hits)) if hits else None
+    return {
+        "controller": config.controller,
+        "config": _jsonable(asdict(config)),
+        "discomfort_kh": k["tdis_tot"],
+        "discomfort_mse": k["discomfort"],
+        "energy_kwh": k["energy_kwh"],
+        "energy_cost": energy_cost,
+        "total_cost": energy_cost + DISCOMFORT_PRICE * k["tdis_tot"],
+        "discomfort_price_per_kh": DISCOMFORT_PRICE,
+        "coverage_90": coverage,
+        "step_time_median_s": float(np.median(times)),
+        "n_steps": len(times),
+        "peak_power_kw": k["peak_power_kw"],
+        "n_switches": k["n_switches"],
+        "ener_tot_kwh_m2": k["ener_tot"],
+    }
+
+
+def write_results(
+    results: dict[str, Any], history: pd.DataFrame, controller: Any, out_dir: str | Path
+) -> Path:
+    """``results.json`` and ``trajectories.csv`` (plus per-step plan records)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(_jsonable(results), indent=2))
+    traj = history.copy()
+    records = getattr(controller, "records", None)
+    if records:
+        rec = pd.DataFrame(records).set_index("k")
+        rec.index = history.index[rec.index.to_numpy()]
+        traj = traj.join(rec.drop(columns=["u"]), how="left")
+    traj.to_csv(out / "trajectories.csv")
+    return out
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj

@@ -1,0 +1,315 @@
+"""Receding-horizon CCR-MPC (the paper's §3.3.2) as a ``make_step(y) -> u`` controller.
+
+At every step the controller reads the new measurement, rebuilds the control
+problem from the measured history and a weather forecast, samples the posterior
+over the control trajectory, applies a summary of its first control, and keeps
+the plan. What it applies is the posterior **median** of the first control
+(robust to a few stray ensemble members; the mean and the MAP are options).
+
+Warm start: each plan's initial ensemble is the previous posterior shifted by
+one step (controls re-blocked, the last block repeated), when the method takes
+an ``init``; it then needs fewer iterations than a fresh prior draw.
+
+Until the controller has seen ``spec.max_lag`` measurements it cannot form the
+model's lagged inputs; for those first steps it defers to a fallback controller
+(the thermostat in the closed-loop runner) and says so in its records.
+"""
+
+from __future__ import annotations
+
+import inspect
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from bayes_ccr.control.planning import Plan, plan
+from bayes_ccr.control.problem import ControlProblem, ControlWeights
+from bayes_ccr.control.rollout import History
+
+__all__ = [
+    "CCRMPC",
+    "LEAD_STEPS",
+    "WEATHER_COLUMNS",
+    "ExogenousSource",
+    "MPCSettings",
+    "PerfectForecast",
+]
+
+#: Lead times (steps at 15 min: 1 step, 1 h, 6 h, 24 h) whose intervals are kept.
+LEAD_STEPS = (1, 4, 24, 96)
+
+ExogenousSource = Callable[
+    [pd.Timestamp, pd.DatetimeIndex, np.random.Generator], np.ndarray
+]
+
+#: Plant dataset column -> weather column (the experiment-2 schema of bayes_ccr.plant).
+WEATHER_COLUMNS = {
+    "ambient_temperature [C]": "temp_air",
+    "ground_temperature [C]": "temp_ground",
+    "global_irradiance [W/m2]": "ghi",
+    "direct_irradiance [W/m2]": "dni",
+    "diffuse_irradiance [W/m2]": "dhi",
+}
+
+
+class PerfectForecast:
+    """The true future weather (for the oracle, and to isolate model error).
+
+    Parameters
+    ----------
+    weather : DataFrame with a DatetimeIndex covering every requested time
+    columns : the model's exogenous columns, in order
+    mapping : dataset column -> weather column (default :data:`WEATHER_COLUMNS`)
+    """
+
+    def __init__(
+        self,
+        weather: pd.DataFrame,
+        columns: tuple[str, ...],
+        mapping: dict[str, str] | None = None,
+    ) -> None:
+        mapping = WEATHER_COLUMNS if mapping is None else mapping
+        missing = [c for c in columns if mapping.get(c, c) not in weather]
+        if missing:
+            raise ValueError(f"no weather column for the model inputs {missing}")
+        self._frame = weather[[mapping.get(c, c) for c in columns]]
+
+    def __call__(
+        self, origin: pd.Timestamp, times: pd.DatetimeIndex, rng: np.random.Generator
+    ) -> np.ndarray:
+        try:
+            return self._frame.loc[times].to_numpy(dtype=float)
+        except KeyError as exc:
+            raise ValueError(
+                f"the weather does not cover {times[0]} .. {times[-1]}"
+            ) from exc
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """How CCR-MPC plans.
+
+    Parameters
+    ----------
+    horizon : int
+        Steps planned (96 = 24 h at 15 min).
+    blocking : int or None
+        Steps per control block.
+    method : str
+        Inverse method (see :data:`bayes_ccr.control.METHODS`).
+    method_settings : dict
+        Keywords for the method (``n_members``, ``max_iter``, ``n_draws``...).
+    weights : ControlWeights
+    summary : {"median", "mean", "map"}
+        What of the first control's posterior is applied.
+    warm_start : bool
+        Start each plan from the previous posterior shifted by one step.
+    n_predictive : int
+        Sampled trajectories for the predictive intervals.
+    """
+
+    horizon: int = 96
+    blocking: int | None = 4
+    method: str = "lm_ies"
+    method_settings: dict[str, Any] = field(default_factory=dict)
+    weights: ControlWeights = field(default_factory=ControlWeights)
+    summary: str = "median"
+    warm_start: bool = True
+    n_predictive: int = 200
+
+    def __post_init__(self) -> None:
+        from bayes_ccr.control.planning import METHODS
+
+        if self.method not in METHODS:
+            raise ValueError(
+                f"unknown method {self.method!r}; choose one of {', '.join(METHODS)}"
+            )
+        if self.summary not in ("median", "mean", "map"):
+            raise ValueError(
+                f"summary must be median, mean or map, got {self.summary!r}"
+            )
+
+
+class CCRMPC:
+    """CCR-MPC with a posterior over the controls at every step.
+
+    Parameters
+    ----------
+    model : DynamicModel
+        Fitted forward model with ``spec.control_delay >= 1``.
+    forecast : callable ``(origin, times, rng) -> (horizon, E) or (S, horizon, E)``
+        Exogenous inputs at the target times, using weather up to ``origin`` only.
+    scenario : Scenario
+        Setpoint, comfort band and price schedules (by time).
+    start : Timestamp
+        Time of the first step; steps are ``step`` apart.
+    bounds : (lower, upper)
+        Control limits, e.g. ``(0, heat_pump.p_max)``.
+    settings : MPCSettings
+    fallback : controller with ``make_step(y)``
+        Used until ``spec.max_lag`` measurements are in.
+    step : str
+    seed : int, Generator or None
+    """
+
+    def __init__(
+        self,
+        model: Any,
+        forecast: ExogenousSource,
+        scenario: Any,
+        start: pd.Timestamp,
+        bounds: tuple[float, float],
+        settings: MPCSettings | None = None,
+        fallback: Any = None,
+        step: str = "15min",
+        seed: int | np.random.Generator | None = None,
+    ) -> None:
+        spec = model.spec
+        if spec.control_delay < 1:
+            raise ValueError(
+                "closed-loop MPC needs a model with control_delay >= 1: with delay 0 "
+                "the control would have to act before the measurement it follows"
+            )
+        self.model = model
+        self.forecast = forecast
+        self.scenario = scenario
+        self.start = pd.Timestamp(start)
+        self.step = pd.Timedelta(step)
+        self.bounds = bounds
+        self.settings = settings if settings is not None else MPCSettings()
+        self.fallback = fallback
+        self._rng = np.random.default_rng(seed)
+        self._y: list[float] = []
+        self._u: list[np.ndarray] = []
+        self._last: Plan | None = None
+        self.records: list[dict[str, Any]] = []
+        self.plans: list[Plan] = []
+        self._method_takes_init = self._takes_init()
+
+    def _takes_init(self) -> bool:
+        import importlib
+
+        from bayes_ccr.control.planning import METHODS
+
+        module, name = METHODS[self.settings.method]
+        fn = getattr(importlib.import_module(module), name)
+        return "init" in inspect.signature(fn).parameters
+
+    @property
+    def k(self) -> int:
+        """Steps taken so far."""
+        return len(self._u)
+
+    def _times(self, first: int, n: int) -> pd.DatetimeIndex:
+        return pd.DatetimeIndex(self.start + self.step * (first + np.arange(n)))
+
+    def build_problem(self) -> ControlProblem:
+        """The control problem at the current step, from the measured history."""
+        spec = self.model.spec
+        s = self.settings
+        k, d, h = self.k, spec.control_delay, s.horizon
+        targets = self._times(k + d, h)
+        controls = self._times(k, h)
+        exog = self.forecast(self._times(k, 1)[0], targets, self._rng)
+        u_hist = np.array(self._u[len(self._u) - spec.u_lags :]).reshape(
+            spec.u_lags, spec.n_controls
+        )
+        hist = History(y=np.array(self._y[len(self._y) - spec.y_lags :]), u=u_hist)
+        lower, upper = self.scenario.comfort_bounds(targets)
+        return ControlProblem(
+            model=self.model,
+            forecast=exog,
+            setpoint=self.scenario.setpoint(targets),
+            bounds=self.bounds,
+            horizon=h,
+            step=str(self.step),
+            comfort_band=(lower, upper),
+            price=self.scenario.price(controls),
+            weights=s.weights,
+            blocking=s.blocking,
+            history=hist,
+        )
+
+    def _warm_init(self, problem: ControlProblem) -> np.ndarray | None:
+        prev = self._last
+        if prev is None or not self.settings.warm_start or not self._method_takes_init:
+            return None
+        n = int(self.settings.method_settings.get("n_members", 100))
+        per_step = prev.controls  # (n_draws, horizon, C)
+        if per_step.shape[0] < 2:
+            return None
+        rows = self._rng.choice(
+            per_step.shape[0], size=n, replace=per_step.shape[0] < n
+        )
+        shifted = np.concatenate([per_step[rows, 1:], per_step[rows, -1:]], axis=1)
+        blk = problem.blocking or 1
+        blocks = shifted.reshape(n, problem.n_blocks, blk, -1).mean(axis=2)
+        return blocks.reshape(n, problem.n_params)
+
+    def make_step(self, y: float) -> float:
+        """Read measurement ``y`` (°C) at the current step, return the power (kW)."""
+        if not np.isfinite(y):
+            raise ValueError(f"measurement must be finite, got {y}")
+        self._y.append(float(y))
+        spec = self.model.spec
+        t0 = time.perf_counter()
+        if len(self._y) < max(spec.y_lags, 1) or len(self._u) < spec.u_lags:
+            if self.fallback is None:
+                raise ValueError(
+                    f"CCR-MPC needs {spec.max_lag} measurements before it can plan; "
+                    "give it a fallback controller for the first steps"
+                )
+            u = np.atleast_1d(float(self.fallback.make_step(y)))
+            self.records.append(
+                {
+                    "k": self.k,
+                    "mode": "fallback",
+                    "u": float(u[0]),
+                    "step_time_s": time.perf_counter() - t0,
+                }
+            )
+        else:
+            if self.fallback is not None:
+                self.fallback.make_step(y)  # keep its clock in step
+            problem = self.build_problem()
+            settings = dict(self.settings.method_settings)
+            init = self._warm_init(problem)
+            if init is not None:
+                settings["init"] = init
+            p = plan(
+                problem,
+                self.settings.method,
+                seed=self._rng,
+                n_predictive=self.settings.n_predictive,
+                **settings,
+            )
+            u = np.clip(p.first_control(self.settings.summary), *self.bounds)
+            self._last = p
+            self.plans.append(p)
+            self.records.append(self._record(p, u, time.perf_counter() - t0))
+        self._u.append(u)
+        return float(u[0])
+
+    def _record(self, p: Plan, u: np.ndarray, seconds: float) -> dict[str, Any]:
+        rec: dict[str, Any] = {
+            "k": self.k,
+            "mode": p.method,
+            "u": float(u[0]),
+            "step_time_s": seconds,
+            "n_forward_evals": int(p.posterior.n_forward_evals),
+        }
+        temps = p.temperature
+        for lead in LEAD_STEPS:
+            if lead <= temps.shape[1]:
+                col = temps[:, lead - 1]
+                for level in (0.5, 0.9):
+                    a = 0.5 * (1 - level)
+                    lo, hi = np.quantile(col, [a, 1 - a])
+                    rec[f"lead{lead}_lo{int(level * 100)}"] = float(lo)
+                    rec[f"lead{lead}_hi{int(level * 100)}"] = float(hi)
+                rec[f"lead{lead}_median"] = float(np.median(col))
+        return rec
