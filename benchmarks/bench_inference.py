@@ -18,6 +18,7 @@ from collections.abc import Callable
 import numpy as np
 
 from inference import (
+    InverseProblem,
     Localization,
     Posterior,
     esmda,
@@ -26,8 +27,9 @@ from inference import (
     nelder_mead,
     nuts,
     random_walk,
+    sbc,
 )
-from inference.testing import LinearGaussianCase, linear_gaussian_case
+from inference.testing import LinearGaussianCase, banana_problem, linear_gaussian_case
 
 
 def row(case: LinearGaussianCase, name: str, post: Posterior, extra: str = "") -> str:
@@ -137,6 +139,30 @@ def main(argv: list[str] | None = None) -> None:
             f"| {name} | {min(rel):.3f} / {np.median(rel):.3f} / {max(rel):.3f} | "
             f"{min(rat):.2f} / {np.median(rat):.2f} / {max(rat):.2f} | "
             f"{ok}/{len(rel)} |"
+        )
+
+    print("\n## calibration on the 2-parameter banana problem (SBC, 19 rank draws)\n")
+    print("| method | sims | chi-square p (theta0, theta1) | 90% coverage | wall s |")
+    print("|---|---:|---|---|---:|")
+    banana = banana_problem()
+    n_sims = 40 if args.quick else 100
+    sbc_methods: dict[
+        str, Callable[[InverseProblem, np.random.Generator], Posterior]
+    ] = {
+        "esmda 100": lambda p, rng: esmda(p, n_members=100, seed=rng),
+        "lm_ies 100": lambda p, rng: lm_ies(p, n_members=100, seed=rng),
+        "random_walk 2x250": lambda p, rng: random_walk(
+            p, n_chains=2, n_draws=250, n_warmup=250, seed=rng
+        ),
+    }
+    for name, method in sbc_methods.items():
+        t0 = time.perf_counter()
+        res = sbc(banana, method, n_sims=n_sims, n_rank_draws=19, n_bins=5, seed=1)
+        print(
+            f"| {name} | {n_sims} | {res.p_values[0]:.3f}, {res.p_values[1]:.3f} | "
+            f"{res.coverage[0.9][0]:.2f}, {res.coverage[0.9][1]:.2f} | "
+            f"{time.perf_counter() - t0:.1f} |",
+            flush=True,
         )
 
     print("\n## BLAS threads for the ensemble algebra (wall s, best of 3)\n")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import warnings
 from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -12,7 +13,7 @@ import numpy.typing as npt
 from inference.errors import NonFiniteForwardError, NonFiniteForwardWarning
 from inference.problem import InverseProblem
 
-Array = npt.NDArray[np.float64]
+Array = npt.NDArray[np.floating[Any]]
 SeedLike = int | np.random.Generator | None
 
 

@@ -31,7 +31,7 @@ import xarray as xr
 
 from inference.posterior import Posterior
 
-Array = npt.NDArray[np.float64]
+Array = npt.NDArray[np.floating[Any]]
 ITER_GROUP = "smoother_iterations"
 
 
@@ -89,18 +89,21 @@ def to_inference_data(post: Posterior) -> az.InferenceData:
 
 def from_inference_data(idata: az.InferenceData) -> Posterior:
     """Rebuild a :class:`Posterior` from :func:`to_inference_data` output."""
+    groups: Any = idata  # arviz attaches groups as dynamic attributes
     attrs = dict(idata.attrs)
-    draws = idata.posterior["theta"].transpose("chain", "draw", "param").values
+    draws = groups.posterior["theta"].transpose("chain", "draw", "param").values
     stats: dict[str, Array] = {}
     if "sample_stats" in idata.groups():
-        stats = {k: v.values for k, v in idata.sample_stats.data_vars.items()}
+        stats = {str(k): v.values for k, v in groups.sample_stats.data_vars.items()}
     iterations: dict[str, Array] = {}
     if ITER_GROUP in idata.groups():
-        iterations = {k: v.values for k, v in idata[ITER_GROUP].data_vars.items()}
+        iterations = {str(k): v.values for k, v in groups[ITER_GROUP].data_vars.items()}
     pred = None
     if "posterior_predictive" in idata.groups():
-        pred = idata.posterior_predictive["y"].transpose("chain", "draw", "obs").values
-    obs = idata.observed_data["y"].values if "observed_data" in idata.groups() else None
+        pred = groups.posterior_predictive["y"].transpose("chain", "draw", "obs").values
+    obs = (
+        groups.observed_data["y"].values if "observed_data" in idata.groups() else None
+    )
     seed = attrs.get("seed", "none")
     return Posterior(
         draws=draws,

@@ -29,6 +29,7 @@ Departures from the paper
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -44,7 +45,7 @@ from inference.linalg import (
 from inference.posterior import Posterior
 from inference.problem import InverseProblem
 
-Array = npt.NDArray[np.float64]
+Array = npt.NDArray[np.floating[Any]]
 
 
 def inflation_factors(

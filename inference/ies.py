@@ -53,6 +53,8 @@ iterations (each costs one batched forward call, accepted or not) or lambda beyo
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -76,7 +78,7 @@ from inference.linalg import (
 from inference.posterior import Posterior
 from inference.problem import InverseProblem
 
-Array = npt.NDArray[np.float64]
+Array = npt.NDArray[np.floating[Any]]
 
 
 def lm_ies(
@@ -185,7 +187,7 @@ def lm_ies(
         if lambda_init is not None
         else 10.0 ** np.floor(np.log10(max(obj.mean(), 1e-300) / (2 * m)))
     )
-    rec = {
+    rec: dict[str, list[float]] = {
         "objective": [float(obj.mean())],
         "data_mismatch": [_mismatch(y_white, d_white)],
         "lam": [np.nan],
@@ -271,7 +273,7 @@ def lm_ies(
         info={
             "n_members": int(n_members),
             "n_members_kept": int(ids.size),
-            "dropped_members": sorted(set(range(int(n_members))) - set(ids.tolist())),
+            "rejected_members": sorted(set(range(int(n_members))) - set(ids.tolist())),
             "members_with_rejected_steps": sorted(rejected_members),
             "n_iterations": n_iter,
             "stop_reason": stop_reason,
@@ -282,7 +284,9 @@ def lm_ies(
     )
 
 
-def _prior_whitener(problem: InverseProblem, a: Array, a_pinv: Array, localized: bool):  # type: ignore[no-untyped-def]
+def _prior_whitener(
+    problem: InverseProblem, a: Array, a_pinv: Array, localized: bool
+) -> Callable[[Array], Array]:
     """Map ``z - z_pr`` rows to coordinates whose squared norm is the prior term.
 
     Without localisation the update stays in the prior ensemble's subspace and the

@@ -29,11 +29,12 @@ test problem tapering only the gain left about 0.05 more relative error).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-Array = npt.NDArray[np.float64]
+Array = npt.NDArray[np.floating[Any]]
 
 
 def anomalies(ensemble: Array) -> Array:
@@ -105,13 +106,13 @@ def gaspari_cohn(r: npt.ArrayLike) -> Array:
     ``r`` is distance divided by the half-width ``c``; the function is 1 at 0 and 0 for
     ``r >= 2``.
     """
-    r = np.abs(np.asarray(r, dtype=float))
-    out = np.zeros_like(r)
-    a = r <= 1
-    b = (r > 1) & (r < 2)
-    ra = r[a]
+    dist: Array = np.abs(np.asarray(r, dtype=float))
+    out = np.zeros_like(dist)
+    a = dist <= 1
+    b = (dist > 1) & (dist < 2)
+    ra = dist[a]
     out[a] = -0.25 * ra**5 + 0.5 * ra**4 + 0.625 * ra**3 - 5 / 3 * ra**2 + 1
-    rb = r[b]
+    rb = dist[b]
     out[b] = (
         rb**5 / 12
         - 0.5 * rb**4

@@ -34,7 +34,7 @@ from inference.errors import NonFiniteForwardError
 from inference.posterior import Posterior
 from inference.problem import InverseProblem
 
-Array = npt.NDArray[np.float64]
+Array = npt.NDArray[np.floating[Any]]
 
 
 def _initial_free(
@@ -92,7 +92,9 @@ def nuts(
         e.g. an ensemble smoother's mean or the L-BFGS MAP. Default: prior draws.
     full_mass : bool
         Adapt a dense mass matrix (helps when parameters are correlated along the
-        horizon) instead of a diagonal one.
+        horizon) instead of a diagonal one. It needs ``n_warmup`` well above
+        ``n_params``: with 250 warm-up steps on the 192-parameter test problem the
+        early dense estimates were so poor that the run did not finish in minutes.
     max_tree_depth, target_accept_prob :
         Passed to :class:`pyro.infer.mcmc.NUTS`.
     dtype : {"float64", "float32"}
@@ -124,7 +126,12 @@ def nuts(
 
     def potential_fn(params: dict[str, Any]) -> Any:
         counter["n"] += 1
-        return -problem.torch_log_density_free(params["z"])
+        energy = -problem.torch_log_density_free(params["z"])
+        # NaN/inf from the forward: infinite energy, so NUTS marks the leaf divergent
+        # and never moves there (a NaN would compare False and slip through).
+        return torch.where(
+            torch.isfinite(energy), energy, torch.full_like(energy, float("inf"))
+        )
 
     draws = np.empty((n_chains, n_draws, problem.n_params))
     stats = {
@@ -290,11 +297,16 @@ def random_walk(
         if warm:
             # Robbins-Monro on the log scale, then pooled running covariance.
             log_scale += (np.mean(acc) - target_accept_prob) / np.sqrt(t + 1)
-            for row in z:
-                n_hist += 1
-                delta = row - hist_mean
-                hist_mean += delta / n_hist
-                hist_m2 += np.outer(delta, row - hist_mean)
+            # Batched Welford update (Chan, Golub & LeVeque 1979) with all chains.
+            batch_mean = z.mean(0)
+            centred = z - batch_mean
+            delta = batch_mean - hist_mean
+            n_new = n_hist + n_chains
+            hist_mean = hist_mean + delta * (n_chains / n_new)
+            hist_m2 += centred.T @ centred + np.outer(delta, delta) * (
+                n_hist * n_chains / n_new
+            )
+            n_hist = n_new
             if t >= 2 * p and (t % 10 == 0 or t == n_warmup - 1) and n_hist > p + 1:
                 emp = hist_m2 / (n_hist - 1)
                 cov = emp + 1e-8 * np.trace(emp) / p * np.eye(p)

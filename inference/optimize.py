@@ -21,7 +21,7 @@ from inference.errors import NonFiniteForwardError
 from inference.posterior import Posterior
 from inference.problem import InverseProblem
 
-Array = npt.NDArray[np.float64]
+Array = npt.NDArray[np.floating[Any]]
 
 
 def _start(

@@ -15,7 +15,7 @@ if TYPE_CHECKING:
 
     from inference.problem import InverseProblem
 
-Array = npt.NDArray[np.float64]
+Array = npt.NDArray[np.floating[Any]]
 
 KINDS = ("mcmc", "ensemble", "optimum")
 
@@ -61,7 +61,7 @@ class Posterior:
     n_forward_evals: int = 0
     wall_time_s: float = 0.0
     map: Array | None = None
-    sample_stats: dict[str, Array] = field(default_factory=dict)
+    sample_stats: dict[str, npt.NDArray[Any]] = field(default_factory=dict)
     iterations: dict[str, Array] = field(default_factory=dict)
     observations: Array | None = None
     predictive: Array | None = None
@@ -126,11 +126,11 @@ class Posterior:
             ``{level: array of shape (2, n_params)}``, rows the lower and upper ends
             (empirical quantiles ``(1 - level) / 2`` and ``(1 + level) / 2``).
         """
-        levels = [levels] if np.isscalar(levels) else list(levels)  # type: ignore[list-item]
+        seq = [levels] if isinstance(levels, int | float) else list(levels)
         flat = self.flat_draws()
         out: dict[float, Array] = {}
-        for level in levels:
-            level = float(level)
+        for raw in seq:
+            level = float(raw)
             if not 0 < level < 1:
                 raise ValueError(f"levels must lie in (0, 1); got {level}")
             q = np.quantile(flat, [(1 - level) / 2, (1 + level) / 2], axis=0)

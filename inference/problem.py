@@ -38,7 +38,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy import stats
 
-Array = npt.NDArray[np.float64]
+Array = npt.NDArray[np.floating[Any]]
 SeedLike = int | np.random.Generator | None
 
 _TWO_SIDED, _LOWER, _UPPER, _FREE = 0, 1, 2, 3
@@ -126,13 +126,15 @@ class InverseProblem:
     _noise_sd: Array = field(init=False, repr=False)
     _mean: Array | None = field(init=False, repr=False)
     _prior_chol: Array | None = field(init=False, repr=False)
-    _prior_sd: Array | None = field(init=False, repr=False)
+    _prior_sd: Array = field(init=False, repr=False)
     _lo: Array = field(init=False, repr=False)
     _hi: Array = field(init=False, repr=False)
     _kind: npt.NDArray[np.int_] = field(init=False, repr=False)
+    _torch_cache: dict[Any, dict[str, Any]] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         set_ = functools.partial(object.__setattr__, self)
+        set_("_torch_cache", {})
         if not callable(self.forward):
             raise TypeError("forward must be callable: forward(X) -> Y")
         d = np.asarray(self.observations, dtype=float)
@@ -211,7 +213,7 @@ class InverseProblem:
             if self.prior_std is not None or self.prior_cov is not None:
                 raise ValueError("prior_std / prior_cov given without prior_mean")
             set_("_mean", None)
-            set_("_prior_sd", None)
+            set_("_prior_sd", np.ones(n_params))  # unused without a Gaussian prior
             set_("_prior_chol", None)
 
         # Bounds.
@@ -450,13 +452,15 @@ class InverseProblem:
     def _torch_consts(self, like: Any) -> dict[str, Any]:
         import torch
 
-        key = ("_torch_consts", like.dtype, like.device)
-        cached = self.__dict__.get(key)
+        key = (like.dtype, like.device)
+        cached = self._torch_cache.get(key)
         if cached is not None:
             return cached
-        kw = {"dtype": like.dtype, "device": like.device}
-        t = functools.partial(torch.as_tensor, **kw)
-        out = {
+
+        def t(a: Array) -> Any:
+            return torch.as_tensor(a, dtype=like.dtype, device=like.device)
+
+        out: dict[str, Any] = {
             "d": t(self._d),
             "lo": t(np.where(np.isfinite(self._lo), self._lo, 0.0)),
             "hi": t(np.where(np.isfinite(self._hi), self._hi, 0.0)),
@@ -470,7 +474,7 @@ class InverseProblem:
             out["prior_chol"] = (
                 None if self._prior_chol is None else t(self._prior_chol)
             )
-        self.__dict__[key] = out  # a cache, not state: the dataclass stays immutable
+        self._torch_cache[key] = out  # a cache, not state: values never change
         return out
 
     def torch_to_bounded(self, z: Any) -> Any:

@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -29,7 +30,7 @@ from inference._common import SeedLike, as_rng
 from inference.posterior import Posterior
 from inference.problem import InverseProblem
 
-Array = npt.NDArray[np.float64]
+Array = npt.NDArray[np.floating[Any]]
 Method = Callable[[InverseProblem, np.random.Generator], Posterior]
 
 
@@ -106,14 +107,14 @@ def stack_problems(
     if problem.torch_forward is not None:
         inner = problem.torch_forward
 
-        def torch_forward(x):  # type: ignore[no-untyped-def]
+        def torch_forward(x: Any) -> Any:
             return inner(x.reshape(-1, p)).reshape(x.shape[0], n_copies * m)
 
     log_penalty = None
     if problem.log_penalty is not None:
         pen = problem.log_penalty
 
-        def log_penalty(x):  # type: ignore[no-untyped-def]
+        def log_penalty(x: Any) -> Any:
             return pen(x.reshape(-1, p)).reshape(x.shape[0], n_copies).sum(-1)
 
     def tile(value: object, n: int) -> object:

@@ -12,13 +12,14 @@ bounded, truncated-Gaussian parameter, for simulation-based calibration.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from inference.problem import InverseProblem
 
-Array = npt.NDArray[np.float64]
+Array = npt.NDArray[np.floating[Any]]
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,7 +102,7 @@ def linear_gaussian_case(
 
     g_torch = None
 
-    def torch_forward(x):  # type: ignore[no-untyped-def]
+    def torch_forward(x: Any) -> Any:
         nonlocal g_torch
         import torch
 
@@ -139,7 +140,7 @@ def banana_problem(observation: float = 1.0, noise_std: float = 0.5) -> InverseP
     def forward(x: Array) -> Array:
         return (x[:, 0] + x[:, 1] ** 2)[:, None]
 
-    def torch_forward(x):  # type: ignore[no-untyped-def]
+    def torch_forward(x: Any) -> Any:
         return (x[:, 0] + x[:, 1] ** 2)[:, None]
 
     return InverseProblem(

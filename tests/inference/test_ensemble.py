@@ -146,8 +146,7 @@ def test_nonfinite_members_are_rejected_and_named(name: str) -> None:
     with pytest.warns(NonFiniteForwardWarning, match=r"members \[3, 17\]"):
         post = METHODS[name](pb, n_members=40, seed=0)
     assert post.n_draws == 38
-    dropped = post.info.get("rejected_members", post.info.get("dropped_members"))
-    assert dropped == [3, 17]
+    assert post.info["rejected_members"] == [3, 17]
     assert np.all(np.isfinite(post.draws))
 
 

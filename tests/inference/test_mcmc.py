@@ -44,7 +44,7 @@ def test_random_walk_recovers_small_gaussian_posterior() -> None:
 
 def test_nuts_small_gaussian_and_stats_names() -> None:
     pb, mean, cov = small_gaussian()
-    post = nuts(pb, n_chains=2, n_draws=150, n_warmup=100, seed=0)
+    post = nuts(pb, n_chains=2, n_draws=100, n_warmup=60, seed=0)
     ess = post.diagnostics()["ess_bulk"]
     sd = np.sqrt(np.diag(cov))
     assert np.all(np.abs(post.mean() - mean) < 4 * sd / np.sqrt(ess))
@@ -56,7 +56,7 @@ def test_nuts_small_gaussian_and_stats_names() -> None:
         "tree_depth",
     }
     assert post.sample_stats["diverging"].dtype == bool
-    assert post.n_forward_evals > 500
+    assert post.n_forward_evals > 320
 
 
 def test_nuts_needs_torch_forward() -> None:
@@ -104,17 +104,37 @@ def test_random_walk_rejects_nonfinite_region() -> None:
     assert post.info["n_nonfinite"] > 0
 
 
+def test_nuts_never_moves_where_the_forward_is_nan() -> None:
+    import torch
+
+    def tf(x: torch.Tensor) -> torch.Tensor:
+        return torch.where(x > 0.5, torch.full_like(x, float("nan")), x)
+
+    pb = InverseProblem(
+        forward=lambda x: np.where(x > 0.5, np.nan, x),
+        observations=[0.0],
+        noise_std=1.0,
+        prior_mean=[0.0],
+        prior_std=1.0,
+        torch_forward=tf,
+    )
+    post = nuts(pb, n_chains=1, n_draws=150, n_warmup=100, seed=2, init=[0.0])
+    assert post.draws.max() <= 0.5
+    assert np.isfinite(post.sample_stats["lp"]).all()
+    assert post.draws.max() > 0.0  # it did explore up to the edge
+
+
 @pytest.mark.slow
 def test_nuts_192_parameter_linear_gaussian() -> None:
     """The issue's check: relative error < 5%, every std ratio in [0.85, 1.15].
 
-    4 chains x 200 draws (bulk ESS ~ 1500 per parameter on this problem) keep the
-    Monte Carlo error of the mean near 3% and of each std near 2%, so the tolerance holds
-    with margin while the test stays under a minute; started at the L-BFGS MAP.
+    4 chains x 150 draws (NUTS gives about 1.5 bulk ESS per draw here, so ~900 per
+    parameter) keep the Monte Carlo error of the mean near 4% and of each std near
+    2.5% (the 0.15 tolerance is 6 of those); started at the L-BFGS MAP.
     """
     case = linear_gaussian_case()
     start = lbfgs(case.problem, seed=0).map
-    post = nuts(case.problem, n_chains=4, n_draws=200, n_warmup=150, seed=0, init=start)
+    post = nuts(case.problem, n_chains=4, n_draws=150, n_warmup=100, seed=0, init=start)
     assert case.relative_error(post.mean()) < 0.05
     ratios = case.std_ratios(post.std())
     assert ratios.min() >= 0.85

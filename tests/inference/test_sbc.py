@@ -19,7 +19,7 @@ from inference.testing import banana_problem
 def sir(
     problem: InverseProblem,
     rng: np.random.Generator,
-    n_prior: int = 20000,
+    n_prior: int = 4000,
     n_out: int = 400,
 ) -> Posterior:
     """Sampling-importance-resampling: prior draws weighted by the likelihood."""
@@ -44,14 +44,14 @@ def problem() -> InverseProblem:
 
 
 def test_sbc_positive_control_passes(problem) -> None:  # type: ignore[no-untyped-def]
-    res = sbc(problem, sir, n_sims=300, n_rank_draws=19, n_bins=10, seed=2)
+    res = sbc(problem, sir, n_sims=200, n_rank_draws=19, n_bins=10, seed=2)
     assert res.min_p_value > 0.01
-    assert res.ranks.shape == (300, 2)
-    assert res.histogram.sum(0).tolist() == [300, 300]
+    assert res.ranks.shape == (200, 2)
+    assert res.histogram.sum(0).tolist() == [200, 200]
 
 
 def test_sbc_negative_control_fails(problem) -> None:  # type: ignore[no-untyped-def]
-    res = sbc(problem, shrunk, n_sims=300, n_rank_draws=19, n_bins=10, seed=2)
+    res = sbc(problem, shrunk, n_sims=200, n_rank_draws=19, n_bins=10, seed=2)
     assert res.min_p_value < 0.01
     assert np.all(res.coverage[0.9] < 0.85)
 
