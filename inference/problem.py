@@ -25,6 +25,11 @@ mapped to the bounded parameters ``x`` by a bijection, per parameter:
 
 Densities in free space include the log-Jacobian ``log |dx/dz|`` so that samplers
 targeting ``exp(-potential(z))`` produce draws of the bounded-space posterior.
+
+Ensemble smoothers (``esmda``, ``lm_ies``) also work in free space: their prior ensemble
+is drawn from the bounded prior above and mapped to free space, so the Gaussian prior
+they assume there is the empirical Gaussian of that transformed ensemble (exact when
+there are no bounds). Optimisers maximise the bounded-space density (no Jacobian).
 """
 
 from __future__ import annotations
@@ -102,6 +107,8 @@ class InverseProblem:
 
     Notes
     -----
+    Prior: the Gaussian truncated to the box when both are given, uniform on the box
+    when only bounds are, the Gaussian when only it is (see the module docstring).
     The noise is ``N(0, C_D)``: the log-likelihood is
     ``-0.5 * (d - forward(x))^T C_D^{-1} (d - forward(x))`` (constant dropped).
     Log densities are unnormalised.
