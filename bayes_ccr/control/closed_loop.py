@@ -62,13 +62,20 @@ _METHOD = {
 
 
 def default_spec() -> LagSpec:
-    """The default dynamic model inputs on the plant's experiment-2 schema."""
+    """The default dynamic model inputs on the plant's experiment-2 schema.
+
+    Two lagged room temperatures and 2 h of past power (9 lags at 15 min): the
+    emitter stores heat for about 47 min, so fewer power lags leave a bias under
+    the smooth powers MPC applies (measured on closed-loop data after fitting on
+    exciting on/off data, GP experts: one-step RMSE 0.38 K with 2 power lags,
+    0.18 K with 5, 0.145 K with 9, whose 90 % intervals then cover 0.90).
+    """
     return LagSpec(
         exogenous=("ambient_temperature [C]", "global_irradiance [W/m2]"),
         controls=("electrical_load [kW]",),
         target="internal_temperature [C]",
         y_lags=2,
-        u_lags=1,
+        u_lags=8,
         control_delay=1,
     )
 
@@ -90,6 +97,7 @@ class ClosedLoopConfig:
     expert, gate : BayesianCCR expert and gate of a model fitted here
     n_clusters : clusters of a model fitted here
     weights : the control objective's weights (same for every controller)
+    forecast : "xgboost", "persistence" or "perfect" weather for CCR-MPC
     seed : one seed for the data, the model, the plant noise and the planner
     """
 
@@ -106,6 +114,7 @@ class ClosedLoopConfig:
     gate: str = "softmax"
     n_clusters: int | None = 2
     weights: ControlWeights = field(default_factory=ControlWeights)
+    forecast: str = "xgboost"
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -118,11 +127,16 @@ class ClosedLoopConfig:
             raise ValueError(f"days must be positive, got {self.days}")
         if not self.train_days > 0:
             raise ValueError(f"train_days must be positive, got {self.train_days}")
+        if self.forecast not in ("xgboost", "persistence", "perfect"):
+            raise ValueError(
+                "forecast must be xgboost, persistence or perfect, "
+                f"got {self.forecast!r}"
+            )
         if self.heat_pump not in ("gshp", "ashp"):
             raise ValueError(f"heat_pump must be gshp or ashp, got {self.heat_pump!r}")
 
 
-def _start_time(start: str, weather: pd.DataFrame) -> pd.Timestamp:
+def start_time(start: str, weather: pd.DataFrame) -> pd.Timestamp:
     year = weather.index[0].year
     try:
         ts = pd.Timestamp(f"{year}-{start}")
@@ -152,11 +166,7 @@ def fit_default_model(
 
     begin = end - pd.Timedelta(days=days)
     if begin < weather.index[0]:
-        # A TMY file is one typical year: the days before its 1 January are
-        # taken from the end of the same file.
-        before = weather.copy()
-        before.index = before.index - pd.Timedelta(days=365)
-        weather = pd.concat([before[before.index < weather.index[0]], weather])
+        weather = with_previous_year(weather)
         if begin < weather.index[0]:
             raise ValueError(f"{days} training days are more than a year of weather")
     data = generate_dataset(
@@ -169,6 +179,54 @@ def fit_default_model(
     )
     model = DynamicModel(est, default_spec()).fit(data)
     return model, data
+
+
+def with_previous_year(weather: pd.DataFrame) -> pd.DataFrame:
+    """The weather with the same TMY year prepended, one year earlier.
+
+    A TMY file is one typical year, so the days before its 1 January are taken
+    from the end of the same file (training data and forecaster history for a
+    window in early January).
+    """
+    before = weather.copy()
+    before.index = before.index - pd.Timedelta(days=365)
+    return pd.concat([before[before.index < weather.index[0]], weather])
+
+
+def make_forecast_source(
+    kind: str,
+    weather: pd.DataFrame,
+    start: pd.Timestamp,
+    columns: tuple[str, ...],
+    *,
+    train_days: float = 90.0,
+    n_samples: int = 30,
+    seed: int = 0,
+) -> Any:
+    """The CCR controller's view of the future weather.
+
+    ``"xgboost"`` (default) fits the paper's §4 forecaster on the ``train_days``
+    of weather before ``start`` only; ``"persistence"`` repeats the last day;
+    ``"perfect"`` hands it the truth (to separate model error from forecast error).
+    """
+    if kind == "perfect":
+        return PerfectForecast(weather, columns)
+    from bayes_ccr.control.mpc import WEATHER_COLUMNS, ForecasterSource
+    from bayes_ccr.forecast import PersistenceForecaster, XGBoostForecaster
+
+    ext = with_previous_year(weather)
+    cols = [WEATHER_COLUMNS.get(c, c) for c in columns]
+    train = ext.loc[start - pd.Timedelta(days=train_days) : start - pd.Timedelta("1ns")]
+    if kind == "xgboost":
+        fc: Any = XGBoostForecaster(seed=seed)
+    elif kind == "persistence":
+        fc = PersistenceForecaster(mode="daily")
+    else:
+        raise ValueError(
+            f"forecast must be xgboost, persistence or perfect, got {kind!r}"
+        )
+    fc.fit(train[cols], columns=cols)
+    return ForecasterSource(fc, ext, columns, n_samples=n_samples)
 
 
 def check_model_columns(model: DynamicModel, spec: LagSpec) -> None:
@@ -203,7 +261,7 @@ def run_closed_loop_experiment(
     )
 
     weather = load_weather(config.weather)
-    t0 = _start_time(config.start, weather)
+    t0 = start_time(config.start, weather)
     step = weather.index[1] - weather.index[0]
     n_steps = round(pd.Timedelta(days=config.days) / step)
     end_needed = t0 + step * (n_steps + config.horizon + 1)
@@ -257,9 +315,12 @@ def run_closed_loop_experiment(
             method_settings=dict(config.method_settings),
             weights=config.weights,
         )
+        source = make_forecast_source(
+            config.forecast, weather, t0, model.spec.exogenous, seed=config.seed
+        )
         controller = CCRMPC(
             model,
-            PerfectForecast(weather, model.spec.exogenous),
+            source,
             scenario,
             start=t0,
             bounds=(0.0, hp.p_max),

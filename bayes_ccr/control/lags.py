@@ -57,8 +57,10 @@ class LagSpec:
     def __post_init__(self) -> None:
         object.__setattr__(self, "exogenous", tuple(self.exogenous))
         object.__setattr__(self, "controls", tuple(self.controls))
-        if not self.controls:
-            raise ValueError("LagSpec needs at least one control column")
+        if not self.controls and (self.u_lags or self.control_delay):
+            raise ValueError(
+                "a LagSpec without controls must have u_lags=0 and control_delay=0"
+            )
         for name in ("y_lags", "u_lags", "control_delay"):
             v = getattr(self, name)
             if int(v) != v or v < 0:

@@ -35,8 +35,10 @@ __all__ = [
     "LEAD_STEPS",
     "WEATHER_COLUMNS",
     "ExogenousSource",
+    "ForecasterSource",
     "MPCSettings",
     "PerfectForecast",
+    "problem_at",
 ]
 
 #: Lead times (steps at 15 min: 1 step, 1 h, 6 h, 24 h) whose intervals are kept.
@@ -89,6 +91,61 @@ class PerfectForecast:
             ) from exc
 
 
+class ForecasterSource:
+    """Exogenous inputs from a fitted weather forecaster (:mod:`bayes_ccr.forecast`).
+
+    At each origin the forecaster sees the observed weather up to and including
+    the origin, and nothing after it. With ``n_samples > 0`` the controller gets
+    forecast sample paths (the planning rollout uses their mean, the posterior
+    predictive one path per trajectory); otherwise the forecast mean.
+
+    Parameters
+    ----------
+    forecaster : fitted forecaster with ``forecast(history, horizon, n_samples, seed)``
+    observed : DataFrame of the weather as it is observed (truth up to each origin)
+    columns : the model's exogenous columns, in order
+    n_samples : forecast sample paths per origin (0 = mean only)
+    mapping : dataset column -> weather column (default :data:`WEATHER_COLUMNS`)
+    lookback : rows of observed weather handed to the forecaster
+    """
+
+    def __init__(
+        self,
+        forecaster: Any,
+        observed: pd.DataFrame,
+        columns: tuple[str, ...],
+        n_samples: int = 0,
+        mapping: dict[str, str] | None = None,
+        lookback: int = 2 * 96,
+    ) -> None:
+        mapping = WEATHER_COLUMNS if mapping is None else mapping
+        self._cols = [mapping.get(c, c) for c in columns]
+        fc_cols = list(getattr(forecaster, "columns_", self._cols))
+        missing = [c for c in self._cols if c not in fc_cols]
+        if missing:
+            raise ValueError(f"the forecaster does not forecast {missing}")
+        self.forecaster = forecaster
+        self.observed = observed
+        self.n_samples = n_samples
+        self.lookback = lookback
+
+    def __call__(
+        self, origin: pd.Timestamp, times: pd.DatetimeIndex, rng: np.random.Generator
+    ) -> np.ndarray:
+        past = self.observed.loc[:origin].iloc[-self.lookback :]
+        if past.index[-1] != origin:
+            raise ValueError(f"no observed weather at the origin {origin}")
+        step = past.index[1] - past.index[0]
+        lead0 = round((times[0] - origin) / step)
+        horizon = lead0 + len(times) - 1
+        fc = self.forecaster.forecast(past, horizon, n_samples=self.n_samples, seed=rng)
+        cols = [list(fc.columns).index(c) for c in self._cols]
+        sl = slice(lead0 - 1, lead0 - 1 + len(times))
+        if self.n_samples and fc.samples is not None:
+            return np.asarray(fc.samples[:, sl][:, :, cols], dtype=float)
+        return np.asarray(fc.mean[sl][:, cols], dtype=float)
+
+
 @dataclass(frozen=True)
 class MPCSettings:
     """How CCR-MPC plans.
@@ -132,6 +189,50 @@ class MPCSettings:
             raise ValueError(
                 f"summary must be median, mean or map, got {self.summary!r}"
             )
+
+
+def problem_at(
+    model: Any,
+    forecast: ExogenousSource,
+    scenario: Any,
+    *,
+    origin: pd.Timestamp,
+    step: pd.Timedelta,
+    y_past: np.ndarray,
+    u_past: np.ndarray,
+    bounds: tuple[float, float],
+    settings: MPCSettings,
+    rng: np.random.Generator,
+) -> ControlProblem:
+    """The control problem at ``origin`` from measured targets and applied controls.
+
+    ``y_past`` ends with the measurement at ``origin``; ``u_past`` holds the
+    ``u_lags`` controls applied before it. The first planned control acts from
+    ``origin`` on; the targets are the ``horizon`` measurements after it.
+    """
+    spec = model.spec
+    d, h = spec.control_delay, settings.horizon
+    targets = pd.DatetimeIndex(origin + step * (d + np.arange(h)))
+    controls = pd.DatetimeIndex(origin + step * np.arange(h))
+    exog = forecast(origin, targets, rng)
+    hist = History(
+        y=np.asarray(y_past, dtype=float),
+        u=np.asarray(u_past, dtype=float).reshape(spec.u_lags, spec.n_controls),
+    )
+    lower, upper = scenario.comfort_bounds(targets)
+    return ControlProblem(
+        model=model,
+        forecast=exog,
+        setpoint=scenario.setpoint(targets),
+        bounds=bounds,
+        horizon=h,
+        step=str(step),
+        comfort_band=(lower, upper),
+        price=scenario.price(controls),
+        weights=settings.weights,
+        blocking=settings.blocking,
+        history=hist,
+    )
 
 
 class CCRMPC:
@@ -210,28 +311,17 @@ class CCRMPC:
     def build_problem(self) -> ControlProblem:
         """The control problem at the current step, from the measured history."""
         spec = self.model.spec
-        s = self.settings
-        k, d, h = self.k, spec.control_delay, s.horizon
-        targets = self._times(k + d, h)
-        controls = self._times(k, h)
-        exog = self.forecast(self._times(k, 1)[0], targets, self._rng)
-        u_hist = np.array(self._u[len(self._u) - spec.u_lags :]).reshape(
-            spec.u_lags, spec.n_controls
-        )
-        hist = History(y=np.array(self._y[len(self._y) - spec.y_lags :]), u=u_hist)
-        lower, upper = self.scenario.comfort_bounds(targets)
-        return ControlProblem(
-            model=self.model,
-            forecast=exog,
-            setpoint=self.scenario.setpoint(targets),
+        return problem_at(
+            self.model,
+            self.forecast,
+            self.scenario,
+            origin=self._times(self.k, 1)[0],
+            step=self.step,
+            y_past=np.array(self._y[len(self._y) - spec.y_lags :]),
+            u_past=np.array(self._u[len(self._u) - spec.u_lags :]),
             bounds=self.bounds,
-            horizon=h,
-            step=str(self.step),
-            comfort_band=(lower, upper),
-            price=self.scenario.price(controls),
-            weights=s.weights,
-            blocking=s.blocking,
-            history=hist,
+            settings=self.settings,
+            rng=self._rng,
         )
 
     def _warm_init(self, problem: ControlProblem) -> np.ndarray | None:

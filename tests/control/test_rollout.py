@@ -120,5 +120,5 @@ def test_make_lagged_layout():
     assert causal.feature_names() == ["e", "u (t-1)", "u (t-2)", "y (t-1)"]
     with pytest.raises(ValueError, match="not in the data"):
         make_lagged(frame.drop(columns="e"), spec)
-    with pytest.raises(ValueError, match="at least one control"):
-        LagSpec(exogenous=("e",), controls=(), target="y")
+    with pytest.raises(ValueError, match="without controls must have u_lags=0"):
+        LagSpec(exogenous=("e",), controls=(), target="y", u_lags=1)

@@ -1,0 +1,1 @@
+"""The CLI's subcommands that drive models, planning and closed loops."""
