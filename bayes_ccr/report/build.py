@@ -1,0 +1,411 @@
+"""``build_report``: every figure, table and data file of one uncertainty report.
+
+What lands in ``out_dir``:
+
+* ``index.html``: the page (see :func:`bayes_ccr.report.html.write_report`);
+* one PNG per figure it could draw (the names are in :data:`FIGURE_FILES`);
+* ``kpis.json``: the KPIs as given (NaN and infinities written as ``null``);
+* ``posterior_ies.nc`` / ``posterior_nuts.nc``: the arviz ``InferenceData`` of each
+  posterior given (:meth:`inference.posterior.Posterior.to_netcdf`).
+
+A section whose input is None is left out, and the page says so in its notes
+("Skipped: ..."), so a reader never mistakes a missing figure for a missing result.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from bayes_ccr.report import figures as fig
+from bayes_ccr.report.html import write_report
+
+__all__ = ["FIGURE_FILES", "SECTION_TITLES", "build_report", "jsonable"]
+
+#: Section key -> heading on the page.
+SECTION_TITLES: dict[str, str] = {
+    "control_bands": "Posterior control bands over the horizon",
+    "temperature_intervals": "Predicted temperature intervals over the horizon",
+    "closed_loop": "Closed loop: room temperature and power per controller",
+    "one_step": "CCR-MPC one-step-ahead intervals in closed loop",
+    "reliability": "Forward-model calibration: reliability diagram",
+    "pit": "Forward-model calibration: PIT histogram",
+    "calibration_scores": "Forward-model calibration: scores",
+    "ies_objective": "LM-IES objective per iteration",
+    "mcmc": "MCMC diagnostics (NUTS): trace and rank plots",
+    "mcmc_table": "MCMC diagnostics (NUTS): R-hat and ESS",
+    "cost": "Inverse-method cost",
+}
+
+#: Section key -> PNG file name.
+FIGURE_FILES: dict[str, str] = {
+    "control_bands": "control_bands.png",
+    "temperature_intervals": "temperature_intervals.png",
+    "closed_loop": "closed_loop.png",
+    "one_step": "one_step_intervals.png",
+    "reliability": "reliability.png",
+    "pit": "pit.png",
+    "ies_objective": "ies_objective.png",
+    "mcmc": "mcmc_diagnostics.png",
+}
+
+RHAT_OK = 1.01
+
+
+def jsonable(obj: Any) -> Any:
+    """Plain JSON types: numpy scalars and arrays unwrapped, NaN and inf -> None.
+
+    Parameters
+    ----------
+    obj : Any
+
+    Returns
+    -------
+    Any
+        Something :func:`json.dumps` accepts with ``allow_nan=False``.
+    """
+    if isinstance(obj, Mapping):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, (str, int, float, bool)) or obj is None:
+        return obj
+    return str(obj)
+
+
+def _lead1_frame(
+    trajectories: Mapping[str, pd.DataFrame],
+) -> tuple[str, pd.DataFrame] | None:
+    for name, df in trajectories.items():
+        if {"lead1_lo90", "lead1_hi90"} <= set(df.columns) and df[
+            "lead1_lo90"
+        ].notna().any():
+            return name, df
+    return None
+
+
+def _cost_row(label: str, post: Any) -> dict[str, Any]:
+    diag = post.diagnostics()
+    return {
+        "role": label,
+        "method": str(post.method),
+        "kind": str(post.kind),
+        "chains": int(post.draws.shape[0]),
+        "draws per chain": int(post.draws.shape[1]),
+        "parameters": int(post.draws.shape[2]),
+        "forward evaluations": int(post.n_forward_evals),
+        "wall time [s]": float(post.wall_time_s),
+        "divergences": diag.get("divergences"),
+    }
+
+
+def _mcmc_table(post: Any) -> list[dict[str, Any]] | None:
+    diag = post.diagnostics()
+    if "r_hat" not in diag:
+        return None
+    rows = []
+    for i, (rh, bulk, tail) in enumerate(
+        zip(diag["r_hat"], diag["ess_bulk"], diag["ess_tail"], strict=True)
+    ):
+        rows.append(
+            {
+                "parameter": f"theta[{i}]",
+                "R-hat": float(rh),
+                "bulk ESS": float(bulk),
+                "tail ESS": float(tail),
+                f"R-hat < {RHAT_OK}": bool(rh < RHAT_OK),
+            }
+        )
+    return rows
+
+
+def build_report(
+    out_dir: str | Path,
+    *,
+    config: Mapping[str, Any],
+    kpis: Mapping[str, Mapping[str, Any]],
+    trajectories: Mapping[str, pd.DataFrame] | None,
+    plan: Any = None,
+    applied: Any = None,
+    realised: Any = None,
+    ies_posterior: Any = None,
+    nuts_posterior: Any = None,
+    calibration: Mapping[str, Any] | None = None,
+    title: str = "bayes-ccr uncertainty report",
+) -> Path:
+    """Draw every figure the inputs allow and write the report into ``out_dir``.
+
+    Parameters
+    ----------
+    out_dir : str or Path
+        Created if needed; files of the same names are overwritten.
+    config : dict
+        The run's configuration, seed included (shown as a table).
+    kpis : dict of str to dict
+        Controller -> closed-loop results (``results.json`` of each run); written to
+        ``kpis.json`` and shown as the KPI table.
+    trajectories : dict of str to DataFrame, or None
+        Controller -> ``trajectories.csv`` frame. The first frame with
+        ``lead1_lo90`` / ``lead1_hi90`` columns (a CCR-MPC run) also gives the
+        one-step interval figure.
+    plan : bayes_ccr.control.Plan, optional
+        One planning step: control bands and temperature intervals over its horizon.
+        Anything with ``control_quantiles()``, ``temperature_quantiles()`` and a
+        ``problem`` with ``step_hours``, ``setpoint_path``, ``band_path`` and
+        ``control_bounds`` will do.
+    applied : array of shape (horizon,) or (horizon, n_controls), optional
+        The control applied over that horizon.
+    realised : array of shape (horizon,), optional
+        The plant's room temperature over that horizon.
+    ies_posterior, nuts_posterior : inference.posterior.Posterior, optional
+        LM-IES and NUTS posteriors (I-ES objective figure; MCMC figure and R-hat /
+        ESS table); each is also written as NetCDF.
+    calibration : dict, optional
+        Forward-model calibration on held-out data: ``nominal``, ``empirical``
+        (coverage per nominal level), ``n`` (held-out values), ``pit`` (array),
+        ``crps`` and ``interval_score`` (floats).
+    title : str
+        Page title.
+
+    Returns
+    -------
+    Path
+        The path of ``index.html``.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    figures: list[tuple[str, str, str]] = []
+    tables: list[tuple[str, Any]] = []
+    notes: list[str] = []
+    written: list[str] = []
+
+    def skip(key: str, why: str) -> None:
+        notes.append(f"Skipped: {SECTION_TITLES[key]} ({why}).")
+
+    def figure(key: str, caption: str) -> Path:
+        figures.append((SECTION_TITLES[key], FIGURE_FILES[key], caption))
+        return out / FIGURE_FILES[key]
+
+    (out / "kpis.json").write_text(
+        json.dumps(jsonable(kpis), indent=2, allow_nan=False), encoding="utf-8"
+    )
+    written.append("kpis.json")
+
+    # --- one planning step
+    if plan is not None:
+        prob = plan.problem
+        cq = plan.control_quantiles()
+        horizon = len(np.asarray(cq["0.5"]))
+        times = np.arange(horizon) * float(prob.step_hours)
+        fig.plot_control_bands(
+            times,
+            cq,
+            figure(
+                "control_bands",
+                "Posterior of the heat-pump power over the planning horizon: median, "
+                "50% and 90% bands (held over each step), the control bounds (dashed)"
+                + (
+                    " and the control that was applied (black)."
+                    if applied is not None
+                    else "."
+                ),
+            ),
+            applied=applied,
+            bounds=prob.control_bounds,
+            xlabel="time ahead [h]",
+        )
+        lower, upper = prob.band_path
+        fig.plot_temperature_intervals(
+            times,
+            plan.temperature_quantiles(),
+            prob.setpoint_path,
+            lower,
+            upper,
+            figure(
+                "temperature_intervals",
+                "Posterior predictive room temperature under the planned controls "
+                "(50% and 90% intervals, median) against the setpoint and the "
+                "comfort band"
+                + (
+                    ", with what the plant's room temperature did (black)."
+                    if realised is not None
+                    else "."
+                ),
+            ),
+            realised=realised,
+            xlabel="time ahead [h]",
+        )
+    else:
+        skip("control_bands", "no planning step was given")
+        skip("temperature_intervals", "no planning step was given")
+
+    # --- closed loop
+    if trajectories:
+        fig.plot_closed_loop(
+            trajectories,
+            figure(
+                "closed_loop",
+                "Room temperature of each controller on the plant emulator (top) "
+                "against the setpoint and comfort band, and its electrical power "
+                "(bottom).",
+            ),
+        )
+        lead = _lead1_frame(trajectories)
+        if lead is not None:
+            name, frame = lead
+            fig.plot_one_step_intervals(
+                frame,
+                figure(
+                    "one_step",
+                    f"{name}: the one-step-ahead predictive interval made at each "
+                    "step against the measurement read at the next step (top), and "
+                    "the same centred on the predictive median (bottom); red points "
+                    "fall outside the 90% interval.",
+                ),
+            )
+        else:
+            skip("one_step", "no trajectory holds one-step-ahead intervals")
+    else:
+        skip("closed_loop", "no closed-loop trajectories were given")
+        skip("one_step", "no closed-loop trajectories were given")
+
+    # --- forward-model calibration
+    if calibration is not None:
+        fig.plot_reliability(
+            calibration["nominal"],
+            calibration["empirical"],
+            int(calibration["n"]),
+            figure(
+                "reliability",
+                "Empirical coverage of the forward model's central predictive "
+                "intervals on held-out data against their nominal level; a "
+                "calibrated model stays inside the grey binomial band.",
+            ),
+        )
+        pit = np.asarray(calibration["pit"], dtype=float)
+        fig.plot_pit(
+            pit,
+            figure(
+                "pit",
+                "PIT values of the held-out data under the forward model's "
+                "predictive distribution; flat within the grey band when calibrated "
+                "(U-shaped: too narrow, hump: too wide, slope: biased).",
+            ),
+        )
+        scores: list[dict[str, Any]] = [
+            {"score": "held-out values", "value": int(calibration["n"])},
+            {"score": "mean CRPS [°C]", "value": calibration.get("crps")},
+            {
+                "score": "mean interval score [°C]",
+                "value": calibration.get("interval_score"),
+            },
+        ]
+        finite = pit[np.isfinite(pit)]
+        if finite.size >= 25:
+            from bayes_ccr.metrics import pit_uniformity
+
+            _, pval = pit_uniformity(np.clip(finite, 0.0, 1.0))
+            scores.append({"score": "PIT chi-square p-value", "value": pval})
+        for nom, emp in zip(
+            np.ravel(calibration["nominal"]),
+            np.ravel(calibration["empirical"]),
+            strict=True,
+        ):
+            scores.append(
+                {
+                    "score": f"coverage of the {float(nom):.0%} interval",
+                    "value": float(emp),
+                }
+            )
+        tables.append((SECTION_TITLES["calibration_scores"], scores))
+    else:
+        for key in ("reliability", "pit", "calibration_scores"):
+            skip(key, "no calibration results were given")
+
+    # --- inverse methods
+    if ies_posterior is not None:
+        ies_posterior.to_netcdf(out / "posterior_ies.nc")
+        written.append("posterior_ies.nc")
+        iters = getattr(ies_posterior, "iterations", None) or {}
+        if "objective" in iters or "data_mismatch" in iters:
+            fig.plot_ies_objective(
+                iters,
+                figure(
+                    "ies_objective",
+                    "Mean objective of the LM-IES ensemble and its normalised data "
+                    "mismatch per iteration (log scale); a cross marks a rejected "
+                    "trial step, after which the damping grows and the state is kept.",
+                ),
+            )
+        else:
+            skip("ies_objective", "the posterior records no iterations")
+    else:
+        skip("ies_objective", "no LM-IES posterior was given")
+
+    if nuts_posterior is not None:
+        nuts_posterior.to_netcdf(out / "posterior_nuts.nc")
+        written.append("posterior_nuts.nc")
+        table = _mcmc_table(nuts_posterior)
+        if table is not None:
+            fig.plot_mcmc_diagnostics(
+                nuts_posterior.to_arviz(),
+                figure(
+                    "mcmc",
+                    "Traces (left) and rank histograms per chain (right, arviz) of "
+                    "the first control parameters; well-mixed chains give flat, "
+                    "overlapping rank histograms.",
+                ),
+            )
+            tables.append((SECTION_TITLES["mcmc_table"], table))
+            bad = [r["parameter"] for r in table if not r[f"R-hat < {RHAT_OK}"]]
+            if bad:
+                notes.append(
+                    f"R-hat is {RHAT_OK} or more for {', '.join(bad)}: the NUTS "
+                    "chains have not mixed; treat its bands with care."
+                )
+        else:
+            skip("mcmc", "the NUTS posterior has too few draws or is not MCMC")
+            skip("mcmc_table", "the NUTS posterior has too few draws or is not MCMC")
+    else:
+        skip("mcmc", "no NUTS posterior was given")
+        skip("mcmc_table", "no NUTS posterior was given")
+
+    cost: list[dict[str, Any]] = []
+    seen: set[int] = set()
+    for label, post in (
+        ("planning step", getattr(plan, "posterior", None)),
+        ("LM-IES", ies_posterior),
+        ("NUTS", nuts_posterior),
+    ):
+        if post is not None and id(post) not in seen and hasattr(post, "draws"):
+            seen.add(id(post))
+            cost.append(_cost_row(label, post))
+    if cost:
+        tables.append((SECTION_TITLES["cost"], cost))
+
+    notes.append(
+        "Files beside this page: "
+        + ", ".join(written + [png for _, png, _ in figures])
+        + "."
+    )
+    return write_report(
+        out,
+        title=title,
+        config=config,
+        kpis=kpis,
+        figures=figures,
+        tables=tables,
+        notes=notes,
+    )
