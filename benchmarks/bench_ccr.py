@@ -53,6 +53,10 @@ def main() -> None:
             "expert": "poly",
             "expert_params": {"degree": 5},
         },
+        "poly (degree 3), xgboost gate": {
+            "expert": "poly",
+            "expert_params": {"degree": 3},
+        },
         "gp, xgboost gate": {"expert": "gp"},
     }
     print(

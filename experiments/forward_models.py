@@ -50,12 +50,15 @@ def _models(quick: bool) -> dict[str, Callable[[], Any]]:
 
     # ccr_gp is the paper's configuration (XGBoost gate); the others are the
     # variants reported next to it (forest gate, blocked-CV variance
-    # calibration, hard argmax gating).
+    # calibration, hard argmax gating, quadratic Bayesian experts).
     models: dict[str, Callable[[], Any]] = {
         "ccr_gp": ccr(gate="xgboost"),
         "ccr_gp_forest": ccr(gate="forest"),
         "ccr_gp_forest_cal": ccr(gate="forest", calibration="blocked_cv"),
         "ccr_gp_hard": ccr(gate="xgboost", gating="hard"),
+        "ccr_poly2_forest": lambda: BayesianCCR(
+            gate="forest", expert="poly", expert_params={"degree": 2}, random_state=0
+        ),
     }
     if quick:
         for k in ("ccr_gp_forest_cal", "ccr_gp_hard"):
