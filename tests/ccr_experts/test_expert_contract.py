@@ -125,6 +125,23 @@ def test_torch_path_equals_numpy_path_and_gradients(name: str) -> None:
         np.testing.assert_allclose(g, fd, rtol=1e-4, atol=1e-6)
 
 
+def test_numpy_path_equals_torch_path_near_and_far(name: str) -> None:
+    """predict_moments (numpy) and predict_moments_torch agree to 1e-8 relative.
+
+    Inside the training range, at training rows and far outside it (where a
+    GP falls back to its prior and the BNN's tanh units saturate).
+    """
+    expert = fitted(name)
+    X_train, _ = make_data(N_TRAIN.get(name, 400), seed=1)
+    rng = np.random.default_rng(14)
+    Xt = np.vstack([rng.random((50, 2)), rng.uniform(-5.0, 6.0, (50, 2)), X_train[:20]])
+    mean, var = expert.predict_moments(Xt)
+    with torch.no_grad():
+        mean_t, var_t = expert.predict_moments_torch(torch.as_tensor(Xt))
+    np.testing.assert_allclose(mean, mean_t.numpy(), rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(var, var_t.numpy(), rtol=1e-8)
+
+
 def test_state_round_trip_gives_identical_predictions(name: str) -> None:
     expert = fitted(name)
     meta, arrays = expert.get_state()

@@ -46,6 +46,36 @@ def test_equals_gpytorch_likelihood_of_model(kernel: str) -> None:
 
 
 @pytest.mark.parametrize("kernel", ["matern52", "rbf"])
+@pytest.mark.parametrize("expert", ["gp", "sparse_gp"])
+def test_numpy_path_equals_torch_path_in_six_dimensions(
+    kernel: str, expert: str
+) -> None:
+    """The cached numpy predictive equals the torch one to 1e-8 relative.
+
+    Six inputs as in the building data, unequal weights (EM
+    responsibilities), test points inside, at training rows, at the inducing
+    points and far outside the unit cube.
+    """
+    rng = np.random.default_rng(11)
+    X = rng.random((300, 6))
+    y = np.sin(3 * X[:, 0]) + X[:, 1] * X[:, 2] + 0.1 * rng.standard_normal(300)
+    w = rng.uniform(0.01, 1.0, 300)
+    if expert == "gp":
+        e = GPExpert(kernel=kernel, max_iter=20).fit(X, y, w)
+        extra = X[:20]
+    else:
+        e = SparseGPExpert(kernel=kernel, n_inducing=40, n_steps=60, random_state=0)
+        e.fit(X, y, w)
+        extra = e.inducing_points_
+    Xt = np.vstack([rng.random((60, 6)), rng.uniform(-4.0, 5.0, (60, 6)), extra])
+    mean, var = e.predict_moments(Xt)
+    with torch.no_grad():
+        mean_t, var_t = e.predict_moments_torch(torch.as_tensor(Xt))
+    np.testing.assert_allclose(mean, mean_t.numpy(), rtol=1e-8, atol=1e-10)
+    np.testing.assert_allclose(var, var_t.numpy(), rtol=1e-8)
+
+
+@pytest.mark.parametrize("kernel", ["matern52", "rbf"])
 def test_gradient_finite_at_training_points(kernel: str) -> None:
     """Matérn uses a distance sqrt(r²): its gradient at r = 0 must not be NaN."""
     X, y = _data(60, seed=2)

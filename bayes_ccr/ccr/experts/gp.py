@@ -29,8 +29,14 @@ lengthscales start at 0.5·√d clipped to [0.2, 2], the noise at 0.1.
 
 Predictions are computed exactly from a Cholesky factor of the training
 covariance (no CG / Lanczos, no fast_pred_var), in float64, and equal
-gpytorch's ``likelihood(model(x))`` (tested). ``predict_moments`` calls the
-torch path under ``no_grad``, so both paths give the same numbers.
+gpytorch's ``likelihood(model(x))`` (tested). ``predict_moments`` is a numpy
+path (:func:`kernel_numpy` with the fitted hyper-parameters, α = K⁻¹(z − m)
+and the Cholesky factor L cached at fit / ``from_state``, one
+``scipy.linalg.solve_triangular`` per call); ``predict_moments_torch`` is the
+differentiable torch path; the two agree to about 1e-10 (tested). The
+variance costs O(n · n_train²) per call whatever the implementation (the
+solve L⁻¹K(X_train, x)); measured faster than a product with a cached K⁻¹
+(see ``benchmarks/bench_experts.py``).
 
 Size limit: above ``max_exact_samples`` rows (default 2000) the exact GP's
 O(n³) fit is replaced, with a :class:`LargeClusterWarning`, by the sparse
@@ -45,6 +51,7 @@ import warnings
 from typing import TYPE_CHECKING, Any, ClassVar, Self
 
 import numpy as np
+from scipy.linalg import solve_triangular
 
 from bayes_ccr.ccr.experts.base import (
     STATE_VERSION,
@@ -66,7 +73,13 @@ if TYPE_CHECKING:
 
     from bayes_ccr.ccr.experts.sparse_gp import SparseGPExpert
 
-__all__ = ["GPExpert", "LargeClusterWarning", "build_kernel", "weighted_likelihood"]
+__all__ = [
+    "GPExpert",
+    "LargeClusterWarning",
+    "build_kernel",
+    "kernel_numpy",
+    "weighted_likelihood",
+]
 
 # Rows with a weight below this are dropped: σ²/w would be huge and only cost time.
 MIN_WEIGHT = 1e-3
@@ -103,6 +116,53 @@ def build_kernel(kernel: str, n_inputs: int) -> Any:
     )
     scaled.outputscale = 1.0
     return scaled.double()
+
+
+def kernel_numpy(
+    kernel: str,
+    X1: np.ndarray,
+    X2: np.ndarray,
+    lengthscale: np.ndarray,
+    outputscale: float,
+    center: np.ndarray | None = None,
+) -> np.ndarray:
+    """The kernel of :func:`build_kernel` in numpy: K(X1, X2), shape (n1, n2).
+
+    ``lengthscale`` (d,) and ``outputscale`` are the fitted values; inputs are
+    shifted by ``center`` (default the mean of X1, as gpytorch's Matérn does)
+    before the squared distances |a|² + |b|² − 2a·b, which keeps their
+    rounding error small. Matches gpytorch to rounding (about 1e-15).
+    """
+    c = X1.mean(axis=0) if center is None else center
+    A = (X1 - c) / lengthscale
+    B = (X2 - c) / lengthscale
+    return _kernel_scaled(kernel, A, B, np.einsum("ij,ij->i", B, B), outputscale)
+
+
+def _kernel_scaled(
+    kernel: str, A: np.ndarray, B: np.ndarray, b_sq: np.ndarray, outputscale: float
+) -> np.ndarray:
+    """Kernel on inputs already centred and divided by the lengthscales."""
+    d2 = A @ B.T
+    d2 *= -2.0
+    d2 += np.einsum("ij,ij->i", A, A)[:, None]
+    d2 += b_sq[None, :]
+    np.maximum(d2, 0.0, out=d2)
+    if kernel == "rbf":
+        d2 *= -0.5
+        np.exp(d2, out=d2)
+        d2 *= outputscale
+        return d2
+    # Matérn 5/2: (1 + √5 r + 5/3 r²) exp(−√5 r).
+    r = np.sqrt(d2)
+    r *= math.sqrt(5.0)
+    out = np.exp(-r)
+    d2 *= 5.0 / 3.0
+    d2 += r
+    d2 += 1.0
+    out *= d2
+    out *= outputscale
+    return out
 
 
 def weighted_likelihood(noise_floor: float) -> Any:
@@ -324,6 +384,20 @@ class GPExpert(Expert):
         self.lengthscale_ = (
             model.covar_module.base_kernel.lengthscale.detach().numpy().ravel().copy()
         )
+        # Numpy prediction cache: everything that depends on the training data.
+        tx = train_x.numpy()
+        center = tx.mean(axis=0)
+        scaled = (tx - center) / self.lengthscale_
+        self._np = {
+            "center": center,
+            "scaled": scaled,
+            "scaled_sq": np.einsum("ij,ij->i", scaled, scaled),
+            "alpha": self._alpha.numpy().copy(),
+            "chol": self._chol.numpy().copy(),
+            "const": float(model.mean_module.constant.reshape(())),
+            "outputscale": float(model.covar_module.outputscale.reshape(())),
+            "noise": float(noise),
+        }
 
     def predict_moments_torch(
         self, X: torch.Tensor
@@ -346,22 +420,28 @@ class GPExpert(Expert):
         return self.y_mean_ + self.y_scale_ * mean_z, self.y_scale_**2 * var_z
 
     def predict_moments(self, X: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
-        """Predictive mean and variance (noise included), numpy float64 (n,)."""
-        import torch
+        """Predictive mean and variance (noise included), numpy float64 (n,).
 
+        The numpy path: no torch call, the training-data terms cached.
+        """
         self._check_fitted()
         if self.delegate_ is not None:
             return self.delegate_.predict_moments(X)
         Xa = check_X(X, self.n_features_in_)
+        c = self._np
         means, variances = [], []
-        with torch.no_grad():
-            # Chunks keep the (n, n_train) cross-covariance small.
-            for start in range(0, max(Xa.shape[0], 1), 4096):
-                m, v = self.predict_moments_torch(
-                    torch.as_tensor(Xa[start : start + 4096])
-                )
-                means.append(m.numpy())
-                variances.append(v.numpy())
+        # Chunks keep the (n, n_train) cross-covariance small.
+        for start in range(0, max(Xa.shape[0], 1), 4096):
+            A = (Xa[start : start + 4096] - c["center"]) / self.lengthscale_
+            k_star = _kernel_scaled(
+                self.kernel, A, c["scaled"], c["scaled_sq"], c["outputscale"]
+            )  # (n, n_train)
+            mean_z = c["const"] + k_star @ c["alpha"]
+            v = solve_triangular(c["chol"], k_star.T, lower=True, check_finite=False)
+            latent = c["outputscale"] - np.einsum("ij,ij->j", v, v)
+            var_z = np.maximum(latent, 0.0) + c["noise"]
+            means.append(self.y_mean_ + self.y_scale_ * mean_z)
+            variances.append(self.y_scale_**2 * var_z)
         return np.concatenate(means), np.concatenate(variances)
 
     def get_params(self) -> dict[str, Any]:

@@ -17,7 +17,15 @@ parts:
   steps; minibatch order from a torch.Generator seeded by ``random_state``.
 
 The predictive is gpytorch's ``likelihood(model(x))``: latent SVGP variance
-plus σ². ``predict_moments`` calls the torch path under ``no_grad``.
+plus σ². ``predict_moments_torch`` calls gpytorch (differentiable);
+``predict_moments`` is a numpy path with the same formulas (whitened
+strategy, L = chol(K_uu + jitter)): with T = K_xu L⁻ᵀ (n, M),
+
+    mean = c + T m,   latent var = k(x, x) + jitter + rowsum((T S) ∘ T) − rowsum(T ∘ T),
+
+m, S the whitened variational mean and covariance; L⁻¹, m and S are cached
+at fit / ``from_state``, so a call costs two (n, M) x (M, M) products. The
+two paths agree to about 1e-10 (tested).
 """
 
 from __future__ import annotations
@@ -25,6 +33,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any, ClassVar, Self
 
 import numpy as np
+from scipy.linalg import solve_triangular
 
 from bayes_ccr.ccr.experts.base import (
     STATE_VERSION,
@@ -35,7 +44,12 @@ from bayes_ccr.ccr.experts.base import (
     check_X_torch,
     weighted_standardisation,
 )
-from bayes_ccr.ccr.experts.gp import MIN_WEIGHT, build_kernel, weighted_likelihood
+from bayes_ccr.ccr.experts.gp import (
+    MIN_WEIGHT,
+    build_kernel,
+    kernel_numpy,
+    weighted_likelihood,
+)
 from bayes_ccr.ccr.experts.torch_utils import (
     arrays_to_state_dict,
     state_dict_to_arrays,
@@ -216,6 +230,40 @@ class SparseGPExpert(Expert):
         self.inducing_points_ = (
             model.variational_strategy.inducing_points.detach().numpy().copy()
         )
+        self._set_numpy_cache()
+
+    def _set_numpy_cache(self) -> None:
+        """Cache what the numpy predictive needs (see the module docstring)."""
+        import gpytorch
+        import torch
+        from linear_operator.utils.cholesky import psd_safe_cholesky
+
+        model, strategy = self.model_, self.model_.variational_strategy
+        kern = model.covar_module
+        jitter = strategy.jitter_val
+        if jitter is None:
+            jitter = gpytorch.settings.variational_cholesky_jitter.value(torch.float64)
+        Z = self.inducing_points_
+        lengthscale = kern.base_kernel.lengthscale.detach().numpy().ravel().copy()
+        outputscale = float(kern.outputscale.reshape(()))
+        K_uu = kernel_numpy(self.kernel, Z, Z, lengthscale, outputscale)
+        K_uu[np.diag_indices_from(K_uu)] += jitter
+        # gpytorch's own safe Cholesky (adds more jitter only if this fails).
+        L = psd_safe_cholesky(torch.as_tensor(K_uu)).numpy()
+        dist = strategy.variational_distribution
+        center = Z.mean(axis=0)
+        self._np = {
+            "center": center,
+            "inducing": Z,
+            "lengthscale": lengthscale,
+            "outputscale": outputscale,
+            "jitter": float(jitter),
+            "L_inv_T": solve_triangular(L, np.eye(L.shape[0]), lower=True).T.copy(),
+            "m": dist.mean.detach().numpy().astype(np.float64, copy=True),
+            "S": dist.covariance_matrix.detach().numpy().astype(np.float64, copy=True),
+            "const": float(model.mean_module.constant.reshape(())),
+            "noise": float(self.likelihood_.noise.reshape(())),
+        }
 
     def predict_moments_torch(
         self, X: torch.Tensor
@@ -232,18 +280,26 @@ class SparseGPExpert(Expert):
 
     def predict_moments(self, X: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Predictive mean and variance (noise included), numpy float64 (n,)."""
-        import torch
-
         self._check_fitted()
         Xa = check_X(X, self.n_features_in_)
+        c = self._np
         means, variances = [], []
-        with torch.no_grad():
-            for start in range(0, max(Xa.shape[0], 1), 4096):
-                m, v = self.predict_moments_torch(
-                    torch.as_tensor(Xa[start : start + 4096])
-                )
-                means.append(m.numpy())
-                variances.append(v.numpy())
+        for start in range(0, max(Xa.shape[0], 1), 4096):
+            K_xu = kernel_numpy(
+                self.kernel,
+                Xa[start : start + 4096],
+                c["inducing"],
+                c["lengthscale"],
+                c["outputscale"],
+                c["center"],
+            )
+            T = K_xu @ c["L_inv_T"]  # (K_uu^{-1/2} K_ux)ᵀ, (n, M)
+            mean_z = c["const"] + T @ c["m"]
+            TS = T @ c["S"]
+            quad = np.einsum("ij,ij->i", TS, T) - np.einsum("ij,ij->i", T, T)
+            var_z = c["outputscale"] + c["jitter"] + quad + c["noise"]
+            means.append(self.y_mean_ + self.y_scale_ * mean_z)
+            variances.append(self.y_scale_**2 * var_z)
         return np.concatenate(means), np.concatenate(variances)
 
     def get_params(self) -> dict[str, Any]:
