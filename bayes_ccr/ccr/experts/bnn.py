@@ -30,6 +30,10 @@ equal-weight mixture over those draws of N(f_s(x), σ_s²);
 ``predict_moments`` returns its mean and variance (mean of σ_s² plus the
 variance over draws of f_s(x)), ``predict_dist`` the mixture itself.
 Predictions are therefore deterministic and differentiable in x.
+``predict_moments`` / ``predict_dist`` run the forward pass in numpy (the
+draws' first layers stacked into one (d, n_draws·H) matrix, so one matmul
+and one tanh for all draws); ``predict_moments_torch`` is the torch version,
+differentiable in x; they agree to rounding (tested).
 """
 
 from __future__ import annotations
@@ -269,6 +273,30 @@ class BNNExpert(Expert):
         import torch
 
         self._draws_t = {k: torch.as_tensor(v) for k, v in self.draws_.items()}
+        W1 = self.draws_["W1"]  # (S, d, H)
+        s, d, h = W1.shape
+        self._np = {
+            "W1": W1.transpose(1, 0, 2).reshape(d, s * h).copy(),  # (d, S·H)
+            "b1": self.draws_["b1"].reshape(s * h).copy(),
+            "W2": self.draws_["W2"],
+            "b2": self.draws_["b2"],
+            "noise": self.y_scale_**2 * self.draws_["sigma"] ** 2,
+        }
+
+    def _components_numpy(self, X: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Numpy :meth:`predict_components_torch`: means (n, S), noise (S,)."""
+        self._check_fitted()
+        Xa = check_X(X, self.n_features_in_)
+        c = self._np
+        s, h = c["W2"].shape
+        hidden = Xa @ c["W1"]
+        hidden += c["b1"]
+        np.tanh(hidden, out=hidden)
+        # Second layer per draw as one batched product: (S, n, H) @ (S, H, 1).
+        hidden = hidden.reshape(Xa.shape[0], s, h).transpose(1, 0, 2)
+        f = np.matmul(hidden, c["W2"][:, :, None])[:, :, 0].T  # (n, S)
+        f += c["b2"]
+        return self.y_mean_ + self.y_scale_ * f, c["noise"]
 
     def predict_components_torch(
         self, X: torch.Tensor
@@ -291,23 +319,17 @@ class BNNExpert(Expert):
 
     def predict_moments(self, X: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Predictive mean and variance (noise included), numpy float64 (n,)."""
-        import torch
-
-        self._check_fitted()
-        Xa = check_X(X, self.n_features_in_)
-        with torch.no_grad():
-            mean, var = self.predict_moments_torch(torch.as_tensor(Xa))
-        return mean.numpy(), var.numpy()
+        means, noise = self._components_numpy(X)
+        mean = means.mean(-1)
+        dev = means - mean[:, None]
+        return mean, noise.mean() + np.einsum("ij,ij->i", dev, dev) / dev.shape[1]
 
     def predict_dist(self, X: npt.ArrayLike) -> MixturePredictive:  # type: ignore[override]
         """The equal-weight mixture over the stored posterior draws (predictive)."""
-        import torch
-
-        self._check_fitted()
-        Xa = check_X(X, self.n_features_in_)
-        with torch.no_grad():
-            means, noise = self.predict_components_torch(torch.as_tensor(Xa))
-        return MixturePredictive.equal_weights(means.numpy(), noise.numpy())
+        means, noise = self._components_numpy(X)
+        return MixturePredictive.equal_weights(
+            means, np.broadcast_to(noise, means.shape).copy()
+        )
 
     def get_params(self) -> dict[str, Any]:
         """Constructor arguments, JSON-safe (random_state is not kept)."""
