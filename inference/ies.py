@@ -88,6 +88,7 @@ def lm_ies(
     seed: SeedLike = None,
     localization: Localization | npt.ArrayLike | None = None,
     *,
+    init: npt.ArrayLike | None = None,
     truncation: float = 0.99,
     lambda_init: float | None = None,
     lambda_factor: float = 10.0,
@@ -111,6 +112,11 @@ def lm_ies(
     seed : int, Generator or None
     localization : Localization or array_like (n_params, n_obs), optional
         Covariance localisation of the gain (:class:`inference.linalg.Localization`).
+    init : array_like (n_members, n_params), optional
+        Starting ensemble in the bounded space (a warm start, e.g. the previous
+        control step's posterior shifted by one step). The prior term of each
+        member's objective still uses a fresh prior draw, so the target is
+        unchanged; only the iterations start nearer to it.
     truncation : float in (0, 1]
         Energy fraction kept in the SVD of the whitened sensitivity (unlocalised gain).
     lambda_init : float, optional
@@ -161,9 +167,37 @@ def lm_ies(
     z_pr = prior_ensemble(problem, int(n_members), rng, center)
     e = perturbations(problem, int(n_members), rng, center)
     ids = np.arange(int(n_members))
-    y, keep = evaluate_and_drop(problem, "lm_ies", problem.to_bounded(z_pr), ids)
+    z_start = None
+    if init is not None:
+        start = np.asarray(init, dtype=float)
+        if start.shape != z_pr.shape:
+            raise ValueError(
+                f"init must have shape (n_members, n_params) = {z_pr.shape}; "
+                f"got {start.shape}"
+            )
+        lo, hi = problem.bounds
+        if np.any(start < lo) or np.any(start > hi):
+            raise ValueError("init has members outside the bounds")
+        # Strictly inside, so the free-space transform stays finite.
+        span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+        start = np.clip(start, lo + 1e-9 * span, hi - 1e-9 * span)
+        z_start = problem.to_free(start)
+    need_prior_eval = z_start is None or loc is not None
+    first = z_pr if z_start is None else z_start
+    y, keep = evaluate_and_drop(problem, "lm_ies", problem.to_bounded(first), ids)
     n_evals = int(n_members)
     z_pr, e, ids, y = z_pr[keep], e[keep], ids[keep], y[keep]
+    if z_start is not None:
+        z_start = z_start[keep]
+    y_pr = y
+    if z_start is not None and need_prior_eval:
+        y_pr = problem.evaluate(problem.to_bounded(z_pr))
+        n_evals += z_pr.shape[0]
+        if nonfinite_rows(y_pr).size:
+            raise ValueError(
+                "lm_ies: the forward fails on prior members "
+                f"{ids[nonfinite_rows(y_pr)].tolist()} needed for localisation"
+            )
     d_white = problem.whiten(problem.d)
     d_pert = d_white + e  # whitened perturbed data, fixed over the iterations
     a = anomalies(z_pr)
@@ -178,9 +212,9 @@ def lm_ies(
         w = whiten_prior(z - z_pr)
         return np.sum(w**2, axis=1) + np.sum((y_white - d_pert) ** 2, axis=1)
 
-    z = z_pr.copy()
+    z = z_pr.copy() if z_start is None else z_start
     y_white = problem.whiten(y)
-    y_pr_white = y_white.copy()
+    y_pr_white = problem.whiten(y_pr)
     obj = objective(z, y_white)
     lam = (
         float(lambda_init)
