@@ -28,7 +28,8 @@ from bayes_ccr.report.html import write_report
 
 __all__ = ["FIGURE_FILES", "SECTION_TITLES", "build_report", "jsonable"]
 
-#: Section key -> heading on the page.
+#: Section key -> heading on the page, in page order (after the notes, the run
+#: configuration and the KPI table).
 SECTION_TITLES: dict[str, str] = {
     "control_bands": "Posterior control bands over the horizon",
     "temperature_intervals": "Predicted temperature intervals over the horizon",
@@ -165,8 +166,9 @@ def build_report(
         Anything with ``control_quantiles()``, ``temperature_quantiles()`` and a
         ``problem`` with ``step_hours``, ``setpoint_path``, ``band_path`` and
         ``control_bounds`` will do.
-    applied : array of shape (horizon,) or (horizon, n_controls), optional
-        The control applied over that horizon.
+    applied : array of shape (n_applied,) or (n_applied, n_controls), optional
+        The control applied over the first ``n_applied`` steps of that horizon
+        (``plan.first_control()`` in a receding-horizon loop).
     realised : array of shape (horizon,), optional
         The plant's room temperature over that horizon.
     ies_posterior, nuts_posterior : inference.posterior.Posterior, optional
@@ -348,6 +350,9 @@ def build_report(
                     "mismatch per iteration (log scale); a cross marks a rejected "
                     "trial step, after which the damping grows and the state is kept.",
                 ),
+                method="LM-IES"
+                if ies_posterior.method == "lm_ies"
+                else str(ies_posterior.method),
             )
         else:
             skip("ies_objective", "the posterior records no iterations")
@@ -364,9 +369,11 @@ def build_report(
                 figure(
                     "mcmc",
                     "Traces (left) and rank histograms per chain (right, arviz) of "
-                    "the first control parameters; well-mixed chains give flat, "
-                    "overlapping rank histograms.",
+                    "the first control parameters (theta[i]: heat-pump power of "
+                    "control block i); well-mixed chains give flat, overlapping "
+                    "rank histograms.",
                 ),
+                unit="kW",
             )
             tables.append((SECTION_TITLES["mcmc_table"], table))
             bad = [r["parameter"] for r in table if not r[f"R-hat < {RHAT_OK}"]]
@@ -408,4 +415,5 @@ def build_report(
         figures=figures,
         tables=tables,
         notes=notes,
+        order=list(SECTION_TITLES.values()),
     )

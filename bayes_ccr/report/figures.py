@@ -142,8 +142,9 @@ def plot_control_bands(
         Per-step control quantiles keyed ``"0.05"`` ... ``"0.95"``.
     path : str or Path
         PNG to write.
-    applied : array of shape (horizon,) or (horizon, n_controls), optional
-        The control actually applied, drawn in black.
+    applied : array of shape (n_applied,) or (n_applied, n_controls), optional
+        The control actually applied over the first ``n_applied <= horizon`` steps
+        (one step in a receding-horizon loop), drawn in black.
     bounds : (lower, upper), optional
         Control bounds (scalars or one per control), drawn dashed.
     xlabel : str, optional
@@ -162,7 +163,14 @@ def plot_control_bands(
     n_controls = q[0.5].shape[1]
     app = None
     if applied is not None:
-        app = np.asarray(applied, dtype=float).reshape(len(t), -1)
+        flat = np.asarray(applied, dtype=float).ravel()
+        if flat.size % n_controls:
+            raise ValueError(
+                f"applied has {flat.size} values, not a multiple of the "
+                f"{n_controls} controls"
+            )
+        # A receding-horizon loop applies only the first step(s) of the plan.
+        app = flat.reshape(-1, n_controls)[: len(t)]
     fig, axes = _figure(
         n_controls, 1, size=(9.0, 3.2 + 1.8 * (n_controls - 1)), sharex=True
     )
@@ -199,11 +207,11 @@ def plot_control_bands(
         )
         if app is not None:
             ax.step(
-                e,
+                e[: len(app) + 1],
                 _held(app[:, c]),
                 where="post",
                 color="black",
-                lw=1.4,
+                lw=1.8,
                 label="applied control",
             )
         if bounds is not None:
@@ -578,7 +586,10 @@ def plot_pit(
 
 
 def plot_ies_objective(
-    iterations: Mapping[str, npt.ArrayLike], path: str | Path
+    iterations: Mapping[str, npt.ArrayLike],
+    path: str | Path,
+    *,
+    method: str = "LM-IES",
 ) -> Path:
     """The ensemble smoother's objective (and data mismatch) per iteration, log y.
 
@@ -588,6 +599,8 @@ def plot_ies_objective(
         ``Posterior.iterations``: ``objective`` and/or ``data_mismatch``; when
         ``accepted`` is there, rejected trial steps are marked.
     path : str or Path
+    method : str
+        Name of the smoother, for the title.
 
     Returns
     -------
@@ -635,7 +648,7 @@ def plot_ies_objective(
     ax.xaxis.get_major_locator().set_params(integer=True)
     ax.grid(alpha=0.3, which="both")
     _outside_legend(ax)
-    ax.set_title("LM-IES convergence")
+    ax.set_title(f"{method} convergence")
     return _save(fig, path)
 
 
@@ -645,6 +658,7 @@ def plot_mcmc_diagnostics(
     *,
     var_name: str = "theta",
     max_params: int = 4,
+    unit: str | None = None,
 ) -> Path:
     """Trace and rank plots (arviz) for the first few parameters.
 
@@ -658,6 +672,8 @@ def plot_mcmc_diagnostics(
     max_params : int
         At most this many parameters (the first ones) are drawn, one row each:
         trace on the left, rank histogram per chain on the right.
+    unit : str, optional
+        Unit of the parameters, for the trace axes (``"kW"`` for control blocks).
 
     Returns
     -------
@@ -680,7 +696,7 @@ def plot_mcmc_diagnostics(
             ax.sharex(axes[0, 0])
         for c in range(draws.shape[0]):
             ax.plot(draws[c, :, i], lw=0.7, alpha=0.8, color=f"C{c}")
-        ax.set_ylabel(f"{var_name}[{i}]")
+        ax.set_ylabel(f"{var_name}[{i}]" + (f" [{unit}]" if unit else ""))
         ax.grid(alpha=0.3)
         if i == 0:
             # No legend over the traces: colours match the rank plot's chains.

@@ -189,6 +189,7 @@ def write_report(
     figures: Iterable[tuple[str, str, str]] = (),
     tables: Iterable[tuple[str, pd.DataFrame | Sequence[Mapping[str, Any]]]] = (),
     notes: Iterable[str] = (),
+    order: Sequence[str] | None = None,
 ) -> Path:
     """Write ``out_dir/index.html``.
 
@@ -210,6 +211,9 @@ def write_report(
         Each becomes a section with the table (a DataFrame's named index is kept).
     notes : list of str
         Shown near the top; notes starting with "Skipped" are highlighted.
+    order : list of str, optional
+        Figure and table titles in the order they should appear; titles not in it
+        follow in the order given (figures before tables).
 
     Returns
     -------
@@ -245,15 +249,22 @@ def write_report(
         "KPIs against the baselines",
         _kpi_table(kpis) if kpis else "<p>No closed-loop results were given.</p>",
     )
+    parts: list[tuple[str, str]] = []
     for fig_title, png, caption in figures:
         src = html.escape(Path(png).as_posix(), quote=True)
-        add(
-            fig_title,
-            f'<figure><img src="{src}" alt="{html.escape(fig_title, quote=True)}">'
-            f"<figcaption>{html.escape(caption)}</figcaption></figure>",
+        parts.append(
+            (
+                fig_title,
+                f'<figure><img src="{src}" alt="{html.escape(fig_title, quote=True)}">'
+                f"<figcaption>{html.escape(caption)}</figcaption></figure>",
+            )
         )
-    for tab_title, table in tables:
-        add(tab_title, _table(table))
+    parts.extend((tab_title, _table(table)) for tab_title, table in tables)
+    if order is not None:
+        rank = {t: i for i, t in enumerate(order)}
+        parts.sort(key=lambda p: rank.get(p[0], len(rank)))  # stable for the rest
+    for heading, content in parts:
+        add(heading, content)
 
     stamp = _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
     nav = "".join(

@@ -12,6 +12,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from bayes_ccr.ccr.predictive import GaussianPredictive
+from bayes_ccr.control import ControlProblem, History, LagSpec, plan
 from bayes_ccr.report import build_report, plot_pit, write_report
 from bayes_ccr.report.build import FIGURE_FILES, SECTION_TITLES
 from bayes_ccr.report.html import format_number
@@ -267,3 +269,51 @@ def test_write_report_escapes_text_and_checks_images(tmp_path):
 )
 def test_format_number(value, text):
     assert format_number(value) == text
+
+
+class _Room:
+    """y_t = y_{t-1} + 0.02 (T_out - y_{t-1}) + 0.5 u_t + 0.3 u_{t-1} + N(0, 0.1²)."""
+
+    spec = LagSpec(
+        exogenous=("t_out",), controls=("power",), target="t_room", y_lags=1, u_lags=1
+    )
+    supports_torch = False
+    n_features_in_ = spec.n_features
+
+    def predict_dist(self, X):
+        x = np.asarray(X, dtype=float)
+        m = x[:, 3] + 0.02 * (x[:, 0] - x[:, 3]) + 0.5 * x[:, 1] + 0.3 * x[:, 2]
+        return GaussianPredictive(m, np.full(len(m), 0.01))
+
+    def training_range(self):
+        return np.array([-10.0, 0.0, 0.0, 12.0]), np.array([15.0, 3.0, 3.0, 25.0])
+
+
+def test_report_from_a_real_plan(tmp_path):
+    horizon = 16
+    problem = ControlProblem(
+        model=_Room(),
+        forecast=np.full((horizon, 1), 3.0),
+        setpoint=np.where(np.arange(horizon) < 6, 17.5, 21.0),
+        bounds=(0.0, 3.0),
+        horizon=horizon,
+        blocking=4,
+        history=History(y=np.array([19.0]), u=np.array([[0.0]])),
+    )
+    p = plan(problem, "lm_ies", seed=0, n_members=30, n_predictive=100)
+    index = build_report(
+        tmp_path,
+        config={"seed": 0},
+        kpis={},
+        trajectories=None,
+        plan=p,
+        applied=p.first_control(),
+        ies_posterior=p.posterior,
+    )
+    for key in ("control_bands", "temperature_intervals", "ies_objective"):
+        png = tmp_path / FIGURE_FILES[key]
+        assert png.read_bytes()[:8] == PNG_MAGIC, key
+    page = index.read_text(encoding="utf-8")
+    assert html.escape(SECTION_TITLES["control_bands"]) in page
+    back = Posterior.from_netcdf(tmp_path / "posterior_ies.nc")
+    np.testing.assert_allclose(back.draws, p.posterior.draws)
