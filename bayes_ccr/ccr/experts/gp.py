@@ -36,7 +36,10 @@ and the Cholesky factor L cached at fit / ``from_state``, one
 differentiable torch path; the two agree to about 1e-10 (tested). The
 variance costs O(n · n_train²) per call whatever the implementation (the
 solve L⁻¹K(X_train, x)); measured faster than a product with a cached K⁻¹
-(see ``benchmarks/bench_experts.py``).
+(see ``benchmarks/bench_experts.py``). On one core that is about 1 ms per
+100 rows at 500 training rows and 15 ms at 1,500: where a caller needs many
+small predictions (a controller's rollouts), the sparse GP's O(n · M²) is the
+cheaper expert (about 0.3 ms per 100 rows).
 
 Size limit: above ``max_exact_samples`` rows (default 2000) the exact GP's
 O(n³) fit is replaced, with a :class:`LargeClusterWarning`, by the sparse
