@@ -546,7 +546,7 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
 def _accepts(name: str, param: str) -> bool:
     """Whether expert ``name``'s class takes keyword ``param``."""
     try:
-        from bayes_ccr.ccr.experts import EXPERTS  # type: ignore[attr-defined]
+        from bayes_ccr.ccr.experts import EXPERTS
     except ImportError:  # pragma: no cover - experts package without a registry
         return param != "random_state" or name != "poly"
     cls = EXPERTS.get(name)

@@ -614,4 +614,4 @@ def gate_from_state(
     name = meta.get("name")
     if name not in GATES:
         raise ValueError(f"unknown gate {name!r} in saved state")
-    return GATES[name].from_state(meta, arrays)  # type: ignore[attr-defined,no-any-return]
+    return GATES[name].from_state(meta, arrays)  # type: ignore[attr-defined]

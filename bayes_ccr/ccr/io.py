@@ -153,7 +153,7 @@ def save_model(model: BayesianCCR, path: str | Path) -> None:
     }
     p = Path(path)
     p.mkdir(parents=True, exist_ok=True)
-    np.savez(p / _NPZ, **arrays)
+    np.savez(p / _NPZ, **arrays)  # type: ignore[arg-type]
     (p / _JSON).write_text(json.dumps(doc, indent=1, allow_nan=False))
 
 
