@@ -200,6 +200,17 @@ def build_report(
         figures.append((SECTION_TITLES[key], FIGURE_FILES[key], caption))
         return out / FIGURE_FILES[key]
 
+    prices = {
+        float(r["discomfort_price_per_kh"])
+        for r in kpis.values()
+        if r.get("discomfort_price_per_kh") is not None
+    }
+    if len(prices) == 1:
+        notes.append(
+            "Total cost = energy cost + "
+            f"{next(iter(prices)):g} currency units per K·h of discomfort "
+            "(the same price for every controller)."
+        )
     (out / "kpis.json").write_text(
         json.dumps(jsonable(kpis), indent=2, allow_nan=False), encoding="utf-8"
     )

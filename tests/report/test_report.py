@@ -87,6 +87,7 @@ KPIS = {
         "total_cost": 9.75,
         "coverage_90": None,
         "n_steps": 96,
+        "discomfort_price_per_kh": 1.0,
         "config": {"seed": 7},
     },
     "ccr_mpc": {
@@ -165,6 +166,7 @@ def test_page_has_every_section_and_its_images(full_report):
     for src in srcs:
         assert (full_report.out / src).is_file()
     assert "Skipped" not in page
+    assert "Total cost = energy cost + 1 currency units per K·h" in page
     # self-contained: no external resources
     assert "http://" not in page
     assert "https://" not in page
