@@ -132,6 +132,16 @@ def _config_table(config: Mapping[str, Any]) -> str:
     return f"<table><tr><th>setting</th><th>value</th></tr>{body}</table>"
 
 
+#: KPIs that are counts: shown as integers even when a JSON file stored a float.
+COUNT_KEYS = frozenset({"n_steps", "n_switches"})
+
+
+def _count(key: str, value: Any) -> Any:
+    if key in COUNT_KEYS and isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
 def _kpi_table(kpis: Mapping[str, Mapping[str, Any]]) -> str:
     keys = [k for k in KPI_LABELS if any(k in r for r in kpis.values())]
     extra = sorted(
@@ -152,7 +162,7 @@ def _kpi_table(kpis: Mapping[str, Mapping[str, Any]]) -> str:
     )
     body = "".join(
         f"<tr><th>{html.escape(str(name))}</th>"
-        + "".join(_cell(r.get(k)) for k in cols)
+        + "".join(_cell(_count(k, r.get(k))) for k in cols)
         + "</tr>"
         for name, r in kpis.items()
     )

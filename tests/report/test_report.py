@@ -97,6 +97,7 @@ KPIS = {
         "total_cost": 8.0,
         "coverage_90": 0.875,
         "n_steps": 96,
+        "n_switches": 12.0,
         "step_time_median_s": float("nan"),
     },
 }
@@ -179,6 +180,7 @@ def test_kpi_and_config_tables(full_report):
     assert kpi.count("<tr>") == 1 + len(KPIS)  # header + one row per controller
     assert "discomfort [K·h]" in kpi
     assert ">0.8750<" in kpi
+    assert ">12<" in kpi  # a count stored as float is shown as an integer
     assert ">–<" in kpi  # None and NaN are shown as missing
     cfg = page.split('id="run-configuration"')[1].split("</section>")[0]
     assert cfg.index(">seed<") < cfg.index(">days<")  # the seed comes first
