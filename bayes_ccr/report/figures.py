@@ -503,7 +503,7 @@ def plot_reliability(
         raise ValueError(f"n must be positive, got {n}")
     grid = np.linspace(0.0, 1.0, 201)
     lo, hi = stats.binom.interval(0.95, n, grid)
-    fig, axes = _figure(size=(6.0, 4.6))
+    fig, axes = _figure(size=(5.4, 4.9))
     ax = axes[0, 0]
     ax.fill_between(
         grid,
