@@ -244,11 +244,13 @@ def run_closed_loop_experiment(
     model: DynamicModel | None = None,
     out_dir: str | Path | None = None,
     progress: Callable[[int, int], None] | None = None,
+    keep: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Run one controller over the evaluation window and score it on the plant.
 
     Returns the results dictionary (also written to ``out_dir/results.json``,
-    with the trajectories in ``out_dir/trajectories.csv``).
+    with the trajectories in ``out_dir/trajectories.csv``). A ``keep`` dict
+    receives the ``controller``, the ``plant`` and its ``history`` (for reports).
     """
     from bayes_ccr.data.weather import load_weather
     from bayes_ccr.plant import (
@@ -339,6 +341,8 @@ def run_closed_loop_experiment(
         if progress is not None:
             progress(k + 1, n_steps)
     history = plant.history()
+    if keep is not None:
+        keep.update(controller=controller, plant=plant, history=history)
     results = score(history, plant, controller, times, config)
     results["fit"] = fit_info
     if out_dir is not None:

@@ -1,0 +1,65 @@
+"""``bayes-ccr demo``: the main job on the embedded default."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from bayes_ccr.commands.common import ConfigOption, Progress, fail, limit_threads
+
+__all__ = ["demo"]
+
+
+def demo(
+    out: Annotated[Path, typer.Option("--out", help="Report directory.")] = Path(
+        "reports/demo"
+    ),
+    days: Annotated[float, typer.Option(help="Days of closed loop.")] = 2.0,
+    horizon: Annotated[
+        int, typer.Option(help="CCR-MPC horizon (steps of 15 min).")
+    ] = 96,
+    members: Annotated[int, typer.Option(help="LM-IES ensemble size.")] = 100,
+    max_iter: Annotated[int, typer.Option(help="LM-IES iterations per step.")] = 10,
+    nuts_horizon: Annotated[int, typer.Option(help="Horizon of the NUTS step.")] = 24,
+    nuts_draws: Annotated[
+        int, typer.Option(help="NUTS draws (and warm-up) per chain.")
+    ] = 150,
+    nuts_chains: Annotated[int, typer.Option(help="NUTS chains.")] = 2,
+    seed: Annotated[int, typer.Option(help="Seed of everything.")] = 0,
+    config: Annotated[Path | None, ConfigOption()] = None,
+) -> None:
+    """Simulate the default house on real TMY weather, fit the forecaster and
+    BayesianCCR with GP experts, run receding-horizon CCR-MPC with LM-IES and one
+    NUTS planning step, judge it against the thermostat, PI and the oracle, and
+    write an HTML report.
+    """
+    from bayes_ccr.demo import run_demo
+
+    limit_threads()
+    try:
+        res = run_demo(
+            out,
+            days=days,
+            horizon=horizon,
+            members=members,
+            max_iter=max_iter,
+            nuts_horizon=nuts_horizon,
+            nuts_draws=nuts_draws,
+            nuts_chains=nuts_chains,
+            seed=seed,
+            log=lambda m: typer.echo(m, err=True),
+            progress=lambda name: Progress(f"      {name}", every=4),
+        )
+    except (ValueError, OSError) as exc:
+        fail(str(exc))
+        return
+    typer.echo(f"\nreport: {res['report']}")
+    typer.echo(f"{'controller':12s} {'K·h':>7s} {'kWh':>7s} {'cost':>7s} {'cov90':>6s}")
+    for name, k in res["kpis"].items():
+        cov = "-" if k["coverage_90"] is None else f"{k['coverage_90']:.2f}"
+        typer.echo(
+            f"{name:12s} {k['discomfort_kh']:7.2f} {k['energy_kwh']:7.1f} "
+            f"{k['total_cost']:7.2f} {cov:>6s}"
+        )

@@ -1,0 +1,238 @@
+"""The main job (``bayes-ccr demo``): CCR-MPC with uncertainty, end to end.
+
+1. Real TMY weather (Greensboro), the default house and ground-source heat pump.
+2. Emulator data from before the evaluation window; BayesianCCR (softmax gate,
+   GP experts) fitted on the first part, its forward calibration scored on the
+   last days it did not see (blocked in time).
+3. A weather forecaster (XGBoost on the paper's calendar inputs) fitted on the
+   weather before the window; CCR-MPC only ever sees its forecasts.
+4. Receding-horizon CCR-MPC with LM-IES over the window, judged on the plant
+   against the thermostat, the PI controller and the oracle.
+5. One planning step with NUTS, started from the LM-IES plan's mean.
+6. The report: HTML page, PNG figures, arviz NetCDF, KPIs as JSON.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+__all__ = ["run_demo"]
+
+
+def forward_calibration(model: Any, data: pd.DataFrame) -> dict[str, Any]:
+    """One-step-ahead calibration of ``model`` on held-out rows ``data``."""
+    from bayes_ccr import metrics
+    from bayes_ccr.control.lags import make_lagged
+
+    X, y, _ = make_lagged(data, model.spec)
+    dist = model.predict_dist(X)
+    levels = [0.5, 0.8, 0.9, 0.95]
+    empirical = []
+    for lv in levels:
+        lo, hi = dist.interval(lv)
+        empirical.append(metrics.coverage(y, lo, hi))
+    lo90, hi90 = dist.interval(0.9)
+    pit = dist.cdf(y)
+    return {
+        "nominal": levels,
+        "empirical": empirical,
+        "n": len(y),
+        "pit": pit,
+        "pit_pvalue": metrics.pit_uniformity(pit)[1],
+        "crps": float(np.mean(dist.crps(y))),
+        "rmse": metrics.rmse(y, dist.mean),
+        "interval_score": metrics.interval_score(y, lo90, hi90, 0.9),
+    }
+
+
+def run_demo(
+    out: str | Path,
+    *,
+    weather: str = "greensboro",
+    start: str | None = None,
+    days: float = 2.0,
+    horizon: int = 96,
+    blocking: int = 4,
+    members: int = 100,
+    max_iter: int = 10,
+    nuts_horizon: int = 24,
+    nuts_draws: int = 150,
+    nuts_chains: int = 2,
+    train_days: float = 28.0,
+    calibration_days: float = 4.0,
+    controllers: tuple[str, ...] = ("thermostat", "pi", "oracle", "ccr-ies"),
+    seed: int = 0,
+    log: Callable[[str], None] = print,
+    progress: Callable[[str], Callable[[int, int], None]] | None = None,
+) -> dict[str, Any]:
+    """Run the demo and write its report into ``out``; return the report's facts.
+
+    ``start`` (MM-DD) defaults to the first day of Greensboro's peak-heating
+    window (the coldest two weeks of the TMY year, after a 7-day warm-up).
+    """
+    from bayes_ccr.ccr import BayesianCCR
+    from bayes_ccr.control import plan
+    from bayes_ccr.control.closed_loop import (
+        ClosedLoopConfig,
+        default_spec,
+        make_forecast_source,
+        run_closed_loop_experiment,
+        start_time,
+        with_previous_year,
+    )
+    from bayes_ccr.control.model import DynamicModel
+    from bayes_ccr.control.mpc import MPCSettings, problem_at
+    from bayes_ccr.data.weather import load_weather
+    from bayes_ccr.plant import HeatPump, Scenario, heating_windows
+    from bayes_ccr.plant.generator import generate_dataset
+    from bayes_ccr.report import build_report
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    wx = load_weather(weather)
+    if start is None:
+        win = heating_windows(wx)["peak_heating"]
+        start = f"{win.start:%m-%d}"
+    t0 = start_time(start, wx)
+    log(f"[1/6] {weather} TMY weather; evaluation window {t0:%Y-%m-%d} + {days:g} days")
+
+    # 2. Data before the window; fit on the first part, calibrate on the rest.
+    hp = HeatPump.gshp()
+    begin = t0 - pd.Timedelta(days=train_days)
+    data = generate_dataset(
+        with_previous_year(wx), days=train_days, start=begin, heat_pump=hp, seed=seed
+    ).set_index("time")
+    split = t0 - pd.Timedelta(days=calibration_days)
+    train, held = data.loc[data.index < split], data.loc[data.index >= split]
+    tic = time.perf_counter()
+    est = BayesianCCR(gate="softmax", expert="gp", n_clusters=2, random_state=seed)
+    model = DynamicModel(est, default_spec()).fit(train)
+    calib = forward_calibration(model, held)
+    log(
+        f"[2/6] BayesianCCR (softmax gate, {', '.join(est.expert_names_)} experts) on "
+        f"{len(train)} rows in {time.perf_counter() - tic:.0f} s; held-out "
+        f"{calibration_days:g} days: 90% coverage {calib['empirical'][2]:.2f}, "
+        f"CRPS {calib['crps']:.3f} K"
+    )
+
+    # 3-4. Closed loop for every controller, same scenario and seed.
+    log("[3/6] weather forecaster fitted on the weather before the window (per run)")
+    kpis: dict[str, dict[str, Any]] = {}
+    trajectories: dict[str, pd.DataFrame] = {}
+    kept: dict[str, Any] = {}
+    for name in controllers:
+        cfg = ClosedLoopConfig(
+            weather=weather,
+            start=start,
+            days=days,
+            controller=name,
+            horizon=horizon,
+            blocking=blocking,
+            method_settings={"n_members": members, "max_iter": max_iter}
+            if name == "ccr-ies"
+            else {},
+            seed=seed,
+        )
+        keep: dict[str, Any] = {}
+        prog = progress(name) if progress is not None else None
+        tic = time.perf_counter()
+        res = run_closed_loop_experiment(
+            cfg, model=model, out_dir=out / "runs" / name, progress=prog, keep=keep
+        )
+        kpis[name] = res
+        trajectories[name] = pd.read_csv(
+            out / "runs" / name / "trajectories.csv", index_col=0, parse_dates=True
+        )
+        if name.startswith("ccr"):
+            kept = keep
+        log(
+            f"[4/6] {name:10s} {res['discomfort_kh']:6.2f} K·h  "
+            f"{res['energy_kwh']:6.1f} kWh  cost {res['total_cost']:6.2f}  "
+            f"({time.perf_counter() - tic:.0f} s)"
+        )
+
+    # 5. The first CCR plan, and one NUTS planning step at the same origin.
+    ies_plan = applied = realised = nuts_post = None
+    if kept:
+        ctl = kept["controller"]
+        hist = kept["history"]
+        ies_plan = ctl.plans[0]
+        k0 = next(r["k"] for r in ctl.records if r["mode"] != "fallback")
+        h = ies_plan.problem.horizon
+        applied = hist["power"].to_numpy()[k0 : k0 + h]
+        realised = hist["room_temperature"].to_numpy()[k0 + 1 : k0 + 1 + h]
+        if len(realised) < h:
+            realised = None
+        tic = time.perf_counter()
+        settings = MPCSettings(horizon=nuts_horizon, blocking=blocking, method="nuts")
+        source = make_forecast_source(
+            "xgboost", wx, t0, model.spec.exogenous, seed=seed
+        )
+        spec = model.spec
+        ys = hist["measured_temperature"].to_numpy()[: k0 + 1]
+        us = hist["power"].to_numpy()[:k0]
+        origin = hist.index[k0]
+        problem = problem_at(
+            model,
+            source,
+            Scenario(),
+            origin=origin,
+            step=hist.index[1] - hist.index[0],
+            y_past=ys[-spec.y_lags :],
+            u_past=us[len(us) - spec.u_lags :],
+            bounds=(0.0, hp.p_max),
+            settings=settings,
+            rng=np.random.default_rng(seed),
+        )
+        init = ies_plan.posterior.mean()[: problem.n_params]
+        nuts_plan = plan(
+            problem,
+            "nuts",
+            seed=seed,
+            n_chains=nuts_chains,
+            n_draws=nuts_draws,
+            n_warmup=nuts_draws,
+            init=init,
+        )
+        nuts_post = nuts_plan.posterior
+        rhat = np.nanmax(nuts_post.diagnostics().get("r_hat", np.nan))
+        log(
+            f"[5/6] NUTS {nuts_chains}x{nuts_draws} draws on a {nuts_horizon}-step "
+            f"horizon in {time.perf_counter() - tic:.0f} s; max R-hat {rhat:.3f}"
+        )
+    config = {
+        "weather": weather,
+        "window_start": str(t0),
+        "days": days,
+        "horizon": horizon,
+        "blocking": blocking,
+        "lm_ies_members": members,
+        "lm_ies_max_iter": max_iter,
+        "nuts": f"{nuts_chains} chains x {nuts_draws} draws, horizon {nuts_horizon}",
+        "model": "BayesianCCR(gate='softmax', expert='gp', n_clusters=2)",
+        "lags": str(default_spec().to_dict()),
+        "train_rows": len(train),
+        "heat_pump": f"GSHP, {hp.p_max} kW electric",
+        "seed": seed,
+    }
+    path = build_report(
+        out,
+        config=config,
+        kpis=kpis,
+        trajectories=trajectories,
+        plan=ies_plan,
+        applied=applied,
+        realised=realised,
+        ies_posterior=None if ies_plan is None else ies_plan.posterior,
+        nuts_posterior=nuts_post,
+        calibration=calib,
+    )
+    log(f"[6/6] report written in {time.perf_counter() - t_start:.0f} s total")
+    return {"report": path, "kpis": kpis, "calibration": calib}
