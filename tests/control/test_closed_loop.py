@@ -1,0 +1,130 @@
+"""Closed loop on the plant: KPIs by hand, the oracle as a bound, warm start, errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from bayes_ccr.control import ClosedLoopConfig, run_closed_loop_experiment
+from bayes_ccr.control.closed_loop import DISCOMFORT_PRICE, fit_default_model
+from bayes_ccr.data.weather import load_weather
+
+FAST = {"horizon": 16, "blocking": 4, "train_days": 7.0, "forecast": "perfect"}
+
+
+@pytest.fixture(scope="module")
+def poly_model():
+    wx = load_weather("greensboro")
+    model, _ = fit_default_model(
+        wx, pd.Timestamp("2021-01-20"), 7.0, expert="poly", n_clusters=2, seed=0
+    )
+    return model
+
+
+def _run(controller, tmp_path, model=None, days=0.5, **kw):
+    args = {"start": "01-20", **FAST, **kw}
+    cfg = ClosedLoopConfig(days=days, controller=controller, **args)
+    keep = {}
+    res = run_closed_loop_experiment(
+        cfg, model=model, out_dir=tmp_path / controller, keep=keep
+    )
+    return res, keep
+
+
+@pytest.mark.slow
+def test_kpis_match_a_hand_computation_on_the_trajectory(tmp_path, poly_model):
+    settings = {"n_members": 40, "max_iter": 4}
+    res, keep = _run(
+        "ccr-ies", tmp_path, model=poly_model, days=0.25, method_settings=settings
+    )
+    traj = pd.read_csv(tmp_path / "ccr-ies" / "trajectories.csv", index_col=0)
+    saved = json.loads((tmp_path / "ccr-ies" / "results.json").read_text())
+    T = traj["room_temperature"].to_numpy()
+    dev = np.maximum(traj["comfort_lower"] - T, 0) + np.maximum(
+        T - traj["comfort_upper"], 0
+    )
+    kh = float(np.sum((dev.to_numpy()[1:] + dev.to_numpy()[:-1]) / 2) * 0.25)
+    energy = float(traj["power"].sum() * 0.25)
+    cost = float((traj["power"] * traj["price"]).sum() * 0.25)
+    assert saved["discomfort_kh"] == pytest.approx(kh, abs=1e-9)
+    assert saved["energy_kwh"] == pytest.approx(energy, rel=1e-9)
+    assert saved["energy_cost"] == pytest.approx(cost, rel=1e-9)
+    assert saved["total_cost"] == pytest.approx(cost + DISCOMFORT_PRICE * kh, rel=1e-9)
+    assert saved["n_steps"] == len(traj) == 24
+    assert 0.0 <= saved["coverage_90"] <= 1.0
+    mse = float(np.mean((T - traj["setpoint"].to_numpy()) ** 2))
+    assert saved["discomfort_mse"] == pytest.approx(mse, rel=1e-9)
+    # Every CCR step after the fallback planned with LM-IES and kept its intervals.
+    recs = keep["controller"].records
+    planned = [r for r in recs if r["mode"] == "lm_ies"]
+    assert len(planned) >= 24 - 9
+    assert all(r["lead1_lo90"] <= r["lead1_hi90"] for r in planned)
+    assert res["coverage_90"] == saved["coverage_90"]
+
+
+@pytest.mark.slow
+def test_oracle_is_not_beaten_by_the_baselines(tmp_path):
+    # A cold January day: the oracle's discomfort and total cost bound the others'.
+    oracle, _ = _run("oracle", tmp_path, days=1.0, horizon=48)
+    for name in ("thermostat", "pi"):
+        other, _ = _run(name, tmp_path, days=1.0)
+        assert oracle["discomfort_kh"] <= other["discomfort_kh"] + 0.05
+        assert oracle["total_cost"] <= other["total_cost"] + 0.05
+
+
+@pytest.mark.slow
+def test_warm_start_lowers_forward_evaluations(tmp_path, poly_model):
+    settings = {"n_members": 40, "max_iter": 12}
+    _, kw = _run(
+        "ccr-ies", tmp_path, model=poly_model, days=0.2, method_settings=settings
+    )
+    from bayes_ccr.control import mpc
+
+    cold_cfg = ClosedLoopConfig(
+        start="01-20", days=0.2, controller="ccr-ies", method_settings=settings, **FAST
+    )
+    orig = mpc.MPCSettings.__init__
+
+    def no_warm(self, *a, **k):
+        orig(self, *a, **{**k, "warm_start": False})
+
+    mpc.MPCSettings.__init__ = no_warm  # type: ignore[method-assign]
+    try:
+        keep = {}
+        run_closed_loop_experiment(cold_cfg, model=poly_model, keep=keep)
+    finally:
+        mpc.MPCSettings.__init__ = orig  # type: ignore[method-assign]
+
+    def evals(recs):
+        # Mean forward evaluations per planned step, the first (cold) plan left out.
+        return np.mean(
+            [r["n_forward_evals"] for r in recs if r["mode"] == "lm_ies"][1:]
+        )
+
+    assert evals(kw["controller"].records) < evals(keep["controller"].records)
+
+
+def test_bad_configurations(tmp_path, poly_model):
+    with pytest.raises(ValueError, match="unknown controller 'magic'"):
+        ClosedLoopConfig(controller="magic")
+    with pytest.raises(ValueError, match="outside the weather year"):
+        _run("thermostat", tmp_path, days=30.0, start="12-20")
+    with pytest.raises(ValueError, match="start must be MM-DD"):
+        _run("thermostat", tmp_path, start="13-45")
+    from bayes_ccr.control import DynamicModel, LagSpec
+
+    other = DynamicModel(
+        poly_model.estimator,
+        LagSpec(
+            exogenous=("ground_temperature [C]", "global_irradiance [W/m2]"),
+            controls=("electrical_load [kW]",),
+            target="internal_temperature [C]",
+            y_lags=2,
+            u_lags=8,
+        ),
+    )
+    with pytest.raises(ValueError, match="fitted on other columns"):
+        _run("ccr-ies", tmp_path, model=other)
