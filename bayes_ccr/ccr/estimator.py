@@ -476,8 +476,18 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         return MixturePredictive(W, M, V)
 
     def predict(self, X: npt.ArrayLike) -> np.ndarray:
-        """Predictive mean, shape (n_samples,)."""
-        return self.predict_dist(X).mean
+        """Predictive mean, shape (n_samples,).
+
+        Computes only what the mean needs: experts with a ``predict_mean``
+        (the GPs: no variance solve) skip their variances.
+        """
+        Xs = self._scaled(X)
+        W = self._weights(self.gate_.predict_proba(Xs))
+        cols = []
+        for e in self.experts_:
+            mean_only = getattr(e, "predict_mean", None)
+            cols.append(mean_only(Xs) if mean_only else e.predict_moments(Xs)[0])
+        return np.sum(W * np.column_stack(cols), axis=1)
 
     def predict_moments_torch(
         self, X: torch.Tensor

@@ -44,6 +44,10 @@ class DynamicModel:
         """Predictive distribution of y_t for feature rows X (n, n_features)."""
         return self.estimator.predict_dist(X)
 
+    def predict_mean(self, X: Any) -> Any:
+        """Predictive mean only (cheaper than the full distribution for GP experts)."""
+        return self.estimator.predict(X)
+
     def predict_moments_torch(self, X: Any) -> Any:
         """Differentiable predictive mean and variance (torch path of the estimator)."""
         return self.estimator.predict_moments_torch(X)

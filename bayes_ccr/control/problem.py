@@ -347,6 +347,7 @@ class ControlProblem:
             self._cache["forecast_mean"],
             U,
             sample=False,
+            with_var=False,
         )
         return np.asarray(self._residuals(res.y, U, res.features, th, _NP))
 

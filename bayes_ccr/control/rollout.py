@@ -144,6 +144,7 @@ def rollout(
     *,
     sample: bool = True,
     seed: int | np.random.Generator | None = None,
+    with_var: bool = True,
 ) -> RolloutResult:
     """Roll the one-step model over the horizon for every member at once.
 
@@ -161,6 +162,10 @@ def rollout(
     sample : bool
         Sample component and noise at each step (True) or propagate the mean.
     seed : int, Generator or None
+    with_var : bool
+        With ``sample=False``: also report the per-step predictive variance. Off,
+        only means are computed (``model.predict_mean`` when the model has one),
+        which is what a planning forward needs.
 
     Returns
     -------
@@ -174,7 +179,8 @@ def rollout(
     y_lag = [np.full(n, v) for v in history.y]  # oldest first
     u_lag = [np.broadcast_to(r, (n, spec.n_controls)) for r in history.u]
     out = np.empty((n, h))
-    var = None if sample else np.empty((n, h))
+    var = None if sample or not with_var else np.empty((n, h))
+    mean_only = getattr(model, "predict_mean", None) if var is None else None
     feats = np.empty((n, h, spec.n_features))
     for t in range(h):
         parts = [e[:, t], u[:, t]]
@@ -184,12 +190,16 @@ def rollout(
         feats[:, t] = x
         y_t = np.full(n, np.nan)
         if alive.any():
-            dist = model.predict_dist(x[alive])
-            if sample:
-                y_t[alive] = dist.sample(1, rng)[0]
+            if not sample and var is None and mean_only is not None:
+                y_t[alive] = mean_only(x[alive])
             else:
-                y_t[alive] = dist.mean
-                var[alive, t] = dist.var  # type: ignore[index]
+                dist = model.predict_dist(x[alive])
+                if sample:
+                    y_t[alive] = dist.sample(1, rng)[0]
+                else:
+                    y_t[alive] = dist.mean
+                    if var is not None:
+                        var[alive, t] = dist.var
         if var is not None:
             var[~alive, t] = np.nan
         alive &= np.isfinite(y_t) & (y_t >= y_ok[0]) & (y_t <= y_ok[1])
