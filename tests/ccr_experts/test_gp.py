@@ -166,3 +166,18 @@ def test_large_cluster_switches_to_sparse_gp_with_a_warning() -> None:
     )
     mean_t, _ = clone.predict_moments_torch(torch.as_tensor(Xt))
     np.testing.assert_allclose(mean_t.numpy(), e.predict_moments(Xt)[0], atol=1e-12)
+
+
+def test_predict_mean_equals_moments_mean():
+    import numpy as np
+
+    from bayes_ccr.ccr.experts import make_expert
+
+    rng = np.random.default_rng(11)
+    X = rng.random((120, 3))
+    y = np.sin(4 * X[:, 0]) + 0.1 * rng.standard_normal(120)
+    gp = make_expert("gp", random_state=0, max_iter=10).fit(X, y)
+    Xt = rng.uniform(-1, 2, size=(50, 3))
+    np.testing.assert_allclose(
+        gp.predict_mean(Xt), gp.predict_moments(Xt)[0], rtol=1e-12
+    )

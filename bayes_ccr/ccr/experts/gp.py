@@ -447,6 +447,27 @@ class GPExpert(Expert):
             variances.append(self.y_scale_**2 * var_z)
         return np.concatenate(means), np.concatenate(variances)
 
+    def predict_mean(self, X: npt.ArrayLike) -> np.ndarray:
+        """Predictive mean only (n,): k*·α, without the O(n·n_train²) variance.
+
+        Equal to ``predict_moments(X)[0]``; a planning rollout needs no more.
+        """
+        self._check_fitted()
+        if self.delegate_ is not None:
+            return self.delegate_.predict_moments(X)[0]
+        Xa = check_X(X, self.n_features_in_)
+        c = self._np
+        out = []
+        for start in range(0, max(Xa.shape[0], 1), 4096):
+            A = (Xa[start : start + 4096] - c["center"]) / self.lengthscale_
+            k_star = _kernel_scaled(
+                self.kernel, A, c["scaled"], c["scaled_sq"], c["outputscale"]
+            )
+            out.append(
+                self.y_mean_ + self.y_scale_ * (c["const"] + k_star @ c["alpha"])
+            )
+        return np.concatenate(out)
+
     def get_params(self) -> dict[str, Any]:
         """Constructor arguments, JSON-safe (random_state is not kept)."""
         return {
