@@ -1,0 +1,134 @@
+"""Planning speed and the extrapolation guard on the default house (issue 6 targets).
+
+Run: ``OMP_NUM_THREADS=1 python -m benchmarks.bench_control``
+
+- LM-IES (100 members) planning a 24 h horizon at 15 min: wall time per plan,
+  cold and warm-started (target: under 2 s on 2 cores).
+- NUTS on the same problem (blocked controls) with R-hat per control.
+- The extrapolation guard: with a setpoint the model's training data never
+  reached, the unguarded plan drives inputs outside the training range; the
+  guarded one stays inside.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pandas as pd
+
+
+def _problem(
+    horizon: int, blocking: int, setpoint_offset: float = 0.0, guard: float = 0.0
+):
+    from bayes_ccr.control.closed_loop import (
+        fit_default_model,
+        make_forecast_source,
+        with_previous_year,
+    )
+    from bayes_ccr.control.mpc import MPCSettings, problem_at
+    from bayes_ccr.control.problem import ControlWeights
+    from bayes_ccr.data.weather import load_weather
+    from bayes_ccr.plant import Scenario
+    from bayes_ccr.plant.generator import generate_dataset
+
+    wx = load_weather("greensboro")
+    origin = pd.Timestamp("2021-01-20")
+    model, _ = fit_default_model(wx, origin, 21.0, expert="gp", seed=0)
+    past = generate_dataset(
+        with_previous_year(wx),
+        days=1,
+        start=origin - pd.Timedelta(days=1) + pd.Timedelta("15min"),
+        seed=3,
+    ).set_index("time")
+    spec = model.spec
+    y = past[spec.target].to_numpy()[-spec.y_lags :]
+    u = past[list(spec.controls)].to_numpy()[-1 - spec.u_lags : -1]
+    src = make_forecast_source("xgboost", wx, origin, spec.exogenous, seed=0)
+    sc = Scenario(setpoint_day=21.0 + setpoint_offset, band_above=2.0)
+    st = MPCSettings(
+        horizon=horizon, blocking=blocking, weights=ControlWeights(guard=guard)
+    )
+    return problem_at(
+        model,
+        src,
+        sc,
+        origin=origin,
+        step=pd.Timedelta("15min"),
+        y_past=y,
+        u_past=u,
+        bounds=(0.0, 1.5),
+        settings=st,
+        rng=np.random.default_rng(0),
+    ), model
+
+
+def main() -> None:
+    import torch
+
+    from bayes_ccr.control import plan
+
+    torch.set_num_threads(1)
+    prob, model = _problem(96, 4)
+    print(f"LM-IES, 100 members, horizon 96 (24 h), {prob.n_params} block controls")
+    t = time.perf_counter()
+    cold = plan(prob, "lm_ies", seed=0, n_members=100, max_iter=10)
+    t_cold = time.perf_counter() - t
+    rows = np.random.default_rng(1).choice(cold.posterior.draws.shape[1], 100)
+    t = time.perf_counter()
+    warm = plan(
+        prob,
+        "lm_ies",
+        seed=1,
+        n_members=100,
+        max_iter=10,
+        init=cold.posterior.draws[0][rows],
+    )
+    t_warm = time.perf_counter() - t
+    print(
+        f"  cold: {t_cold:5.2f} s, {cold.posterior.n_forward_evals} evals; "
+        f"warm: {t_warm:5.2f} s, {warm.posterior.n_forward_evals} evals"
+    )
+
+    prob_n, _ = _problem(32, 4)
+    t = time.perf_counter()
+    nuts = plan(
+        prob_n,
+        "nuts",
+        seed=0,
+        n_chains=2,
+        n_draws=100,
+        n_warmup=100,
+        init=cold.posterior.mean()[: prob_n.n_params],
+    )
+    rhat = nuts.posterior.diagnostics().get("r_hat")
+    print(
+        f"NUTS 2x100 draws, horizon 32 (8 h), {prob_n.n_params} controls: "
+        f"{time.perf_counter() - t:5.1f} s, max R-hat {np.nanmax(rhat):.3f}"
+    )
+
+    lo, hi = model.training_range()
+    for guard in (0.0, 1e3):
+        p_g, _ = _problem(96, 4, setpoint_offset=3.0, guard=guard)
+        pl = plan(p_g, "lm_ies", seed=0, n_members=100, max_iter=10)
+        from bayes_ccr.control.rollout import rollout
+
+        med = np.median(pl.controls, axis=0)[None]
+        feats = rollout(
+            model,
+            model.spec,
+            p_g.history,
+            p_g._cache["forecast_mean"],
+            med,
+            sample=False,
+        ).features[0]
+        out = np.maximum(lo - feats, 0) + np.maximum(feats - hi, 0)
+        print(
+            f"guard weight {guard:g}: steps with inputs outside the training range: "
+            f"{int((out.sum(axis=1) > 1e-9).sum())} of 96, "
+            f"largest excess {out.max():.3f}, planned energy {med.sum() * 0.25:.1f} kWh"
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,161 @@
+"""The CLI: fit -> saved model reused by closed-loop; --config; one-line errors."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from bayes_ccr.cli import app
+
+runner = CliRunner()
+
+
+def _one_line_error(res):
+    lines = [ln for ln in res.output.splitlines() if ln.strip()]
+    return res.exit_code == 2 and len(lines) == 1 and lines[0].startswith("error:")
+
+
+@pytest.mark.slow
+def test_fit_then_closed_loop_reuses_the_model(tmp_path):
+    data = tmp_path / "data.csv"
+    res = runner.invoke(
+        app, ["simulate", "--days", "7", "--start", "01-10", "--out", str(data)]
+    )
+    assert res.exit_code == 0, res.output
+    model = tmp_path / "model"
+    res = runner.invoke(
+        app,
+        [
+            "fit",
+            str(data),
+            "--target",
+            "internal_temperature",
+            "--input",
+            "ambient_temperature",
+            "--input",
+            "global_irradiance",
+            "--control",
+            "electrical_load",
+            "--expert",
+            "poly",
+            "--clusters",
+            "2",
+            "--out",
+            str(model),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    assert (model / "dynamic.json").exists()
+    cfg = tmp_path / "run.toml"
+    cfg.write_text(
+        '[closed-loop]\ncontroller = "ccr-ies"\nstart = "01-20"\ndays = 0.1\n'
+        'horizon = 16\nmembers = 30\nmax_iter = 3\nforecast = "perfect"\n'
+    )
+    out = tmp_path / "run"
+    res = runner.invoke(
+        app,
+        ["closed-loop", "--config", str(cfg), "--model", str(model), "--out", str(out)],
+    )
+    assert res.exit_code == 0, res.output
+    results = json.loads((out / "results.json").read_text())
+    assert results["controller"] == "ccr-ies"
+    assert results["n_steps"] == 10
+    assert results["config"]["horizon"] == 16
+    assert results["fit"] == {"fitted_here": False}
+    assert (out / "trajectories.csv").exists()
+
+
+def test_closed_loop_thermostat_writes_results(tmp_path):
+    out = tmp_path / "t"
+    res = runner.invoke(
+        app,
+        [
+            "closed-loop",
+            "--controller",
+            "thermostat",
+            "--days",
+            "0.5",
+            "--out",
+            str(out),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    r = json.loads((out / "results.json").read_text())
+    for key in (
+        "discomfort_kh",
+        "discomfort_mse",
+        "energy_kwh",
+        "energy_cost",
+        "total_cost",
+        "coverage_90",
+        "step_time_median_s",
+        "n_steps",
+    ):
+        assert key in r
+    assert r["coverage_90"] is None
+    assert r["n_steps"] == 48
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (
+            ["closed-loop", "--controller", "magic", "--out", "x"],
+            "--controller must be one of",
+        ),
+        (
+            [
+                "closed-loop",
+                "--controller",
+                "pi",
+                "--start",
+                "12-30",
+                "--days",
+                "5",
+                "--out",
+                "x",
+            ],
+            "outside the weather year",
+        ),
+        (
+            [
+                "closed-loop",
+                "--controller",
+                "ccr-ies",
+                "--model",
+                "/no/model",
+                "--out",
+                "x",
+            ],
+            "no dynamic.json",
+        ),
+        (["control", "--method", "magic", "--out", "x"], "--method must be one of"),
+        (["control", "--hour", "25", "--out", "x"], "--hour must lie in"),
+        (["fit", "/no/file.csv", "--target", "y", "--out", "x"], "no such file"),
+        (["forecast", "--model", "magic", "--out", "x.csv"], "--model must be one of"),
+    ],
+)
+def test_bad_input_gives_one_line_and_status_2(args, needle, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    res = runner.invoke(app, args)
+    assert _one_line_error(res), res.output
+    assert needle in res.output
+
+
+def test_config_with_unknown_key_is_rejected(tmp_path):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[closed-loop]\nmembrs = 3\n")
+    res = runner.invoke(
+        app, ["closed-loop", "--config", str(cfg), "--out", str(tmp_path)]
+    )
+    assert res.exit_code == 2
+    assert "unknown option(s) membrs" in res.output
+
+
+def test_every_command_has_help():
+    for cmd in ("simulate", "fit", "forecast", "control", "closed-loop", "demo"):
+        res = runner.invoke(app, [cmd, "--help"])
+        assert res.exit_code == 0
+        assert "--config" in res.output or cmd == "simulate"
