@@ -189,7 +189,7 @@ def with_previous_year(weather: pd.DataFrame) -> pd.DataFrame:
     window in early January).
     """
     before = weather.copy()
-    before.index = before.index - pd.Timedelta(days=365)
+    before.index = pd.DatetimeIndex(before.index) - pd.Timedelta(days=365)
     return pd.concat([before[before.index < weather.index[0]], weather])
 
 

@@ -70,9 +70,9 @@ class Plan:
         """The control to apply now: posterior median (default), mean or MAP."""
         first = self.controls[:, 0, :]
         if summary == "median":
-            return np.median(first, axis=0)  # type: ignore[no-any-return]
+            return np.asarray(np.median(first, axis=0))
         if summary == "mean":
-            return first.mean(axis=0)  # type: ignore[no-any-return]
+            return np.asarray(first.mean(axis=0))
         if summary == "map":
             if self.posterior.map is None:
                 raise ValueError(f"{self.method} gives no MAP; use 'median' or 'mean'")
@@ -170,7 +170,7 @@ def plan(
     temps = rollout(
         problem.model,
         problem.spec,
-        problem.history,
+        problem.hist,
         exog,
         controls[pick],
         sample=True,

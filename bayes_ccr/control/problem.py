@@ -149,6 +149,7 @@ class ControlProblem:
     weights: ControlWeights = field(default_factory=ControlWeights)
     blocking: int | None = None
     history: History | None = None
+    _cache: dict[str, Any] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         spec = self.spec
@@ -214,9 +215,15 @@ class ControlProblem:
 
     # ---------------------------------------------------------------- shapes
     @property
+    def hist(self) -> History:
+        """The measured past (validated on construction, never None)."""
+        assert self.history is not None
+        return self.history
+
+    @property
     def spec(self) -> LagSpec:
         """The model's LagSpec."""
-        return self.model.spec  # type: ignore[no-any-return]
+        return self.model.spec
 
     @property
     def n_blocks(self) -> int:
@@ -231,22 +238,22 @@ class ControlProblem:
     @property
     def setpoint_path(self) -> np.ndarray:
         """Setpoint per step (horizon,)."""
-        return self._cache["setpoint"]  # type: ignore[no-any-return]
+        return self._cache["setpoint"]
 
     @property
     def band_path(self) -> tuple[np.ndarray, np.ndarray]:
         """Comfort band (lower, upper) per step."""
-        return self._cache["band"]  # type: ignore[no-any-return]
+        return self._cache["band"]
 
     @property
     def price_path(self) -> np.ndarray:
         """Price per step (horizon,)."""
-        return self._cache["price"]  # type: ignore[no-any-return]
+        return self._cache["price"]
 
     @property
     def step_hours(self) -> float:
         """Step length in hours."""
-        return self._cache["dt"]  # type: ignore[no-any-return]
+        return self._cache["dt"]
 
     @property
     def control_bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -276,12 +283,13 @@ class ControlProblem:
         res = rollout(
             self.model,
             self.spec,
-            self.history,
+            self.hist,
             self._cache["forecast_mean"],
             mid,
             sample=False,
         )
-        return res.var[0]  # type: ignore[index]
+        assert res.var is not None
+        return res.var[0]
 
     def _tracking_std(self) -> np.ndarray:
         w = self.weights
@@ -291,7 +299,7 @@ class ControlProblem:
                 self._nominal_variance() if w.model_variance else 0.0
             )
             self._cache[key] = np.sqrt(var)
-        return self._cache[key]  # type: ignore[no-any-return]
+        return self._cache[key]
 
     def _guard_scale(self) -> tuple[np.ndarray, np.ndarray]:
         lo, hi = self.model.training_range()
@@ -323,8 +331,8 @@ class ControlProblem:
         parts.append(coef * xp.sqrt(xp.clip(power, 0.0)))
         if w.smoothness > 0:
             prev = xp.asarray(
-                self.history.u[-1] if self.spec.u_lags else self.control_bounds[0]
-            )  # type: ignore[union-attr]
+                self.hist.u[-1] if self.spec.u_lags else self.control_bounds[0]
+            )
             blocks = theta.reshape(theta.shape[0], self.n_blocks, self.spec.n_controls)
             first = blocks[:, :1] - prev
             moves = xp.cat([first, blocks[:, 1:] - blocks[:, :-1]], 1)
@@ -343,7 +351,7 @@ class ControlProblem:
         res = rollout(
             self.model,
             self.spec,
-            self.history,
+            self.hist,
             self._cache["forecast_mean"],
             U,
             sample=False,
@@ -357,7 +365,7 @@ class ControlProblem:
 
         U = self._expand_torch(theta)
         T, _ = rollout_torch(
-            self.model, self.spec, self.history, self._cache["forecast_mean"], U
+            self.model, self.spec, self.hist, self._cache["forecast_mean"], U
         )
         feats = None
         if self.weights.guard > 0:
@@ -404,7 +412,7 @@ class ControlProblem:
     def energy_cost(self, theta: npt.ArrayLike) -> np.ndarray:
         """Planned energy cost per member over the horizon."""
         U = self.expand(theta).sum(axis=2)
-        return (U * self.price_path * self.step_hours).sum(axis=1)  # type: ignore[no-any-return]
+        return (U * self.price_path * self.step_hours).sum(axis=1)
 
 
 class _NPOps:
