@@ -79,6 +79,7 @@ def run_demo(
     from bayes_ccr.ccr import BayesianCCR
     from bayes_ccr.control import plan
     from bayes_ccr.control.closed_loop import (
+        GP_PARAMS,
         ClosedLoopConfig,
         default_spec,
         make_forecast_source,
@@ -112,11 +113,18 @@ def run_demo(
     split = t0 - pd.Timedelta(days=calibration_days)
     train, held = data.loc[data.index < split], data.loc[data.index >= split]
     tic = time.perf_counter()
-    est = BayesianCCR(gate="softmax", expert="gp", n_clusters=2, random_state=seed)
+    est = BayesianCCR(
+        gate="softmax",
+        expert="gp",
+        n_clusters=2,
+        random_state=seed,
+        expert_params=GP_PARAMS,
+    )
     model = DynamicModel(est, default_spec()).fit(train)
     calib = forward_calibration(model, held)
     log(
-        f"[2/6] BayesianCCR (softmax gate, {', '.join(est.expert_names_)} experts) on "
+        f"[2/6] BayesianCCR (softmax gate, GP experts, sparse above "
+        f"{GP_PARAMS['max_exact_samples']} rows) on "
         f"{len(train)} rows in {time.perf_counter() - tic:.0f} s; held-out "
         f"{calibration_days:g} days: 90% coverage {calib['empirical'][2]:.2f}, "
         f"CRPS {calib['crps']:.3f} K"
@@ -216,7 +224,8 @@ def run_demo(
         "lm_ies_members": members,
         "lm_ies_max_iter": max_iter,
         "nuts": f"{nuts_chains} chains x {nuts_draws} draws, horizon {nuts_horizon}",
-        "model": "BayesianCCR(gate='softmax', expert='gp', n_clusters=2)",
+        "model": "BayesianCCR(gate='softmax', expert='gp', n_clusters=2), "
+        f"expert_params={GP_PARAMS}",
         "lags": str(default_spec().to_dict()),
         "train_rows": len(train),
         "heat_pump": f"GSHP, {hp.p_max} kW electric",

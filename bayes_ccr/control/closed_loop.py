@@ -44,6 +44,13 @@ __all__ = [
 #: what 3-7 kWh of electricity cost at the default prices (0.15-0.30 per kWh).
 DISCOMFORT_PRICE = 1.0
 
+#: GP experts for planning: clusters above 500 rows get the sparse variational GP.
+#: An exact GP's predictive variance costs O(n·n_train²) per call, and a rollout
+#: calls it once per step: at 1,700 rows a 96-step plan with its 200 sampled
+#: trajectories took 4.3 s against 1.2 s with the sparse GP (measured on this
+#: machine, LM-IES 100 members, 10 iterations).
+GP_PARAMS = {"max_exact_samples": 500}
+
 CONTROLLERS = (
     "thermostat",
     "pi",
@@ -175,7 +182,11 @@ def fit_default_model(
     data = data.set_index("time")
     assert data.index[-1] < end
     est = BayesianCCR(
-        gate=gate, expert=expert, n_clusters=n_clusters, random_state=seed
+        gate=gate,
+        expert=expert,
+        n_clusters=n_clusters,
+        random_state=seed,
+        expert_params=GP_PARAMS if expert == "gp" else None,
     )
     model = DynamicModel(est, default_spec()).fit(data)
     return model, data
