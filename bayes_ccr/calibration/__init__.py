@@ -1,0 +1,46 @@
+"""Calibration of forward models: summaries on held-out data and recalibration.
+
+- :mod:`bayes_ccr.calibration.report` — :func:`calibration_summary` (coverage,
+  width, PIT, CRPS, interval score), binomial tolerances, the report folder.
+- :mod:`bayes_ccr.calibration.recalibrate` — split-conformal, Mondrian
+  (per-regime) conformal, isotonic CDF recalibration, per-lead-time conformal,
+  and the variance-scaled wrapper used as a negative control.
+"""
+
+from bayes_ccr.calibration.recalibrate import (
+    CalibrationWarning,
+    ConformalCalibrator,
+    IsotonicCalibrator,
+    LeadTimeConformal,
+    MondrianCalibrator,
+    ScaledVariance,
+    conformal_margin,
+    gate_taxonomy,
+)
+from bayes_ccr.calibration.report import (
+    DEFAULT_LEVELS,
+    calibration_summary,
+    coverage_ok,
+    coverage_tolerance,
+    interval_summary,
+    markdown_table,
+    write_calibration_report,
+)
+
+__all__ = [
+    "DEFAULT_LEVELS",
+    "CalibrationWarning",
+    "ConformalCalibrator",
+    "IsotonicCalibrator",
+    "LeadTimeConformal",
+    "MondrianCalibrator",
+    "ScaledVariance",
+    "calibration_summary",
+    "conformal_margin",
+    "coverage_ok",
+    "coverage_tolerance",
+    "gate_taxonomy",
+    "interval_summary",
+    "markdown_table",
+    "write_calibration_report",
+]

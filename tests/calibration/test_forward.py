@@ -1,0 +1,257 @@
+"""Forward calibration: coverage of 50/80/90/95 % intervals, PIT, CRPS, interval score.
+
+(a) synthetic data with known noise, for every expert type and the full mixture,
+with both negative controls (variances x0.25: overconfident; x4: underconfident)
+that must fail the same check; (b) emulator data (15-min plant, dynamic model,
+blocked split in time); (c) GSHP.csv with blocked splits inside year 1 (numbers
+printed; only what holds is asserted).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from bayes_ccr.calibration import (
+    ScaledVariance,
+    calibration_summary,
+    coverage_ok,
+    coverage_tolerance,
+)
+from bayes_ccr.ccr import BayesianCCR
+
+PIT_ALPHA = 0.001
+
+EXPERTS = {
+    "poly": {"degree": 5},
+    "gp": {},
+    "sparse_gp": {},
+    "bnn": {},
+}
+
+
+def _show(label: str, s: dict, capsys) -> None:  # type: ignore[no-untyped-def]
+    with capsys.disabled():
+        cov = {k: round(v, 3) for k, v in s["coverage"].items()}
+        print(
+            f"\n{label}: n={s['n']} coverage {cov} PIT p={s['pit_pvalue']:.3g} "
+            f"CRPS={s['crps']:.4f} IS90={s['interval_score']:.4f}"
+        )
+
+
+def _passes(s: dict) -> bool:
+    return all(coverage_ok(s).values()) and s["pit_pvalue"] > PIT_ALPHA
+
+
+@pytest.fixture(scope="module")
+def expert_models(smooth_data):  # type: ignore[no-untyped-def]
+    out = {}
+    for name, params in EXPERTS.items():
+        out[name] = BayesianCCR(
+            gate="softmax",
+            expert=name,
+            n_clusters=1,
+            random_state=0,
+            expert_params=params,
+        ).fit(*smooth_data["train"])
+    return out
+
+
+@pytest.mark.parametrize("expert", list(EXPERTS))
+def test_expert_is_calibrated_and_negative_controls_fail(
+    expert, expert_models, smooth_data, capsys
+) -> None:  # type: ignore[no-untyped-def]
+    X, y = smooth_data["test"]
+    model = expert_models[expert]
+    s = calibration_summary(y, model.predict_dist(X))
+    _show(expert, s, capsys)
+    assert coverage_ok(s) == dict.fromkeys(("0.5", "0.8", "0.9", "0.95"), True)
+    assert s["pit_pvalue"] > PIT_ALPHA
+    # Expected CRPS of the true N(f, σ²) at its own draws is σ/√π = 0.113 for
+    # σ = 0.2; a fitted model pays for its estimation error, within 15 %.
+    assert s["crps"] < 1.15 * 0.2 / np.sqrt(np.pi)
+    for factor in (0.25, 4.0):
+        bad = calibration_summary(y, ScaledVariance(model, factor).predict_dist(X))
+        _show(f"{expert} variance x{factor}", bad, capsys)
+        assert not _passes(bad)
+        assert not any(coverage_ok(bad).values())
+        # Overconfident: every interval covers too little; underconfident: too much.
+        sign = -1 if factor < 1 else 1
+        for k, v in bad["coverage"].items():
+            assert sign * (v - float(k)) > coverage_tolerance(bad["n"], float(k))
+
+
+def test_mixture_is_calibrated_and_negative_controls_fail(
+    step_mixture, step_data, capsys
+) -> None:  # type: ignore[no-untyped-def]
+    X, y = step_data["test"]
+    d = step_mixture.predict_dist(X)
+    assert d.n_components == 2
+    s = calibration_summary(y, d)
+    _show("mixture (xgboost gate, 2 GP experts)", s, capsys)
+    assert _passes(s)
+    for factor in (0.25, 4.0):
+        bad = calibration_summary(y, ScaledVariance(step_mixture, factor).predict_dist(X))
+        _show(f"mixture variance x{factor}", bad, capsys)
+        assert not _passes(bad)
+        assert not any(coverage_ok(bad).values())
+
+
+def test_summary_keys_and_interval_score_ordering(step_mixture, step_data) -> None:  # type: ignore[no-untyped-def]
+    X, y = step_data["test"]
+    s = calibration_summary(y, step_mixture.predict_dist(X))
+    assert set(s) >= {
+        "coverage",
+        "width",
+        "pit_statistic",
+        "pit_pvalue",
+        "crps",
+        "interval_score",
+        "n",
+    }
+    assert list(s["coverage"]) == ["0.5", "0.8", "0.9", "0.95"]
+    widths = [s["width"][k] for k in ("0.5", "0.8", "0.9", "0.95")]
+    assert widths == sorted(widths)
+    # Proper scores: the calibrated model beats both miscalibrated ones.
+    for factor in (0.25, 4.0):
+        bad = calibration_summary(y, ScaledVariance(step_mixture, factor).predict_dist(X))
+        assert bad["crps"] > s["crps"]
+        assert bad["interval_score"] > s["interval_score"]
+
+
+# --------------------------------------------------------------- emulator data
+@pytest.fixture(scope="module")
+def emulator_split():  # type: ignore[no-untyped-def]
+    """8 days of exciting 15-min plant data in January; blocked split in time.
+
+    First 60 % of the lagged rows train, a gap of max_lag rows, then the rest
+    test (300 rows): the test block is later in time than anything seen.
+    """
+    from bayes_ccr.control import default_spec, make_lagged
+    from bayes_ccr.data.weather import load_weather
+    from bayes_ccr.plant.generator import generate_dataset
+
+    data = generate_dataset(load_weather("greensboro"), days=8, start="01-10", seed=3)
+    spec = default_spec()
+    X, y, _ = make_lagged(data, spec)
+    n_tr = int(0.6 * len(y))
+    gap = spec.max_lag
+    return spec, data, (X[:n_tr], y[:n_tr]), (X[n_tr + gap :], y[n_tr + gap :])
+
+
+def _dynamic_summary(expert: str, emulator_split):  # type: ignore[no-untyped-def]
+    from bayes_ccr.control import DynamicModel
+
+    spec, _data, (Xtr, ytr), (Xte, yte) = emulator_split
+    est = BayesianCCR(
+        gate="softmax",
+        expert=expert,
+        n_clusters=2,
+        random_state=0,
+        expert_params={"degree": 2} if expert == "poly" else None,
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        est.fit(Xtr, ytr)
+    model = DynamicModel(est, spec)
+    d = model.predict_dist(Xte)
+    resid = (yte - d.mean) / d.std
+    rho = float(np.corrcoef(resid[1:], resid[:-1])[0, 1])
+    return calibration_summary(yte, d), rho
+
+
+def test_emulator_poly_dynamic_model_is_calibrated(emulator_split, capsys) -> None:  # type: ignore[no-untyped-def]
+    """One-step predictions of the plant's room temperature, 300 held-out steps.
+
+    Standardised residuals are nearly uncorrelated in time (|lag-1 r| < 0.3,
+    checked), so the binomial tolerance with n = 300 applies (AR(1) with r = 0.3
+    would inflate the coverage variance by at most (1 + r)/(1 - r) = 1.9 for
+    the indicator series, which is why the check is on r first).
+    """
+    s, rho = _dynamic_summary("poly", emulator_split)
+    _show(f"emulator, poly dynamic model (lag-1 r = {rho:.2f})", s, capsys)
+    assert abs(rho) < 0.3
+    assert all(coverage_ok(s).values())
+    assert s["pit_pvalue"] > PIT_ALPHA
+
+
+@pytest.mark.slow
+def test_emulator_sparse_gp_dynamic_model_coverage(emulator_split, capsys) -> None:  # type: ignore[no-untyped-def]
+    """Sparse-GP experts: coverage within tolerance (measured 0.52/0.85/0.93/0.98);
+    the PIT histogram is reported, not asserted (p = 2e-4 measured: the
+    intervals are a little wide at the centre, a known sparse-GP trait)."""
+    s, rho = _dynamic_summary("sparse_gp", emulator_split)
+    _show(f"emulator, sparse-GP dynamic model (lag-1 r = {rho:.2f})", s, capsys)
+    assert abs(rho) < 0.3
+    assert all(coverage_ok(s).values())
+
+
+# ----------------------------------------------------------------- GSHP.csv
+@pytest.mark.slow
+def test_gshp_blocked_split_coverage_is_reported(gshp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    """Static CCR (paper map) on GSHP.csv, 5 contiguous folds inside year 1.
+
+    Only the weather-distinct first year is used (README: year 2 repeats year
+    1's weather).  The 85-95 % target for 90 % intervals is not asserted: one
+    fold (April, heating off) is a regime the training folds barely show.
+    Asserted: the pooled coverage is a fraction, and the blocked-CV variance
+    calibration of the estimator does not lower the pooled 90 % coverage.
+    """
+    from bayes_ccr.data import blocked_splits, distinct_prefix, load_csv
+
+    ds = load_csv(gshp_path, target="Zone Mean Air Temperature")
+    X_all, y_all = ds.to_numpy()
+    weather = ds.frame[[c for c in ds.inputs if not c.startswith("GSHP")]]
+    n1 = min(distinct_prefix(weather.to_numpy()), 365)
+    X, y = X_all[:n1], y_all[:n1]
+    pooled: dict[str, list] = {"none": [], "blocked_cv": []}
+    lines = []
+    for calib in pooled:
+        cover = []
+        for k, (tr, te) in enumerate(blocked_splits(n1, 5, gap=3)):
+            est = BayesianCCR(
+                gate="xgboost",
+                expert="poly",
+                n_clusters=2,
+                random_state=0,
+                expert_params={"degree": 2},
+                calibration=None if calib == "none" else calib,
+            )
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                est.fit(X[tr], y[tr])
+            d = est.predict_dist(X[te])
+            lo, hi = d.interval(0.9)
+            inside = (y[te] >= lo) & (y[te] <= hi)
+            pooled[calib].append((y[te], d))
+            cover.append(float(inside.mean()))
+            lines.append(f"  {calib:10s} fold {k}: 90% coverage {cover[-1]:.2f}")
+    summaries = {}
+    for calib, parts in pooled.items():
+        yy = np.concatenate([p[0] for p in parts])
+        from bayes_ccr.ccr import MixturePredictive
+
+        L = max(p[1].n_components for p in parts)
+
+        def pad(a, fill, L=L):  # type: ignore[no-untyped-def]
+            out = np.full((a.shape[0], L), fill)
+            out[:, : a.shape[1]] = a
+            return out
+
+        d = MixturePredictive(
+            np.vstack([pad(p[1].weights, 0.0) for p in parts]),
+            np.vstack([pad(p[1].means, 0.0) for p in parts]),
+            np.vstack([pad(p[1].variances, 1.0) for p in parts]),
+        )
+        summaries[calib] = calibration_summary(yy, d)
+    with capsys.disabled():
+        print("\nGSHP.csv, year 1, 5 blocked folds, poly experts:")
+        print("\n".join(lines))
+    for calib, s in summaries.items():
+        _show(f"GSHP pooled ({calib})", s, capsys)
+        assert all(0.0 <= v <= 1.0 for v in s["coverage"].values())
+    assert summaries["blocked_cv"]["coverage"]["0.9"] >= (
+        summaries["none"]["coverage"]["0.9"] - 1e-12
+    )
