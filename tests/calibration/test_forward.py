@@ -93,7 +93,9 @@ def test_mixture_is_calibrated_and_negative_controls_fail(
     _show("mixture (xgboost gate, 2 GP experts)", s, capsys)
     assert _passes(s)
     for factor in (0.25, 4.0):
-        bad = calibration_summary(y, ScaledVariance(step_mixture, factor).predict_dist(X))
+        bad = calibration_summary(
+            y, ScaledVariance(step_mixture, factor).predict_dist(X)
+        )
         _show(f"mixture variance x{factor}", bad, capsys)
         assert not _passes(bad)
         assert not any(coverage_ok(bad).values())
@@ -116,7 +118,9 @@ def test_summary_keys_and_interval_score_ordering(step_mixture, step_data) -> No
     assert widths == sorted(widths)
     # Proper scores: the calibrated model beats both miscalibrated ones.
     for factor in (0.25, 4.0):
-        bad = calibration_summary(y, ScaledVariance(step_mixture, factor).predict_dist(X))
+        bad = calibration_summary(
+            y, ScaledVariance(step_mixture, factor).predict_dist(X)
+        )
         assert bad["crps"] > s["crps"]
         assert bad["interval_score"] > s["interval_score"]
 

@@ -1,0 +1,263 @@
+"""Recalibration restores coverage on a deliberately miscalibrated model.
+
+The model: the two-regime mixture of conftest with every variance x0.25 (its
+90 % intervals cover about 0.58).  Each recalibration is fitted on a separate
+calibration block (600 rows) and scored on the test block (1000 rows).
+
+Tolerance: split-conformal coverage given the calibration block is
+Beta-distributed around the level with variance about l(1-l)/n_cal; the test
+block adds l(1-l)/n_test, so the check is 3·sqrt(l(1-l)(1/n_cal + 1/n_test)),
+i.e. ``coverage_tolerance`` with n_eff = 1/(1/n_cal + 1/n_test) = 375.  The
+isotonic map is a consistent estimate of the PIT's CDF with the same order of
+error, so it gets the same check.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from bayes_ccr.calibration import (
+    CalibrationWarning,
+    ConformalCalibrator,
+    IsotonicCalibrator,
+    LeadTimeConformal,
+    MondrianCalibrator,
+    ScaledVariance,
+    conformal_margin,
+    coverage_ok,
+    coverage_tolerance,
+    interval_summary,
+)
+from bayes_ccr.calibration.recalibrate import conformal_rank, min_calibration_size
+from bayes_ccr.ccr import MixturePredictive
+
+LEVELS = (0.5, 0.8, 0.9, 0.95)
+N_CAL, N_TEST = 600, 1000
+N_EFF = int(1 / (1 / N_CAL + 1 / N_TEST))
+
+
+class ComponentScaled:
+    """Variances of mixture component c multiplied by factors[c]: one regime
+    overconfident, the other underconfident (what only Mondrian can repair)."""
+
+    def __init__(self, model, factors) -> None:  # type: ignore[no-untyped-def]
+        self.model = model
+        self.factors = np.asarray(factors, dtype=float)
+
+    def predict_dist(self, X):  # type: ignore[no-untyped-def]
+        d = self.model.predict_dist(X)
+        return MixturePredictive(d.weights, d.means, d.variances * self.factors)
+
+    def gate_proba(self, X):  # type: ignore[no-untyped-def]
+        return self.model.gate_proba(X)
+
+
+def _summary(y, calib, X) -> dict:  # type: ignore[no-untyped-def]
+    return interval_summary(y, {lv: calib.interval(X, lv) for lv in LEVELS})
+
+
+def _show(label, s, capsys) -> None:  # type: ignore[no-untyped-def]
+    with capsys.disabled():
+        cov = {k: round(v, 3) for k, v in s["coverage"].items()}
+        wid = {k: round(v, 3) for k, v in s["width"].items()}
+        print(f"\n{label}: coverage {cov} width {wid}")
+
+
+@pytest.fixture(scope="module")
+def overconfident(step_mixture):  # type: ignore[no-untyped-def]
+    return ScaledVariance(step_mixture, 0.25)
+
+
+def _intervals_of(model, X) -> dict:  # type: ignore[no-untyped-def]
+    d = model.predict_dist(X)
+    return {lv: d.interval(lv) for lv in LEVELS}
+
+
+@pytest.mark.parametrize("method", ["conformal", "normalized", "mondrian", "isotonic"])
+def test_recalibration_restores_coverage(
+    method, overconfident, step_mixture, step_data, capsys
+) -> None:  # type: ignore[no-untyped-def]
+    Xc, yc = step_data["cal"]
+    Xt, yt = step_data["test"]
+    before = interval_summary(yt, _intervals_of(overconfident, Xt))
+    reference = interval_summary(yt, _intervals_of(step_mixture, Xt))
+    assert not any(coverage_ok(before).values())
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", CalibrationWarning)  # no fallback expected
+        calib = {
+            "conformal": lambda: ConformalCalibrator(overconfident, LEVELS),
+            "normalized": lambda: ConformalCalibrator(
+                overconfident, LEVELS, score="normalized"
+            ),
+            "mondrian": lambda: MondrianCalibrator(overconfident, LEVELS),
+            "isotonic": lambda: IsotonicCalibrator(overconfident),
+        }[method]().fit(Xc, yc)
+        after = _summary(yt, calib, Xt)
+    _show("variance x0.25, before", before, capsys)
+    _show(f"after {method}", after, capsys)
+    _show("well-calibrated model (reference)", reference, capsys)
+    assert coverage_ok(after, n=N_EFF) == dict.fromkeys(
+        ("0.5", "0.8", "0.9", "0.95"), True
+    )
+    for k in after["width"]:
+        # Repairing coverage costs width.
+        assert after["width"][k] > before["width"][k]
+    assert after["interval_score"]["0.9"] < before["interval_score"]["0.9"]
+    if method != "isotonic":
+        # Conformal intervals end within 25 % of the calibrated model's width.
+        for k in after["width"]:
+            assert after["width"][k] < 1.25 * reference["width"][k]
+    # Isotonic recalibration is marginal: the 0.975 quantile of the truth is
+    # the model's Φ(1.96·2) = 0.99996 quantile, so deep in the tail that a
+    # 1e-4 gate weight on the other regime (3 K away) moves the end point
+    # there: measured widths 0.50 (90 %) and 3.2 (95 %) against 0.36 and 0.43.
+
+
+def test_mondrian_calibrates_each_regime(step_mixture, step_data, capsys) -> None:  # type: ignore[no-untyped-def]
+    """Regime 0 overconfident (x0.25), regime 1 underconfident (x4): a global
+    margin balances them (and covers neither correctly); Mondrian repairs both."""
+    model = ComponentScaled(step_mixture, [0.25, 4.0])
+    Xc, yc = step_data["cal"]
+    Xt, yt = step_data["test"]
+    regime = np.argmax(step_mixture.gate_proba(Xt), axis=1)
+    glob = ConformalCalibrator(model, 0.9).fit(Xc, yc)
+    mond = MondrianCalibrator(model, 0.9).fit(Xc, yc)
+    assert mond.fallbacks_ == {0.9: []}
+    lines = []
+    for name, c in {"global": glob, "mondrian": mond}.items():
+        lo, hi = c.interval(Xt, 0.9)
+        inside = (yt >= lo) & (yt <= hi)
+        per = {g: float(inside[regime == g].mean()) for g in (0, 1)}
+        lines.append(f"  {name:8s} 90% coverage per regime {per}")
+        for g in (0, 1):
+            n_g = int(np.sum(regime == g))
+            n_cal_g = mond.group_sizes_[g]
+            tol = coverage_tolerance(int(1 / (1 / n_g + 1 / n_cal_g)), 0.9)
+            ok = abs(per[g] - 0.9) <= tol
+            assert ok if name == "mondrian" else True
+        if name == "global":
+            assert min(per.values()) < 0.9 - coverage_tolerance(N_TEST // 2, 0.9)
+    with capsys.disabled():
+        print("\nregimes miscalibrated in opposite directions:\n" + "\n".join(lines))
+
+
+def test_mondrian_falls_back_to_global_margin_and_says_so(
+    step_mixture, step_data
+) -> None:  # type: ignore[no-untyped-def]
+    Xc, yc = step_data["cal"]
+    Xc, yc = Xc[:80], yc[:80]
+    g = np.argmax(step_mixture.gate_proba(Xc), axis=1)
+    sizes = np.bincount(g)
+    min_n = int(sizes.min()) + 1  # the smaller regime is below it, the larger not
+    with pytest.warns(CalibrationWarning, match="global margin"):
+        m = MondrianCalibrator(step_mixture, 0.9, min_samples=min_n).fit(Xc, yc)
+    small = int(np.argmin(sizes))
+    assert m.fallbacks_[0.9] == [small]
+    Xt = step_data["test"][0][:50]
+    lo, hi = m.interval(Xt, 0.9)
+    glo, ghi = ConformalCalibrator(step_mixture, 0.9).fit(Xc, yc).interval(Xt, 0.9)
+    rows = np.argmax(step_mixture.gate_proba(Xt), axis=1) == small
+    np.testing.assert_allclose(lo[rows], glo[rows])
+    np.testing.assert_allclose(hi[rows], ghi[rows])
+
+
+def test_conformal_rank_and_sizes() -> None:
+    # 19 scores: rank ceil(20·0.95) = 19 is the largest; 18 scores cannot.
+    assert conformal_rank(19, 0.95) == 19
+    assert min_calibration_size(0.95) == 19
+    assert min_calibration_size(0.9) == 9
+    assert min_calibration_size(0.5) == 1
+    s = np.arange(1.0, 11.0)
+    assert conformal_margin(s, 0.5) == 6.0  # ceil(11·0.5) = 6th smallest
+    with pytest.raises(ValueError, match="at least 19"):
+        conformal_margin(np.arange(18.0), 0.95)
+
+
+def test_conformal_finite_sample_guarantee_on_exchangeable_scores() -> None:
+    """Average coverage over many calibration draws lies in [l, l + 1/(n+1)]."""
+    rng = np.random.default_rng(20)
+    n, reps, lv = 39, 4000, 0.9
+    s = rng.standard_normal((reps, n + 1))
+    q = np.array([conformal_margin(r[:n], lv) for r in s])
+    cov = float(np.mean(s[:, n] <= q))
+    sd = np.sqrt(cov * (1 - cov) / reps)
+    assert lv - 3 * sd <= cov <= lv + 1 / (n + 1) + 3 * sd
+
+
+def test_isotonic_shapes_and_monotone(overconfident, step_data) -> None:  # type: ignore[no-untyped-def]
+    Xc, yc = step_data["cal"]
+    Xt = step_data["test"][0][:30]
+    iso = IsotonicCalibrator(overconfident).fit(Xc, yc)
+    assert iso.quantile(Xt, 0.3).shape == (30,)
+    qs = iso.quantile(Xt, np.array([0.05, 0.5, 0.95]))
+    assert qs.shape == (3, 30)
+    assert np.all(np.diff(qs, axis=0) >= 0)
+    lo, hi = iso.interval(Xt, 0.9)
+    np.testing.assert_allclose(lo, qs[0])
+    np.testing.assert_allclose(hi, qs[2])
+    p = iso.recalibrate_probability(np.linspace(0, 1, 11))
+    assert np.all(np.diff(p) >= 0)
+    assert p[0] == 0.0
+    assert p[-1] == 1.0
+    # An overconfident model's central PIT mass is too small: R stretches it out.
+    assert iso.recalibrate_probability(0.05) > 0.05
+    assert iso.recalibrate_probability(0.95) < 0.95
+    c = iso.cdf(Xt, step_data["test"][1][:30])
+    assert c.shape == (30,)
+    assert np.all((c >= 0) & (c <= 1))
+
+
+def test_isotonic_leaves_a_calibrated_model_nearly_unchanged(
+    step_mixture, step_data
+) -> None:  # type: ignore[no-untyped-def]
+    Xc, yc = step_data["cal"]
+    iso = IsotonicCalibrator(step_mixture).fit(Xc, yc)
+    grid = np.linspace(0.05, 0.95, 19)
+    # Kolmogorov-Smirnov 99.9 % band of an empirical CDF of 600 values: 1.95/√600.
+    assert np.max(np.abs(iso.recalibrate_probability(grid) - grid)) < 1.95 / np.sqrt(
+        N_CAL
+    )
+
+
+def test_lead_time_conformal_widens_each_lead_by_its_own_margin() -> None:
+    """k-step errors grow like sqrt(k); the model's intervals do not: one margin
+    per lead restores 90 % coverage at every lead."""
+    rng = np.random.default_rng(31)
+    leads = (1, 4, 24, 96)
+    n_cal, n_test = 500, 2000
+
+    def block(n):  # type: ignore[no-untyped-def]
+        out = {}
+        for k in leads:
+            mu = rng.normal(20.0, 1.0, n)
+            y = mu + 0.1 * np.sqrt(k) * rng.standard_normal(n)
+            out[k] = (mu - 0.1645, mu + 0.1645, y)  # the 1-step 90 % interval
+        return out
+
+    cal = LeadTimeConformal(0.9).fit(block(n_cal))
+    assert cal.margins_[1] < cal.margins_[4] < cal.margins_[24] < cal.margins_[96]
+    tol = coverage_tolerance(int(1 / (1 / n_cal + 1 / n_test)), 0.9)
+    for k, (lo, hi, y) in block(n_test).items():
+        before = float(np.mean((y >= lo) & (y <= hi)))
+        lo2, hi2 = cal.apply(k, lo, hi)
+        after = float(np.mean((y >= lo2) & (y <= hi2)))
+        assert abs(after - 0.9) <= tol
+        if k > 1:
+            assert before < 0.9 - tol
+    with pytest.raises(KeyError, match="not calibrated"):
+        cal.apply(6, lo, hi)
+
+
+def test_lead_time_intervals_from_records() -> None:
+    y = np.arange(10.0)
+    records = [
+        {"lead1_lo90": y[i + 1] - 1, "lead1_hi90": y[i + 1] + 1} for i in range(9)
+    ] + [{}]
+    ints = LeadTimeConformal.from_records(records, y, leads=(1, 4))
+    assert list(ints) == [1]
+    lo, hi, yy = ints[1]
+    assert lo.shape == hi.shape == yy.shape == (9,)
+    np.testing.assert_array_equal(yy, y[1:])
