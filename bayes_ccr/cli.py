@@ -36,6 +36,7 @@ from bayes_ccr.plant.cli import simulate  # noqa: E402
 app.command("simulate")(simulate)
 
 
+from bayes_ccr.commands.calibrate import calibrate as _calibrate  # noqa: E402
 from bayes_ccr.commands.demo import demo as _demo  # noqa: E402
 from bayes_ccr.commands.fit import fit as _fit  # noqa: E402
 from bayes_ccr.commands.forecast import forecast as _forecast  # noqa: E402
@@ -47,6 +48,7 @@ app.command("fit")(_fit)
 app.command("forecast")(_forecast)
 app.command("control")(_control)
 app.command("closed-loop")(_closed_loop)
+app.command("calibrate")(_calibrate)
 
 
 def main() -> None:
