@@ -1,0 +1,131 @@
+"""Inverse calibration: SBC of LM-IES and ES-MDA on control problems of a fitted CCR model.
+
+The forward model is a BayesianCCR (one degree-1 polynomial expert) fitted as a
+DynamicModel on 4 days of emulator data; the control problem plans the heat-pump
+power over a short horizon (uniform prior on [0, 1.5] kW per block).  SBC
+(Talts et al. 2018) draws a control truth from the prior, simulates the
+pseudo-observations (tracking, band and energy residuals) with their noise,
+runs the method and ranks the truth among the posterior draws.
+
+Two sizes: 2 parameters (horizon 8, blocking 4), where the posterior is close to
+Gaussian and 100 members resolve it; and 8 parameters (horizon 16, blocking 2)
+with 50 members, where the ensembles' known under-dispersion shows.  Measured
+(seed 7, 100 simulations): pooled 90 % band coverage 2-D ES-MDA 0.87, LM-IES
+0.89; 8-D ES-MDA 0.83, LM-IES 0.83.  The 8-D numbers are reported, not
+asserted to be 0.9.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from bayes_ccr.calibration import coverage_tolerance
+from inference import esmda, lm_ies, sbc
+
+N_SIMS = 100
+
+
+@pytest.fixture(scope="module")
+def ccr_dynamic():  # type: ignore[no-untyped-def]
+    from bayes_ccr.ccr import BayesianCCR
+    from bayes_ccr.control import DynamicModel, default_spec
+    from bayes_ccr.data.weather import load_weather
+    from bayes_ccr.plant.generator import generate_dataset
+
+    data = generate_dataset(load_weather("greensboro"), days=4, start="01-10", seed=3)
+    spec = default_spec()
+    est = BayesianCCR(
+        gate="softmax",
+        expert="poly",
+        n_clusters=1,
+        random_state=0,
+        expert_params={"degree": 1},
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = DynamicModel(est, spec).fit(data)
+    return model, data
+
+
+def _problem(ccr_dynamic, horizon: int, blocking: int):  # type: ignore[no-untyped-def]
+    from bayes_ccr.control import ControlProblem, History
+
+    model, data = ccr_dynamic
+    spec = model.spec
+    hist = History.from_frame(data.iloc[:200], spec)
+    fc = data[list(spec.exogenous)].to_numpy()[200 : 200 + horizon]
+    cp = ControlProblem(
+        model=model,
+        forecast=fc,
+        setpoint=21.0,
+        bounds=(0.0, 1.5),
+        horizon=horizon,
+        blocking=blocking,
+        history=hist,
+    )
+    return cp.to_inverse_problem()
+
+
+def _run(problem, n_members: int):  # type: ignore[no-untyped-def]
+    methods = {
+        "esmda": lambda p, rng: esmda(p, n_members=n_members, seed=rng),
+        "lm_ies": lambda p, rng: lm_ies(p, n_members=n_members, seed=rng),
+    }
+    return {
+        name: sbc(problem, fn, n_sims=N_SIMS, n_rank_draws=19, n_bins=5, seed=7)
+        for name, fn in methods.items()
+    }
+
+
+def _report(label, results, capsys) -> dict:  # type: ignore[no-untyped-def]
+    pooled = {}
+    with capsys.disabled():
+        print(f"\nSBC, {label}, {N_SIMS} simulations:")
+        for name, res in results.items():
+            pooled[name] = float(np.mean(res.coverage[0.9]))
+            print(
+                f"  {name:7s} 90% coverage per parameter "
+                f"{res.coverage[0.9].round(2).tolist()} (pooled {pooled[name]:.3f}), "
+                f"50% pooled {float(np.mean(res.coverage[0.5])):.3f}, "
+                f"min rank p-value {res.min_p_value:.3g}"
+            )
+    return pooled
+
+
+@pytest.mark.slow
+def test_sbc_ensembles_on_a_two_block_control_problem(ccr_dynamic, capsys) -> None:  # type: ignore[no-untyped-def]
+    """2 parameters, 100 members: the ensembles cover as a calibrated method would.
+
+    The pooled 90 % coverage over 2 parameters is a mean of 200 indicators (two
+    per simulation, correlated at most fully, so n_eff >= 100): tolerance
+    3·sqrt(0.09/100) = 0.09.
+    """
+    problem = _problem(ccr_dynamic, horizon=8, blocking=4)
+    assert problem.n_params == 2
+    results = _run(problem, n_members=100)
+    pooled = _report("2 parameters, 100 members", results, capsys)
+    tol = coverage_tolerance(N_SIMS, 0.9)
+    for name, res in results.items():
+        assert res.ranks.shape == (N_SIMS, 2)
+        assert abs(pooled[name] - 0.9) <= tol, name
+        assert res.min_p_value > 0.001
+
+
+@pytest.mark.slow
+def test_sbc_ensemble_under_dispersion_is_measured(ccr_dynamic, capsys) -> None:  # type: ignore[no-untyped-def]
+    """8 parameters, 50 members: coverage measured and reported.
+
+    Asserted only the direction known from theory (ensemble smoothers collapse
+    their spread with few members per parameter, Evensen 2009): no method
+    over-covers beyond the binomial tolerance of 0.9.
+    """
+    problem = _problem(ccr_dynamic, horizon=16, blocking=2)
+    assert problem.n_params == 8
+    results = _run(problem, n_members=50)
+    pooled = _report("8 parameters, 50 members", results, capsys)
+    for name, res in results.items():
+        assert np.all((res.coverage[0.9] >= 0) & (res.coverage[0.9] <= 1))
+        assert pooled[name] <= 0.9 + coverage_tolerance(N_SIMS, 0.9), name
