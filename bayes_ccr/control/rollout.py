@@ -259,7 +259,7 @@ def rollout_torch(
     e = torch.as_tensor(np.ascontiguousarray(e_np[:, :h]), dtype=torch.float64)
     U = U.to(torch.float64)
     y_lag = [torch.full((n,), float(v), dtype=torch.float64) for v in history.y]
-    u_hist = torch.as_tensor(history.u, dtype=torch.float64)
+    u_hist = torch.as_tensor(np.array(history.u, dtype=float), dtype=torch.float64)
     u_lag = [u_hist[i].expand(n, spec.n_controls) for i in range(spec.u_lags)]
     means, varis = [], []
     for t in range(h):

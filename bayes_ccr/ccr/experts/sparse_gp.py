@@ -30,6 +30,7 @@ two paths agree to about 1e-10 (tested).
 
 from __future__ import annotations
 
+import math
 from typing import TYPE_CHECKING, Any, ClassVar, Self
 
 import numpy as np
@@ -252,6 +253,7 @@ class SparseGPExpert(Expert):
         L = psd_safe_cholesky(torch.as_tensor(K_uu)).numpy()
         dist = strategy.variational_distribution
         center = Z.mean(axis=0)
+        self.__dict__.pop("_torch_cache", None)  # rebuilt from _np on first use
         self._np = {
             "center": center,
             "inducing": Z,
@@ -268,15 +270,39 @@ class SparseGPExpert(Expert):
     def predict_moments_torch(
         self, X: torch.Tensor
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Predictive mean and variance (latent + noise), differentiable in X."""
-        import gpytorch
+        """Predictive mean and variance (latent + noise), differentiable in X.
+
+        The same cached formulas as the numpy path, in torch: a planning rollout
+        calls this once per step and gpytorch's own predictive costs several
+        milliseconds a call (it rebuilds the whitened strategy every time).
+        """
+        import torch
 
         self._check_fitted()
         Xt = check_X_torch(X, self.n_features_in_)
-        with gpytorch.settings.fast_pred_var(False):
-            pred = self.likelihood_(self.model_(Xt))
-            mean, var = pred.mean, pred.variance
-        return self.y_mean_ + self.y_scale_ * mean, self.y_scale_**2 * var
+        c = self._np
+        t = self.__dict__.get("_torch_cache")
+        if t is None:
+            t = {
+                k: torch.as_tensor(np.asarray(v)) for k, v in c.items() if k != "kernel"
+            }
+            self.__dict__["_torch_cache"] = t
+        A = (Xt - t["center"]) / t["lengthscale"]
+        B = (t["inducing"] - t["center"]) / t["lengthscale"]
+        d2 = (
+            (A * A).sum(1)[:, None] + (B * B).sum(1)[None, :] - 2.0 * A @ B.T
+        ).clamp_min(0.0)
+        if self.kernel == "rbf":
+            K_xu = c["outputscale"] * torch.exp(-0.5 * d2)
+        else:
+            # sqrt'(0) is infinite: a floor far below rounding keeps gradients finite.
+            r = math.sqrt(5.0) * torch.sqrt(d2 + 1e-300)
+            K_xu = c["outputscale"] * (1.0 + r + (5.0 / 3.0) * d2) * torch.exp(-r)
+        T = K_xu @ t["L_inv_T"]
+        mean_z = c["const"] + T @ t["m"]
+        quad = ((T @ t["S"]) * T).sum(1) - (T * T).sum(1)
+        var_z = c["outputscale"] + c["jitter"] + quad + c["noise"]
+        return self.y_mean_ + self.y_scale_ * mean_z, self.y_scale_**2 * var_z
 
     def predict_moments(self, X: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Predictive mean and variance (noise included), numpy float64 (n,)."""
