@@ -554,9 +554,12 @@ class LeadTimeConformal:
         ----------
         records : sequence of dict
             One per control step, with ``lead{k}_lo{L}`` / ``lead{k}_hi{L}``
-            (L = 100·level) predicted at that step for k steps ahead.
-        realised : array (n_steps,)
-            Measured target at each step (index i = the value measured at step i).
+            (L = 100·level) predicted at that step for k steps ahead, and the
+            step index ``k`` (default: the record's position).
+        realised : array (n_steps + 1,)
+            Measured target at each step: the interval for lead k made at step
+            s is scored against ``realised[s + k]`` (as the closed loop's
+            ``coverage_90``).
         leads : sequence of int
         level : float
 
@@ -573,11 +576,12 @@ class LeadTimeConformal:
             lo, hi, yy = [], [], []
             for i, rec in enumerate(records):
                 key_lo, key_hi = f"lead{k}_lo{tag}", f"lead{k}_hi{tag}"
-                if key_lo not in rec or i + k >= y.size:
+                step = int(rec.get("k", i))
+                if key_lo not in rec or step + k >= y.size:
                     continue
                 lo.append(rec[key_lo])
                 hi.append(rec[key_hi])
-                yy.append(y[i + k])
+                yy.append(y[step + k])
             if lo:
                 out[int(k)] = (np.array(lo), np.array(hi), np.array(yy))
         return out
