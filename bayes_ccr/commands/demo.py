@@ -22,10 +22,10 @@ def demo(
     ] = 96,
     members: Annotated[int, typer.Option(help="LM-IES ensemble size.")] = 100,
     max_iter: Annotated[int, typer.Option(help="LM-IES iterations per step.")] = 10,
-    nuts_horizon: Annotated[int, typer.Option(help="Horizon of the NUTS step.")] = 24,
+    nuts_horizon: Annotated[int, typer.Option(help="Horizon of the NUTS step.")] = 16,
     nuts_draws: Annotated[
         int, typer.Option(help="NUTS draws (and warm-up) per chain.")
-    ] = 150,
+    ] = 100,
     nuts_chains: Annotated[int, typer.Option(help="NUTS chains.")] = 2,
     seed: Annotated[int, typer.Option(help="Seed of everything.")] = 0,
     config: Annotated[Path | None, ConfigOption()] = None,
