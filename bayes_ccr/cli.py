@@ -42,12 +42,14 @@ from bayes_ccr.commands.fit import fit as _fit  # noqa: E402
 from bayes_ccr.commands.forecast import forecast as _forecast  # noqa: E402
 from bayes_ccr.commands.loop import closed_loop as _closed_loop  # noqa: E402
 from bayes_ccr.commands.loop import control as _control  # noqa: E402
+from bayes_ccr.commands.report import report as _report  # noqa: E402
 
 app.command("demo")(_demo)
 app.command("fit")(_fit)
 app.command("forecast")(_forecast)
 app.command("control")(_control)
 app.command("closed-loop")(_closed_loop)
+app.command("report")(_report)
 app.command("calibrate")(_calibrate)
 
 

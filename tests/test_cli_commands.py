@@ -155,7 +155,37 @@ def test_config_with_unknown_key_is_rejected(tmp_path):
 
 
 def test_every_command_has_help():
-    for cmd in ("simulate", "fit", "forecast", "control", "closed-loop", "demo"):
+    for cmd in (
+        "simulate",
+        "fit",
+        "forecast",
+        "control",
+        "closed-loop",
+        "demo",
+        "report",
+    ):
         res = runner.invoke(app, [cmd, "--help"])
         assert res.exit_code == 0
-        assert "--config" in res.output or cmd == "simulate"
+        assert "--config" in res.output or cmd in ("simulate", "report")
+
+
+def test_report_from_closed_loop_runs(tmp_path):
+    runs = []
+    for name in ("thermostat", "pi"):
+        out = tmp_path / name
+        res = runner.invoke(
+            app,
+            ["closed-loop", "--controller", name, "--days", "0.25", "--out", str(out)],
+        )
+        assert res.exit_code == 0, res.output
+        runs.append(str(out))
+    rep = tmp_path / "rep"
+    res = runner.invoke(app, ["report", *runs, "--out", str(rep)])
+    assert res.exit_code == 0, res.output
+    page = (rep / "index.html").read_text()
+    assert "thermostat" in page
+    assert "closed_loop.png" in page
+    kpis = json.loads((rep / "kpis.json").read_text())
+    assert set(kpis) == {"thermostat", "pi"}
+    res = runner.invoke(app, ["report", str(tmp_path / "nothing"), "--out", str(rep)])
+    assert _one_line_error(res)
