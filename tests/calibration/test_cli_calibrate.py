@@ -122,3 +122,10 @@ def test_calibrate_rejects_a_directory_that_is_not_a_model(fitted) -> None:  # t
     )
     assert _one_line_error(res), res.output
     assert "dynamic.json" in res.output
+
+
+def test_calibrate_has_help() -> None:
+    res = runner.invoke(app, ["calibrate", "--help"])
+    assert res.exit_code == 0
+    for opt in ("--model", "--data", "--out", "--target", "--config"):
+        assert opt in res.output

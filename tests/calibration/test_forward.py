@@ -200,8 +200,10 @@ def test_gshp_blocked_split_coverage_is_reported(gshp_path, capsys) -> None:  # 
     Only the weather-distinct first year is used (README: year 2 repeats year
     1's weather).  The 85-95 % target for 90 % intervals is not asserted: one
     fold (April, heating off) is a regime the training folds barely show.
-    Asserted: the pooled coverage is a fraction, and the blocked-CV variance
-    calibration of the estimator does not lower the pooled 90 % coverage.
+    Asserted: the pooled coverages are fractions; the estimator's blocked-CV
+    variance factor is >= 1 in every fold (measured), so it cannot lower the
+    pooled 90 % coverage, which is checked.  Measured (poly degree 2, xgboost gate, 2 clusters):
+    pooled 90 % coverage 0.74 without and 0.855 with blocked-CV calibration.
     """
     from bayes_ccr.data import blocked_splits, distinct_prefix, load_csv
 
@@ -211,6 +213,7 @@ def test_gshp_blocked_split_coverage_is_reported(gshp_path, capsys) -> None:  # 
     n1 = min(distinct_prefix(weather.to_numpy()), 365)
     X, y = X_all[:n1], y_all[:n1]
     pooled: dict[str, list] = {"none": [], "blocked_cv": []}
+    scales: dict[str, list[float]] = {"none": [], "blocked_cv": []}
     lines = []
     for calib in pooled:
         cover = []
@@ -227,11 +230,15 @@ def test_gshp_blocked_split_coverage_is_reported(gshp_path, capsys) -> None:  # 
                 warnings.simplefilter("ignore")
                 est.fit(X[tr], y[tr])
             d = est.predict_dist(X[te])
+            scales[calib].append(float(est.variance_scale_))
             lo, hi = d.interval(0.9)
             inside = (y[te] >= lo) & (y[te] <= hi)
             pooled[calib].append((y[te], d))
             cover.append(float(inside.mean()))
-            lines.append(f"  {calib:10s} fold {k}: 90% coverage {cover[-1]:.2f}")
+            lines.append(
+                f"  {calib:10s} fold {k}: 90% coverage {cover[-1]:.2f}, "
+                f"variance factor {scales[calib][-1]:.3g}"
+            )
     summaries = {}
     for calib, parts in pooled.items():
         yy = np.concatenate([p[0] for p in parts])
@@ -256,6 +263,10 @@ def test_gshp_blocked_split_coverage_is_reported(gshp_path, capsys) -> None:  # 
     for calib, s in summaries.items():
         _show(f"GSHP pooled ({calib})", s, capsys)
         assert all(0.0 <= v <= 1.0 for v in s["coverage"].values())
+    # Every fold's blocked-CV factor is >= 1 (out-of-fold errors exceed the
+    # in-sample ones): the variances only grow, every Gaussian component's
+    # interval widens, so the pooled coverage cannot fall.
+    assert min(scales["blocked_cv"]) >= 1.0  # measured 2.9-7.9
     assert summaries["blocked_cv"]["coverage"]["0.9"] >= (
         summaries["none"]["coverage"]["0.9"] - 1e-12
     )

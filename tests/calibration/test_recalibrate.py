@@ -261,3 +261,43 @@ def test_lead_time_intervals_from_records() -> None:
     lo, hi, yy = ints[1]
     assert lo.shape == hi.shape == yy.shape == (9,)
     np.testing.assert_array_equal(yy, y[1:])
+
+
+@pytest.mark.slow
+def test_gshp_conformal_on_a_later_block_is_reported(gshp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+    """GSHP.csv year 1 in time order: train on days 0-218, calibrate on 222-291,
+    test on 295-364 (gaps of 3 days).  Blocks in time are not exchangeable
+    (seasons), so the conformal guarantee does not apply and nothing about the
+    level is asserted; the coverage and width before/after are printed."""
+    import warnings
+
+    from bayes_ccr.ccr import BayesianCCR
+    from bayes_ccr.data import distinct_prefix, load_csv
+
+    ds = load_csv(gshp_path, target="Zone Mean Air Temperature")
+    X_all, y_all = ds.to_numpy()
+    weather = ds.frame[[c for c in ds.inputs if not c.startswith("GSHP")]]
+    n1 = min(distinct_prefix(weather.to_numpy()), 365)
+    X, y = X_all[:n1], y_all[:n1]
+    tr, cal, te = slice(0, 219), slice(222, 292), slice(295, n1)
+    est = BayesianCCR(
+        gate="xgboost",
+        expert="poly",
+        n_clusters=2,
+        random_state=0,
+        expert_params={"degree": 2},
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        est.fit(X[tr], y[tr])
+    before = interval_summary(y[te], _intervals_of(est, X[te]))
+    rows = [("model", before)]
+    for name, c in {
+        "conformal": ConformalCalibrator(est, LEVELS),
+        "isotonic": IsotonicCalibrator(est),
+    }.items():
+        c.fit(X[cal], y[cal])
+        rows.append((name, _summary(y[te], c, X[te])))
+    for label, s in rows:
+        assert all(0.0 <= v <= 1.0 for v in s["coverage"].values())
+        _show(f"GSHP last block, {label}", s, capsys)
