@@ -18,6 +18,8 @@ import warnings
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from bayes_ccr.calibration import (
     CalibrationWarning,
@@ -301,3 +303,38 @@ def test_gshp_conformal_on_a_later_block_is_reported(gshp_path, capsys) -> None:
     for label, s in rows:
         assert all(0.0 <= v <= 1.0 for v in s["coverage"].values())
         _show(f"GSHP last block, {label}", s, capsys)
+
+
+def test_gate_taxonomy_reads_through_a_dynamic_model(step_mixture, step_data) -> None:  # type: ignore[no-untyped-def]
+    from bayes_ccr.calibration import gate_taxonomy
+    from bayes_ccr.control import DynamicModel, LagSpec
+
+    spec = LagSpec(
+        exogenous=("a", "b"),
+        controls=(),
+        target="y",
+        y_lags=0,
+        u_lags=0,
+        control_delay=0,
+    )
+    dyn = DynamicModel(step_mixture, spec)
+    X = step_data["test"][0][:40]
+    expected = np.argmax(step_mixture.gate_proba(X), axis=1)
+    np.testing.assert_array_equal(gate_taxonomy(dyn)(X), expected)
+    np.testing.assert_array_equal(gate_taxonomy(ScaledVariance(dyn, 2.0))(X), expected)
+    with pytest.raises(TypeError, match="gate_proba"):
+        gate_taxonomy(object())
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    n=st.integers(min_value=19, max_value=200),
+    level=st.sampled_from(LEVELS),
+    seed=st.integers(min_value=0, max_value=2**16),
+)
+def test_conformal_margin_is_an_order_statistic(n, level, seed) -> None:  # type: ignore[no-untyped-def]
+    s = np.random.default_rng(seed).standard_normal(n)
+    q = conformal_margin(s, level)
+    # At least ceil((n+1)·level) of the n scores are <= q (no ties).
+    assert np.sum(s <= q) == conformal_rank(n, level)
+    assert q in s
