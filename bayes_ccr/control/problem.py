@@ -289,7 +289,14 @@ class ControlProblem:
             sample=False,
         )
         assert res.var is not None
-        return res.var[0]
+        var = res.var[0]
+        bad = ~np.isfinite(var)
+        if bad.any():
+            # The nominal path diverged (the model extrapolates without bound):
+            # from there on, the largest variance seen before stands in.
+            good = var[~bad]
+            var = np.where(bad, good.max() if good.size else 0.0, var)
+        return var
 
     def _tracking_std(self) -> np.ndarray:
         w = self.weights

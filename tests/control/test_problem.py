@@ -166,3 +166,13 @@ def test_gradient_method_needs_torch_path(make_room, history, forecast):
     room.supports_torch = False
     with pytest.raises(ValueError, match="nuts needs gradients"):
         plan(make_problem(room, history, forecast), "nuts")
+
+
+def test_diverging_nominal_rollout_still_gives_a_problem(make_room, history, forecast):
+    # An unstable model: the nominal rollout blows up, yet the problem is usable
+    # (its model variance falls back to the largest finite one).
+    cp = make_problem(make_room(a=-0.2), history, forecast)
+    sd = cp.noise_std()
+    assert np.all(np.isfinite(sd))
+    assert np.all(sd > 0)
+    cp.to_inverse_problem()
