@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -77,6 +78,7 @@ def run_demo(
     window (the coldest two weeks of the TMY year, after a 7-day warm-up).
     """
     from bayes_ccr.ccr import BayesianCCR
+    from bayes_ccr.ccr.experts.gp import LargeClusterWarning
     from bayes_ccr.control import plan
     from bayes_ccr.control.closed_loop import (
         GP_PARAMS,
@@ -120,7 +122,9 @@ def run_demo(
         random_state=seed,
         expert_params=GP_PARAMS,
     )
-    model = DynamicModel(est, default_spec()).fit(train)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LargeClusterWarning)  # asked for by GP_PARAMS
+        model = DynamicModel(est, default_spec()).fit(train)
     calib = forward_calibration(model, held)
     log(
         f"[2/6] BayesianCCR (softmax gate, GP experts, sparse above "

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -169,6 +170,7 @@ def fit_default_model(
     anything at or after ``end``).
     """
     from bayes_ccr.ccr import BayesianCCR
+    from bayes_ccr.ccr.experts.gp import LargeClusterWarning
     from bayes_ccr.plant.generator import generate_dataset
 
     begin = end - pd.Timedelta(days=days)
@@ -188,7 +190,10 @@ def fit_default_model(
         random_state=seed,
         expert_params=GP_PARAMS if expert == "gp" else None,
     )
-    model = DynamicModel(est, default_spec()).fit(data)
+    with warnings.catch_warnings():
+        # GP_PARAMS asks for the sparse GP on large clusters: not news to report.
+        warnings.simplefilter("ignore", LargeClusterWarning)
+        model = DynamicModel(est, default_spec()).fit(data)
     return model, data
 
 
