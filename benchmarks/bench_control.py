@@ -12,39 +12,44 @@ Run: ``OMP_NUM_THREADS=1 python -m benchmarks.bench_control``
 
 from __future__ import annotations
 
+import functools
 import time
 
 import numpy as np
 import pandas as pd
 
 
-def _problem(
-    horizon: int, blocking: int, setpoint_offset: float = 0.0, guard: float = 0.0
-):
+@functools.cache
+def _fitted():
+    """One model and forecaster for every problem of the benchmark."""
     from bayes_ccr.control.closed_loop import (
         fit_default_model,
         make_forecast_source,
         with_previous_year,
     )
-    from bayes_ccr.control.mpc import MPCSettings, problem_at
-    from bayes_ccr.control.problem import ControlWeights
     from bayes_ccr.data.weather import load_weather
-    from bayes_ccr.plant import Scenario
     from bayes_ccr.plant.generator import generate_dataset
 
     wx = load_weather("greensboro")
     origin = pd.Timestamp("2021-01-20")
     model, _ = fit_default_model(wx, origin, 21.0, expert="gp", seed=0)
-    past = generate_dataset(
-        with_previous_year(wx),
-        days=1,
-        start=origin - pd.Timedelta(days=1) + pd.Timedelta("15min"),
-        seed=3,
-    ).set_index("time")
+    start = origin - pd.Timedelta(days=1) + pd.Timedelta("15min")
+    past = generate_dataset(with_previous_year(wx), days=1, start=start, seed=3)
+    src = make_forecast_source("xgboost", wx, origin, model.spec.exogenous, seed=0)
+    return model, past.set_index("time"), src, origin
+
+
+def _problem(
+    horizon: int, blocking: int, setpoint_offset: float = 0.0, guard: float = 0.0
+):
+    from bayes_ccr.control.mpc import MPCSettings, problem_at
+    from bayes_ccr.control.problem import ControlWeights
+    from bayes_ccr.plant import Scenario
+
+    model, past, src, origin = _fitted()
     spec = model.spec
     y = past[spec.target].to_numpy()[-spec.y_lags :]
     u = past[list(spec.controls)].to_numpy()[-1 - spec.u_lags : -1]
-    src = make_forecast_source("xgboost", wx, origin, spec.exogenous, seed=0)
     sc = Scenario(setpoint_day=21.0 + setpoint_offset, band_above=2.0)
     st = MPCSettings(
         horizon=horizon, blocking=blocking, weights=ControlWeights(guard=guard)
