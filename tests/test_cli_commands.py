@@ -163,6 +163,7 @@ def test_every_command_has_help():
         "closed-loop",
         "demo",
         "report",
+        "calibrate",
     ):
         res = runner.invoke(app, [cmd, "--help"])
         assert res.exit_code == 0
