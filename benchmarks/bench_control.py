@@ -113,7 +113,7 @@ def main() -> None:
     )
 
     lo, hi = model.training_range()
-    for guard in (0.0, 1e3):
+    for guard in (0.0, 1e3, 1e5):
         p_g, _ = _problem(96, 4, setpoint_offset=3.0, guard=guard)
         pl = plan(p_g, "lm_ies", seed=0, n_members=100, max_iter=10)
         from bayes_ccr.control.rollout import rollout
@@ -127,7 +127,10 @@ def main() -> None:
             med,
             sample=False,
         ).features[0]
-        out = np.maximum(lo - feats, 0) + np.maximum(feats - hi, 0)
+        e = model.spec.n_exogenous  # the weather is no plan's doing
+        out = np.maximum(lo[e:] - feats[:, e:], 0) + np.maximum(
+            feats[:, e:] - hi[e:], 0
+        )
         print(
             f"guard weight {guard:g}: steps with inputs outside the training range: "
             f"{int((out.sum(axis=1) > 1e-9).sum())} of 96, "

@@ -16,8 +16,9 @@ The posterior (bounded controls, uniform prior inside the bounds) is
 with T(u) the mean rollout of the forward model, v_t the model's predictive
 variance along a nominal rollout (so far-ahead steps, where the model knows
 less, constrain the controls less), band_t the distance outside the comfort
-band, and out_t how far the model's inputs leave the training range (in units of
-that range). Every term is written as a residual with a unit-noise
+band, and out_t how far the inputs the controls move (controls and lagged
+temperatures; not the weather) leave the training range, in units of that
+range. Every term is written as a residual with a unit-noise
 pseudo-observation, so the Gaussian ensemble smoothers (which take no
 ``log_penalty``) optimise exactly the same posterior as MCMC: the energy term,
 linear in P, is the residual sqrt(2 w_E price_t Δt P_t), which is real because
@@ -309,9 +310,12 @@ class ControlProblem:
         return self._cache[key]
 
     def _guard_scale(self) -> tuple[np.ndarray, np.ndarray]:
+        # Only the inputs the controls move (controls and lagged temperatures):
+        # a forecast colder than the training data is no plan's fault.
+        e = self.spec.n_exogenous
         lo, hi = self.model.training_range()
         span = np.where(hi > lo, hi - lo, 1.0)
-        return lo, span
+        return lo[e:], span[e:]
 
     def residual_layout(self) -> dict[str, slice]:
         """Where each term sits in the forward output."""
@@ -346,7 +350,7 @@ class ControlProblem:
             parts.append(np.sqrt(w.smoothness) * moves.reshape(theta.shape[0], -1))
         if w.guard > 0:
             glo, gspan = (xp.asarray(a) for a in self._guard_scale())
-            z = (feats - glo) / gspan
+            z = (feats[..., self.spec.n_exogenous :] - glo) / gspan
             out = (relu(-z) + relu(z - 1.0)).sum(-1)
             parts.append(np.sqrt(w.guard) * out)
         return xp.cat(parts, 1)
