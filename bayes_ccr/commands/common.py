@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import os
 import sys
 import time
@@ -13,6 +12,8 @@ from pathlib import Path
 from typing import Any
 
 import typer
+
+from bayes_ccr.jsonsafe import jsonable
 
 __all__ = ["ConfigOption", "Progress", "fail", "limit_threads", "write_json"]
 
@@ -101,19 +102,8 @@ class Progress:
 def write_json(path: Path, obj: Any) -> Path:
     """JSON with NaN/inf as null."""
 
-    def clean(o: Any) -> Any:
-        if isinstance(o, dict):
-            return {str(k): clean(v) for k, v in o.items()}
-        if isinstance(o, (list, tuple)):
-            return [clean(v) for v in o]
-        if hasattr(o, "tolist"):
-            return clean(o.tolist())
-        if isinstance(o, float) and not math.isfinite(o):
-            return None
-        return o
-
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(clean(obj), indent=2))
+    path.write_text(json.dumps(jsonable(obj), indent=2, allow_nan=False))
     return path
 
 

@@ -31,6 +31,7 @@ from bayes_ccr.control.lags import LagSpec
 from bayes_ccr.control.model import DynamicModel
 from bayes_ccr.control.mpc import CCRMPC, MPCSettings, PerfectForecast
 from bayes_ccr.control.problem import ControlWeights
+from bayes_ccr.jsonsafe import jsonable
 
 __all__ = [
     "CONTROLLERS",
@@ -387,7 +388,7 @@ def score(
         coverage = float(np.mean(hits)) if hits else None
     return {
         "controller": config.controller,
-        "config": _jsonable(asdict(config)),
+        "config": jsonable(asdict(config)),
         "discomfort_kh": k["tdis_tot"],
         "discomfort_mse": k["discomfort"],
         "energy_kwh": k["energy_kwh"],
@@ -409,7 +410,7 @@ def write_results(
     """``results.json`` and ``trajectories.csv`` (plus per-step plan records)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "results.json").write_text(json.dumps(_jsonable(results), indent=2))
+    (out / "results.json").write_text(json.dumps(jsonable(results), indent=2))
     traj = history.copy()
     records = getattr(controller, "records", None)
     if records:
@@ -418,15 +419,3 @@ def write_results(
         traj = traj.join(rec.drop(columns=["u"]), how="left")
     traj.to_csv(out / "trajectories.csv")
     return out
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None
-    return obj

@@ -10,6 +10,7 @@ import numpy as np
 
 from bayes_ccr.control.problem import ControlProblem
 from bayes_ccr.control.rollout import rollout
+from bayes_ccr.jsonsafe import jsonable
 
 __all__ = ["METHODS", "Plan", "plan"]
 
@@ -98,26 +99,12 @@ class Plan:
             "bounds": [lo.tolist(), hi.tolist()],
             "n_forward_evals": int(self.posterior.n_forward_evals),
             "wall_time_s": float(self.posterior.wall_time_s),
-            "diagnostics": _jsonable(diag),
+            "diagnostics": jsonable(diag),
         }
 
 
 def _key(level: float) -> str:
     return f"{level:g}"
-
-
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (np.floating, float)):
-        return float(obj) if np.isfinite(obj) else None
-    if isinstance(obj, (np.integer, int)) and not isinstance(obj, bool):
-        return int(obj)
-    return obj
 
 
 def plan(

@@ -15,7 +15,6 @@ A section whose input is None is left out, and the page says so in its notes
 from __future__ import annotations
 
 import json
-import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -23,6 +22,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from bayes_ccr.jsonsafe import jsonable
 from bayes_ccr.report import figures as fig
 from bayes_ccr.report.html import write_report
 
@@ -57,33 +57,6 @@ FIGURE_FILES: dict[str, str] = {
 }
 
 RHAT_OK = 1.01
-
-
-def jsonable(obj: Any) -> Any:
-    """Plain JSON types: numpy scalars and arrays unwrapped, NaN and inf -> None.
-
-    Parameters
-    ----------
-    obj : Any
-
-    Returns
-    -------
-    Any
-        Something :func:`json.dumps` accepts with ``allow_nan=False``.
-    """
-    if isinstance(obj, Mapping):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, (str, int, float, bool)) or obj is None:
-        return obj
-    return str(obj)
 
 
 def _lead1_frame(
