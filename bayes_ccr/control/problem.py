@@ -375,12 +375,14 @@ class ControlProblem:
         import torch
 
         U = self._expand_torch(theta)
-        T, _ = rollout_torch(
-            self.model, self.spec, self.hist, self._cache["forecast_mean"], U
+        T, _, feats = rollout_torch(
+            self.model,
+            self.spec,
+            self.hist,
+            self._cache["forecast_mean"],
+            U,
+            return_features=True,
         )
-        feats = None
-        if self.weights.guard > 0:
-            feats = _torch_features(self, U, T)
         return self._residuals(T, U, feats, theta, _Torch(torch))
 
     def observations(self) -> np.ndarray:
@@ -474,37 +476,3 @@ class _Torch:
 
 
 _NP = _NPOps()
-
-
-def _torch_features(problem: ControlProblem, U: Any, T: Any) -> Any:
-    """Feature rows along the mean path, in torch (for the guard term)."""
-    import torch
-
-    spec = problem.spec
-    hist = problem.history
-    assert hist is not None
-    n, h = T.shape
-    e = torch.as_tensor(
-        np.broadcast_to(
-            problem._cache["forecast_mean"][None, :h], (n, h, spec.n_exogenous)
-        ).copy(),
-        dtype=torch.float64,
-    )
-    y_all = torch.cat(
-        [torch.as_tensor(hist.y, dtype=torch.float64).expand(n, -1), T], 1
-    )
-    u_all = torch.cat(
-        [
-            torch.as_tensor(hist.u, dtype=torch.float64).expand(n, -1, -1),
-            U.to(torch.float64),
-        ],
-        1,
-    )
-    ky, ku = spec.y_lags, spec.u_lags
-    rows = []
-    for t in range(h):
-        parts = [e[:, t], u_all[:, ku + t]]
-        parts += [u_all[:, ku + t - j] for j in range(1, ku + 1)]
-        parts += [y_all[:, ky + t - j].unsqueeze(-1) for j in range(1, ky + 1)]
-        rows.append(torch.cat(parts, 1))
-    return torch.stack(rows, 1)

@@ -231,7 +231,9 @@ def rollout_torch(
     history: History,
     exog: npt.ArrayLike,
     U: torch.Tensor,
-) -> tuple[torch.Tensor, torch.Tensor]:
+    *,
+    return_features: bool = False,
+) -> Any:
     """Mean propagation in torch, differentiable in ``U``.
 
     Same numbers as ``rollout(..., sample=False)``; needs
@@ -240,6 +242,8 @@ def rollout_torch(
     Returns
     -------
     mean, var : torch.Tensor (n_members, horizon)
+    features : torch.Tensor (n_members, horizon, n_features)
+        Only with ``return_features=True``: the inputs fed at each step.
     """
     import torch
 
@@ -261,7 +265,7 @@ def rollout_torch(
     y_lag = [torch.full((n,), float(v), dtype=torch.float64) for v in history.y]
     u_hist = torch.as_tensor(np.array(history.u, dtype=float), dtype=torch.float64)
     u_lag = [u_hist[i].expand(n, spec.n_controls) for i in range(spec.u_lags)]
-    means, varis = [], []
+    means, varis, feats = [], [], []
     for t in range(h):
         parts = [e[:, t], U[:, t]]
         parts += [u_lag[-j] for j in range(1, spec.u_lags + 1)]
@@ -270,8 +274,10 @@ def rollout_torch(
         m, v = model.predict_moments_torch(x)
         means.append(m)
         varis.append(v)
+        feats.append(x)
         if spec.y_lags:
             y_lag = [*y_lag[1:], m]
         if spec.u_lags:
             u_lag = [*u_lag[1:], U[:, t]]
-    return torch.stack(means, dim=1), torch.stack(varis, dim=1)
+    out = torch.stack(means, dim=1), torch.stack(varis, dim=1)
+    return (*out, torch.stack(feats, dim=1)) if return_features else out
