@@ -107,6 +107,8 @@ class ClosedLoopConfig:
     n_clusters : clusters of a model fitted here
     weights : the control objective's weights (same for every controller)
     forecast : "xgboost", "persistence" or "perfect" weather for CCR-MPC
+    replan_every : steps between CCR-MPC plans (1: receding horizon; at least
+        the horizon: batch, one open-loop plan applied in turn)
     seed : one seed for the data, the model, the plant noise and the planner
     """
 
@@ -124,6 +126,7 @@ class ClosedLoopConfig:
     n_clusters: int | None = 2
     weights: ControlWeights = field(default_factory=ControlWeights)
     forecast: str = "xgboost"
+    replan_every: int = 1
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -333,6 +336,7 @@ def run_closed_loop_experiment(
             method=_METHOD[name],
             method_settings=dict(config.method_settings),
             weights=config.weights,
+            replan_every=config.replan_every,
         )
         source = make_forecast_source(
             config.forecast, weather, t0, model.spec.exogenous, seed=config.seed
@@ -398,6 +402,8 @@ def score(
         "coverage_90": coverage,
         "step_time_median_s": float(np.median(times)),
         "n_steps": len(times),
+        # Steps whose plan diverged and were handed to the fallback controller.
+        "n_plan_failures": sum(r.get("mode") == "plan_failed" for r in records or []),
         "peak_power_kw": k["peak_power_kw"],
         "n_switches": k["n_switches"],
         "ener_tot_kwh_m2": k["ener_tot"],

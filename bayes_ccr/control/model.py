@@ -34,6 +34,8 @@ class DynamicModel:
         """Build lagged features from consecutive rows of ``frame`` and fit."""
         X, y, _ = make_lagged(frame, self.spec)
         self.estimator.fit(X, y)
+        # Kept for estimators without a scaler (baselines): the guard needs it.
+        self.feature_range_ = (np.min(X, axis=0), np.max(X, axis=0))
         return self
 
     @property
@@ -64,12 +66,20 @@ class DynamicModel:
         return all(getattr(e, "supports_torch", False) for e in experts)
 
     def training_range(self) -> tuple[np.ndarray, np.ndarray]:
-        """Per-feature (min, max) of the training inputs (the estimator's scaler)."""
+        """Per-feature (min, max) of the training inputs.
+
+        From the estimator's scaler when it has one (it survives save/load),
+        else from the rows ``fit`` saw.
+        """
         scaler = getattr(self.estimator, "scaler_", None)
         if scaler is None or scaler.min_ is None:
-            raise ValueError(
-                "the estimator exposes no fitted scaler_ with the input range"
-            )
+            rng = getattr(self, "feature_range_", None)
+            if rng is None:
+                raise ValueError(
+                    "the estimator exposes no fitted scaler_ with the input range, "
+                    "and this DynamicModel was not fitted here"
+                )
+            return np.asarray(rng[0], dtype=float), np.asarray(rng[1], dtype=float)
         lo = np.asarray(scaler.min_, dtype=float)
         return lo, lo + np.where(scaler.constant_, 0.0, scaler.scale_)
 

@@ -29,6 +29,7 @@ import pandas as pd
 from bayes_ccr.control.planning import Plan, plan
 from bayes_ccr.control.problem import ControlProblem, ControlWeights
 from bayes_ccr.control.rollout import History
+from inference.errors import NonFiniteForwardError
 
 __all__ = [
     "CCRMPC",
@@ -167,6 +168,10 @@ class MPCSettings:
         Start each plan from the previous posterior shifted by one step.
     n_predictive : int
         Sampled trajectories for the predictive intervals.
+    replan_every : int
+        Steps between plans. 1 (default) is the receding horizon of §3.3.2; in
+        between plans the last plan's summary controls are applied in turn, so
+        ``replan_every >= horizon`` is the batch (open-loop) mode of §3.3.1.
     """
 
     horizon: int = 96
@@ -177,9 +182,15 @@ class MPCSettings:
     summary: str = "median"
     warm_start: bool = True
     n_predictive: int = 200
+    replan_every: int = 1
 
     def __post_init__(self) -> None:
         from bayes_ccr.control.planning import METHODS
+
+        if not (isinstance(self.replan_every, int) and self.replan_every >= 1):
+            raise ValueError(
+                f"replan_every must be an integer >= 1, got {self.replan_every!r}"
+            )
 
         if self.method not in METHODS:
             raise ValueError(
@@ -287,6 +298,7 @@ class CCRMPC:
         self._y: list[float] = []
         self._u: list[np.ndarray] = []
         self._last: Plan | None = None
+        self._last_k = 0
         self.records: list[dict[str, Any]] = []
         self.plans: list[Plan] = []
         self._method_takes_init = self._takes_init()
@@ -330,12 +342,15 @@ class CCRMPC:
             return None
         n = int(self.settings.method_settings.get("n_members", 100))
         per_step = prev.controls  # (n_draws, horizon, C)
-        if per_step.shape[0] < 2:
+        shift = self.k - self._last_k
+        if per_step.shape[0] < 2 or shift >= per_step.shape[1]:
             return None
         rows = self._rng.choice(
             per_step.shape[0], size=n, replace=per_step.shape[0] < n
         )
-        shifted = np.concatenate([per_step[rows, 1:], per_step[rows, -1:]], axis=1)
+        # Shift by the steps since that plan; repeat its last control at the end.
+        tail = np.repeat(per_step[rows, -1:], shift, axis=1)
+        shifted = np.concatenate([per_step[rows, shift:], tail], axis=1)
         blk = problem.blocking or 1
         blocks = shifted.reshape(n, problem.n_blocks, blk, -1).mean(axis=2)
         return blocks.reshape(n, problem.n_params)
@@ -362,27 +377,68 @@ class CCRMPC:
                     "step_time_s": time.perf_counter() - t0,
                 }
             )
-        else:
+        elif (j := self._replay_offset()) is not None:
             if self.fallback is not None:
-                self.fallback.make_step(y)  # keep its clock in step
+                self.fallback.make_step(y)
+            assert self._last is not None
+            u = np.clip(self._last.control_at(j, self.settings.summary), *self.bounds)
+            self.records.append(
+                {
+                    "k": self.k,
+                    "mode": "replay",
+                    "u": float(u[0]),
+                    "step_time_s": time.perf_counter() - t0,
+                }
+            )
+        else:
+            # The fallback runs every step to keep its clock and state in step.
+            fb = None if self.fallback is None else self.fallback.make_step(y)
             problem = self.build_problem()
             settings = dict(self.settings.method_settings)
             init = self._warm_init(problem)
             if init is not None:
                 settings["init"] = init
-            p = plan(
-                problem,
-                self.settings.method,
-                seed=self._rng,
-                n_predictive=self.settings.n_predictive,
-                **settings,
-            )
-            u = np.clip(p.first_control(self.settings.summary), *self.bounds)
-            self._last = p
-            self.plans.append(p)
-            self.records.append(self._record(p, u, time.perf_counter() - t0))
+            try:
+                p = plan(
+                    problem,
+                    self.settings.method,
+                    seed=self._rng,
+                    n_predictive=self.settings.n_predictive,
+                    **settings,
+                )
+            except NonFiniteForwardError as exc:
+                # The model's rollouts diverged for most members: a controller
+                # must still act, so the fallback does, and the record says why.
+                if fb is None:
+                    raise
+                u = np.atleast_1d(float(fb))
+                self._last = None
+                self.records.append(
+                    {
+                        "k": self.k,
+                        "mode": "plan_failed",
+                        "u": float(u[0]),
+                        "error": str(exc)[:200],
+                        "step_time_s": time.perf_counter() - t0,
+                    }
+                )
+            else:
+                u = np.clip(p.first_control(self.settings.summary), *self.bounds)
+                self._last = p
+                self._last_k = self.k
+                self.plans.append(p)
+                self.records.append(self._record(p, u, time.perf_counter() - t0))
         self._u.append(u)
         return float(u[0])
+
+    def _replay_offset(self) -> int | None:
+        """Steps since the last plan while its controls are still to be applied."""
+        if self._last is None:
+            return None
+        j = self.k - self._last_k
+        if j < self.settings.replan_every and j < self._last.controls.shape[1]:
+            return j
+        return None
 
     def _record(self, p: Plan, u: np.ndarray, seconds: float) -> dict[str, Any]:
         rec: dict[str, Any] = {

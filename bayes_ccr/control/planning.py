@@ -69,15 +69,23 @@ class Plan:
 
     def first_control(self, summary: str = "median") -> np.ndarray:
         """The control to apply now: posterior median (default), mean or MAP."""
-        first = self.controls[:, 0, :]
+        return self.control_at(0, summary)
+
+    def control_at(self, step: int, summary: str = "median") -> np.ndarray:
+        """The summary control ``step`` steps after the plan's origin."""
+        if not 0 <= step < self.controls.shape[1]:
+            raise ValueError(
+                f"step must lie in 0..{self.controls.shape[1] - 1}, got {step}"
+            )
+        draws = self.controls[:, step, :]
         if summary == "median":
-            return np.asarray(np.median(first, axis=0))
+            return np.asarray(np.median(draws, axis=0))
         if summary == "mean":
-            return np.asarray(first.mean(axis=0))
+            return np.asarray(draws.mean(axis=0))
         if summary == "map":
             if self.posterior.map is None:
                 raise ValueError(f"{self.method} gives no MAP; use 'median' or 'mean'")
-            return self.problem.expand(self.posterior.map)[0, 0]
+            return np.asarray(self.problem.expand(self.posterior.map)[0, step])
         raise ValueError(f"summary must be 'median', 'mean' or 'map', got {summary!r}")
 
     def to_dict(self) -> dict[str, Any]:
