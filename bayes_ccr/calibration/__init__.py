@@ -5,8 +5,15 @@
 - :mod:`bayes_ccr.calibration.recalibrate` — split-conformal, Mondrian
   (per-regime) conformal, isotonic CDF recalibration, per-lead-time conformal,
   and the variance-scaled wrapper used as a negative control.
+- :mod:`bayes_ccr.calibration.predictive` — :class:`RecalibratedPredictive`,
+  what ``BayesianCCR(recalibration=...)`` returns from ``predict_dist``.
 """
 
+from bayes_ccr.calibration.predictive import (
+    RECALIBRATIONS,
+    RecalibratedPredictive,
+    crps_from_quantiles,
+)
 from bayes_ccr.calibration.recalibrate import (
     CalibrationWarning,
     ConformalCalibrator,
@@ -29,16 +36,19 @@ from bayes_ccr.calibration.report import (
 
 __all__ = [
     "DEFAULT_LEVELS",
+    "RECALIBRATIONS",
     "CalibrationWarning",
     "ConformalCalibrator",
     "IsotonicCalibrator",
     "LeadTimeConformal",
     "MondrianCalibrator",
+    "RecalibratedPredictive",
     "ScaledVariance",
     "calibration_summary",
     "conformal_margin",
     "coverage_ok",
     "coverage_tolerance",
+    "crps_from_quantiles",
     "gate_taxonomy",
     "interval_summary",
     "markdown_table",

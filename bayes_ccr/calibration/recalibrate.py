@@ -38,6 +38,11 @@ predictive objects return: ``interval(X, level) -> (lower (n,), upper (n,))``,
 
 All the wrappers are *predictive*: they calibrate intervals for an observation
 y (observation noise included), as ``predict_dist`` does.
+
+The three calibrators also work on predictive objects directly
+(``fit_predictive(dist, y, groups)``, ``interval_of(dist, level, groups)``;
+isotonic also ``cdf_of`` and ``quantile_of``), which is how
+``BayesianCCR(recalibration=...)`` uses them without predicting twice.
 """
 
 from __future__ import annotations
@@ -86,6 +91,28 @@ def _check_y(y: npt.ArrayLike, n: int | None = None) -> np.ndarray:
     if n is not None and ya.shape[0] != n:
         raise ValueError(f"y has {ya.shape[0]} values for {n} predictive rows")
     return ya
+
+
+def _model_of(calibrator: Any) -> Any:
+    """The wrapped model, or a clear error for a calibrator built without one."""
+    model = calibrator.model
+    if model is None:
+        raise ValueError(
+            f"this {type(calibrator).__name__} has no model (built with model=None): "
+            "use fit_predictive / interval_of with predictive objects"
+        )
+    return model
+
+
+def _check_groups(groups: npt.ArrayLike | None, n: int) -> np.ndarray:
+    if groups is None:
+        raise ValueError("Mondrian calibration needs the regime (groups) of every row")
+    g = np.asarray(groups)
+    if g.shape != (n,) or not np.issubdtype(g.dtype, np.integer):
+        raise ValueError(
+            f"groups must be an int array of shape ({n},), got {g.dtype} {g.shape}"
+        )
+    return g.astype(int)
 
 
 def conformal_rank(n: int, level: float) -> int:
@@ -171,8 +198,9 @@ class ConformalCalibrator:
 
     Parameters
     ----------
-    model : object with ``predict_dist(X)``
-        The fitted forward model (not refitted).
+    model : object with ``predict_dist(X)``, or None
+        The fitted forward model (not refitted).  ``None``: the caller hands
+        predictive objects to :meth:`fit_predictive` and :meth:`interval_of`.
     levels : float or sequence of float
         Levels computed at :meth:`fit` (others are computed on demand from the
         stored scores' inputs).
@@ -219,7 +247,26 @@ class ConformalCalibrator:
         -------
         self
         """
-        dist = self.model.predict_dist(X_cal)
+        return self.fit_predictive(_model_of(self).predict_dist(X_cal), y_cal)
+
+    def fit_predictive(
+        self, dist: Any, y_cal: npt.ArrayLike, groups: npt.ArrayLike | None = None
+    ) -> ConformalCalibrator:
+        """Compute the margins from the model's predictive of the calibration rows.
+
+        What :meth:`fit` does after predicting; for a caller that already has
+        the predictive (``BayesianCCR(recalibration="conformal")``).
+
+        Parameters
+        ----------
+        dist : predictive object of the n_cal calibration rows
+        y_cal : array (n_cal,)
+        groups : ignored here (the regimes of :class:`MondrianCalibrator`)
+
+        Returns
+        -------
+        self
+        """
         y = _check_y(y_cal, len(dist))
         self._dist_cal = dist
         self._y_cal = y
@@ -243,7 +290,15 @@ class ConformalCalibrator:
         self, X: npt.ArrayLike, level: float = 0.9
     ) -> tuple[np.ndarray, np.ndarray]:
         """Conformal central interval at ``level``: (lower (n,), upper (n,))."""
-        dist = self.model.predict_dist(X)
+        return self.interval_of(_model_of(self).predict_dist(X), level)
+
+    def interval_of(
+        self, dist: Any, level: float = 0.9, groups: npt.ArrayLike | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Conformal interval at ``level`` around the model's predictive ``dist``.
+
+        ``groups`` is ignored here (see :class:`MondrianCalibrator`).
+        """
         q = np.full(len(dist), self.margin(level))
         return _apply(self.score, dist, _check_level(level), q)
 
@@ -328,12 +383,31 @@ class MondrianCalibrator(ConformalCalibrator):
         -------
         self
         """
-        self._g_cal = self._labels(X_cal)
+        dist = _model_of(self).predict_dist(X_cal)
+        return self.fit_predictive(dist, y_cal, self._labels(X_cal))
+
+    def fit_predictive(
+        self, dist: Any, y_cal: npt.ArrayLike, groups: npt.ArrayLike | None = None
+    ) -> MondrianCalibrator:
+        """Margins from the predictive of the calibration rows and their regimes.
+
+        Parameters
+        ----------
+        dist : predictive object of the n_cal calibration rows
+        y_cal : array (n_cal,)
+        groups : int array (n_cal,)
+            Regime of each calibration row (required).
+
+        Returns
+        -------
+        self
+        """
+        self._g_cal = _check_groups(groups, len(dist))
         ids, counts = np.unique(self._g_cal, return_counts=True)
         self.group_sizes_ = {int(g): int(c) for g, c in zip(ids, counts, strict=True)}
         self.group_margins_: dict[tuple[int, float], float] = {}
         self.fallbacks_: dict[float, list[int]] = {}
-        super().fit(X_cal, y_cal)
+        super().fit_predictive(dist, y_cal)
         return self
 
     def margin(self, level: float) -> float:
@@ -369,10 +443,18 @@ class MondrianCalibrator(ConformalCalibrator):
         Rows of a regime unseen in calibration (or with too few rows) use the
         global margin.
         """
+        return self.interval_of(_model_of(self).predict_dist(X), level, self._labels(X))
+
+    def interval_of(
+        self, dist: Any, level: float = 0.9, groups: npt.ArrayLike | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Per-regime interval around the predictive ``dist`` of rows in ``groups``.
+
+        ``groups`` (int array (n,), required) is the regime of each row.
+        """
         lv = _check_level(level)
         q_global = self.margin(lv)
-        dist = self.model.predict_dist(X)
-        g = self._labels(X)
+        g = _check_groups(groups, len(dist))
         q = np.full(len(dist), q_global)
         for (grp, glv), val in self.group_margins_.items():
             if glv == lv:
@@ -392,7 +474,8 @@ class IsotonicCalibrator:
     Parameters
     ----------
     model : object with ``predict_dist(X)`` whose result has ``cdf`` and
-        ``quantile``.
+        ``quantile``, or None (then use :meth:`fit_predictive`, :meth:`cdf_of`,
+        :meth:`quantile_of`, :meth:`interval_of`).
     grid_size : int
         Points of the grid on [0, 1] on which R is inverted.
 
@@ -418,9 +501,21 @@ class IsotonicCalibrator:
         -------
         self
         """
+        return self.fit_predictive(_model_of(self).predict_dist(X_cal), y_cal)
+
+    def fit_predictive(
+        self, dist: Any, y_cal: npt.ArrayLike, groups: npt.ArrayLike | None = None
+    ) -> IsotonicCalibrator:
+        """Fit R on the PIT values of the predictive ``dist`` of the calibration rows.
+
+        ``groups`` is ignored (the map is one for all rows).
+
+        Returns
+        -------
+        self
+        """
         from sklearn.isotonic import IsotonicRegression
 
-        dist = self.model.predict_dist(X_cal)
         y = _check_y(y_cal, len(dist))
         p = np.clip(np.asarray(dist.cdf(y), dtype=float), 0.0, 1.0)
         n = p.size
@@ -459,25 +554,38 @@ class IsotonicCalibrator:
 
     def cdf(self, X: npt.ArrayLike, y: npt.ArrayLike) -> np.ndarray:
         """Recalibrated CDF R(F(y)) at y (n,) for the rows of X."""
-        dist = self.model.predict_dist(X)
-        return self.recalibrate_probability(dist.cdf(_check_y(y, len(dist))))
+        return self.cdf_of(_model_of(self).predict_dist(X), y)
+
+    def cdf_of(self, dist: Any, y: npt.ArrayLike) -> np.ndarray:
+        """R(F(y)) for the model's predictive ``dist``; y shaped (..., n)."""
+        return self.recalibrate_probability(dist.cdf(y))
 
     def quantile(self, X: npt.ArrayLike, q: npt.ArrayLike) -> np.ndarray:
         """Recalibrated quantiles F^{-1}(R^{-1}(q)): q float -> (n,); (k,) -> (k, n)."""
         self._check_fitted()
+        return self.quantile_of(_model_of(self).predict_dist(X), q)
+
+    def quantile_of(self, dist: Any, q: npt.ArrayLike) -> np.ndarray:
+        """F^{-1}(R^{-1}(q)) of the predictive ``dist`` (shapes as :meth:`quantile`)."""
+        self._check_fitted()
         qa, scalar = _quantile_shape(q)
-        dist = self.model.predict_dist(X)
-        pq = self.inverse_probability(qa)
-        out = np.stack([np.asarray(dist.quantile(float(v))) for v in pq])
+        out = np.asarray(dist.quantile(self.inverse_probability(qa)), dtype=float)
+        out = out.reshape(qa.size, len(dist))
         return out[0] if scalar else out
 
     def interval(
         self, X: npt.ArrayLike, level: float = 0.9
     ) -> tuple[np.ndarray, np.ndarray]:
         """Recalibrated central interval at ``level``: (lower (n,), upper (n,))."""
+        return self.interval_of(_model_of(self).predict_dist(X), level)
+
+    def interval_of(
+        self, dist: Any, level: float = 0.9, groups: npt.ArrayLike | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Recalibrated central interval of ``dist`` (``groups`` is unused)."""
         lv = _check_level(level)
         a = 0.5 * (1.0 - lv)
-        qs = self.quantile(X, np.array([a, 1.0 - a]))
+        qs = self.quantile_of(dist, np.array([a, 1.0 - a]))
         return qs[0], qs[1]
 
 

@@ -29,6 +29,24 @@ between regimes, where the gate is unsure, the predictive widens to cover both �
 the Bayesian point of Eqn 29.  ``gating="hard"`` puts weight 1 on the argmax
 cluster: the paper's CCR.  ``predict`` is the predictive mean.
 
+Recalibration (``recalibration`` in {"conformal", "mondrian", "isotonic"}):
+``fit`` holds out the **last** ``recalibration_fraction`` of the rows as given
+(the latest block in time for time-ordered data), fits everything above on the
+rows before it, and fits a calibrator of :mod:`bayes_ccr.calibration` on the
+model's predictive of the held-out block: split-conformal CQR intervals
+(``"conformal"``), one conformal margin per gate regime (``"mondrian"``: the
+gate argmax, so each regime of the mixture is calibrated on its own), or the
+isotonic recalibration of the predictive CDF (``"isotonic"``, Kuleshov et al.
+2018).  The model is **not** refitted on the held-out rows: refitting would
+change the predictive the calibrator was fitted on, and its guarantee with it.
+``predict_dist`` then returns a
+:class:`~bayes_ccr.calibration.RecalibratedPredictive` whose intervals and
+quantiles are recalibrated (isotonic: also ``cdf``, ``sample``, ``crps``;
+conformal methods raise on ``cdf``/``sample``/``crps``/``log_prob``, which they
+do not define; ``.base`` is the uncalibrated mixture).  ``predict`` and the
+torch path stay the base mixture's mean and variance.  :meth:`recalibrate`
+refits the calibrator alone on rows chosen by the caller.
+
 Torch path: :meth:`BayesianCCR.predict_moments_torch` returns the mixture mean
 and variance as tensors differentiable with respect to raw inputs (through the
 scaler).  With the softmax gate, gradients flow through gate and experts; the
@@ -65,6 +83,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from sklearn.base import BaseEstimator, RegressorMixin
+from sklearn.exceptions import NotFittedError
 from sklearn.utils.validation import check_is_fitted, validate_data
 
 from bayes_ccr.ccr.cluster import (
@@ -84,7 +103,16 @@ if TYPE_CHECKING:
     import numpy.typing as npt
     import torch
 
-__all__ = ["EXPERT_NAMES", "NUMERICAL_ERRORS", "BayesianCCR", "ExpertFitWarning"]
+    from bayes_ccr.calibration.predictive import RecalibratedPredictive
+
+__all__ = [
+    "EXPERT_NAMES",
+    "MIN_RECALIBRATION_ROWS",
+    "NUMERICAL_ERRORS",
+    "RECALIBRATION_METHODS",
+    "BayesianCCR",
+    "ExpertFitWarning",
+]
 
 # Numerical failures of an expert fit (a GP's Cholesky, a solver): caught, warned
 # about, and answered with the degree-1 polynomial fallback.  NotPSDError of
@@ -98,6 +126,14 @@ class ExpertFitWarning(UserWarning):
 
 EXPERT_NAMES = ("gp", "sparse_gp", "bnn", "poly")
 _FALLBACK = ("poly", {"degree": 1})
+
+#: Values of ``BayesianCCR(recalibration=...)`` besides None (same as
+#: ``bayes_ccr.calibration.RECALIBRATIONS``; kept here so this module does not
+#: import the calibration package at import time).
+RECALIBRATION_METHODS = ("conformal", "mondrian", "isotonic")
+#: Fewest held-out rows a recalibration is fitted on: the 95 % split-conformal
+#: margin needs 19 scores (⌈(n + 1)·0.95⌉ <= n).
+MIN_RECALIBRATION_ROWS = 20
 
 
 def _make_expert_by_name(name: str, params: dict[str, Any]) -> Any:
@@ -145,6 +181,15 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         ``calibration_folds`` extra fits.  ``None``: c = 1.
     calibration_folds : int
         Contiguous folds of the calibration (>= 2).
+    recalibration : {None, "conformal", "mondrian", "isotonic"}
+        Recalibrate the predictive on a held-out last block of the rows (see
+        the module docstring): split-conformal CQR intervals, per-regime
+        (Mondrian) conformal intervals, or isotonic recalibration of the CDF.
+        ``None``: the model's own predictive.
+    recalibration_fraction : float
+        Share of the rows, taken from the end, held out for the recalibration
+        (in (0, 1); at least ``MIN_RECALIBRATION_ROWS`` rows).  Those rows are
+        not used to fit the model.
 
     Attributes
     ----------
@@ -173,6 +218,18 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         EM steps undone because they would have lowered ℓ.
     variance_scale_ : float
         Factor on every expert variance (1 unless ``calibration`` is set).
+    recalibrator_ : calibrator or None
+        The fitted calibrator (``recalibration`` set), else None.
+    recalibration_method_ : str or None
+        The method ``recalibrator_`` was fitted for.
+    calibration_block_ : tuple of int or None
+        ``(start, stop)`` rows of ``fit``'s input the recalibration was fitted
+        on (None without recalibration, or after :meth:`recalibrate`).
+    n_calibration_ : int
+        Rows the recalibration was fitted on (0 without).
+    calibration_predictive_, calibration_y_, calibration_groups_ :
+        The base predictive of those rows, their targets and gate regimes:
+        what the calibrator is rebuilt from after ``load``.
     """
 
     def __init__(
@@ -191,6 +248,8 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         em_tol: float = 1e-6,
         calibration: str | None = None,
         calibration_folds: int = 5,
+        recalibration: str | None = None,
+        recalibration_fraction: float = 0.2,
     ) -> None:
         self.gate = gate
         self.expert = expert
@@ -206,6 +265,8 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         self.em_tol = em_tol
         self.calibration = calibration
         self.calibration_folds = calibration_folds
+        self.recalibration = recalibration
+        self.recalibration_fraction = recalibration_fraction
 
     # ------------------------------------------------------------------ checks
     def _validate_params_ccr(self) -> None:
@@ -257,6 +318,22 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
             raise ValueError(
                 f"calibration_folds must be >= 2, got {self.calibration_folds}"
             )
+        if self.recalibration is not None and (
+            self.recalibration not in RECALIBRATION_METHODS
+        ):
+            raise ValueError(
+                "recalibration must be None or one of "
+                f"{list(RECALIBRATION_METHODS)}, got {self.recalibration!r}"
+            )
+        f = self.recalibration_fraction
+        if (
+            isinstance(f, bool)
+            or not isinstance(f, int | float | np.floating)
+            or not 0.0 < float(f) < 1.0
+        ):
+            raise ValueError(
+                f"recalibration_fraction must be a number in (0, 1), got {f!r}"
+            )
 
     # ----------------------------------------------------------------- experts
     def _expert_for(self, name: str | None, n_rows: int) -> tuple[str, Any]:
@@ -290,7 +367,15 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         """
         self._validate_params_ccr()
         Xa, ya = validate_data(self, X, y, y_numeric=True, dtype=np.float64)
-        n = Xa.shape[0]
+        n_all = Xa.shape[0]
+        n = n_all - self._n_held_out(n_all)
+        if n < n_all and n < 2:
+            raise ValueError(
+                f"recalibration_fraction={self.recalibration_fraction} of "
+                f"n_samples = {n_all} rows leaves {n} rows to fit the model on"
+            )
+        X_cal, y_cal = Xa[n:], ya[n:]
+        Xa, ya = Xa[:n], ya[:n]
         self.scaler_ = MinMaxScaler().fit(Xa)
         Xs = self.scaler_.transform(Xa)
         y_lo, y_rng = float(ya.min()), float(np.ptp(ya))
@@ -404,7 +489,102 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         self.calibration_scores_: dict[float, float] = {}
         if self.calibration == "blocked_cv":
             self._calibrate(Xa, ya)
+        self._clear_recalibration()
+        if self.recalibration is not None:
+            self.recalibrate(X_cal, y_cal)
+            block: tuple[int, int] | None = (int(n), int(n_all))
+            self.calibration_block_ = block
         return self
+
+    # ----------------------------------------------------------- recalibration
+    def _n_held_out(self, n: int) -> int:
+        """Rows held out at the end for the recalibration (0 without one)."""
+        if self.recalibration is None:
+            return 0
+        n_cal = round(float(self.recalibration_fraction) * n)
+        if n_cal < MIN_RECALIBRATION_ROWS:
+            raise ValueError(
+                f"recalibration={self.recalibration!r} holds out the last "
+                f"{n_cal} of n_samples = {n} rows (recalibration_fraction="
+                f"{self.recalibration_fraction}); it needs at least "
+                f"{MIN_RECALIBRATION_ROWS} (the 95 % conformal margin needs 19): "
+                "give more rows or a larger recalibration_fraction"
+            )
+        return int(n_cal)
+
+    def _clear_recalibration(self) -> None:
+        self.recalibrator_: Any = None
+        self.recalibration_method_: str | None = None
+        self.calibration_block_ = None
+        self.n_calibration_ = 0
+        self.calibration_predictive_: MixturePredictive | None = None
+        self.calibration_y_: np.ndarray | None = None
+        self.calibration_groups_: np.ndarray | None = None
+
+    def recalibrate(self, X_cal: npt.ArrayLike, y_cal: npt.ArrayLike) -> BayesianCCR:
+        """Fit the ``recalibration`` calibrator on held-out rows (model unchanged).
+
+        ``fit`` calls it on its last block; call it directly to recalibrate a
+        fitted (or loaded) model on rows of your choice, e.g. after
+        ``set_params(recalibration="conformal")``.
+
+        Parameters
+        ----------
+        X_cal : array-like (n_cal, n_features)
+            Rows the model was not fitted on (a later block in time).
+        y_cal : array-like (n_cal,)
+
+        Returns
+        -------
+        self
+        """
+        check_is_fitted(self, "experts_")
+        self._validate_params_ccr()
+        if self.recalibration is None:
+            raise ValueError(
+                "recalibration is None: set_params(recalibration='conformal', "
+                "'mondrian' or 'isotonic') first"
+            )
+        Xa = validate_data(self, X_cal, reset=False, dtype=np.float64)
+        ya = np.asarray(y_cal, dtype=np.float64)
+        if ya.shape != (Xa.shape[0],) or not np.all(np.isfinite(ya)):
+            raise ValueError(
+                f"y_cal must be finite with shape ({Xa.shape[0]},), got {ya.shape}"
+            )
+        if Xa.shape[0] < MIN_RECALIBRATION_ROWS:
+            raise ValueError(
+                f"recalibration needs at least {MIN_RECALIBRATION_ROWS} held-out "
+                f"rows, got {Xa.shape[0]}"
+            )
+        Xs = self.scaler_.transform(Xa)
+        G = self.gate_.predict_proba(Xs)
+        dist = self._base_dist(Xs, G)
+        groups = np.argmax(G, axis=1).astype(np.int64)
+        self._clear_recalibration()
+        self._set_recalibrator(dist, ya, groups)
+        return self
+
+    def _set_recalibrator(
+        self, dist: MixturePredictive, y: np.ndarray, groups: np.ndarray
+    ) -> None:
+        """Build the calibrator from a calibration predictive (fit and ``load``)."""
+        from bayes_ccr.calibration.recalibrate import (
+            ConformalCalibrator,
+            IsotonicCalibrator,
+            MondrianCalibrator,
+        )
+
+        cal: Any = {
+            "conformal": lambda: ConformalCalibrator(None),
+            "mondrian": lambda: MondrianCalibrator(None),
+            "isotonic": lambda: IsotonicCalibrator(None),
+        }[str(self.recalibration)]()
+        self.recalibrator_ = cal.fit_predictive(dist, y, groups)
+        self.recalibration_method_ = str(self.recalibration)
+        self.n_calibration_ = int(y.size)
+        self.calibration_predictive_ = dist
+        self.calibration_y_ = y
+        self.calibration_groups_ = groups
 
     def _calibrate(self, X: np.ndarray, y: np.ndarray) -> None:
         """Variance factor minimising the out-of-fold CRPS on contiguous folds."""
@@ -416,7 +596,7 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         k = min(int(self.calibration_folds), X.shape[0] // 2)
         if k < 2:
             return
-        inner = clone(self).set_params(calibration=None)
+        inner = clone(self).set_params(calibration=None, recalibration=None)
         W, M, V, Y = [], [], [], []
         for tr, te in KFold(k, shuffle=False).split(X):
             with warnings.catch_warnings():
@@ -462,14 +642,35 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         """Gate probabilities g_l(x), shape (n_samples, n_clusters_)."""
         return self.gate_.predict_proba(self._scaled(X))
 
-    def predict_dist(self, X: npt.ArrayLike) -> MixturePredictive:
+    def predict_dist(
+        self, X: npt.ArrayLike
+    ) -> MixturePredictive | RecalibratedPredictive:
         """Mixture predictive Σ_l w_l(x) N(μ_l(x), σ_l²(x)), noise included.
 
         ``w`` are the gate probabilities (``gating="soft"``) or one-hot on the
-        argmax (``"hard"``).
+        argmax (``"hard"``).  With ``recalibration`` set: a
+        :class:`~bayes_ccr.calibration.RecalibratedPredictive` around that
+        mixture (its ``base``), with recalibrated intervals and quantiles.
         """
         Xs = self._scaled(X)
-        W = self._weights(self.gate_.predict_proba(Xs))
+        G = self.gate_.predict_proba(Xs)
+        base = self._base_dist(Xs, G)
+        if self.recalibration is None:
+            return base
+        cal = getattr(self, "recalibrator_", None)
+        if cal is None or self.recalibration_method_ != self.recalibration:
+            raise NotFittedError(
+                f"recalibration={self.recalibration!r} is set but no calibrator of "
+                "that kind is fitted: call fit, or recalibrate(X_cal, y_cal)"
+            )
+        from bayes_ccr.calibration.predictive import RecalibratedPredictive
+
+        groups = np.argmax(G, axis=1) if self.recalibration == "mondrian" else None
+        return RecalibratedPredictive(base, str(self.recalibration), cal, groups)
+
+    def _base_dist(self, Xs: np.ndarray, G: np.ndarray) -> MixturePredictive:
+        """The model's own mixture for scaled rows Xs with gate probabilities G."""
+        W = self._weights(G)
         mv = [e.predict_moments(Xs) for e in self.experts_]
         M = np.column_stack([m for m, _ in mv])
         V = np.column_stack([v for _, v in mv]) * self.variance_scale_

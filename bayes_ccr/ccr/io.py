@@ -7,7 +7,11 @@ A saved model is a directory with two files:
   plus sha256 digests of the arrays and of the meta itself.
 * ``arrays.npz`` — every numpy array of the parts (XGBoost gates keep their
   model in XGBoost's own JSON format, stored as bytes), written with
-  ``np.savez`` and read with ``allow_pickle=False``.
+  ``np.savez`` and read with ``allow_pickle=False``.  A recalibrated model
+  (``recalibration`` set, format version 2) also stores the base predictive of
+  its calibration rows (``recal.weights/means/variances``), their targets
+  (``recal.y``) and gate regimes (``recal.groups``); the calibrator is refitted
+  from them on load, which gives the same margins / isotonic map exactly.
 
 Nothing in either file is executed on load: no pickle, no class names looked up
 outside the fixed registries of gates and experts.  Loading checks the format
@@ -34,13 +38,16 @@ if TYPE_CHECKING:
 __all__ = [
     "FORMAT_NAME",
     "FORMAT_VERSION",
+    "READ_VERSIONS",
     "ModelFormatError",
     "load_model",
     "save_model",
 ]
 
 FORMAT_NAME = "bayes_ccr.BayesianCCR"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: Versions this module reads: 1 (before recalibration) loads with none.
+READ_VERSIONS = (1, 2)
 _JSON = "model.json"
 _NPZ = "arrays.npz"
 _PARAMS = (
@@ -58,6 +65,8 @@ _PARAMS = (
     "em_tol",
     "calibration",
     "calibration_folds",
+    "recalibration",
+    "recalibration_fraction",
 )
 
 
@@ -120,6 +129,20 @@ def save_model(model: BayesianCCR, path: str | Path) -> None:
         for k, a in arr.items():
             arrays[f"expert{i}.{k}"] = np.asarray(a)
     arrays["labels"] = np.asarray(model.labels_, dtype=np.int64)
+    recal = None
+    cal_dist = getattr(model, "calibration_predictive_", None)
+    if getattr(model, "recalibrator_", None) is not None and cal_dist is not None:
+        arrays["recal.weights"] = np.asarray(cal_dist.weights)
+        arrays["recal.means"] = np.asarray(cal_dist.means)
+        arrays["recal.variances"] = np.asarray(cal_dist.variances)
+        arrays["recal.y"] = np.asarray(model.calibration_y_, dtype=np.float64)
+        arrays["recal.groups"] = np.asarray(model.calibration_groups_, dtype=np.int64)
+        block = model.calibration_block_
+        recal = {
+            "method": model.recalibration_method_,
+            "n_calibration": int(model.n_calibration_),
+            "calibration_block": None if block is None else [int(b) for b in block],
+        }
     for k, a in arrays.items():
         if a.dtype == object:
             raise ValueError(f"array {k!r} has dtype object and cannot be saved safely")
@@ -140,6 +163,7 @@ def save_model(model: BayesianCCR, path: str | Path) -> None:
         "em_rejected_loglik": model.em_rejected_loglik_,
         "em_rejected_steps": list(model.em_rejected_steps_),
         "variance_scale": float(model.variance_scale_),
+        "recalibration": recal,
         "scaler": model.scaler_.to_dict(),
         "gate": _jsonable(g_meta),
         "experts": _jsonable(e_metas),
@@ -180,10 +204,10 @@ def load_model(path: str | Path) -> BayesianCCR:
     if not isinstance(doc, dict) or doc.get("format") != FORMAT_NAME:
         raise ModelFormatError(f"{p / _JSON} is not a saved {FORMAT_NAME} model")
     version = doc.get("format_version")
-    if version != FORMAT_VERSION:
+    if version not in READ_VERSIONS:
         raise ModelFormatError(
-            f"{p} has format version {version!r}; this bayes_ccr reads version "
-            f"{FORMAT_VERSION}"
+            f"{p} has format version {version!r}; this bayes_ccr reads versions "
+            f"{', '.join(map(str, READ_VERSIONS))}"
         )
     meta = doc.get("meta")
     if not isinstance(meta, dict) or _digest_meta(meta) != doc.get("meta_sha256"):
@@ -227,6 +251,7 @@ def load_model(path: str | Path) -> BayesianCCR:
         model.calibration_scores_ = {}
         model.gate_ = gate
         model.experts_ = experts
+        _load_recalibration(model, meta.get("recalibration"), arrays)
     except (KeyError, TypeError) as exc:
         raise ModelFormatError(f"{p} is incomplete: {exc!r}") from exc
     if len(experts) != model.n_clusters_:
@@ -234,3 +259,35 @@ def load_model(path: str | Path) -> BayesianCCR:
             f"{p}: {len(experts)} experts for {model.n_clusters_} clusters"
         )
     return model
+
+
+def _load_recalibration(
+    model: BayesianCCR, recal: dict[str, Any] | None, arrays: dict[str, np.ndarray]
+) -> None:
+    """Refit the stored calibrator from its calibration predictive (exact)."""
+    import warnings
+
+    from bayes_ccr.calibration.recalibrate import CalibrationWarning
+    from bayes_ccr.ccr.predictive import MixturePredictive
+
+    model._clear_recalibration()
+    if recal is None:
+        return
+    if recal["method"] != model.recalibration:
+        raise ModelFormatError(
+            f"the stored calibrator is {recal['method']!r} but the model's "
+            f"recalibration is {model.recalibration!r}"
+        )
+    dist = MixturePredictive(
+        arrays["recal.weights"], arrays["recal.means"], arrays["recal.variances"]
+    )
+    with warnings.catch_warnings():
+        # The Mondrian fallbacks were warned about when the model was fitted.
+        warnings.simplefilter("ignore", CalibrationWarning)
+        model._set_recalibrator(
+            dist,
+            np.asarray(arrays["recal.y"], dtype=np.float64),
+            np.asarray(arrays["recal.groups"], dtype=np.int64),
+        )
+    block = recal.get("calibration_block")
+    model.calibration_block_ = None if block is None else (int(block[0]), int(block[1]))
