@@ -352,7 +352,8 @@ class MondrianCalibrator(ConformalCalibrator):
     group_sizes_ : dict of int to int
         Calibration rows per regime.
     fallbacks_ : dict of float to list of int
-        Regimes that use the global q̂ at each level (also warned about).
+        Regimes that use the global q̂ at each level (warned about once per
+        regime, at the first level it falls back).
     """
 
     def __init__(
@@ -407,6 +408,7 @@ class MondrianCalibrator(ConformalCalibrator):
         self.group_sizes_ = {int(g): int(c) for g, c in zip(ids, counts, strict=True)}
         self.group_margins_: dict[tuple[int, float], float] = {}
         self.fallbacks_: dict[float, list[int]] = {}
+        self._warned: set[int] = set()
         super().fit_predictive(dist, y_cal)
         return self
 
@@ -425,7 +427,10 @@ class MondrianCalibrator(ConformalCalibrator):
                     continue
                 self.group_margins_[(g, lv)] = conformal_margin(s[self._g_cal == g], lv)
             self.fallbacks_[lv] = small
-            if small:
+            # Warn once per regime, not again at every further level it misses.
+            fresh = set(small) - self._warned
+            self._warned |= fresh
+            if fresh:
                 warnings.warn(
                     f"Mondrian calibration at level {lv}: regime(s) {small} have "
                     f"{[self.group_sizes_[g] for g in small]} calibration rows, "

@@ -9,6 +9,13 @@ recalibration wrapper returns).  :func:`coverage_tolerance` is the binomial
 tolerance every calibration test uses, and :func:`write_calibration_report`
 writes the JSON, the reliability diagram, the PIT histogram and a Markdown
 table into one folder.
+
+A conformally recalibrated predictive
+(:class:`~bayes_ccr.calibration.RecalibratedPredictive` with method
+"conformal" or "mondrian") defines intervals but no CDF or CRPS: its coverage,
+widths and interval score are the recalibrated ones, while the PIT and the
+CRPS are those of its uncalibrated ``base``, and the summary says so under
+``scores_of``.
 """
 
 from __future__ import annotations
@@ -109,6 +116,17 @@ def interval_summary(
     return {"coverage": cov, "width": wid, "interval_score": isc, "n": int(ya.size)}
 
 
+def _score_dist(dist: Any) -> tuple[Any, str | None]:
+    """The predictive whose CDF/CRPS are scored, and a note when it is not ``dist``."""
+    base = getattr(dist, "base", None)
+    if base is None or getattr(dist, "method", None) == "isotonic":
+        return dist, None
+    return base, (
+        f"uncalibrated base model: {dist.method} recalibration calibrates the "
+        "intervals only (coverage, width and interval score are recalibrated)"
+    )
+
+
 def calibration_summary(
     y: npt.ArrayLike, dist: Any, levels: Sequence[float] = DEFAULT_LEVELS
 ) -> dict[str, Any]:
@@ -129,7 +147,8 @@ def calibration_summary(
         ``coverage`` and ``width`` (mappings from the level as a string, e.g.
         "0.5", to the empirical coverage and the mean width), ``pit_statistic``
         and ``pit_pvalue`` (chi-square test of the PIT values against uniform),
-        ``crps`` (mean), ``interval_score`` (mean, 90 % intervals), ``n``.
+        ``crps`` (mean), ``interval_score`` (mean, 90 % intervals), ``n``;
+        ``scores_of`` when PIT and CRPS come from a conformal predictive's base.
     """
     ya = np.asarray(y, dtype=float)
     if ya.ndim != 1 or ya.size != len(dist):
@@ -141,18 +160,22 @@ def calibration_summary(
     if 0.9 not in ints:
         ints[0.9] = dist.interval(0.9)
     summ = interval_summary(ya, ints)
-    pit = np.clip(np.asarray(dist.cdf(ya), dtype=float), 0.0, 1.0)
+    scored, note = _score_dist(dist)
+    pit = np.clip(np.asarray(scored.cdf(ya), dtype=float), 0.0, 1.0)
     stat, pval = pit_uniformity(pit)
     keys = {_key(lv) for lv in levels}
-    return {
+    out = {
         "coverage": {k: v for k, v in summ["coverage"].items() if k in keys},
         "width": {k: v for k, v in summ["width"].items() if k in keys},
         "pit_statistic": stat,
         "pit_pvalue": pval,
-        "crps": float(np.mean(dist.crps(ya))),
+        "crps": float(np.mean(scored.crps(ya))),
         "interval_score": float(summ["interval_score"]["0.9"]),
         "n": int(ya.size),
     }
+    if note is not None:
+        out["scores_of"] = note
+    return out
 
 
 def markdown_table(summary: Mapping[str, Any], title: str = "Calibration") -> str:
@@ -189,6 +212,8 @@ def markdown_table(summary: Mapping[str, Any], title: str = "Calibration") -> st
     for name in ("pit_statistic", "pit_pvalue", "crps", "interval_score"):
         if name in summary:
             lines.append(f"| {name} | {float(summary[name]):.4g} |")
+    if "scores_of" in summary:
+        lines += ["", f"PIT and CRPS: {summary['scores_of']}."]
     return "\n".join(lines) + "\n"
 
 
@@ -210,7 +235,9 @@ def write_calibration_report(
     levels : sequence of float
         Levels of the summary (the reliability diagram adds a grid 0.1..0.98).
     extra : dict, optional
-        Merged into the JSON (e.g. the model and data paths).
+        Merged into the JSON (e.g. the model and data paths).  A
+        ``"recalibration"`` entry with a ``"before"`` summary adds that table
+        to ``calibration.md``.
 
     Returns
     -------
@@ -227,8 +254,12 @@ def write_calibration_report(
     grid = sorted({*np.round(np.linspace(0.1, 0.9, 9), 2).tolist(), 0.95, 0.98})
     emp = [coverage(ya, *dist.interval(lv)) for lv in grid]
     plot_reliability(grid, emp, summary["n"], out / "reliability.png")
-    plot_pit(np.clip(dist.cdf(ya), 0.0, 1.0), out / "pit.png")
-    (out / "calibration.md").write_text(markdown_table(summary))
+    plot_pit(np.clip(_score_dist(dist)[0].cdf(ya), 0.0, 1.0), out / "pit.png")
+    md = markdown_table(summary)
+    before = dict(extra or {}).get("recalibration", {}).get("before")
+    if before is not None:
+        md += "\n" + markdown_table(before, "Before recalibration (same rows)")
+    (out / "calibration.md").write_text(md)
     summary = {
         **summary,
         "reliability": {"nominal": grid, "empirical": emp},

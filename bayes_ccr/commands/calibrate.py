@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -27,6 +27,23 @@ def calibrate(
         str | None,
         typer.Option(help="Target column in the file (default: the model's)."),
     ] = None,
+    recalibrate: Annotated[
+        str | None,
+        typer.Option(
+            "--recalibrate",
+            help=(
+                "Recalibrate on the first --calibration-fraction of the rows "
+                "(conformal, mondrian or isotonic), score the rest."
+            ),
+        ),
+    ] = None,
+    calibration_fraction: Annotated[
+        float | None,
+        typer.Option(
+            "--calibration-fraction",
+            help="Share of the rows (the earliest) --recalibrate fits on [0.5].",
+        ),
+    ] = None,
     config: Annotated[Path | None, ConfigOption()] = None,
 ) -> None:
     """Score a saved model's one-step predictive intervals on a data file.
@@ -37,8 +54,20 @@ def calibrate(
     statistic and p-value, CRPS, 90 % interval score, n), reliability.png,
     pit.png and calibration.md.  Use rows the model was not fitted on: a
     later block in time.
+
+    With --recalibrate METHOD the model (not refitted) is recalibrated on the
+    earliest --calibration-fraction of those rows, max-lag rows are skipped,
+    and the report scores the later rest; calibration.json then holds the
+    recalibrated numbers, and "recalibration" the method, the row counts and
+    the model's own numbers on the same scored rows ("before").  Conformal
+    methods calibrate intervals only: PIT and CRPS are the base model's
+    ("scores_of" says so).  A model saved with a recalibration uses it as is.
     """
-    from bayes_ccr.calibration.report import write_calibration_report
+    from bayes_ccr.calibration.report import (
+        calibration_summary,
+        write_calibration_report,
+    )
+    from bayes_ccr.ccr.estimator import RECALIBRATION_METHODS
     from bayes_ccr.ccr.io import ModelFormatError
     from bayes_ccr.control.lags import make_lagged
     from bayes_ccr.control.model import DynamicModel
@@ -46,6 +75,18 @@ def calibrate(
 
     limit_threads()
     try:
+        if recalibrate is not None and recalibrate not in RECALIBRATION_METHODS:
+            raise ValueError(
+                f"--recalibrate must be one of {', '.join(RECALIBRATION_METHODS)}, "
+                f"got {recalibrate!r}"
+            )
+        if calibration_fraction is not None and recalibrate is None:
+            raise ValueError("--calibration-fraction needs --recalibrate METHOD")
+        fraction = 0.5 if calibration_fraction is None else calibration_fraction
+        if not 0.0 < fraction < 1.0:
+            raise ValueError(
+                f"--calibration-fraction must lie in (0, 1), got {fraction}"
+            )
         if not model.is_dir():
             raise FileNotFoundError(f"{model}: not a model directory")
         dyn = DynamicModel.load(model)
@@ -59,18 +100,42 @@ def calibrate(
         frame = ds.frame.rename(columns={ds.target: spec.target})
         ds.require_rows(spec.max_lag + 25, "calibration (25 scored rows)")
         X, y, _ = make_lagged(frame, spec)
-        dist = dyn.predict_dist(X)
-        summary = write_calibration_report(
-            y,
-            dist,
-            out,
-            extra={"model": str(model), "data": str(data), "target": spec.target},
-        )
+        extra: dict[str, Any] = {
+            "model": str(model),
+            "data": str(data),
+            "target": spec.target,
+        }
+        est = dyn.estimator
+        if recalibrate is not None:
+            n_cal = round(fraction * len(y))
+            start = n_cal + spec.max_lag
+            if len(y) - start < 25:
+                raise ValueError(
+                    f"--calibration-fraction {fraction} of {len(y)} "
+                    f"rows leaves {max(len(y) - start, 0)} to score; 25 are needed"
+                )
+            est.set_params(recalibration=recalibrate).recalibrate(X[:n_cal], y[:n_cal])
+            X, y = X[start:], y[start:]
+            before = calibration_summary(y, est.predict_dist(X).base)
+            extra["recalibration"] = {
+                "method": recalibrate,
+                "n_calibration": int(n_cal),
+                "n_gap": int(spec.max_lag),
+                "before": before,
+            }
+        elif getattr(est, "recalibration", None) is not None:
+            extra["recalibration"] = {
+                "method": est.recalibration,
+                "from_model": True,
+                "n_calibration": int(est.n_calibration_),
+            }
+        summary = write_calibration_report(y, dyn.predict_dist(X), out, extra=extra)
     except (DataError, ModelFormatError, ValueError, OSError, KeyError) as exc:
         fail(str(exc))
         return
     cov = ", ".join(f"{k}: {v:.3f}" for k, v in summary["coverage"].items())
+    how = f" after {recalibrate} recalibration" if recalibrate else ""
     typer.echo(
-        f"{summary['n']} rows; coverage {cov}; PIT p = {summary['pit_pvalue']:.3g}; "
-        f"CRPS {summary['crps']:.4g}; report in {out}"
+        f"{summary['n']} rows; coverage{how} {cov}; PIT p = "
+        f"{summary['pit_pvalue']:.3g}; CRPS {summary['crps']:.4g}; report in {out}"
     )

@@ -127,5 +127,134 @@ def test_calibrate_rejects_a_directory_that_is_not_a_model(fitted) -> None:  # t
 def test_calibrate_has_help() -> None:
     res = runner.invoke(app, ["calibrate", "--help"])
     assert res.exit_code == 0
-    for opt in ("--model", "--data", "--out", "--target", "--config"):
+    for opt in (
+        "--model",
+        "--data",
+        "--out",
+        "--target",
+        "--config",
+        "--recalibrate",
+        "--calibration-fraction",
+    ):
         assert opt in res.output
+
+
+@pytest.mark.parametrize("method", ["conformal", "mondrian", "isotonic"])
+def test_calibrate_recalibrate_keeps_the_schema_and_reports_before(
+    fitted, method
+) -> None:  # type: ignore[no-untyped-def]
+    """183 scored rows: the first 92 recalibrate, 9 (max lag) are skipped, the
+    last 82 are scored, before (the model's own) and after."""
+    import numpy as np
+
+    from bayes_ccr.calibration import calibration_summary, interval_summary
+    from bayes_ccr.control.lags import make_lagged
+    from bayes_ccr.control.model import DynamicModel
+    from bayes_ccr.data import load_csv
+
+    tmp, model, test = fitted
+    out = tmp / f"recal_{method}"
+    res = runner.invoke(
+        app,
+        [
+            "calibrate",
+            "--model",
+            str(model),
+            "--data",
+            str(test),
+            "--out",
+            str(out),
+            "--recalibrate",
+            method,
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    assert f"after {method} recalibration" in res.output
+    r = json.loads((out / "calibration.json").read_text())
+    assert set(r["coverage"]) == {"0.5", "0.8", "0.9", "0.95"}
+    for key in ("pit_pvalue", "crps", "interval_score"):
+        assert np.isfinite(r[key])
+    rc = r["recalibration"]
+    assert (rc["method"], rc["n_calibration"], rc["n_gap"]) == (method, 92, 9)
+    assert r["n"] == rc["before"]["n"] == 183 - 92 - 9
+    assert ("scores_of" in r) == (method != "isotonic")
+    assert "Before recalibration" in (out / "calibration.md").read_text()
+    # The same numbers, recomputed here from the saved model and the file.
+    dyn = DynamicModel.load(model)
+    spec = dyn.spec
+    ds = load_csv(
+        test,
+        target=spec.target,
+        inputs=list(spec.exogenous),
+        controls=list(spec.controls),
+    )
+    X, y, _ = make_lagged(ds.frame, spec)
+    est = dyn.estimator.set_params(recalibration=method)
+    est.recalibrate(X[:92], y[:92])
+    d = est.predict_dist(X[101:])
+    want = interval_summary(y[101:], {lv: d.interval(lv) for lv in (0.5, 0.8, 0.9)})
+    for k in ("0.5", "0.8", "0.9"):
+        assert r["coverage"][k] == pytest.approx(want["coverage"][k])
+        assert r["width"][k] == pytest.approx(want["width"][k])
+    base = calibration_summary(y[101:], d.base)
+    assert rc["before"]["coverage"] == pytest.approx(base["coverage"])
+    assert rc["before"]["crps"] == pytest.approx(base["crps"])
+
+
+def test_calibrate_uses_a_saved_recalibration(fitted, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from bayes_ccr.control.lags import make_lagged
+    from bayes_ccr.control.model import DynamicModel
+    from bayes_ccr.data import load_csv
+
+    _, model, test = fitted
+    dyn = DynamicModel.load(model)
+    spec = dyn.spec
+    ds = load_csv(
+        test,
+        target=spec.target,
+        inputs=list(spec.exogenous),
+        controls=list(spec.controls),
+    )
+    X, y, _ = make_lagged(ds.frame, spec)
+    dyn.estimator.set_params(recalibration="isotonic").recalibrate(X[:60], y[:60])
+    saved = dyn.save(tmp_path / "recal_model")
+    out = tmp_path / "report"
+    res = runner.invoke(
+        app,
+        ["calibrate", "--model", str(saved), "--data", str(test), "--out", str(out)],
+    )
+    assert res.exit_code == 0, res.output
+    r = json.loads((out / "calibration.json").read_text())
+    assert r["recalibration"] == {
+        "method": "isotonic",
+        "from_model": True,
+        "n_calibration": 60,
+    }
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--recalibrate", "platt"], "--recalibrate must be one of"),
+        (["--calibration-fraction", "0.3"], "needs --recalibrate"),
+        (["--recalibrate", "conformal", "--calibration-fraction", "1.5"], "(0, 1)"),
+        (["--recalibrate", "conformal", "--calibration-fraction", "0.9"], "to score"),
+    ],
+)
+def test_calibrate_bad_recalibration_options(fitted, args, needle) -> None:  # type: ignore[no-untyped-def]
+    tmp, model, test = fitted
+    res = runner.invoke(
+        app,
+        [
+            "calibrate",
+            "--model",
+            str(model),
+            "--data",
+            str(test),
+            "--out",
+            str(tmp / "bad"),
+            *args,
+        ],
+    )
+    assert _one_line_error(res), res.output
+    assert needle in res.output

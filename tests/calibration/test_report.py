@@ -101,3 +101,23 @@ def test_report_folder(tmp_path) -> None:  # type: ignore[no-untyped-def]
     assert len(r["reliability"]["nominal"]) == len(r["reliability"]["empirical"])
     for name in ("reliability.png", "pit.png", "calibration.md"):
         assert (tmp_path / "r" / name).stat().st_size > 0
+
+
+def test_summary_of_a_conformal_predictive_says_whose_pit_and_crps() -> None:
+    """Coverage from the recalibrated intervals; PIT and CRPS from the base, named."""
+    from bayes_ccr.calibration import ConformalCalibrator, RecalibratedPredictive
+
+    y_cal, d_cal = _exact(400, 8)
+    y, d = _exact(500, 9)
+    narrow = GaussianPredictive(d.mean, d.var / 4)
+    cal = ConformalCalibrator(None).fit_predictive(
+        GaussianPredictive(d_cal.mean, d_cal.var / 4), y_cal
+    )
+    r = RecalibratedPredictive(narrow, "conformal", cal)
+    s = calibration_summary(y, r)
+    lo, hi = r.interval(0.9)
+    assert s["coverage"]["0.9"] == pytest.approx(np.mean((y >= lo) & (y <= hi)))
+    assert s["crps"] == pytest.approx(np.mean(narrow.crps(y)))
+    assert "uncalibrated base" in s["scores_of"]
+    assert "PIT and CRPS: uncalibrated base" in markdown_table(s)
+    assert "scores_of" not in calibration_summary(y, d)
