@@ -5,10 +5,18 @@
 - :mod:`bayes_ccr.calibration.recalibrate` — split-conformal, Mondrian
   (per-regime) conformal, isotonic CDF recalibration, per-lead-time conformal,
   and the variance-scaled wrapper used as a negative control.
+- :mod:`bayes_ccr.calibration.closed_loop` — coverage of the receding-horizon
+  controller's planned intervals per lead time, with an honest effective
+  sample size.
 - :mod:`bayes_ccr.calibration.predictive` — :class:`RecalibratedPredictive`,
   what ``BayesianCCR(recalibration=...)`` returns from ``predict_dist``.
 """
 
+from bayes_ccr.calibration.closed_loop import (
+    effective_sample_size,
+    lead_coverage,
+    lead_table,
+)
 from bayes_ccr.calibration.predictive import (
     RECALIBRATIONS,
     RecalibratedPredictive,
@@ -49,8 +57,11 @@ __all__ = [
     "coverage_ok",
     "coverage_tolerance",
     "crps_from_quantiles",
+    "effective_sample_size",
     "gate_taxonomy",
     "interval_summary",
+    "lead_coverage",
+    "lead_table",
     "markdown_table",
     "write_calibration_report",
 ]

@@ -1,13 +1,28 @@
 """Closed-loop calibration: realised plant temperatures inside CCR-MPC's intervals.
 
-A receding-horizon run (LM-IES planner, poly experts fitted on 7 days of
-emulator data, perfect weather) over half a day; each step records 50 % and
-90 % intervals of the planned temperature at lead times of 1 step and 1 h.
-The fraction of realised (measured) temperatures inside them is reported per
-lead, and a per-lead conformal margin fitted on the first half of the run is
-applied to the second half.  With 24 steps per half the binomial tolerance at
-90 % is ±0.18, and successive steps share most of their plan, so nothing
-about the level is asserted: the numbers are printed.
+A receding-horizon run on the plant emulator: CCR-MPC with a 96-step (24 h)
+horizon, ES-MDA (16 members, 2 assimilations, 12 control blocks of 2 h),
+degree-1 polynomial experts with a softmax gate fitted on 7 days of emulator
+data before the window, perfect weather, over 3 days (288 steps).  Every step
+records 50 % and 90 % intervals of its planned temperature 1 step, 1 h, 6 h
+and 24 h ahead (``LEAD_STEPS``); each is scored against what the plant's
+sensor read that many steps later.  At 24 h about 180 intervals mature.
+
+What is asserted, and why only that: the effective sample size of the hit
+series is n_eff = min(n / k, ESS) (see :mod:`bayes_ccr.calibration.closed_loop`),
+measured 230 at lead 1 but 69 at 1 h, 11 at 6 h and 2 at 24 h.  The lead-1
+coverage is tested against the binomial tolerance at its n_eff at both
+levels, with a negative control (the same intervals shrunk to a quarter of
+their width must fail); every lead is reported with its n_eff.  Measured
+(seed 0), 90 % intervals: coverage 0.907 at 1 step, then 0.43 at 1 h, 0.39 at
+6 h, 0.35 at 24 h.  The 1-h shortfall is far outside its tolerance (±0.11) and
+is reported, not asserted: it is a finding about the planned trajectories, not
+a property to keep (candidate causes, not yet separated: the re-planned
+controls differ from the plan's, and a degree-1 model's multi-step error is
+not in its one-step variance).  A per-lead conformal
+margin fitted on the first half of the run is applied to the second half and
+reported (0.42 -> 0.94 at 1 h, at 3.4x the width); blocks of a closed loop are
+not exchangeable, so nothing is asserted about it.
 """
 
 from __future__ import annotations
@@ -18,65 +33,164 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bayes_ccr.calibration import LeadTimeConformal
+from bayes_ccr.calibration import (
+    LeadTimeConformal,
+    coverage_tolerance,
+    effective_sample_size,
+    lead_coverage,
+    lead_table,
+)
+
+LEADS = (1, 4, 24, 96)
+DAYS = 3.0
 
 
-@pytest.mark.slow
-def test_closed_loop_interval_coverage_per_lead_is_reported(capsys) -> None:  # type: ignore[no-untyped-def]
-    from bayes_ccr.control import ClosedLoopConfig, run_closed_loop_experiment
-    from bayes_ccr.control.closed_loop import fit_default_model
+@pytest.fixture(scope="module")
+def closed_loop_run():  # type: ignore[no-untyped-def]
+    from bayes_ccr.ccr import BayesianCCR
+    from bayes_ccr.control import (
+        ClosedLoopConfig,
+        DynamicModel,
+        default_spec,
+        run_closed_loop_experiment,
+    )
     from bayes_ccr.data.weather import load_weather
+    from bayes_ccr.plant import HeatPump
+    from bayes_ccr.plant.generator import generate_dataset
 
+    t0 = pd.Timestamp("2021-01-20")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        model, _ = fit_default_model(
+        data = generate_dataset(
             load_weather("greensboro"),
-            pd.Timestamp("2021-01-20"),
-            7.0,
+            days=7.0,
+            start=t0 - pd.Timedelta(days=7),
+            heat_pump=HeatPump.default("gshp"),
+            seed=0,
+        ).set_index("time")
+        est = BayesianCCR(
+            gate="softmax",
             expert="poly",
             n_clusters=2,
-            seed=0,
+            random_state=0,
+            expert_params={"degree": 1},
         )
+        model = DynamicModel(est, default_spec()).fit(data)
         cfg = ClosedLoopConfig(
-            days=0.5,
-            controller="ccr-ies",
+            days=DAYS,
+            controller="ccr-esmda",
             start="01-20",
-            horizon=16,
-            blocking=4,
+            horizon=96,
+            blocking=8,
             train_days=7.0,
             forecast="perfect",
-            method_settings={"n_members": 30, "max_iter": 4},
+            method_settings={"n_members": 16, "n_assimilations": 2},
         )
         keep: dict = {}
         res = run_closed_loop_experiment(cfg, model=model, keep=keep)
     history, plant = keep["history"], keep["plant"]
     measured = np.r_[history["measured_temperature"].to_numpy(), plant.observe()]
-    records = keep["controller"].records
+    return res, keep["controller"].records, measured
+
+
+def _shrunk(records, factor):  # type: ignore[no-untyped-def]
+    """The same records with every interval shrunk about its midpoint."""
+    out = []
+    for r in records:
+        r = dict(r)
+        for k in LEADS:
+            for tag in ("50", "90"):
+                lo, hi = f"lead{k}_lo{tag}", f"lead{k}_hi{tag}"
+                if lo in r:
+                    mid, half = 0.5 * (r[lo] + r[hi]), 0.5 * (r[hi] - r[lo])
+                    r[lo], r[hi] = mid - factor * half, mid + factor * half
+        out.append(r)
+    return out
+
+
+@pytest.mark.slow
+def test_closed_loop_coverage_at_every_lead(closed_loop_run, capsys) -> None:  # type: ignore[no-untyped-def]
+    res, records, measured = closed_loop_run
+    rows = lead_coverage(records, measured, LEADS, (0.5, 0.9))
+    by = {(r["lead"], r["level"]): r for r in rows}
+    # Every lead reported at both levels, with matured intervals at 24 h.
+    assert set(by) == {(k, lv) for k in LEADS for lv in (0.5, 0.9)}
+    assert by[(96, 0.9)]["n"] >= 150
+    for r in rows:
+        assert 0.0 <= r["coverage"] <= 1.0
+        assert r["n_eff"] <= r["n"] / r["lead"] + 1e-9
+    # The loop's own coverage_90 counts the same lead-1 hits.
+    assert by[(1, 0.9)]["coverage"] == pytest.approx(res["coverage_90"])
+    # Lead 1: within the binomial tolerance at its effective sample size.
+    for lv in (0.5, 0.9):
+        assert by[(1, lv)]["within"], by[(1, lv)]
+    # Negative control: quarter-width intervals fail the same check.
+    bad = lead_coverage(_shrunk(records, 0.25), measured, (1,), (0.5, 0.9))
+    for r in bad:
+        assert r["coverage"] < r["level"] - r["tolerance"], r
+    # Per-lead conformal margins, first half -> second half (reported only).
     lines = []
-    for level in (0.5, 0.9):
-        ints = LeadTimeConformal.from_records(records, measured, (1, 4), level)
-        assert set(ints) == {1, 4}
-        for lead, (lo, hi, y) in ints.items():
-            assert np.all(lo <= hi)
-            cov = float(np.mean((y >= lo) & (y <= hi)))
-            assert 0.0 <= cov <= 1.0
-            half = len(y) // 2
-            cal = LeadTimeConformal(level).fit({lead: (lo[:half], hi[:half], y[:half])})
-            lo2, hi2 = cal.apply(lead, lo[half:], hi[half:])
-            y2 = y[half:]
-            before = float(np.mean((y2 >= lo[half:]) & (y2 <= hi[half:])))
-            after = float(np.mean((y2 >= lo2) & (y2 <= hi2)))
-            lines.append(
-                f"  lead {lead:2d} ({lead * 15:3d} min), {level:.0%}: coverage "
-                f"{cov:.2f} over {len(y)} steps; second half {before:.2f} -> "
-                f"{after:.2f} after per-lead conformal (margin "
-                f"{cal.margins_[lead]:+.3f} K, width "
-                f"{np.mean(hi[half:] - lo[half:]):.3f} -> {np.mean(hi2 - lo2):.3f} K)"
-            )
-            if level == 0.9 and lead == 1:
-                # The closed loop's own coverage_90 counts the same hits.
-                assert cov == pytest.approx(res["coverage_90"])
+    for k in LEADS:
+        lo, hi, y = LeadTimeConformal.from_records(records, measured, (k,), 0.9)[k]
+        half = len(y) // 2
+        cal = LeadTimeConformal(0.9).fit({k: (lo[:half], hi[:half], y[:half])})
+        lo2, hi2 = cal.apply(k, lo[half:], hi[half:])
+        yt = y[half:]
+        before = float(np.mean((yt >= lo[half:]) & (yt <= hi[half:])))
+        after = float(np.mean((yt >= lo2) & (yt <= hi2)))
+        lines.append(
+            f"| {k} ({15 * k} min) | {len(yt)} | {before:.3f} | {after:.3f} | "
+            f"{np.mean(hi[half:] - lo[half:]):.3f} | {np.mean(hi2 - lo2):.3f} |"
+        )
     with capsys.disabled():
         print(
-            "\nclosed-loop interval coverage (ccr-ies, 0.5 day):\n" + "\n".join(lines)
+            f"\nclosed-loop interval coverage, ccr-esmda, {DAYS:g} days, "
+            "poly experts (tolerance 3 sigma at n_eff):\n" + lead_table(rows)
         )
+        print("negative control (lead 1, intervals x0.25):\n" + lead_table(bad))
+        print(
+            "per-lead conformal at 90 %, fitted on the first half of each lead's "
+            "intervals, scored on the second:\n"
+            "| lead | n | coverage before | after | width before (K) | after |\n"
+            "| --- | --- | --- | --- | --- | --- |\n" + "\n".join(lines)
+        )
+
+
+def test_effective_sample_size_of_independent_and_overlapping_hits() -> None:
+    rng = np.random.default_rng(5)
+    iid = rng.random(400) < 0.9
+    n_iid = effective_sample_size(iid, 1)
+    assert 0.7 * 400 <= n_iid <= 400
+    # Hits of 24-step sums of shared shocks: at most n / 24, and the ESS
+    # of such a series is that small too.
+    shocks = rng.standard_normal(400 + 23)
+    s = np.convolve(shocks, np.ones(24), "valid")
+    hits = np.abs(s) < 1.645 * np.sqrt(24)
+    n_eff = effective_sample_size(hits, 24)
+    assert n_eff <= 400 / 24
+    assert effective_sample_size(np.ones(50), 4) == 12.5
+    with pytest.raises(ValueError, match="lead"):
+        effective_sample_size(iid, 0)
+
+
+def test_lead_coverage_scores_each_interval_against_the_value_k_steps_later() -> None:
+    y = np.arange(20.0)
+    records = [
+        {
+            "k": i,
+            "lead1_lo90": y[i + 1] - 0.5,
+            "lead1_hi90": y[i + 1] + 0.5 if i % 2 else y[i + 1] - 0.1,
+            "lead4_lo90": y[i] - 0.5,
+            "lead4_hi90": y[i] + 0.5,
+        }
+        for i in range(19)
+    ]
+    rows = {r["lead"]: r for r in lead_coverage(records, y, (1, 4, 24), (0.9,))}
+    assert set(rows) == {1, 4}  # nothing matured at lead 24
+    assert rows[1]["n"] == 19
+    assert rows[1]["coverage"] == pytest.approx(9 / 19)  # odd steps only
+    assert rows[4]["n"] == 16  # steps 0..15 have y[s + 4]
+    assert rows[4]["coverage"] == 0.0  # y[s + 4] is 4 above the interval
+    tol = coverage_tolerance(int(rows[1]["n_eff"]), 0.9)
+    assert rows[1]["tolerance"] == pytest.approx(tol)
+    assert rows[1]["within"] is False

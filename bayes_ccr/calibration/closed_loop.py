@@ -1,0 +1,139 @@
+"""Closed-loop calibration: realised temperatures inside CCR-MPC's planned intervals.
+
+At every control step the receding-horizon controller records central
+intervals of its planned room temperature ``k`` steps ahead (``lead{k}_lo90``
+...; :data:`bayes_ccr.control.mpc.LEAD_STEPS` = 1 step, 1 h, 6 h, 24 h at
+15 min).  :func:`lead_coverage` scores them against what the plant's sensor
+then read, per lead and level.
+
+Effective sample size.  The coverage indicators of successive steps are not
+independent: the lead-k intervals made at successive origins forecast
+overlapping stretches of the same future, so their errors share k - 1 steps
+of unknown disturbances (the errors of a k-step forecast form an MA(k - 1)
+series, Box & Jenkins), and model bias that persists over hours correlates
+them further.  The binomial tolerance therefore uses
+
+    n_eff = min(n / k, ESS),
+
+with ESS the arviz effective sample size of the indicator series
+(``method="mean"``, Geyer's initial monotone sequence) and n / k the sample
+size of the canonical case, a k-step sum of independent shocks, whose
+variance of the mean is k times the independent one.  At 24 h on a few days
+of closed loop n_eff is a handful: those numbers are reported, not tested.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from bayes_ccr.calibration.recalibrate import LeadTimeConformal
+from bayes_ccr.calibration.report import coverage_tolerance
+
+__all__ = ["effective_sample_size", "lead_coverage", "lead_table"]
+
+
+def effective_sample_size(indicators: npt.ArrayLike, lead: int) -> float:
+    """n_eff = min(n / lead, arviz ESS) of a series of coverage indicators.
+
+    Parameters
+    ----------
+    indicators : array (n,)
+        1 where the realised value fell inside the interval, in step order.
+    lead : int
+        Steps ahead the intervals were made for (>= 1).
+
+    Returns
+    -------
+    float
+        At least 1.
+    """
+    import arviz as az
+
+    h = np.asarray(indicators, dtype=float).ravel()
+    if h.size == 0:
+        raise ValueError("no indicators")
+    if int(lead) < 1:
+        raise ValueError(f"lead must be >= 1, got {lead}")
+    bound = h.size / int(lead)
+    if h.size < 4 or np.all(h == h[0]):
+        return float(max(1.0, bound))
+    ess = float(az.ess(h[None, :], method="mean"))
+    if not np.isfinite(ess):
+        ess = bound
+    return float(max(1.0, min(bound, ess)))
+
+
+def lead_coverage(
+    records: Sequence[Mapping[str, Any]],
+    realised: npt.ArrayLike,
+    leads: Sequence[int] = (1, 4, 24, 96),
+    levels: Sequence[float] = (0.5, 0.9),
+    z: float = 3.0,
+) -> list[dict[str, Any]]:
+    """Coverage of the controller's planned intervals per lead time and level.
+
+    Parameters
+    ----------
+    records : sequence of dict
+        ``CCRMPC.records`` (``lead{k}_lo{L}`` / ``lead{k}_hi{L}`` and ``k``).
+    realised : array (n_steps + 1,)
+        Measured temperature at every step (the loop's history plus the last
+        reading); the lead-k interval of step s is scored against
+        ``realised[s + k]``.
+    leads, levels : sequences
+    z : float
+        Sigmas of the binomial tolerance.
+
+    Returns
+    -------
+    list of dict
+        One row per (lead, level) with matured intervals: ``lead``,
+        ``minutes`` (15-min steps), ``level``, ``n``, ``coverage``, ``width``
+        (mean), ``n_eff`` (see the module docstring), ``tolerance``
+        (:func:`coverage_tolerance` at ``n_eff``) and ``within`` (coverage
+        within it of the level).
+    """
+    rows = []
+    for level in levels:
+        ints = LeadTimeConformal.from_records(records, realised, leads, level)
+        for lead in leads:
+            if lead not in ints:
+                continue
+            lo, hi, y = ints[lead]
+            hits = (y >= lo) & (y <= hi)
+            n_eff = effective_sample_size(hits, lead)
+            tol = coverage_tolerance(max(1, int(n_eff)), float(level), z)
+            cov = float(np.mean(hits))
+            rows.append(
+                {
+                    "lead": int(lead),
+                    "minutes": 15 * int(lead),
+                    "level": float(level),
+                    "n": int(hits.size),
+                    "coverage": cov,
+                    "width": float(np.mean(hi - lo)),
+                    "n_eff": n_eff,
+                    "tolerance": tol,
+                    "within": bool(abs(cov - float(level)) <= tol),
+                }
+            )
+    return rows
+
+
+def lead_table(rows: Sequence[Mapping[str, Any]]) -> str:
+    """Markdown table of :func:`lead_coverage` rows."""
+    lines = [
+        "| lead | level | n | n_eff | coverage | tolerance | mean width (K) |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    lines += [
+        f"| {r['lead']} ({r['minutes']} min) | {r['level']:g} | {r['n']} | "
+        f"{r['n_eff']:.0f} | {r['coverage']:.3f} | ±{r['tolerance']:.3f} | "
+        f"{r['width']:.3f} |"
+        for r in rows
+    ]
+    return "\n".join(lines) + "\n"
