@@ -1,18 +1,36 @@
-"""Inverse calibration: SBC of LM-IES and ES-MDA on control problems of a fitted CCR model.
+"""Inverse calibration: SBC of LM-IES, ES-MDA, NUTS and random-walk MCMC on control problems.
 
-The forward model is a BayesianCCR (one degree-1 polynomial expert) fitted as a
-DynamicModel on 4 days of emulator data; the control problem plans the heat-pump
-power over a short horizon (uniform prior on [0, 1.5] kW per block).  SBC
-(Talts et al. 2018) draws a control truth from the prior, simulates the
-pseudo-observations (tracking, band and energy residuals) with their noise,
-runs the method and ranks the truth among the posterior draws.
+The forward model is a BayesianCCR (one degree-1 polynomial expert, softmax
+gate, so it has a torch path for NUTS) fitted as a DynamicModel on 4 days of
+emulator data; the control problem plans the heat-pump power over a short
+horizon (uniform prior on [0, 1.5] kW per block).  SBC (Talts et al. 2018)
+draws a control truth from the prior, simulates the pseudo-observations
+(tracking, band and energy residuals) with their noise, runs the method and
+ranks the truth among the posterior draws; the coverage of the posterior's
+central control bands is the fraction of truths inside them.
 
-Two sizes: 2 parameters (horizon 8, blocking 4), where the posterior is close to
-Gaussian and 100 members resolve it; and 8 parameters (horizon 16, blocking 2)
-with 50 members, where the ensembles' known under-dispersion shows.  Measured
-(seed 7, 100 simulations): pooled 90 % band coverage 2-D ES-MDA 0.87, LM-IES
-0.89; 8-D ES-MDA 0.83, LM-IES 0.83.  The 8-D numbers are reported, not
-asserted to be 0.9.
+Three sizes:
+
+- 2 parameters (horizon 4, blocking 2): all four methods, so one table
+  compares them; the MCMC methods are affordable here (a NUTS gradient through
+  the 4-step torch rollout costs ~6 ms, so NUTS runs once on the stacked
+  product of its 30 simulations, see ``inference.sbc``).  Posteriors are far
+  narrower than the prior (contraction reported), so passing SBC is not
+  trivial.  A negative control (LM-IES's posterior shrunk to half its spread)
+  must fail the same check.  Measured (seed 11): pooled 90 % band coverage
+  ES-MDA 0.87, LM-IES 0.86 (100 simulations), random walk 0.91 (40), NUTS
+  0.88 (30); the shrunk control 0.45 (rank p = 6e-12); posterior sd about
+  0.23 of the prior's.
+- 2 parameters (horizon 8, blocking 4), 100 members: the ensembles cover as a
+  calibrated method would.
+- 8 parameters (horizon 16, blocking 2), 50 members: the ensembles' known
+  under-dispersion shows.  Measured (seed 7, 100 simulations): pooled 90 %
+  band coverage 2-D ES-MDA 0.87, LM-IES 0.89; 8-D ES-MDA 0.83, LM-IES 0.83.
+  The 8-D numbers are reported, not asserted to be 0.9.
+
+Tolerances: the pooled 90 % coverage over 2 parameters is a mean of 2·n_sims
+indicators, correlated at most fully within a simulation, so n_eff >= n_sims:
+``coverage_tolerance(n_sims, 0.9)``.
 """
 
 from __future__ import annotations
@@ -23,7 +41,7 @@ import numpy as np
 import pytest
 
 from bayes_ccr.calibration import coverage_tolerance
-from inference import esmda, lm_ies, sbc
+from inference import Posterior, esmda, lm_ies, nuts, random_walk, sbc
 
 N_SIMS = 100
 
@@ -129,3 +147,91 @@ def test_sbc_ensemble_under_dispersion_is_measured(ccr_dynamic, capsys) -> None:
     for name, res in results.items():
         assert np.all((res.coverage[0.9] >= 0) & (res.coverage[0.9] <= 1))
         assert pooled[name] <= 0.9 + coverage_tolerance(N_SIMS, 0.9), name
+
+
+# ------------------------------------------ all four methods, 2 parameters
+TINY_SIMS = {"esmda": 100, "lm_ies": 100, "random_walk": 40, "nuts": 30}
+
+
+def _recording(fn, sds):  # type: ignore[no-untyped-def]
+    """Wrap a method so the posterior sd of every run is kept (contraction)."""
+
+    def run(p, rng):  # type: ignore[no-untyped-def]
+        post = fn(p, rng)
+        flat = post.draws.reshape(-1, post.draws.shape[-1])
+        sds.append(flat.std(axis=0))
+        return post
+
+    return run
+
+
+def _shrunk_lm_ies(p, rng):  # type: ignore[no-untyped-def]
+    post = lm_ies(p, n_members=100, seed=rng)
+    m = post.draws.mean(axis=(0, 1))
+    return Posterior(
+        draws=m + 0.5 * (post.draws - m), method="overconfident", kind="ensemble"
+    )
+
+
+@pytest.mark.slow
+def test_sbc_all_four_methods_on_a_tiny_control_problem(ccr_dynamic, capsys) -> None:  # type: ignore[no-untyped-def]
+    problem = _problem(ccr_dynamic, horizon=4, blocking=2)
+    assert problem.n_params == 2
+    assert problem.torch_forward is not None
+    prior_sd = 1.5 / np.sqrt(12.0)
+    methods = {
+        "esmda": (lambda p, rng: esmda(p, n_members=100, seed=rng), False),
+        "lm_ies": (lambda p, rng: lm_ies(p, n_members=100, seed=rng), False),
+        "random_walk": (
+            lambda p, rng: random_walk(
+                p, n_chains=16, n_draws=50, n_warmup=400, seed=rng
+            ),
+            False,
+        ),
+        "nuts": (
+            lambda p, rng: nuts(p, n_chains=1, n_draws=50, n_warmup=100, seed=rng),
+            True,
+        ),
+        "shrunk lm_ies (negative control)": (_shrunk_lm_ies, False),
+    }
+    rows = {}
+    for name, (fn, stacked) in methods.items():
+        sds: list = []
+        n_sims = TINY_SIMS.get(name, 100)
+        res = sbc(
+            problem,
+            _recording(fn, sds),
+            n_sims=n_sims,
+            n_rank_draws=19,
+            n_bins=5,
+            seed=11,
+            stacked=stacked,
+        )
+        sd = np.concatenate([np.ravel(v) for v in sds])
+        rows[name] = (n_sims, res, float(np.mean(sd)) / prior_sd)
+    lines = []
+    for name, (n_sims, res, contraction) in rows.items():
+        pooled = {lv: float(np.mean(res.coverage[lv])) for lv in (0.5, 0.9)}
+        lines.append(
+            f"| {name} | {n_sims} | {pooled[0.5]:.3f} | {pooled[0.9]:.3f} | "
+            f"±{coverage_tolerance(n_sims, 0.9):.3f} | {res.min_p_value:.3g} | "
+            f"{contraction:.3f} |"
+        )
+    with capsys.disabled():
+        print(
+            "\nSBC on a 2-parameter control problem (horizon 4, blocking 2):\n"
+            "| method | sims | 50 % band coverage | 90 % band coverage | tolerance "
+            "| min rank p | posterior sd / prior sd |\n"
+            "| --- | --- | --- | --- | --- | --- | --- |\n" + "\n".join(lines)
+        )
+    for name, (n_sims, res, contraction) in rows.items():
+        pooled = float(np.mean(res.coverage[0.9]))
+        ok = (
+            abs(pooled - 0.9) <= coverage_tolerance(n_sims, 0.9)
+            and res.min_p_value > 0.001
+        )
+        assert contraction < 0.5, name  # the data inform the controls
+        if name.startswith("shrunk"):
+            assert not ok, "the overconfident control must fail"
+        else:
+            assert ok, (name, pooled, res.min_p_value)
