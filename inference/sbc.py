@@ -18,7 +18,7 @@ tested.
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -32,6 +32,13 @@ from inference.problem import InverseProblem
 
 Array = npt.NDArray[np.floating[Any]]
 Method = Callable[[InverseProblem, np.random.Generator], Posterior]
+Mapper = Callable[[Callable[[Any], Any], list[Any]], Iterable[Any]]
+
+
+def _run_one(job: tuple[Method, InverseProblem, np.random.Generator]) -> Array:
+    """One simulation's posterior draws (module level, so that it pickles)."""
+    method, problem, rng = job
+    return method(problem, rng).draws
 
 
 @dataclass(frozen=True)
@@ -149,6 +156,7 @@ def sbc(
     seed: SeedLike = None,
     *,
     stacked: bool = False,
+    mapper: Mapper | None = None,
 ) -> SBCResult:
     """Run simulation-based calibration of ``method`` on ``problem``'s prior.
 
@@ -172,11 +180,21 @@ def sbc(
     seed : int, Generator or None
     stacked : bool
         Run the method once on :func:`stack_problems` of all simulations.
+    mapper : callable, optional
+        ``mapper(fn, items) -> iterable of results in the order of items``, the
+        way the simulations are run (default: the built-in ``map``, one after
+        the other). Pass an engine's map, e.g. ``bayes_ccr.fleet``'s
+        ``make_engine("local").map``, to spread them over processes or a
+        cluster; ``fn`` and each item (problem, method, Generator) are then
+        pickled. Each simulation has its own spawned Generator, so the result
+        does not depend on the mapper. Not with ``stacked=True`` (one run).
 
     Returns
     -------
     SBCResult
     """
+    if stacked and mapper is not None:
+        raise ValueError("stacked=True runs the method once: there is nothing to map")
     if (n_rank_draws + 1) % n_bins:
         raise ValueError(
             f"n_bins={n_bins} must divide n_rank_draws + 1 = {n_rank_draws + 1}"
@@ -197,10 +215,15 @@ def sbc(
         per_sim = [blocks[:, :, i] for i in range(n_sims)]
     else:
         child_seeds = rng.spawn(n_sims)
-        per_sim = []
-        for i in range(n_sims):
-            sim_problem = dataclasses.replace(problem, observations=data[i])
-            per_sim.append(method(sim_problem, child_seeds[i]).draws)
+        jobs = [
+            (method, dataclasses.replace(problem, observations=data[i]), child_seeds[i])
+            for i in range(n_sims)
+        ]
+        per_sim = list((map if mapper is None else mapper)(_run_one, jobs))
+        if len(per_sim) != n_sims:
+            raise ValueError(
+                f"mapper returned {len(per_sim)} results for {n_sims} simulations"
+            )
     for i, draws_i in enumerate(per_sim):
         ranks[i] = np.sum(thinned(draws_i, n_rank_draws) < truths[i], axis=0)
         flat = draws_i.reshape(-1, problem.n_params)
