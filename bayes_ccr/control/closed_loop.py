@@ -110,6 +110,12 @@ class ClosedLoopConfig:
     replan_every : steps between CCR-MPC plans (1: receding horizon; at least
         the horizon: batch, one open-loop plan applied in turn)
     seed : one seed for the data, the model, the plant noise and the planner
+    building : :class:`~bayes_ccr.plant.RCBuilding` fields that differ from the
+        default house (e.g. ``{"rea": 5.0, "window_area": 4.0}``); used by the
+        plant and by the training data of a model fitted here. ``None``: the
+        default house.
+    heat_pump_size : electrical ``p_max`` (kW) of the heat pump; ``None``: the
+        default size of ``heat_pump``.
     """
 
     weather: str = "greensboro"
@@ -128,6 +134,8 @@ class ClosedLoopConfig:
     forecast: str = "xgboost"
     replan_every: int = 1
     seed: int = 0
+    building: dict[str, float] | None = None
+    heat_pump_size: float | None = None
 
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLERS:
@@ -146,6 +154,39 @@ class ClosedLoopConfig:
             )
         if self.heat_pump not in ("gshp", "ashp"):
             raise ValueError(f"heat_pump must be gshp or ashp, got {self.heat_pump!r}")
+        # Built once here so that a bad house fails on construction, naming the field.
+        self.make_building()
+        self.make_heat_pump()
+
+    def make_building(self) -> Any:
+        """The :class:`~bayes_ccr.plant.RCBuilding` of this run."""
+        from dataclasses import fields
+
+        from bayes_ccr.plant import RCBuilding
+
+        if self.building is None:
+            return RCBuilding()
+        known = {f.name for f in fields(RCBuilding)}
+        unknown = sorted(set(self.building) - known)
+        if unknown:
+            raise ValueError(
+                f"unknown building parameter(s) {', '.join(unknown)}; "
+                f"RCBuilding has {', '.join(sorted(known))}"
+            )
+        return RCBuilding(**self.building)
+
+    def make_heat_pump(self) -> Any:
+        """The :class:`~bayes_ccr.plant.HeatPump` of this run."""
+        from bayes_ccr.plant import HeatPump
+
+        if self.heat_pump_size is None:
+            return HeatPump.default(self.heat_pump)
+        size = self.heat_pump_size
+        if isinstance(size, bool) or not isinstance(size, int | float):
+            raise ValueError(f"heat_pump_size must be a number (kW), got {size!r}")
+        if self.heat_pump == "gshp":
+            return HeatPump.gshp(p_max=float(size))
+        return HeatPump.ashp(p_max=float(size))
 
 
 def start_time(start: str, weather: pd.DataFrame) -> pd.Timestamp:
@@ -163,6 +204,7 @@ def fit_default_model(
     days: float,
     *,
     heat_pump: Any = None,
+    building: Any = None,
     expert: str = "gp",
     gate: str = "softmax",
     n_clusters: int | None = 2,
@@ -171,7 +213,8 @@ def fit_default_model(
     """Simulate ``days`` of exciting emulator data ending at ``end`` and fit on it.
 
     Returns the fitted model and the training data (the model never sees
-    anything at or after ``end``).
+    anything at or after ``end``). ``building`` and ``heat_pump`` default to the
+    plant generator's default house and GSHP.
     """
     from bayes_ccr.ccr import BayesianCCR
     from bayes_ccr.ccr.experts.gp import LargeClusterWarning
@@ -183,7 +226,12 @@ def fit_default_model(
         if begin < weather.index[0]:
             raise ValueError(f"{days} training days are more than a year of weather")
     data = generate_dataset(
-        weather, days=days, start=begin, heat_pump=heat_pump, seed=seed
+        weather,
+        days=days,
+        start=begin,
+        building=building,
+        heat_pump=heat_pump,
+        seed=seed,
     )
     data = data.set_index("time")
     assert data.index[-1] < end
@@ -273,14 +321,7 @@ def run_closed_loop_experiment(
     receives the ``controller``, the ``plant`` and its ``history`` (for reports).
     """
     from bayes_ccr.data.weather import load_weather
-    from bayes_ccr.plant import (
-        HeatPump,
-        PIController,
-        Plant,
-        RCBuilding,
-        Scenario,
-        Thermostat,
-    )
+    from bayes_ccr.plant import PIController, Plant, Scenario, Thermostat
 
     weather = load_weather(config.weather)
     t0 = start_time(config.start, weather)
@@ -293,9 +334,10 @@ def run_closed_loop_experiment(
             f"(+ the {config.horizon}-step horizon) "
             f"lies outside the weather year {weather.index[0]} .. {weather.index[-1]}"
         )
-    hp = HeatPump.default(config.heat_pump)
+    hp = config.make_heat_pump()
+    building = config.make_building()
     scenario = Scenario()
-    plant = Plant(RCBuilding(), hp, weather, scenario, start=t0, seed=config.seed + 1)
+    plant = Plant(building, hp, weather, scenario, start=t0, seed=config.seed + 1)
     name = config.controller
     fit_info: dict[str, Any] = {}
     if name == "thermostat":
@@ -316,6 +358,7 @@ def run_closed_loop_experiment(
                 t0,
                 config.train_days,
                 heat_pump=hp,
+                building=building,
                 expert=config.expert,
                 gate=config.gate,
                 n_clusters=config.n_clusters,
