@@ -3,8 +3,10 @@
 (a) synthetic data with known noise, for every expert type and the full mixture,
 with both negative controls (variances x0.25: overconfident; x4: underconfident)
 that must fail the same check; (b) emulator data (15-min plant, dynamic model,
-blocked split in time); (c) GSHP.csv with blocked splits inside year 1 (numbers
-printed; only what holds is asserted).
+blocked split in time) for every expert type (poly and exact GP calibrated;
+sparse GP's coverage within tolerance; BNN not overconfident, too wide at the
+centre); (c) GSHP.csv with blocked splits inside year 1, poly experts
+(numbers printed; only what holds is asserted).
 """
 
 from __future__ import annotations
@@ -179,6 +181,32 @@ def test_emulator_poly_dynamic_model_is_calibrated(emulator_split, capsys) -> No
     assert abs(rho) < 0.3
     assert all(coverage_ok(s).values())
     assert s["pit_pvalue"] > PIT_ALPHA
+
+
+def test_emulator_gp_dynamic_model_is_calibrated(emulator_split, capsys) -> None:  # type: ignore[no-untyped-def]
+    """Exact-GP experts, the same 300 held-out steps and checks as poly
+    (measured coverage 0.53/0.84/0.92/0.97, PIT p = 0.79, lag-1 r = -0.16)."""
+    s, rho = _dynamic_summary("gp", emulator_split)
+    _show(f"emulator, exact-GP dynamic model (lag-1 r = {rho:.2f})", s, capsys)
+    assert abs(rho) < 0.3
+    assert all(coverage_ok(s).values())
+    assert s["pit_pvalue"] > PIT_ALPHA
+
+
+@pytest.mark.slow
+def test_emulator_bnn_dynamic_model_is_not_overconfident(
+    emulator_split, capsys
+) -> None:  # type: ignore[no-untyped-def]
+    """BNN experts: measured coverage 0.71/0.92/0.94/0.97, PIT p ~ 3e-11: too
+    wide at the centre, close at the outer levels.  Lag-1 r = 0.32, so the indicators are correlated: the
+    tolerance uses n / ((1 + r)/(1 - r)), the AR(1) variance inflation.
+    Asserted: no level covers less than nominal beyond that tolerance."""
+    s, rho = _dynamic_summary("bnn", emulator_split)
+    _show(f"emulator, BNN dynamic model (lag-1 r = {rho:.2f})", s, capsys)
+    r = max(rho, 0.0)
+    n_eff = int(s["n"] * (1 - r) / (1 + r))
+    for k, v in s["coverage"].items():
+        assert v >= float(k) - coverage_tolerance(n_eff, float(k)), k
 
 
 @pytest.mark.slow
