@@ -39,6 +39,7 @@ app.command("simulate")(simulate)
 from bayes_ccr.commands.calibrate import calibrate as _calibrate  # noqa: E402
 from bayes_ccr.commands.demo import demo as _demo  # noqa: E402
 from bayes_ccr.commands.fit import fit as _fit  # noqa: E402
+from bayes_ccr.commands.fleet import fleet as _fleet  # noqa: E402
 from bayes_ccr.commands.forecast import forecast as _forecast  # noqa: E402
 from bayes_ccr.commands.loop import closed_loop as _closed_loop  # noqa: E402
 from bayes_ccr.commands.loop import control as _control  # noqa: E402
@@ -51,6 +52,7 @@ app.command("control")(_control)
 app.command("closed-loop")(_closed_loop)
 app.command("report")(_report)
 app.command("calibrate")(_calibrate)
+app.command("fleet")(_fleet)
 
 
 def main() -> None:

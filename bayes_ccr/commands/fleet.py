@@ -1,0 +1,216 @@
+"""``bayes-ccr fleet``: many houses in closed loop, serial or on dask."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from bayes_ccr.commands.common import ConfigOption, fail, limit_threads
+
+__all__ = ["fleet"]
+
+#: Exit status cap: a shell reserves 126 and above.
+MAX_EXIT = 125
+
+
+def _controllers(values: list[str]) -> tuple[str, ...]:
+    """Repeated ``--controller`` options, each may be a comma-separated list."""
+    out = [c.strip() for v in values for c in v.split(",")]
+    if any(not c for c in out):
+        fail(f"--controller has an empty name in {values!r}")
+    return tuple(out)
+
+
+def _method_settings(
+    controllers: tuple[str, ...], members: int, max_iter: int, draws: int, chains: int
+) -> dict[str, dict[str, Any]]:
+    """The inverse-method keywords of each CCR controller (as ``closed-loop``)."""
+    out: dict[str, dict[str, Any]] = {}
+    for c in controllers:
+        if c in ("ccr-ies", "ccr-esmda"):
+            out[c] = {"n_members": members}
+        if c == "ccr-ies":
+            out[c]["max_iter"] = max_iter
+        if c == "ccr-nuts":
+            out[c] = {"n_draws": draws, "n_warmup": draws, "n_chains": chains}
+    return out
+
+
+def fleet(
+    out: Annotated[Path, typer.Option("--out", help="Output directory.")],
+    houses: Annotated[
+        int | None,
+        typer.Option(help="Number of houses drawn from the documented ranges."),
+    ] = None,
+    houses_file: Annotated[
+        Path | None,
+        typer.Option(
+            "--houses-file",
+            help="JSON list of houses (as DIR/houses.json) instead of --houses.",
+        ),
+    ] = None,
+    weather: Annotated[
+        str, typer.Option(help="greensboro, sandpoint or a weather CSV.")
+    ] = "greensboro",
+    start: Annotated[
+        str, typer.Option(help="First day of the evaluation window, MM-DD.")
+    ] = "01-15",
+    days: Annotated[float, typer.Option(help="Days in the evaluation window.")] = 1.0,
+    controller: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="Controller(s): repeat the option or separate by commas "
+            "(thermostat, pi, oracle, ccr-nm, ccr-ies, ccr-esmda, ccr-nuts)."
+        ),
+    ] = None,
+    scheduler: Annotated[
+        str,
+        typer.Option(
+            help="local (a LocalCluster), none (serial, here) or a dask scheduler "
+            "address such as tcp://10.0.0.5:8786."
+        ),
+    ] = "local",
+    workers: Annotated[
+        int | None,
+        typer.Option(
+            help="Local workers (default: the cores), or workers to wait for at "
+            "an address."
+        ),
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Fleet seed (houses and runs).")] = 0,
+    resume: Annotated[
+        bool,
+        typer.Option(help="Skip houses whose results in OUT record the same run."),
+    ] = True,
+    progress: Annotated[
+        bool, typer.Option(help="Progress bar with ETA on stderr.")
+    ] = True,
+    horizon: Annotated[int, typer.Option(help="Planning horizon in steps.")] = 96,
+    blocking: Annotated[int, typer.Option(help="Steps per control block.")] = 4,
+    members: Annotated[int, typer.Option(help="Ensemble size (ES-MDA, LM-IES).")] = 100,
+    max_iter: Annotated[int, typer.Option(help="LM-IES iterations per step.")] = 10,
+    draws: Annotated[int, typer.Option(help="NUTS draws per chain.")] = 200,
+    chains: Annotated[int, typer.Option(help="NUTS chains.")] = 2,
+    forecast: Annotated[
+        str, typer.Option(help="xgboost | persistence | perfect.")
+    ] = "xgboost",
+    expert: Annotated[str, typer.Option(help="Expert of each house's model.")] = "gp",
+    train_days: Annotated[
+        float, typer.Option(help="Days of emulator data each house's model fits on.")
+    ] = 28.0,
+    config: Annotated[Path | None, ConfigOption()] = None,
+) -> None:
+    """Run a fleet of houses in closed loop, each with its own model and controller.
+
+    Every house (drawn from the ranges documented in bayes_ccr.fleet.houses, or
+    read from --houses-file) runs under every --controller on the site's TMY
+    weather; CCR controllers fit a model per house on its own emulator data.
+    Writes OUT/houses/<id>/<controller>/results.json (+ trajectories.csv),
+    OUT/houses.json, OUT/fleet.json (per controller: mean and 10/50/90 %
+    quantiles of discomfort_kh, energy_kwh, energy_cost, total_cost over the
+    houses; failures with house id and error; engine throughput and bytes per
+    task) and OUT/report/index.html. A failed task is retried once, then
+    reported; the others are kept. Exit status: the number of failed tasks
+    (capped at 125); 0 when all ran; 2 with no fleet.json for a bad option.
+    """
+    from bayes_ccr.fleet import (
+        FleetConfig,
+        draw_houses,
+        load_houses,
+        make_engine,
+        parse_scheduler,
+        run_fleet,
+    )
+
+    limit_threads()
+    if (houses is None) == (houses_file is None):
+        fail("give exactly one of --houses N and --houses-file FILE")
+    if houses is not None and houses < 1:
+        fail(f"--houses must be a positive number of houses, got {houses}")
+    names = _controllers(controller or ["thermostat"])
+    try:
+        scheduler = parse_scheduler(scheduler)
+        if workers is not None and workers < 1:
+            raise ValueError(f"--workers must be a positive integer, got {workers}")
+        if scheduler == "none" and workers not in (None, 1):
+            raise ValueError(
+                f"--workers {workers} needs a cluster: --scheduler none runs the "
+                "houses one after the other in this process"
+            )
+        if Path(weather).suffix.lower() == ".csv":
+            # Workers elsewhere resolve paths on their own file system.
+            weather = str(Path(weather).resolve())
+        cfg = FleetConfig(
+            weather=weather,
+            start=start,
+            days=days,
+            controllers=names,
+            seed=seed,
+            loop={
+                "horizon": horizon,
+                "blocking": blocking,
+                "forecast": forecast,
+                "expert": expert,
+                "train_days": train_days,
+            },
+            method_settings=_method_settings(names, members, max_iter, draws, chains),
+        )
+        _check_window(cfg)
+        if houses_file is not None:
+            fleet_houses = load_houses(houses_file)
+        else:
+            fleet_houses = draw_houses(int(houses or 0), seed)
+    except (ValueError, FileNotFoundError, OSError) as exc:
+        fail(str(exc))
+        return
+    try:
+        engine = make_engine(scheduler, workers)
+    except (ValueError, ImportError, OSError, TimeoutError) as exc:
+        fail(f"cannot start the {scheduler} engine: {exc}")
+        return
+    with engine:
+        summary = run_fleet(
+            fleet_houses, cfg, out, engine, resume=resume, progress=progress
+        )
+    typer.echo(
+        f"wrote {out / 'fleet.json'}: {summary['n_tasks']} tasks, "
+        f"{summary['n_resumed']} resumed, {summary['n_failed']} failed"
+    )
+    for name, e in summary["controllers"].items():
+        kh, cost = e["discomfort_kh"], e["total_cost"]
+        if kh["mean"] is None:
+            typer.echo(f"  {name:11s} no finished house")
+            continue
+        typer.echo(
+            f"  {name:11s} {e['n_houses']} houses  K·h mean {kh['mean']:.3f} "
+            f"(q10 {kh['q10']:.3f}, q50 {kh['q50']:.3f}, q90 {kh['q90']:.3f})  "
+            f"total cost mean {cost['mean']:.3f}"
+        )
+    for f in summary["failures"]:
+        typer.echo(
+            f"  FAILED {f['house_id']}/{f['controller']} after {f['attempts']} "
+            f"attempts: {f['error']}",
+            err=True,
+        )
+    if summary["n_failed"]:
+        raise typer.Exit(code=min(summary["n_failed"], MAX_EXIT))
+
+
+def _check_window(cfg: Any) -> None:
+    """The evaluation window (+ horizon) must lie inside the weather year."""
+    import pandas as pd
+
+    from bayes_ccr.control.closed_loop import start_time
+    from bayes_ccr.data.weather import load_weather
+
+    wx = load_weather(cfg.weather)
+    t0 = start_time(cfg.start, wx)
+    step = wx.index[1] - wx.index[0]
+    n = round(pd.Timedelta(days=cfg.days) / step) + int(cfg.loop["horizon"]) + 1
+    if t0 < wx.index[0] or t0 + step * n > wx.index[-1]:
+        raise ValueError(
+            f"the window {t0} + {cfg.days:g} days (+ the {cfg.loop['horizon']}-step "
+            f"horizon) lies outside the weather year {wx.index[0]} .. {wx.index[-1]}"
+        )
