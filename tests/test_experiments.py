@@ -34,7 +34,7 @@ def test_surrogate_view_follows_the_plan_behind_each_applied_control() -> None:
     )
     pred = surrogate_view(ctrl, 7)
     med = pred[:, 0]
-    assert np.isnan(med[0]) and np.isnan(med[4]) and np.isnan(med[5])
+    assert np.isnan(med[[0, 4, 5]]).all()
     assert med[1:4].tolist() == [20.0, 20.5, 21.0]  # offsets 0, 1, 2 of plan 1
     assert med[6] == 19.0
     assert np.array_equal(pred[:, 1], med, equal_nan=True)  # constant draws
