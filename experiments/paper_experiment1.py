@@ -29,14 +29,17 @@ time, warm-started from the day before) mode.
 
 Reported as the paper does: R² (Eqn 48) and discomfort (Eqn 49, the mean squared
 deviation from the set-point) of the GSHP machine's temperature under the chosen
-controls; and R² of the corrected states against the true weather. These are
-**surrogate-only numbers**: there is no EnergyPlus here to apply the controls to,
-so nothing says the real zone would follow (the closed-loop experiments judge on
-a plant). Two more columns keep that honest: the fraction of set-point days
-inside the machine's own 90 % predictive interval, and the fraction of chosen
-controls outside the range the machine was trained on. The paper's set-point
-rises to 25 °C where year 1's zone never exceeded 21.1 °C, so a *reachable*
-staircase (16-20 °C, the same shape) is run beside it.
+controls; and the error of the corrected states against the true weather (RMSE
+in units of each variable's training spread, averaged: "states nRMSE"), with the
+Box machine's R² on the measured Box temperature. These are **surrogate-only
+numbers**: there is no EnergyPlus here to apply the controls to, so nothing says
+the real zone would follow (the closed-loop experiments judge on a plant). Two
+more columns keep that honest: the fraction of set-point days inside the
+machine's own 90 % predictive interval, and the fraction of chosen signals at a
+bound of the training range (the bounds keep every control inside it; a signal
+pinned there is the optimiser asking for more than the data show). The paper's
+set-point rises to 25 °C where year 1's zone never exceeded 21.1 °C, so a
+*reachable* staircase (16-20 °C, the same shape) is run beside it.
 
 Writes ``reports/paper_experiment1/`` (results.json, table.md, one PNG per block).
 """
@@ -207,7 +210,8 @@ def choose_controls(
     prev = None
     for t in range(days):
         out[t] = solve(problem(slice(t, t + 1)), method, seed + t, init=prev)
-        prev = out[t]  # warm start: yesterday's signals
+        # Warm start: yesterday's signals, nudged off the bounds (NM starts inside).
+        prev = lo + np.clip((out[t] - lo) / (hi - lo), 1e-3, 1 - 1e-3) * (hi - lo)
     return out
 
 
@@ -293,7 +297,10 @@ def run_block(start: int, n_days: int, args: argparse.Namespace) -> dict[str, An
                 gshp_rows[:, ctrl_idx] = U
                 dist = gshp.predict_dist(gshp_rows)
                 lo90, hi90 = dist.interval(LEVEL)
-                outside = (u_lo > U) | (u_hi < U)
+                # Within 1 % of the range's edge: the optimiser pushed a signal
+                # as far as the training data reach (the bounds forbid beyond).
+                edge = 0.01 * (u_hi - u_lo)
+                at_bounds = (u_lo + edge >= U) | (u_hi - edge <= U)
                 run = {
                     "method": method,
                     "mode": mode,
@@ -301,7 +308,7 @@ def run_block(start: int, n_days: int, args: argparse.Namespace) -> dict[str, An
                     "r2": r2(sp, dist.mean),
                     "discomfort_eqn49": discomfort(dist.mean, sp),
                     "setpoint_in_90": coverage(sp, lo90, hi90),
-                    "controls_outside_training": float(outside.mean()),
+                    "controls_at_bounds": float(at_bounds.mean()),
                     "states_nrmse": states_error(S),
                     "box_r2_corrected": r2(t_box, box_predict(S)),
                     "seconds_states": t_states,
@@ -353,14 +360,14 @@ def to_markdown(results: list[dict[str, Any]]) -> str:
         "Surrogate-only numbers (no plant: see the module docstring).",
         "",
         "| block (day) | method | mode | set-point | R² | Eqn 49 (K²) | "
-        "set-point in 90 % | controls outside training | states nRMSE "
+        "set-point in 90 % | controls at a bound | states nRMSE "
         "(forecast → corrected) | Box R² (true → corrected states) | s |",
         "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     lines += [
         f"| {b['block_start_day']} | {r['method']} | {r['mode']} | "
         f"{r['setpoint']} | {r['r2']:.3f} | {r['discomfort_eqn49']:.2f} | "
-        f"{r['setpoint_in_90']:.2f} | {r['controls_outside_training']:.2f} | "
+        f"{r['setpoint_in_90']:.2f} | {r['controls_at_bounds']:.2f} | "
         f"{b['forecast_states_nrmse']:.2f} → {r['states_nrmse']:.2f} | "
         f"{b['box_r2_true_states']:.2f} → {r['box_r2_corrected']:.2f} | "
         f"{r['seconds_states'] + r['seconds_controls']:.0f} |"
