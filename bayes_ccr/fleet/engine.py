@@ -296,7 +296,8 @@ class DaskEngine(Engine):
     On a ``LocalCluster`` the scheduler gives up on a task at its first lost
     worker (``distributed.scheduler.allowed-failures = 0``), so that a lost
     worker counts as one failed attempt of :meth:`Engine.run`'s retry, as an
-    exception does. A remote scheduler keeps its own setting (dask's default
+    exception does, and the workers' sampling profiler is off
+    (``distributed.worker.profile.enabled = False``). A remote scheduler keeps its own setting (dask's default
     reschedules a task 3 times) before the task's error reaches us.
     """
 
@@ -319,7 +320,13 @@ class DaskEngine(Engine):
         self._cluster: Any = None
         if scheduler == "local":
             n = available_cores() if n_workers is None else int(n_workers)
-            with dask.config.set({"distributed.scheduler.allowed-failures": 0}):
+            # No sampling profiler on the workers: it wakes every 10 ms, takes the
+            # GIL and walks the task's stack (there is no dashboard to show it).
+            local = {
+                "distributed.scheduler.allowed-failures": 0,
+                "distributed.worker.profile.enabled": False,
+            }
+            with dask.config.set(local):
                 self._cluster = LocalCluster(
                     n_workers=n,
                     threads_per_worker=1,
