@@ -26,7 +26,10 @@ thermostat excitation, the experiment-2 columns), and:
   from the setpoint); beside it is the discomfort the surrogate believed it
   achieved: the same measures on the plan's predicted median temperature for
   each applied control (lead 1 at a fresh plan, lead j+1 j steps after it).
-  Thermostat, PI and the oracle run the same window for reference.
+  Thermostat, PI and the oracle run the same window for reference. Every
+  controller sees the true weather (a 500-step plan is beyond the XGBoost
+  forecaster's 96 leads, and the table is about forward models, not forecasts;
+  ``experiments.closed_loop_weeks`` plans on forecasts).
 
 Writes ``reports/paper_experiment2/`` (table1.json/.md, table2.json/.md, one
 folder per run with results.json and trajectories.csv, and table2.png).
@@ -232,12 +235,16 @@ def _figure(rows: list[dict[str, Any]], path: Path) -> None:
         rs = [r for r in ccr if r["mode"] == mode]
         x = np.arange(len(rs))
         ax.bar(x - 0.2, [r["discomfort_kh"] for r in rs], 0.4, label="plant")
+        belief = [r["surrogate_discomfort_kh"] for r in rs]
         ax.bar(
             x + 0.2,
-            [r["surrogate_discomfort_kh"] for r in rs],
+            [np.nan if b is None else b for b in belief],
             0.4,
             label="surrogate's belief",
         )
+        for i, b in enumerate(belief):
+            if b is None:  # every plan diverged: the thermostat ran the window
+                ax.annotate("no plan", (i + 0.2, 0), rotation=90, fontsize=7)
         ax.set_xticks(x, [r["model"] for r in rs], rotation=30, ha="right")
         ax.set_title(f"{mode}: discomfort over {N_STEPS} steps")
         for ref in (r for r in rows if r.get("mode") == "reference"):
@@ -325,6 +332,7 @@ def main(argv: list[str] | None = None) -> int:
                 horizon=args.steps if batch else 96,
                 replan_every=args.steps if batch else args.replan,
                 method_settings={"n_members": args.members, "max_iter": 10},
+                forecast="perfect",
                 seed=args.seed,
             )
             keep: dict[str, Any] = {}
