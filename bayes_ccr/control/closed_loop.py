@@ -109,6 +109,7 @@ class ClosedLoopConfig:
     forecast : "xgboost", "persistence" or "perfect" weather for CCR-MPC
     replan_every : steps between CCR-MPC plans (1: receding horizon; at least
         the horizon: batch, one open-loop plan applied in turn)
+    warm_start : start each CCR-MPC plan from the previous posterior, shifted
     seed : one seed for the data, the model, the plant noise and the planner
     building : :class:`~bayes_ccr.plant.RCBuilding` fields that differ from the
         default house (e.g. ``{"rea": 5.0, "window_area": 4.0}``); used by the
@@ -133,6 +134,7 @@ class ClosedLoopConfig:
     weights: ControlWeights = field(default_factory=ControlWeights)
     forecast: str = "xgboost"
     replan_every: int = 1
+    warm_start: bool = True
     seed: int = 0
     building: dict[str, float] | None = None
     heat_pump_size: float | None = None
@@ -380,6 +382,7 @@ def run_closed_loop_experiment(
             method_settings=dict(config.method_settings),
             weights=config.weights,
             replan_every=config.replan_every,
+            warm_start=config.warm_start,
         )
         source = make_forecast_source(
             config.forecast, weather, t0, model.spec.exogenous, seed=config.seed

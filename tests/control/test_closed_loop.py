@@ -81,22 +81,16 @@ def test_warm_start_lowers_forward_evaluations(tmp_path, poly_model):
     _, kw = _run(
         "ccr-ies", tmp_path, model=poly_model, days=0.2, method_settings=settings
     )
-    from bayes_ccr.control import mpc
-
     cold_cfg = ClosedLoopConfig(
-        start="01-20", days=0.2, controller="ccr-ies", method_settings=settings, **FAST
+        start="01-20",
+        days=0.2,
+        controller="ccr-ies",
+        method_settings=settings,
+        warm_start=False,
+        **FAST,
     )
-    orig = mpc.MPCSettings.__init__
-
-    def no_warm(self, *a, **k):
-        orig(self, *a, **{**k, "warm_start": False})
-
-    mpc.MPCSettings.__init__ = no_warm  # type: ignore[method-assign]
-    try:
-        keep = {}
-        run_closed_loop_experiment(cold_cfg, model=poly_model, keep=keep)
-    finally:
-        mpc.MPCSettings.__init__ = orig  # type: ignore[method-assign]
+    keep = {}
+    run_closed_loop_experiment(cold_cfg, model=poly_model, keep=keep)
 
     def evals(recs):
         # Mean forward evaluations per planned step, the first (cold) plan left out.
