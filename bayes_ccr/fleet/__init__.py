@@ -22,6 +22,7 @@ from bayes_ccr.fleet.engine import (
     parse_scheduler,
     pin_threads,
     spawn_seeds,
+    tune_malloc,
 )
 from bayes_ccr.fleet.houses import (
     ASHP_SHARE,
@@ -73,6 +74,7 @@ __all__ = [
     "spawn_seeds",
     "summarize",
     "task_seed",
+    "tune_malloc",
     "write_fleet_report",
     "write_task_result",
 ]

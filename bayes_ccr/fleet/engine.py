@@ -47,6 +47,7 @@ __all__ = [
     "parse_scheduler",
     "pin_threads",
     "spawn_seeds",
+    "tune_malloc",
 ]
 
 _ADDRESS = re.compile(r"^((tcp|tls|ws|wss|ucx|inproc)://)?[\w.\-\[\]:]+:\d+$")
@@ -134,10 +135,43 @@ def _pinned_call(fn: Callable[[Any], Any], item: Any) -> tuple[Any, float, float
     return value, time.perf_counter() - tic, time.process_time() - cpu
 
 
+_MALLOC_TUNED = False
+
+
+def tune_malloc() -> bool:
+    """Undo, in a dask worker, what ``MALLOC_TRIM_THRESHOLD_`` does to glibc.
+
+    dask's nanny starts workers with ``MALLOC_TRIM_THRESHOLD_=65536`` (to hand
+    freed memory back to the OS). Setting that variable also freezes glibc's
+    mmap threshold at 128 KiB, so every larger temporary array is a fresh
+    ``mmap`` whose pages fault in one by one: a CCR-MPC closed loop took 2.1
+    million minor page faults and 1.6 times the wall time of the same run
+    outside dask (measured on this machine; 9 thousand faults there). Raising
+    both thresholds (arrays below 32 MiB from the heap, trim above 64 MiB)
+    brings it back to the serial time. Linux/glibc only; returns whether it
+    took effect (once per process).
+    """
+    global _MALLOC_TUNED
+    if _MALLOC_TUNED:
+        return True
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        m_trim_threshold, m_mmap_threshold = -1, -3
+        ok = libc.mallopt(m_mmap_threshold, 32 * 2**20) == 1
+        ok = libc.mallopt(m_trim_threshold, 64 * 2**20) == 1 and ok
+    except (OSError, AttributeError):  # not glibc
+        return False
+    _MALLOC_TUNED = ok
+    return ok
+
+
 def _pinned_blob(blob: bytes) -> tuple[Any, float, float]:
-    """:func:`_pinned_call` on a cloudpickled ``(fn, item)`` (see DaskEngine.run)."""
+    """:func:`_pinned_call` on a cloudpickled ``(fn, item)`` in a dask worker."""
     import cloudpickle
 
+    tune_malloc()
     fn, item = cloudpickle.loads(blob)
     return _pinned_call(fn, item)
 
@@ -297,8 +331,10 @@ class DaskEngine(Engine):
     worker (``distributed.scheduler.allowed-failures = 0``), so that a lost
     worker counts as one failed attempt of :meth:`Engine.run`'s retry, as an
     exception does, and the workers' sampling profiler is off
-    (``distributed.worker.profile.enabled = False``). A remote scheduler keeps its own setting (dask's default
-    reschedules a task 3 times) before the task's error reaches us.
+    (``distributed.worker.profile.enabled = False``). A remote scheduler keeps
+    its own setting (dask's default reschedules a task 3 times) before the
+    task's error reaches us. On every worker, local or remote, the first task
+    calls :func:`tune_malloc`.
     """
 
     def __init__(

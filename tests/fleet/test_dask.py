@@ -194,3 +194,27 @@ def test_experiment_seed_repetitions_through_the_engine(tmp_path, local2):
     )
     for s in seeds:
         assert (tmp_path / "dask/greensboro/pi" / f"seed-{s}/results.json").is_file()
+
+
+def _faults_of_temporaries(n: int) -> int:
+    """Minor page faults of ``n`` 1 MiB temporary arrays, in this thread."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_THREAD).ru_minflt
+    for _ in range(n):
+        a = np.ones(131_072)  # 1 MiB: above glibc's frozen 128 KiB mmap threshold
+        a.sum()
+    return resource.getrusage(resource.RUSAGE_THREAD).ru_minflt - before
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc malloc")
+def test_workers_reuse_heap_memory_for_temporaries(local2):
+    # dask starts workers with MALLOC_TRIM_THRESHOLD_ set, which makes every
+    # array above 128 KiB a fresh mmap (256 page faults per MiB); the engine's
+    # tune_malloc puts them back on the heap.
+    (faults,) = local2.map(_faults_of_temporaries, [500])
+    assert faults < 500 * 256 / 10
+    flags = local2.client.run(
+        lambda: __import__("bayes_ccr.fleet.engine").fleet.engine._MALLOC_TUNED
+    )
+    assert all(flags.values())
