@@ -28,6 +28,7 @@ import logging
 import os
 import pickle
 import re
+import socket
 import time
 import traceback
 from collections.abc import Callable, Iterator, Sequence
@@ -82,6 +83,10 @@ class Outcome:
     cpu_s : float
         CPU seconds of the worker process in the task (last attempt); below
         ``compute_s`` when other jobs share the worker's core.
+    started_at : float
+        Unix time the last attempt started on its worker.
+    worker : str
+        ``host:pid`` of the process that ran the last attempt.
     """
 
     index: int
@@ -94,6 +99,8 @@ class Outcome:
     bytes_sent: int
     bytes_returned: int
     cpu_s: float = 0.0
+    started_at: float = 0.0
+    worker: str = ""
 
 
 def spawn_seeds(seed: int, n: int) -> list[int]:
@@ -127,12 +134,19 @@ def pin_threads(n: int = 1) -> None:
     threadpool_limits(n)
 
 
-def _pinned_call(fn: Callable[[Any], Any], item: Any) -> tuple[Any, float, float]:
-    """Run ``fn(item)`` single-threaded; return (value, wall seconds, CPU seconds)."""
+_Timed = tuple[Any, float, float, float, str]
+
+
+def _pinned_call(fn: Callable[[Any], Any], item: Any) -> _Timed:
+    """Run ``fn(item)`` single-threaded.
+
+    Returns the value, wall and CPU seconds, the Unix start time and ``host:pid``.
+    """
     pin_threads(1)
-    tic, cpu = time.perf_counter(), time.process_time()
+    start, tic, cpu = time.time(), time.perf_counter(), time.process_time()
     value = fn(item)
-    return value, time.perf_counter() - tic, time.process_time() - cpu
+    wall, cpu = time.perf_counter() - tic, time.process_time() - cpu
+    return value, wall, cpu, start, f"{socket.gethostname()}:{os.getpid()}"
 
 
 _MALLOC_TUNED = False
@@ -167,7 +181,7 @@ def tune_malloc() -> bool:
     return ok
 
 
-def _pinned_blob(blob: bytes) -> tuple[Any, float, float]:
+def _pinned_blob(blob: bytes) -> _Timed:
     """:func:`_pinned_call` on a cloudpickled ``(fn, item)`` in a dask worker."""
     import cloudpickle
 
@@ -289,7 +303,7 @@ class SerialEngine(Engine):
             sent = _size((fn, item))
             for attempt in range(1, retries + 2):
                 try:
-                    value, seconds, cpu = _pinned_call(fn, item)
+                    value, seconds, cpu, start, where = _pinned_call(fn, item)
                 except Exception as exc:
                     err, tb = _describe(exc), traceback.format_exc()
                     if attempt <= retries:
@@ -307,6 +321,8 @@ class SerialEngine(Engine):
                         sent,
                         _size(value),
                         cpu,
+                        start,
+                        where,
                     )
                 break
 
@@ -421,7 +437,7 @@ class DaskEngine(Engine):
         for fut in pending:
             i, attempt = index.pop(fut.key)
             if fut.status == "finished":
-                value, seconds, cpu = fut.result()
+                value, seconds, cpu, start, where = fut.result()
                 yield Outcome(
                     i,
                     True,
@@ -433,6 +449,8 @@ class DaskEngine(Engine):
                     sent[i],
                     _size(value),
                     cpu,
+                    start,
+                    where,
                 )
                 fut.release()
                 continue

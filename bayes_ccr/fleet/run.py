@@ -528,6 +528,9 @@ def run_fleet(
                     "task": t.identity(),
                     "attempts": o.attempts,
                     "compute_s": o.compute_s,
+                    "cpu_s": o.cpu_s,
+                    "started_at": o.started_at,
+                    "worker": o.worker,
                     "warnings": o.value["warnings"],
                 }
                 write_task_result(out / "houses" / t.key, o.value, extra)

@@ -56,7 +56,8 @@ def _comparable(run_dir: Path) -> dict[str, Any]:
         for k in TIMING:
             data.pop(k)
         data.get("fit", {}).pop("fit_time_s", None)
-        data["run_info"].pop("compute_s", None)
+        for k in ("compute_s", "cpu_s", "started_at", "worker"):
+            data["run_info"].pop(k)
         traj = pd.read_csv(res.parent / "trajectories.csv", index_col=0)
         traj = traj.drop(columns=[c for c in traj.columns if c.endswith("time_s")])
         out[key] = (data, traj.to_csv())
