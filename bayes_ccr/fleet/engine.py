@@ -346,7 +346,9 @@ class DaskEngine(Engine):
     On a ``LocalCluster`` the scheduler gives up on a task at its first lost
     worker (``distributed.scheduler.allowed-failures = 0``), so that a lost
     worker counts as one failed attempt of :meth:`Engine.run`'s retry, as an
-    exception does, and the workers' sampling profiler is off
+    exception does, a worker holds one task at a time
+    (``distributed.scheduler.worker-saturation = 1.0``: the next goes to
+    whichever worker frees up first) and the workers' sampling profiler is off
     (``distributed.worker.profile.enabled = False``). A remote scheduler keeps
     its own setting (dask's default reschedules a task 3 times) before the
     task's error reaches us. On every worker, local or remote, the first task
@@ -374,8 +376,12 @@ class DaskEngine(Engine):
             n = available_cores() if n_workers is None else int(n_workers)
             # No sampling profiler on the workers: it wakes every 10 ms, takes the
             # GIL and walks the task's stack (there is no dashboard to show it).
+            # One task in flight per worker thread (saturation 1.0, not 1.1): a
+            # second task waiting behind a long one on a busy worker while
+            # another worker idles costs more than a round trip per task.
             local = {
                 "distributed.scheduler.allowed-failures": 0,
+                "distributed.scheduler.worker-saturation": 1.0,
                 "distributed.worker.profile.enabled": False,
             }
             with dask.config.set(local):
@@ -422,17 +428,26 @@ class DaskEngine(Engine):
         blobs = [cloudpickle.dumps((fn, x)) for x in items]
         sent = [len(b) for b in blobs]
 
-        def submit(i: int, attempt: int) -> Any:
-            # A fresh key per attempt: dask would hand back a failed key's error.
-            key = f"{names[i]}-{stamp}-a{attempt}"
-            return self.client.submit(_pinned_blob, blobs[i], key=key, pure=False)
+        # Keys share one prefix (dask's task group: the function's name, then the
+        # hex stamp), so the scheduler sees one group of like tasks, learns their
+        # duration and queues them, handing each to the next free worker; with a
+        # prefix per task it assigned them up front and left a worker idle (one
+        # ran 5 of 8 houses, the other 3). A fresh key per attempt: dask would
+        # hand back a failed key's error.
+        group = re.sub(r"\W", "_", getattr(fn, "__name__", "task")).strip("_")
 
-        index: dict[Any, tuple[int, int]] = {}
-        futures = []
-        for i in range(len(items)):
-            f = submit(i, 1)
-            index[f.key] = (i, 1)
-            futures.append(f)
+        def key(i: int, attempt: int) -> str:
+            return f"{group or 'task'}-{stamp}-{i}-a{attempt}-{names[i]}"
+
+        futures = self.client.map(
+            _pinned_blob,
+            blobs,
+            key=[key(i, 1) for i in range(len(items))],
+            pure=False,
+        )
+        index: dict[Any, tuple[int, int]] = {
+            f.key: (i, 1) for i, f in enumerate(futures)
+        }
         pending = as_completed(futures)
         for fut in pending:
             i, attempt = index.pop(fut.key)
@@ -462,7 +477,9 @@ class DaskEngine(Engine):
             text = "".join(traceback.format_tb(tb)) if tb is not None else None
             fut.release()
             if attempt <= retries:
-                again = submit(i, attempt + 1)
+                again = self.client.submit(
+                    _pinned_blob, blobs[i], key=key(i, attempt + 1), pure=False
+                )
                 index[again.key] = (i, attempt + 1)
                 pending.add(again)
                 continue
