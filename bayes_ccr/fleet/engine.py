@@ -186,6 +186,8 @@ def _pinned_blob(blob: bytes) -> _Timed:
     import cloudpickle
 
     tune_malloc()
+    # Transport, not a saved file: the blob is the client's own task, made by
+    # cloudpickle.dumps in Engine.run moments before (dask pickles every task).
     fn, item = cloudpickle.loads(blob)
     return _pinned_call(fn, item)
 
