@@ -53,6 +53,22 @@ def mcmc_diagnostics(draws: Array) -> dict[str, Array]:
     return {"r_hat": rhat, "ess_bulk": bulk, "ess_tail": tail}
 
 
+def mcse_mean_sd(draws: Array) -> dict[str, Array]:
+    """Monte Carlo standard errors of each parameter's mean and sd (arviz ``mcse``).
+
+    Parameters
+    ----------
+    draws : array, shape (n_chains, n_draws, n_params)
+    """
+    ds = az.convert_to_dataset({"theta": np.asarray(draws)}, dims={"theta": ["param"]})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        warnings.simplefilter("ignore", RuntimeWarning)
+        mean = az.mcse(ds, method="mean")["theta"].values
+        sd = az.mcse(ds, method="sd")["theta"].values
+    return {"mcse_mean": mean, "mcse_sd": sd}
+
+
 def to_inference_data(post: Posterior) -> az.InferenceData:
     """Build the arviz ``InferenceData`` of a posterior (layout in the module doc)."""
     attrs: dict[str, Any] = {

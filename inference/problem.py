@@ -99,6 +99,12 @@ class InverseProblem:
     torch_forward : callable, optional
         Differentiable torch version of ``forward`` with the same shapes (tensors in,
         tensors out). Needed by gradient methods (``nuts``, ``lbfgs``).
+    forward_vjp : callable, optional
+        ``forward_vjp(X) -> (Y, vjp)``: the numpy forward together with its
+        vector-Jacobian product, ``vjp(G) -> dX`` with ``G`` shaped like ``Y`` and
+        ``dX[i] = G[i] @ dY[i]/dX[i]`` (rows are independent). Gradient methods use
+        it instead of ``torch_forward`` when given: a hand-derived adjoint in numpy
+        avoids eager torch's per-operation dispatch on long rollouts.
     log_penalty : callable, optional
         Extra log-density terms ``log_penalty(X) -> (n_members,)`` added to the log
         posterior (e.g. ``-w * energy(X)``, smoothness of controls). It is called with
@@ -124,6 +130,7 @@ class InverseProblem:
     lower: Any = None
     upper: Any = None
     torch_forward: Callable[[Any], Any] | None = None
+    forward_vjp: Callable[[Array], tuple[Array, Callable[[Array], Array]]] | None = None
     log_penalty: Callable[[Any], Any] | None = None
 
     # Derived, validated arrays (set in __post_init__).
@@ -144,6 +151,8 @@ class InverseProblem:
         set_("_torch_cache", {})
         if not callable(self.forward):
             raise TypeError("forward must be callable: forward(X) -> Y")
+        if self.forward_vjp is not None and not callable(self.forward_vjp):
+            raise TypeError("forward_vjp must be callable: forward_vjp(X) -> (Y, vjp)")
         d = np.asarray(self.observations, dtype=float)
         if d.ndim != 1 or d.size == 0:
             raise ValueError(

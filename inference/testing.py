@@ -153,3 +153,68 @@ def banana_problem(observation: float = 1.0, noise_std: float = 0.5) -> InverseP
         upper=[np.inf, 2.0],
         torch_forward=torch_forward,
     )
+
+
+@dataclass(frozen=True)
+class MomentCheck:
+    """Per-parameter z-scores of estimated against exact means and sds.
+
+    Attributes
+    ----------
+    z_mean, z_sd : arrays (n_params,)
+        ``(estimate - exact) / mcse``, the Monte Carlo standard error measured from
+        the draws themselves (arviz ``mcse``, autocorrelation included).
+    z_crit : float
+        Two-sided Bonferroni threshold over all ``2 * n_params`` scores at the
+        family-wise false-alarm rate ``alpha``: a correct sampler fails with
+        probability at most ``alpha`` whatever its seed.
+    ess_bulk : array (n_params,)
+    """
+
+    z_mean: Array
+    z_sd: Array
+    z_crit: float
+    ess_bulk: Array
+
+    @property
+    def worst(self) -> float:
+        """The largest absolute z-score."""
+        return float(max(np.max(np.abs(self.z_mean)), np.max(np.abs(self.z_sd))))
+
+    @property
+    def ok(self) -> bool:
+        """Whether every score lies within ``z_crit``."""
+        return self.worst <= self.z_crit
+
+
+def moment_check(
+    draws: npt.ArrayLike,
+    mean: npt.ArrayLike,
+    sd: npt.ArrayLike,
+    alpha: float = 1e-3,
+) -> MomentCheck:
+    """Compare MCMC draws (chain, draw, param) with exact marginal means and sds.
+
+    Tolerances come from the draws' own Monte Carlo standard errors, per parameter,
+    so a test built on this passes for any seed with probability ``1 - alpha`` and
+    needs no hand-tuned ratio window. A sampler that is too narrow or biased by more
+    than a few MCSE fails it (pair it with a minimum-ESS assertion so that a
+    sampler cannot pass by being so sticky that its MCSE is huge).
+    """
+    from scipy import stats as _stats
+
+    from inference.arviz_io import mcmc_diagnostics, mcse_mean_sd
+
+    x = np.asarray(draws, dtype=float)
+    flat = x.reshape(-1, x.shape[-1])
+    mc = mcse_mean_sd(x)
+    z_mean = (flat.mean(0) - np.asarray(mean)) / mc["mcse_mean"]
+    z_sd = (flat.std(0, ddof=1) - np.asarray(sd)) / mc["mcse_sd"]
+    n_tests = 2 * x.shape[-1]
+    z_crit = float(_stats.norm.ppf(1.0 - alpha / (2.0 * n_tests)))
+    return MomentCheck(
+        z_mean=z_mean,
+        z_sd=z_sd,
+        z_crit=z_crit,
+        ess_bulk=mcmc_diagnostics(x)["ess_bulk"],
+    )

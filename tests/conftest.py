@@ -26,6 +26,12 @@ def _torch_threads() -> None:
     torch.set_num_threads(1)
 
 
+def pytest_report_header(config: pytest.Config) -> str:
+    from tests.seeds import BASE_SEED
+
+    return f"bayes-ccr base seed: {BASE_SEED} (BAYES_CCR_TEST_SEED)"
+
+
 def shared_csv(name: str) -> Path:
     """Path of a seed dataset in ../shared/data, or skip with the reason."""
     path = SHARED_DATA / name
