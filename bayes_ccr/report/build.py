@@ -41,6 +41,8 @@ SECTION_TITLES: dict[str, str] = {
     "ies_objective": "LM-IES objective per iteration",
     "mcmc": "MCMC diagnostics (NUTS): trace and rank plots",
     "mcmc_table": "MCMC diagnostics (NUTS): R-hat and ESS",
+    "agreement": "Inverse methods beside the NUTS reference",
+    "agreement_table": "Inverse methods beside the NUTS reference: table",
     "cost": "Inverse-method cost",
 }
 
@@ -54,6 +56,7 @@ FIGURE_FILES: dict[str, str] = {
     "pit": "pit.png",
     "ies_objective": "ies_objective.png",
     "mcmc": "mcmc_diagnostics.png",
+    "agreement": "agreement.png",
 }
 
 RHAT_OK = 1.01
@@ -117,6 +120,7 @@ def build_report(
     ies_posterior: Any = None,
     nuts_posterior: Any = None,
     calibration: Mapping[str, Any] | None = None,
+    agreement: Any = None,
     title: str = "bayes-ccr uncertainty report",
 ) -> Path:
     """Draw every figure the inputs allow and write the report into ``out_dir``.
@@ -151,6 +155,9 @@ def build_report(
         Forward-model calibration on held-out data: ``nominal``, ``empirical``
         (coverage per nominal level), ``n`` (held-out values), ``pit`` (array),
         ``crps`` and ``interval_score`` (floats).
+    agreement : inference.agreement.Agreement, optional
+        Several methods' posteriors of one planning problem against a reference
+        (figure, table, and ``agreement.json``).
     title : str
         Page title.
 
@@ -372,6 +379,29 @@ def build_report(
     else:
         skip("mcmc", "no NUTS posterior was given")
         skip("mcmc_table", "no NUTS posterior was given")
+
+    if agreement is not None:
+        from bayes_ccr.report.agreement import agreement_table, plot_agreement
+
+        plot_agreement(
+            agreement,
+            figure(
+                "agreement",
+                "Posterior mean and 5-95 % band of each control block by each "
+                "method (top), and each method's standardised mean difference from "
+                f"the reference {agreement.reference} (bottom; grey: the "
+                "reference's own Monte Carlo noise).",
+            ),
+        )
+        tables.append((SECTION_TITLES["agreement_table"], agreement_table(agreement)))
+        (out / "agreement.json").write_text(
+            json.dumps(jsonable(agreement.to_dict()), indent=2, allow_nan=False),
+            encoding="utf-8",
+        )
+        written.append("agreement.json")
+    else:
+        skip("agreement", "no method comparison was given")
+        skip("agreement_table", "no method comparison was given")
 
     cost: list[dict[str, Any]] = []
     seen: set[int] = set()

@@ -17,6 +17,7 @@ from bayes_ccr.control import ControlProblem, History, LagSpec, plan
 from bayes_ccr.report import build_report, plot_pit, write_report
 from bayes_ccr.report.build import FIGURE_FILES, SECTION_TITLES
 from bayes_ccr.report.html import format_number
+from inference.agreement import agreement
 from inference.posterior import Posterior
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -131,6 +132,7 @@ def full_report(tmp_path_factory):
         kpis=KPIS,
         trajectories=_trajectories(rng),
         plan=plan,
+        agreement=agreement({"nuts": nuts, "lm_ies": ies}),
         applied=np.median(plan.control_quantiles()["0.5"], axis=1) + 0.1,
         realised=plan.temperature_quantiles()["0.5"] + 0.1,
         ies_posterior=ies,
@@ -216,6 +218,18 @@ def test_mcmc_table_matches_diagnostics(full_report):
     assert table.count("<tr>") == 1 + 3
     rhat = full_report.nuts.diagnostics()["r_hat"]
     assert f">{format_number(float(rhat[0]))}<" in table
+
+
+def test_agreement_table_and_json(full_report):
+    page = full_report.index.read_text(encoding="utf-8")
+    table = page.split('id="inverse-methods-beside-the-nuts-reference-table"')[1]
+    table = table.split("</section>")[0]
+    # header, the reference, LM-IES, and the reference's MC-noise row
+    assert table.count("<tr>") == 1 + 2 + 1
+    data = json.loads((full_report.out / "agreement.json").read_text())
+    assert data["reference"] == "nuts"
+    assert [r["method"] for r in data["rows"]] == ["nuts", "lm_ies"]
+    assert data["rows"][0]["max_abs_smd"] == 0.0
 
 
 def test_missing_sections_are_reported_as_skipped(tmp_path):
