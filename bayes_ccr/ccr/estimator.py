@@ -104,6 +104,7 @@ if TYPE_CHECKING:
     import torch
 
     from bayes_ccr.calibration.predictive import RecalibratedPredictive
+    from bayes_ccr.ccr.lean import LeanCCR
 
 __all__ = [
     "EXPERT_NAMES",
@@ -733,6 +734,17 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         V = torch.stack([v for _, v in mv], dim=1) * float(self.variance_scale_)
         mean, var = mixture_moments(W, M, V)
         return mean, var
+
+    def lean(self, *, dtype: str = "float64") -> LeanCCR:
+        """The predictive over plain arrays, numpy and torch twins (cached).
+
+        See :mod:`bayes_ccr.ccr.lean`: the base mixture (no recalibration),
+        batched over leading dimensions, with ``mean_and_grad``; rebuilt after
+        a refit.
+        """
+        from bayes_ccr.ccr.lean import lean_ccr
+
+        return lean_ccr(self, dtype=dtype)
 
     # --------------------------------------------------------------- save/load
     def save(self, path: str | Path) -> None:

@@ -54,6 +54,18 @@ class DynamicModel:
         """Differentiable predictive mean and variance (torch path of the estimator)."""
         return self.estimator.predict_moments_torch(X)
 
+    def lean(self, **options: Any) -> Any:
+        """The estimator's lean predictive (``BayesianCCR.lean``), for rollouts.
+
+        Raises NotImplementedError when the estimator has none (baselines).
+        """
+        get = getattr(self.estimator, "lean", None)
+        if get is None:
+            raise NotImplementedError(
+                f"{type(self.estimator).__name__} has no lean predictive form"
+            )
+        return get(**options)
+
     @property
     def supports_torch(self) -> bool:
         """Whether the estimator's torch path is available for this fit."""
