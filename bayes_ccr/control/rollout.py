@@ -16,6 +16,16 @@ horizon it is fed its own outputs. Two ways, both batched over ensemble members
   differentiable in the controls, so L-BFGS and NUTS get gradients through the
   whole horizon.
 
+Both use the model's lean predictive form when it has one (``model.lean()``:
+a :class:`~bayes_ccr.control.model.DynamicModel` of a ``BayesianCCR``, see
+:mod:`bayes_ccr.ccr.lean`): the same mixture over plain arrays, without the
+estimator's per-call validation and expert objects. The numbers are today's
+to rounding (about 1e-13), and a sampled rollout draws the same random
+numbers in the same order (component by inverse CDF, then the Gaussian), so a
+seed gives the same trajectories. A recalibrated model samples through its
+own predictive (the lean form is the base mixture). ``lean=False`` keeps the
+object path; other models (baselines) always take it.
+
 A member whose fed-back temperature leaves a wide plausible range (the
 training range of the lagged target widened by twice its span on each side)
 has diverged: the model is extrapolating without bound. Its trajectory is NaN
@@ -24,6 +34,7 @@ from that step on, and the inverse methods reject it; the other members go on.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -145,6 +156,7 @@ def rollout(
     sample: bool = True,
     seed: int | np.random.Generator | None = None,
     with_var: bool = True,
+    lean: bool = True,
 ) -> RolloutResult:
     """Roll the one-step model over the horizon for every member at once.
 
@@ -166,6 +178,8 @@ def rollout(
         With ``sample=False``: also report the per-step predictive variance. Off,
         only means are computed (``model.predict_mean`` when the model has one),
         which is what a planning forward needs.
+    lean : bool
+        Use the model's lean predictive form where it has one (module docstring).
 
     Returns
     -------
@@ -180,7 +194,7 @@ def rollout(
     u_lag = [np.broadcast_to(r, (n, spec.n_controls)) for r in history.u]
     out = np.empty((n, h))
     var = None if sample or not with_var else np.empty((n, h))
-    mean_only = getattr(model, "predict_mean", None) if var is None else None
+    predict = _step_predictor(model, lean, sample, var is not None, rng)
     feats = np.empty((n, h, spec.n_features))
     for t in range(h):
         parts = [e[:, t], u[:, t]]
@@ -189,17 +203,12 @@ def rollout(
         x = np.hstack(parts)
         feats[:, t] = x
         y_t = np.full(n, np.nan)
-        if alive.any():
-            if not sample and var is None and mean_only is not None:
-                y_t[alive] = mean_only(x[alive])
-            else:
-                dist = model.predict_dist(x[alive])
-                if sample:
-                    y_t[alive] = dist.sample(1, rng)[0]
-                else:
-                    y_t[alive] = dist.mean
-                    if var is not None:
-                        var[alive, t] = dist.var
+        all_alive = bool(alive.all())
+        if all_alive or alive.any():
+            y_a, v_a = predict(x if all_alive else x[alive])
+            y_t[alive] = y_a
+            if var is not None:
+                var[alive, t] = v_a
         if var is not None:
             var[~alive, t] = np.nan
         alive &= np.isfinite(y_t) & (y_t >= y_ok[0]) & (y_t <= y_ok[1])
@@ -212,6 +221,70 @@ def rollout(
         if spec.u_lags:
             u_lag = [*u_lag[1:], u[:, t]]
     return RolloutResult(y=out, var=var, features=feats)
+
+
+def _lean_form(model: Any) -> Any:
+    """``model.lean()`` where the model has a lean predictive form, else None."""
+    get = getattr(model, "lean", None)
+    if not callable(get):
+        return None
+    try:
+        return get()
+    except NotImplementedError:  # e.g. a DynamicModel of a baseline
+        return None
+
+
+def _step_predictor(
+    model: Any,
+    lean: bool,
+    sample: bool,
+    with_var: bool,
+    rng: np.random.Generator,
+) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray | None]]:
+    """One step's ``x -> (y, var or None)``: a draw, or the mean (and variance)."""
+    form = _lean_form(model) if lean else None
+    if form is not None and sample and form.recalibration is not None:
+        form = None  # a recalibrated sample is the estimator's to draw
+    if form is not None:
+        if sample:
+
+            def draw(x: np.ndarray) -> tuple[np.ndarray, None]:
+                W, M, V = form.components(x)
+                return _sample_mixture(W, M, V, rng), None
+
+            return draw
+        if with_var:
+            return form.moments
+        return lambda x: (form.mean(x), None)
+    mean_only = getattr(model, "predict_mean", None)
+    if not sample and not with_var and mean_only is not None:
+        return lambda x: (mean_only(x), None)
+
+    def from_dist(x: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        dist = model.predict_dist(x)
+        if sample:
+            return dist.sample(1, rng)[0], None
+        return dist.mean, dist.var if with_var else None
+
+    return from_dist
+
+
+def _sample_mixture(
+    W: np.ndarray, M: np.ndarray, V: np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
+    """One draw per row, as ``MixturePredictive.sample(1, rng)`` draws it.
+
+    Same normalisation, same random numbers in the same order (uniforms for the
+    component by inverse CDF, then standard normals), so a seed gives the
+    object path's numbers.
+    """
+    n, L = W.shape
+    cum = np.cumsum(W / W.sum(axis=1, keepdims=True), axis=1)
+    u = rng.random((1, n))
+    idx = np.minimum(np.sum(u[..., None] >= cum[None], axis=-1), L - 1)
+    rows = np.arange(n)[None, :]
+    z = rng.standard_normal((1, n))
+    return (M[rows, idx] + z * np.sqrt(V[rows, idx]))[0]
 
 
 def _plausible_range(model: Any, spec: LagSpec) -> tuple[float, float]:
@@ -233,10 +306,12 @@ def rollout_torch(
     U: torch.Tensor,
     *,
     return_features: bool = False,
+    lean: bool = True,
 ) -> Any:
     """Mean propagation in torch, differentiable in ``U``.
 
-    Same numbers as ``rollout(..., sample=False)``; needs
+    Same numbers as ``rollout(..., sample=False)``; needs the model's lean form
+    (``model.lean().moments_torch``, used unless ``lean=False``) or
     ``model.predict_moments_torch``.
 
     Returns
@@ -265,13 +340,15 @@ def rollout_torch(
     y_lag = [torch.full((n,), float(v), dtype=torch.float64) for v in history.y]
     u_hist = torch.as_tensor(np.array(history.u, dtype=float), dtype=torch.float64)
     u_lag = [u_hist[i].expand(n, spec.n_controls) for i in range(spec.u_lags)]
+    form = _lean_form(model) if lean else None
+    predict = form.moments_torch if form is not None else model.predict_moments_torch
     means, varis, feats = [], [], []
     for t in range(h):
         parts = [e[:, t], U[:, t]]
         parts += [u_lag[-j] for j in range(1, spec.u_lags + 1)]
         parts += [y_lag[-j].unsqueeze(-1) for j in range(1, spec.y_lags + 1)]
         x = torch.cat(parts, dim=1)
-        m, v = model.predict_moments_torch(x)
+        m, v = predict(x)
         means.append(m)
         varis.append(v)
         feats.append(x)
