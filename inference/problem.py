@@ -464,6 +464,18 @@ class InverseProblem:
         """Potential energy ``-log p(z | d)`` in free space (n, n_params) -> (n,)."""
         return -self.log_density_free(z)
 
+    def log_density_and_grad_free(
+        self, z: npt.ArrayLike
+    ) -> tuple[Array, Array, npt.NDArray[np.bool_]]:
+        """Free-space log density, its gradient and the failed rows, for a batch.
+
+        See :func:`inference.potential.log_density_and_grad` (uses ``forward_vjp``
+        when given, else ``torch_forward``).
+        """
+        from inference.potential import log_density_and_grad
+
+        return log_density_and_grad(self, z)
+
     # ---------------------------------------------------------------- torch
     def _torch_consts(self, like: Any) -> dict[str, Any]:
         import torch
