@@ -169,7 +169,9 @@ class Posterior:
         dict
             ``n_forward_evals``, ``wall_time_s`` always; for MCMC also ``r_hat``,
             ``ess_bulk`` and ``ess_tail`` (arrays of shape (n_params,), from arviz),
-            and ``divergences`` when the sampler records them.
+            ``divergences`` when the sampler records them, and ``nested_r_hat``
+            (:func:`inference.diagnostics.nested_rhat`) when ``info`` names 2 or more
+            ``n_superchains`` (consecutive blocks of chains that started together).
         """
         out: dict[str, Any] = {
             "n_forward_evals": self.n_forward_evals,
@@ -181,6 +183,11 @@ class Posterior:
             out.update(mcmc_diagnostics(self.draws))
             if "diverging" in self.sample_stats:
                 out["divergences"] = int(np.sum(self.sample_stats["diverging"]))
+            n_super = int(self.info.get("n_superchains", 0))
+            if n_super >= 2 and self.n_chains % n_super == 0:
+                from inference.diagnostics import nested_rhat
+
+                out["nested_r_hat"] = nested_rhat(self.draws, n_super)
         return out
 
     # ------------------------------------------------------------------ I/O

@@ -97,8 +97,8 @@ def stack_problems(
     -------
     InverseProblem
         ``S * n_params`` parameters (copy ``s`` in columns ``s * n_params ...``) and
-        ``S * n_obs`` observations; forward, noise, prior, bounds and penalty are those
-        of ``problem`` applied blockwise.
+        ``S * n_obs`` observations; forward (numpy, torch and ``forward_vjp``),
+        noise, prior, bounds and penalty are those of ``problem`` applied blockwise.
     """
     from scipy.linalg import block_diag
 
@@ -116,6 +116,19 @@ def stack_problems(
 
         def torch_forward(x: Any) -> Any:
             return inner(x.reshape(-1, p)).reshape(x.shape[0], n_copies * m)
+
+    forward_vjp = None
+    if problem.forward_vjp is not None:
+        inner_vjp = problem.forward_vjp
+
+        def forward_vjp(x: Array) -> tuple[Array, Callable[[Array], Array]]:
+            y, vjp = inner_vjp(np.asarray(x).reshape(-1, p))
+            n = x.shape[0]
+
+            def stacked_vjp(g: Array) -> Array:
+                return np.asarray(vjp(np.asarray(g).reshape(-1, m))).reshape(n, -1)
+
+            return np.asarray(y, dtype=float).reshape(n, n_copies * m), stacked_vjp
 
     log_penalty = None
     if problem.log_penalty is not None:
@@ -142,6 +155,7 @@ def stack_problems(
         lower=tile(problem.lower, p),
         upper=tile(problem.upper, p),
         torch_forward=torch_forward,
+        forward_vjp=forward_vjp,
         log_penalty=log_penalty,
     )
 

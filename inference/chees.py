@@ -1,0 +1,680 @@
+"""ChEES-HMC: many chains in lock-step, with adapted step size and trajectory length.
+
+Hoffman, M. D., Radul, A. & Sountsov, P. (2021), "An Adaptive-MCMC Scheme for Setting
+Trajectory Lengths in Hamiltonian Monte Carlo", AISTATS, PMLR 130:3907-3915.
+
+All ``C`` chains run Hamiltonian Monte Carlo on the free-space density of an
+:class:`~inference.problem.InverseProblem` with one shared step size ``ε`` and one
+shared number of leapfrog steps per iteration, so each leapfrog step is one batched
+potential-and-gradient call for every chain (:mod:`inference.potential`). Per
+iteration ``n``:
+
+* **jitter**: the trajectory length is ``t_n = u_n T``, ``u_n`` the ``n``-th point of
+  the base-2 Halton (van der Corput) sequence (or uniform on (0, 1)), and the number of
+  leapfrog steps ``ceil(t_n / ε)`` (at least 1, at most ``max_leapfrog``). Jitter
+  avoids the resonances of a fixed length (paper, section 3.3).
+* **step size**: dual averaging (Hoffman & Gelman 2014, Algorithm 5: ``γ = 0.05``,
+  ``t0 = 10``, ``κ = 0.75``, ``μ = log(10 ε_0)``) drives the *harmonic mean* over
+  chains of the Metropolis acceptance probabilities towards ``δ = 0.651`` (paper,
+  section 3.4: the harmonic mean is dominated by the worst chains, so no chain is left
+  stuck with a step that is too long for it).
+* **trajectory length**: ``T`` maximises the ChEES criterion
+  ``ChEES = ¼ E[(|x' - E x|² - |x - E x|²)²]`` (the change in the estimator of the
+  expected square; paper Eqn 4), the expectation estimated across chains with
+  ``E x`` the chain mean of the current states and ``E x'`` the acceptance-weighted mean
+  of the proposals. Its gradient in ``t`` for chain ``i`` is
+  ``(|x'_i - Ex'|² - |x_i - Ex|²) <x'_i - Ex', v'_i>`` (``v'`` the velocity at the end
+  of the trajectory), times ``u_n`` (since ``t_n = u_n T``), averaged over chains with
+  their acceptance probabilities as weights (paper Eqn 7). ``log T`` takes an Adam step
+  with ``β1 = 0``, ``β2 = 0.95`` (RMSProp with bias correction, as the paper's
+  reference code in TFP) and learning rate ``learning_rate``, clipped to ±0.35; the
+  value used after warm-up is the iterate average of ``log T`` with weights
+  ``t^(-1/2)``.
+
+Where this departs from the paper
+---------------------------------
+* Preconditioning. The paper uses an identity mass matrix. Here the inverse mass matrix
+  ``Σ`` is a covariance of the *starting ensemble* in free space (an LM-IES ensemble by
+  default: chains start where the ensemble already is), dense (Ledoit-Wolf shrinkage to
+  its diagonal) when there are at least ``10 n_params`` points, else diagonal. With
+  ``adapt_mass`` it is re-estimated once, at mid warm-up, from the chains' pooled
+  states of the second warm-up quarter, after which the dual averaging restarts (as
+  Stan does after a metric window). ``ε``, ``T`` and the ChEES criterion live in the
+  whitened coordinates ``w = L^{-1} z`` (``Σ = L L^T``), where the velocity is
+  ``L^T p``: the criterion is then invariant to the metric, as the identity-metric
+  paper's is to nothing but rotations.
+* Starting trajectory length ``T = 1`` (one standard deviation of the starting ensemble,
+  in whitened units) instead of one step, so a short warm-up suffices.
+* Divergences: a chain whose energy error exceeds 1000 (checked at every leapfrog step)
+  stops integrating; its proposal is rejected and recorded in ``diverging``. A chain
+  whose forward returns NaN/inf stops likewise; its proposal is rejected and counted in
+  ``info["n_nonfinite"]`` (density zero, not a divergence). Both get acceptance 0 and
+  are left out of the harmonic mean and the criterion (as blackjax does for
+  divergences), so a NaN region does not shrink the step size.
+
+Superchains (nested R-hat, Margossian et al. 2024, :func:`inference.diagnostics.
+nested_rhat`): chains are grouped in ``n_superchains`` consecutive blocks of
+``M = n_chains / n_superchains`` chains; the chains of a block start from the same
+point (one ensemble member), as nested R-hat requires; ``Posterior.diagnostics()``
+reports ``nested_r_hat``.
+
+How the work is split: once, the starting ensemble and the metric; per iteration, one
+momentum draw and ``n_steps`` batched gradient calls (chains that failed or diverged
+are dropped from the batch for the rest of their trajectory); per warm-up iteration the
+step-size and trajectory-length updates from cross-chain statistics (a few vector
+operations).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from scipy.linalg import solve_triangular
+
+from inference._common import SeedLike, as_rng, blas_limit
+from inference.errors import NonFiniteForwardError
+from inference.posterior import Posterior
+from inference.potential import gradient_route, log_density_and_grad
+from inference.problem import InverseProblem
+
+Array = npt.NDArray[np.floating[Any]]
+
+__all__ = ["chees"]
+
+TARGET_ACCEPT = 0.651  # Beskos et al. (2013), optimal HMC acceptance; paper sec. 3.4
+DIVERGENCE = 1000.0  # energy error beyond which a trajectory is divergent
+_LOG_UPDATE_CLIP = 0.35  # ~log(2)/2, as the paper's reference code
+_ADAM_BETA2 = 0.95
+_DENSE_FACTOR = 10  # dense metric only with >= 10 n_params points
+
+
+def chees(
+    problem: InverseProblem,
+    n_chains: int = 64,
+    n_draws: int = 200,
+    n_warmup: int = 200,
+    seed: SeedLike = None,
+    init: npt.ArrayLike | Posterior | None = None,
+    *,
+    n_superchains: int | None = None,
+    init_cov: npt.ArrayLike | None = None,
+    target_accept: float = TARGET_ACCEPT,
+    max_leapfrog: int = 1000,
+    jitter: str = "halton",
+    adapt_mass: bool = True,
+    learning_rate: float = 0.025,
+    blas_threads: int | None = 1,
+) -> Posterior:
+    """Sample with ChEES-HMC, all chains advanced by one batched gradient per step.
+
+    Parameters
+    ----------
+    problem : InverseProblem
+        Needs ``forward_vjp`` or ``torch_forward`` (see :mod:`inference.potential`).
+    n_chains : int
+        Chains (at least 2: the adaptation uses cross-chain statistics).
+    n_draws : int
+        Kept draws per chain (after warm-up; no thinning).
+    n_warmup : int
+        Warm-up iterations (adaptation; draws discarded).
+    seed : int, Generator or None
+    init : None, array_like or Posterior
+        Where the chains start. ``None``: an :func:`inference.lm_ies` ensemble of
+        ``n_chains`` members (its ``log_penalty``-free posterior), superchain ``k``
+        starting at member ``k``. An array (n_chains, n_params) or (n_params,) in the
+        bounded space: each chain at its row (all at one point for a vector). A
+        :class:`Posterior`: ``n_superchains`` of its flat draws, chosen at random. The
+        metric comes from the whole ensemble (the posterior's flat draws, or the rows
+        of the array).
+    n_superchains : int, optional
+        Number of superchains (must divide ``n_chains``). Default: ``n_chains // 4``
+        when ``n_chains`` is a multiple of 4 of at least 8, else ``n_chains``; with an
+        array ``init``, ``n_chains`` (each chain its own), or 1 for a single point.
+        With an array the chains of each superchain must start at identical rows.
+    init_cov : array_like, optional
+        Free-space covariance (n_params, n_params) or variances (n_params,) for the
+        initial inverse mass matrix, instead of the starting ensemble's.
+    target_accept : float
+        Harmonic-mean acceptance the step size is tuned to.
+    max_leapfrog : int
+        Most leapfrog steps in one trajectory.
+    jitter : {"halton", "uniform"}
+        How the trajectory length is jittered.
+    adapt_mass : bool
+        Re-estimate the metric from the pooled chains at mid warm-up (needs
+        ``n_warmup >= 20``).
+    learning_rate : float
+        Adam learning rate for ``log T``.
+    blas_threads : int or None
+        BLAS threads while sampling (None: leave as set).
+
+    Returns
+    -------
+    Posterior
+        ``kind="mcmc"``, draws (n_chains, n_draws, n_params) in the bounded space.
+        ``sample_stats``: ``lp`` (free-space log density, Jacobian included),
+        ``acceptance_rate`` (Metropolis probability), ``diverging``, ``nonfinite``
+        (proposal rejected because the forward failed), ``step_size`` and ``n_steps``
+        (leapfrog steps of the iteration). ``n_forward_evals`` counts gradient
+        evaluations, one per chain and leapfrog step, plus the forward calls of the
+        starting ensemble. ``info``: ``n_warmup``, ``n_nonfinite`` (rejected proposals
+        whose forward failed, warm-up included), ``n_divergent_warmup``,
+        ``trajectory_length`` (final ``T``, whitened units), ``step_size`` (final
+        ``ε``), ``n_grad_evals``, ``n_superchains``, ``metric`` (``"dense"`` /
+        ``"diag"``), ``gradient`` (``"vjp"`` / ``"torch"``), ``init``,
+        ``warmup_wall_time_s``.
+    """
+    route = gradient_route(problem)
+    _check_int("n_chains", n_chains, 2)
+    _check_int("n_draws", n_draws, 1)
+    _check_int("n_warmup", n_warmup, 0)
+    _check_int("max_leapfrog", max_leapfrog, 1)
+    if jitter not in ("halton", "uniform"):
+        raise ValueError(f"jitter must be 'halton' or 'uniform'; got {jitter!r}")
+    if not 0 < target_accept < 1:
+        raise ValueError(f"target_accept must lie in (0, 1); got {target_accept}")
+    if not learning_rate > 0:
+        raise ValueError(f"learning_rate must be > 0; got {learning_rate}")
+    t0 = time.perf_counter()
+    rng, seed_record = as_rng(seed)
+    p = problem.n_params
+
+    z0, ensemble, n_super, init_kind, n_init_evals = _starting_points(
+        problem, init, n_chains, n_superchains, rng
+    )
+    metric = (
+        _Metric.from_cov(_as_cov(init_cov, p))
+        if init_cov is not None
+        else _Metric.from_samples(ensemble)
+    )
+    counter = {"grad": 0}
+
+    def potential(z: Array) -> tuple[Array, Array, npt.NDArray[np.bool_]]:
+        counter["grad"] += z.shape[0]
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            return log_density_and_grad(problem, z)
+
+    with blas_limit(blas_threads):
+        z = z0.copy()
+        lp, grad, bad = potential(z)
+        if np.any(bad):
+            raise NonFiniteForwardError(
+                "chees: the log density is not finite at the start of chains "
+                f"{np.flatnonzero(bad).tolist()}"
+            )
+        eps = _initial_step_size(potential, metric, z, lp, grad, rng, target_accept)
+        da = _DualAveraging(eps)
+        traj = _TrajectoryAdam(1.0, learning_rate)
+        mass_at = n_warmup // 2 if adapt_mass and n_warmup >= 20 else -1
+        window: list[Array] = []
+        n_total = n_warmup + n_draws
+        draws = np.empty((n_chains, n_draws, p))
+        stats = {k: np.empty((n_chains, n_draws)) for k in ("lp", "acc", "eps", "n")}
+        flags = {
+            k: np.zeros((n_chains, n_draws), dtype=bool) for k in ("div", "nonfinite")
+        }
+        n_nonfinite = 0
+        n_div_warm = 0
+        trace: dict[str, list[float]] = {
+            "step_size": [],
+            "trajectory_length": [],
+            "harmonic_mean_accept": [],
+            "n_steps": [],
+        }
+        t_warm = time.perf_counter()
+        for it in range(n_total):
+            warm = it < n_warmup
+            if it == n_warmup:
+                eps, t_len = da.final, traj.final
+                t_warm = time.perf_counter()
+            elif warm:
+                eps = da.current
+                t_len = traj.current
+            u = _halton(it + 1) if jitter == "halton" else float(rng.random())
+            n_steps = int(np.clip(np.ceil(u * t_len / eps), 1, max_leapfrog))
+            mom = metric.sample_momentum(rng, n_chains)
+            res = _trajectory(potential, metric, z, lp, grad, mom, eps, n_steps)
+            log_u = np.log(rng.random(n_chains))
+            move = log_u < res.log_accept
+            acc = np.exp(res.log_accept)
+            n_nonfinite += int(res.failed.sum())
+            if warm:
+                n_div_warm += int(res.diverged.sum())
+                ok = ~(res.failed | res.diverged)
+                hm = _harmonic_mean(acc[ok])
+                trace["step_size"].append(eps)
+                trace["trajectory_length"].append(t_len)
+                trace["harmonic_mean_accept"].append(hm)
+                trace["n_steps"].append(n_steps)
+                da.update(target_accept - hm)
+                g = _chees_gradient(metric, z, res.z, res.p, acc, ok) * u
+                traj.update(g, max_len=max_leapfrog * da.current)
+            z = np.where(move[:, None], res.z, z)
+            lp = np.where(move, res.lp, lp)
+            grad = np.where(move[:, None], res.grad, grad)
+            if warm and mass_at > 0 and it >= n_warmup // 4:
+                window.append(z.copy())
+            if it == mass_at - 1:
+                metric = _Metric.from_samples(np.concatenate(window))
+                window = []
+                da = _DualAveraging(da.current)
+                traj = _TrajectoryAdam(traj.current, learning_rate)
+            if not warm:
+                k = it - n_warmup
+                draws[:, k] = z
+                stats["lp"][:, k] = lp
+                stats["acc"][:, k] = acc
+                stats["eps"][:, k] = eps
+                stats["n"][:, k] = n_steps
+                flags["div"][:, k] = res.diverged
+                flags["nonfinite"][:, k] = res.failed
+        final_eps, final_t = eps, t_len
+    wall = time.perf_counter() - t0
+    return Posterior(
+        draws=problem.to_bounded(draws),
+        method="chees",
+        kind="mcmc",
+        seed=seed_record,
+        n_forward_evals=int(counter["grad"] + n_init_evals),
+        wall_time_s=wall,
+        sample_stats={
+            "lp": stats["lp"],
+            "acceptance_rate": stats["acc"],
+            "diverging": flags["div"],
+            "nonfinite": flags["nonfinite"],
+            "step_size": stats["eps"],
+            "n_steps": stats["n"],
+        },
+        iterations={k: np.asarray(v, dtype=float) for k, v in trace.items()},
+        observations=problem.d,
+        info={
+            "n_warmup": int(n_warmup),
+            "n_nonfinite": n_nonfinite,
+            "n_divergent_warmup": n_div_warm,
+            "trajectory_length": float(final_t),
+            "step_size": float(final_eps),
+            "n_grad_evals": int(counter["grad"]),
+            "n_init_forward_evals": int(n_init_evals),
+            "n_superchains": int(n_super),
+            "metric": metric.kind,
+            "gradient": route,
+            "init": init_kind,
+            "warmup_wall_time_s": float(t_warm - t0),
+        },
+        problem=problem,
+    )
+
+
+# ------------------------------------------------------------------- metric
+@dataclass(frozen=True)
+class _Metric:
+    """Inverse mass matrix ``Σ = L L^T`` (dense) or ``diag(sd^2)``.
+
+    Momenta ``p ~ N(0, Σ^{-1})``, velocity ``Σ p``, kinetic energy ``½ p^T Σ p``;
+    whitened coordinates ``w = L^{-1} z`` with velocity ``L^T p``.
+    """
+
+    kind: str
+    sd: Array  # diag: standard deviations
+    chol: Array | None = None  # dense: L
+    cov: Array | None = None  # dense: Σ
+
+    @classmethod
+    def from_cov(cls, cov: Array) -> _Metric:
+        if cov.ndim == 1:
+            return cls("diag", np.sqrt(cov))
+        return cls("dense", np.sqrt(np.diag(cov)), np.linalg.cholesky(cov), cov)
+
+    @classmethod
+    def from_samples(cls, zs: Array) -> _Metric:
+        """Dense (shrunk) with >= 10 n_params points, else diagonal."""
+        n, p = zs.shape
+        if n < 2:
+            return cls("diag", np.ones(p))
+        var = zs.var(0, ddof=1)
+        good = np.isfinite(var) & (var > 1e-12)
+        fill = float(np.median(var[good])) if np.any(good) else 1.0
+        var = np.where(good, var, fill)
+        if n < _DENSE_FACTOR * p or p == 1:
+            return cls("diag", np.sqrt(var))
+        sd = np.sqrt(var)
+        x = (zs - zs.mean(0)) / sd
+        corr = _ledoit_wolf(x)
+        cov = corr * np.outer(sd, sd)
+        return cls.from_cov(0.5 * (cov + cov.T))
+
+    def sample_momentum(self, rng: np.random.Generator, n: int) -> Array:
+        xi = rng.standard_normal((n, self.sd.size))
+        if self.chol is None:
+            return xi / self.sd
+        # L^{-T} xi has covariance (L L^T)^{-1} = Σ^{-1}
+        return solve_triangular(self.chol, xi.T, lower=True, trans="T").T
+
+    def velocity(self, mom: Array) -> Array:
+        if self.cov is None:
+            return mom * self.sd**2
+        return mom @ self.cov
+
+    def whiten(self, dz: Array) -> Array:
+        if self.chol is None:
+            return dz / self.sd
+        return solve_triangular(self.chol, dz.T, lower=True).T
+
+    def whitened_velocity(self, mom: Array) -> Array:
+        if self.chol is None:
+            return mom * self.sd
+        return mom @ self.chol
+
+
+def _ledoit_wolf(x: Array) -> Array:
+    """Ledoit & Wolf (2004) shrinkage of ``x^T x / n`` towards ``mean(diag) I``.
+
+    ``x`` (n, p) is centred and standardised, so this shrinks the correlation matrix
+    towards the identity, with the optimal intensity estimated from the data.
+    """
+    n, p = x.shape
+    s = x.T @ x / n
+    mu = np.trace(s) / p
+    d2 = np.sum((s - mu * np.eye(p)) ** 2)
+    b2_bar = (np.sum(np.sum(x**2, axis=1) ** 2) - n * np.sum(s**2)) / n**2
+    shrink = 1.0 if d2 <= 0 else min(max(b2_bar, 0.0), d2) / d2
+    out = shrink * mu * np.eye(p) + (1.0 - shrink) * s
+    dscale = np.sqrt(np.diag(out))
+    return out / np.outer(dscale, dscale)
+
+
+def _as_cov(init_cov: npt.ArrayLike, p: int) -> Array:
+    cov = np.asarray(init_cov, dtype=float)
+    if cov.shape not in ((p,), (p, p)):
+        raise ValueError(
+            f"init_cov must have shape ({p},) or ({p}, {p}); got {cov.shape}"
+        )
+    if not np.all(np.isfinite(cov)):
+        raise ValueError("init_cov contains NaN or inf")
+    if cov.ndim == 1:
+        if np.any(cov <= 0):
+            raise ValueError("init_cov variances must be > 0")
+        return cov
+    if not np.allclose(cov, cov.T):
+        raise ValueError("init_cov must be symmetric")
+    try:
+        np.linalg.cholesky(cov)
+    except np.linalg.LinAlgError:
+        raise ValueError("init_cov must be positive definite") from None
+    return cov
+
+
+# ----------------------------------------------------------------- starting
+def _starting_points(
+    problem: InverseProblem,
+    init: npt.ArrayLike | Posterior | None,
+    n_chains: int,
+    n_superchains: int | None,
+    rng: np.random.Generator,
+) -> tuple[Array, Array, int, str, int]:
+    """Free-space starts (n_chains, p), metric ensemble, superchains, kind, evals."""
+    p = problem.n_params
+    if n_superchains is not None:
+        _check_int("n_superchains", n_superchains, 1)
+        if n_chains % n_superchains:
+            raise ValueError(
+                f"n_superchains={n_superchains} must divide n_chains={n_chains}"
+            )
+    if init is None or isinstance(init, Posterior):
+        k = n_superchains
+        if k is None:
+            k = n_chains // 4 if n_chains % 4 == 0 and n_chains >= 8 else n_chains
+        n_evals = 0
+        if init is None:
+            from inference.ies import lm_ies
+
+            ens_post = lm_ies(
+                problem, n_members=n_chains, seed=rng, ignore_log_penalty=True
+            )
+            n_evals = ens_post.n_forward_evals
+            kind = "lm_ies"
+            flat = ens_post.flat_draws()
+        else:
+            if init.n_params != p:
+                raise ValueError(
+                    f"init Posterior has {init.n_params} parameters; the problem "
+                    f"has {p}"
+                )
+            kind = "posterior"
+            flat = init.flat_draws()
+        ensemble = problem.to_free(_inside(problem, flat))
+        if init is None:
+            rows = np.arange(k) % ensemble.shape[0]
+        else:
+            rows = rng.choice(ensemble.shape[0], size=k, replace=ensemble.shape[0] < k)
+        z0 = np.repeat(ensemble[rows], n_chains // k, axis=0)
+        return z0, ensemble, k, kind, n_evals
+    x0 = np.asarray(init, dtype=float)
+    single = x0.shape == (p,)
+    if single:
+        x0 = np.broadcast_to(x0, (n_chains, p))
+    if x0.shape != (n_chains, p):
+        raise ValueError(
+            f"init must have shape ({p},) or ({n_chains}, {p}); got {x0.shape}"
+        )
+    lo, hi = problem.bounds
+    if np.any(x0 <= lo) or np.any(x0 >= hi):
+        raise ValueError("init must lie strictly inside the bounds")
+    k = n_superchains if n_superchains is not None else (1 if single else n_chains)
+    blocks = x0.reshape(k, n_chains // k, p)
+    if not np.all(blocks == blocks[:, :1]):
+        raise ValueError(
+            "the chains of a superchain must start at the same point: with "
+            f"n_superchains={k}, rows of init must be identical in blocks of "
+            f"{n_chains // k}"
+        )
+    z0 = problem.to_free(x0)
+    return z0.copy(), z0.copy(), k, "array", 0
+
+
+def _inside(problem: InverseProblem, x: Array) -> Array:
+    """Points moved strictly inside the box, so that the free map stays finite."""
+    lo, hi = problem.bounds
+    span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+    return np.clip(x, lo + 1e-6 * span, hi - 1e-6 * span)
+
+
+# --------------------------------------------------------------- dynamics
+@dataclass
+class _Trajectory:
+    z: Array
+    p: Array
+    lp: Array
+    grad: Array
+    log_accept: Array
+    failed: npt.NDArray[np.bool_]
+    diverged: npt.NDArray[np.bool_]
+
+
+def _trajectory(
+    potential: Any,
+    metric: _Metric,
+    z0: Array,
+    lp0: Array,
+    grad0: Array,
+    mom0: Array,
+    eps: float,
+    n_steps: int,
+) -> _Trajectory:
+    """``n_steps`` leapfrog steps of every chain, one batched gradient call per step.
+
+    A chain whose forward fails or whose energy error passes ``DIVERGENCE`` stops (and
+    leaves the batch); its proposal is rejected.
+    """
+    n = z0.shape[0]
+    h0 = -lp0 + 0.5 * np.sum(mom0 * metric.velocity(mom0), axis=1)
+    z, lp, grad = z0.copy(), lp0.copy(), grad0.copy()
+    mom = mom0 + 0.5 * eps * grad0
+    failed = np.zeros(n, dtype=bool)
+    diverged = np.zeros(n, dtype=bool)
+    alive = np.arange(n)
+    for i in range(n_steps):
+        vel = metric.velocity(mom[alive])
+        z[alive] += eps * vel
+        lp_a, g_a, bad_a = potential(z[alive])
+        lp[alive], grad[alive] = lp_a, g_a
+        # Half-step momentum: a cheap proxy for the energy, enough to catch blow-ups.
+        err = -lp_a + 0.5 * np.sum(mom[alive] * vel, axis=1) - h0[alive]
+        div_a = ~bad_a & ~(err < DIVERGENCE)
+        failed[alive[bad_a]] = True
+        diverged[alive[div_a]] = True
+        mom[alive] += (eps if i < n_steps - 1 else 0.5 * eps) * g_a
+        alive = alive[~(bad_a | div_a)]
+        if alive.size == 0:
+            break
+    h1 = -lp + 0.5 * np.sum(mom * metric.velocity(mom), axis=1)
+    with np.errstate(invalid="ignore"):
+        delta = h1 - h0
+    diverged |= ~failed & ~(delta < DIVERGENCE)
+    log_accept = np.where(failed | diverged, -np.inf, np.minimum(0.0, -delta))
+    return _Trajectory(z, mom, lp, grad, log_accept, failed, diverged)
+
+
+def _initial_step_size(
+    potential: Any,
+    metric: _Metric,
+    z: Array,
+    lp: Array,
+    grad: Array,
+    rng: np.random.Generator,
+    target: float,
+) -> float:
+    """Double or halve ``ε`` until one leapfrog step's harmonic-mean acceptance
+    crosses ``target`` (Hoffman & Gelman 2014, Algorithm 4, over all chains)."""
+    eps = 1.0
+    direction = 0
+    for _ in range(40):
+        mom = metric.sample_momentum(rng, z.shape[0])
+        res = _trajectory(potential, metric, z, lp, grad, mom, eps, 1)
+        ok = ~(res.failed | res.diverged)
+        up = _harmonic_mean(np.exp(res.log_accept[ok])) > target
+        if direction == 0:
+            direction = 1 if up else -1
+        elif (direction == 1) != up:
+            break
+        eps = eps * 2.0 if direction == 1 else eps / 2.0
+    return eps if direction == -1 else eps / 2.0
+
+
+def _harmonic_mean(a: Array) -> float:
+    if a.size == 0 or np.any(a <= 0):
+        return 0.0
+    with np.errstate(over="ignore", divide="ignore"):
+        return float(1.0 / np.mean(1.0 / a))
+
+
+# ------------------------------------------------------------- adaptation
+class _DualAveraging:
+    """Nesterov dual averaging of ``log ε`` (Hoffman & Gelman 2014, Algorithm 5)."""
+
+    gamma, t0, kappa = 0.05, 10.0, 0.75
+
+    def __init__(self, eps0: float) -> None:
+        self.mu = np.log(10.0 * eps0)
+        self.h_bar = 0.0
+        self.log_eps = np.log(eps0)
+        self.log_eps_bar = np.log(eps0)
+        self.t = 0
+
+    def update(self, error: float) -> None:
+        """``error`` = target - observed acceptance."""
+        self.t += 1
+        w = 1.0 / (self.t + self.t0)
+        self.h_bar = (1.0 - w) * self.h_bar + w * error
+        self.log_eps = self.mu - np.sqrt(self.t) / self.gamma * self.h_bar
+        eta = self.t**-self.kappa
+        self.log_eps_bar = eta * self.log_eps + (1.0 - eta) * self.log_eps_bar
+
+    @property
+    def current(self) -> float:
+        return float(np.exp(self.log_eps))
+
+    @property
+    def final(self) -> float:
+        return float(np.exp(self.log_eps_bar))
+
+
+class _TrajectoryAdam:
+    """Adam (``β1 = 0``, ``β2 = 0.95``) ascent of ChEES in ``log T``, with averaging."""
+
+    def __init__(self, t_len: float, learning_rate: float) -> None:
+        self.log_t = np.log(t_len)
+        self.log_t_bar = self.log_t
+        self.sq = 0.0
+        self.t = 0
+        self.lr = learning_rate
+
+    def update(self, grad_t: float, *, max_len: float) -> None:
+        """``grad_t``: the criterion's gradient in ``T`` (already times the jitter)."""
+        self.t += 1
+        # Normalised by its running RMS, the gradient in T moves log T (as the
+        # paper's reference code does); the gradient in log T, T times larger,
+        # would feed back on its own growth while T grows.
+        g = grad_t
+        if np.isfinite(g):
+            self.sq = _ADAM_BETA2 * self.sq + (1.0 - _ADAM_BETA2) * g**2
+            scale = np.sqrt(self.sq / (1.0 - _ADAM_BETA2**self.t) + 1e-20)
+            step = np.clip(self.lr * g / scale, -_LOG_UPDATE_CLIP, _LOG_UPDATE_CLIP)
+            self.log_t = self.log_t + step
+        # No lower clip: ceil(T / ε) >= 1 already, and dual averaging's early
+        # large trial steps would otherwise ratchet T up.
+        self.log_t = float(min(self.log_t, np.log(max_len)))
+        w = self.t**-0.5
+        self.log_t_bar = w * self.log_t + (1.0 - w) * self.log_t_bar
+
+    @property
+    def current(self) -> float:
+        return float(np.exp(self.log_t))
+
+    @property
+    def final(self) -> float:
+        return float(np.exp(self.log_t_bar))
+
+
+def _chees_gradient(
+    metric: _Metric,
+    z: Array,
+    z_prop: Array,
+    mom_prop: Array,
+    acc: Array,
+    ok: npt.NDArray[np.bool_],
+) -> float:
+    """Acceptance-weighted ChEES gradient in the trajectory length (paper Eqn 7).
+
+    Computed in whitened coordinates; failed and divergent chains get weight zero.
+    """
+    w = np.where(ok & (acc > 1e-4), acc, 0.0)
+    if w.sum() <= 0:
+        return 0.0
+    x = metric.whiten(z - z.mean(0))
+    safe = np.where(ok[:, None], z_prop, z)
+    x_prop_mean = (w[:, None] * safe).sum(0) / w.sum()
+    xp = metric.whiten(safe - x_prop_mean)
+    v = metric.whitened_velocity(np.where(ok[:, None], mom_prop, 0.0))
+    g = (np.sum(xp**2, 1) - np.sum(x**2, 1)) * np.sum(xp * v, 1)
+    g = np.where(np.isfinite(g), g, 0.0)
+    return float(np.sum(w * g) / (w.sum() + 1e-20))
+
+
+def _halton(n: int, base: int = 2) -> float:
+    """The ``n``-th point (n >= 1) of the base-``base`` van der Corput sequence."""
+    out, f = 0.0, 1.0 / base
+    while n > 0:
+        n, r = divmod(n, base)
+        out += f * r
+        f /= base
+    return out
+
+
+def _check_int(name: str, value: Any, minimum: int) -> None:
+    if isinstance(value, bool) or int(value) != value or value < minimum:
+        raise ValueError(f"{name} must be an int >= {minimum}; got {value!r}")
