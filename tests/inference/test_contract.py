@@ -11,6 +11,7 @@ import torch
 from inference import (
     InverseProblem,
     Posterior,
+    chees,
     esmda,
     lbfgs,
     lm_ies,
@@ -23,6 +24,7 @@ METHODS: dict[str, Callable[..., Posterior]] = {
     "esmda": lambda p, seed: esmda(p, n_members=30, seed=seed),
     "lm_ies": lambda p, seed: lm_ies(p, n_members=30, seed=seed),
     "nuts": lambda p, seed: nuts(p, n_chains=2, n_draws=10, n_warmup=10, seed=seed),
+    "chees": lambda p, seed: chees(p, n_chains=8, n_draws=20, n_warmup=30, seed=seed),
     "random_walk": lambda p, seed: random_walk(
         p, n_chains=2, n_draws=100, n_warmup=100, seed=seed
     ),
