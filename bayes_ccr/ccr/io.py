@@ -17,14 +17,24 @@ Nothing in either file is executed on load: no pickle, no class names looked up
 outside the fixed registries of gates and experts.  Loading checks the format
 name and version, then the digests, and raises :class:`ModelFormatError` (a
 ``ValueError``) naming what is wrong: another version, a changed array or
-meta (tampered or corrupted), a missing file.  The digests detect accidents and
+meta (tampered or corrupted), a missing, empty, truncated or foreign file (a
+bare ``.npy`` renamed ``arrays.npz``).  The digests detect accidents and
 edits, not a determined forger (who could recompute them).
+
+Both files are written under temporary names and renamed into place, so an
+interrupted save never leaves a half-written file under the final name.
+:func:`saved_digest` gives one digest of a saved model's content, which
+:class:`~bayes_ccr.control.model.DynamicModel` records to bind its own file to
+the estimator beside it.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
+import zipfile
+import zlib
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -42,6 +52,7 @@ __all__ = [
     "ModelFormatError",
     "load_model",
     "save_model",
+    "saved_digest",
 ]
 
 FORMAT_NAME = "bayes_ccr.BayesianCCR"
@@ -177,8 +188,38 @@ def save_model(model: BayesianCCR, path: str | Path) -> None:
     }
     p = Path(path)
     p.mkdir(parents=True, exist_ok=True)
-    np.savez(p / _NPZ, **arrays)  # type: ignore[arg-type]
-    (p / _JSON).write_text(json.dumps(doc, indent=1, allow_nan=False))
+    text = json.dumps(doc, indent=1, allow_nan=False)
+    tmp_npz, tmp_json = p / f".{_NPZ}.tmp", p / f".{_JSON}.tmp"
+    try:
+        with tmp_npz.open("wb") as f:  # a file object: savez adds no suffix
+            np.savez(f, **arrays)  # type: ignore[arg-type]
+        tmp_json.write_text(text)
+        os.replace(tmp_npz, p / _NPZ)
+        os.replace(tmp_json, p / _JSON)
+    finally:
+        tmp_npz.unlink(missing_ok=True)
+        tmp_json.unlink(missing_ok=True)
+
+
+def saved_digest(path: str | Path) -> str:
+    """One sha256 of a saved model's meta and arrays digests (from model.json).
+
+    Raises
+    ------
+    ModelFormatError
+        When ``model.json`` is missing or holds no digests.
+    """
+    p = Path(path) / _JSON
+    try:
+        doc = json.loads(p.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ModelFormatError(f"{p} cannot be read: {exc}") from exc
+    if not isinstance(doc, dict) or not all(
+        isinstance(doc.get(k), str) for k in ("meta_sha256", "arrays_sha256")
+    ):
+        raise ModelFormatError(f"{p} holds no digests; not a saved model")
+    both = f"{doc['meta_sha256']}:{doc['arrays_sha256']}"
+    return hashlib.sha256(both.encode()).hexdigest()
 
 
 def load_model(path: str | Path) -> BayesianCCR:
@@ -201,6 +242,8 @@ def load_model(path: str | Path) -> BayesianCCR:
         doc = json.loads((p / _JSON).read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ModelFormatError(f"{p / _JSON} is not valid JSON: {exc}") from exc
+    except OSError as exc:
+        raise ModelFormatError(f"{p / _JSON} cannot be read: {exc}") from exc
     if not isinstance(doc, dict) or doc.get("format") != FORMAT_NAME:
         raise ModelFormatError(f"{p / _JSON} is not a saved {FORMAT_NAME} model")
     version = doc.get("format_version")
@@ -214,11 +257,7 @@ def load_model(path: str | Path) -> BayesianCCR:
         raise ModelFormatError(
             f"{p / _JSON} was modified after saving (meta sha256 does not match)"
         )
-    try:
-        with np.load(p / _NPZ, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as exc:
-        raise ModelFormatError(f"{p / _NPZ} cannot be read safely: {exc}") from exc
+    arrays = _read_npz(p / _NPZ)
     if _digest_arrays(arrays) != doc.get("arrays_sha256"):
         raise ModelFormatError(
             f"{p / _NPZ} was modified after saving (arrays sha256 does not match)"
@@ -259,6 +298,31 @@ def load_model(path: str | Path) -> BayesianCCR:
             f"{p}: {len(experts)} experts for {model.n_clusters_} clusters"
         )
     return model
+
+
+def _read_npz(path: Path) -> dict[str, np.ndarray]:
+    """Every array of an npz archive, or a ModelFormatError saying why not."""
+    if path.stat().st_size == 0:
+        raise ModelFormatError(f"{path} is empty (0 bytes); save the model again")
+    if not zipfile.is_zipfile(path):
+        raise ModelFormatError(
+            f"{path} is not an npz archive (a truncated file, or a bare .npy?)"
+        )
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    except (
+        OSError,
+        ValueError,
+        EOFError,
+        KeyError,
+        zipfile.BadZipFile,
+        zlib.error,
+    ) as exc:  # truncated or corrupted members fail in these ways
+        raise ModelFormatError(
+            f"{path} cannot be read safely ({type(exc).__name__}: "
+            f"{' '.join(str(exc).split())[:120]})"
+        ) from exc
 
 
 def _load_recalibration(

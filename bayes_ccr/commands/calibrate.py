@@ -7,7 +7,14 @@ from typing import Annotated, Any
 
 import typer
 
-from bayes_ccr.commands.common import ConfigOption, fail, limit_threads
+from bayes_ccr.commands.common import (
+    ConfigOption,
+    check_out_dir,
+    fail,
+    limit_threads,
+    staged_dir,
+)
+from bayes_ccr.data.cli import DATE_FORMAT_HELP, DROP_HELP, TIME_COLUMN_HELP
 
 __all__ = ["calibrate"]
 
@@ -44,6 +51,9 @@ def calibrate(
             help="Share of the rows (the earliest) --recalibrate fits on [0.5].",
         ),
     ] = None,
+    time_column: Annotated[str | None, typer.Option(help=TIME_COLUMN_HELP)] = None,
+    date_format: Annotated[str | None, typer.Option(help=DATE_FORMAT_HELP)] = None,
+    drop_invalid: Annotated[bool, typer.Option(help=DROP_HELP)] = False,
     config: Annotated[Path | None, ConfigOption()] = None,
 ) -> None:
     """Score a saved model's one-step predictive intervals on a data file.
@@ -62,6 +72,11 @@ def calibrate(
     the model's own numbers on the same scored rows ("before").  Conformal
     methods calibrate intervals only: PIT and CRPS are the base model's
     ("scores_of" says so).  A model saved with a recalibration uses it as is.
+
+    The file's rows must be evenly spaced, consecutive (rows dropped by
+    --drop-invalid would be bridged by the lags) and of the model's time step
+    (a model saved before steps were recorded is not checked). The report is
+    written under a temporary name and renamed into OUT at the end.
     """
     from bayes_ccr.calibration.report import (
         calibration_summary,
@@ -71,34 +86,51 @@ def calibrate(
     from bayes_ccr.ccr.io import ModelFormatError
     from bayes_ccr.control.lags import make_lagged
     from bayes_ccr.control.model import DynamicModel
-    from bayes_ccr.data import DataError, load_csv
+    from bayes_ccr.data import DataError
 
-    limit_threads()
+    if recalibrate is not None and recalibrate not in RECALIBRATION_METHODS:
+        fail(
+            f"--recalibrate must be one of {', '.join(RECALIBRATION_METHODS)}, "
+            f"got {recalibrate!r}"
+        )
+    if calibration_fraction is not None and recalibrate is None:
+        fail("--calibration-fraction needs --recalibrate METHOD")
+    fraction = 0.5 if calibration_fraction is None else calibration_fraction
+    if not 0.0 < fraction < 1.0:
+        fail(f"--calibration-fraction must lie in (0, 1), got {fraction}")
+    check_out_dir(out)
+    if not model.is_dir():
+        fail(f"--model {model}: not a model directory")
+    from bayes_ccr.commands.planning import check_model_step
+    from bayes_ccr.data.cli import read
+
     try:
-        if recalibrate is not None and recalibrate not in RECALIBRATION_METHODS:
-            raise ValueError(
-                f"--recalibrate must be one of {', '.join(RECALIBRATION_METHODS)}, "
-                f"got {recalibrate!r}"
-            )
-        if calibration_fraction is not None and recalibrate is None:
-            raise ValueError("--calibration-fraction needs --recalibrate METHOD")
-        fraction = 0.5 if calibration_fraction is None else calibration_fraction
-        if not 0.0 < fraction < 1.0:
-            raise ValueError(
-                f"--calibration-fraction must lie in (0, 1), got {fraction}"
-            )
-        if not model.is_dir():
-            raise FileNotFoundError(f"{model}: not a model directory")
         dyn = DynamicModel.load(model)
-        spec = dyn.spec
-        ds = load_csv(
+    except (ModelFormatError, ValueError, OSError) as exc:
+        fail(f"--model {model}: {exc}")
+    spec = dyn.spec
+    try:
+        ds, notes = read(
             data,
             target=target or spec.target,
             inputs=list(spec.exogenous),
             controls=list(spec.controls),
+            time_column=time_column,
+            date_format=date_format,
+            drop_invalid=drop_invalid,
         )
-        frame = ds.frame.rename(columns={ds.target: spec.target})
         ds.require_rows(spec.max_lag + 25, "calibration (25 scored rows)")
+        if spec.max_lag:
+            ds.require_consecutive("the model's lagged features")
+    except DataError as exc:
+        fail(str(exc))
+    if ds.step is not None:
+        check_model_step(dyn, ds.step, str(data))
+    for note in notes:
+        typer.echo(f"note: {note}", err=True)
+    limit_threads()
+    try:
+        frame = ds.frame.rename(columns={ds.target: spec.target})
         X, y, _ = make_lagged(frame, spec)
         extra: dict[str, Any] = {
             "model": str(model),
@@ -129,10 +161,11 @@ def calibrate(
                 "from_model": True,
                 "n_calibration": int(est.n_calibration_),
             }
-        summary = write_calibration_report(y, dyn.predict_dist(X), out, extra=extra)
+        dist = dyn.predict_dist(X)
+        with staged_dir(out) as tmp:
+            summary = write_calibration_report(y, dist, tmp, extra=extra)
     except (DataError, ModelFormatError, ValueError, OSError, KeyError) as exc:
         fail(str(exc))
-        return
     cov = ", ".join(f"{k}: {v:.3f}" for k, v in summary["coverage"].items())
     how = f" after {recalibrate} recalibration" if recalibrate else ""
     typer.echo(

@@ -7,7 +7,16 @@ from typing import Annotated
 
 import typer
 
-from bayes_ccr.commands.common import ConfigOption, Progress, fail, limit_threads
+from bayes_ccr.commands.common import (
+    ConfigOption,
+    Progress,
+    check_count,
+    check_out_dir,
+    check_span,
+    fail,
+    limit_threads,
+    staged_dir,
+)
 
 __all__ = ["demo"]
 
@@ -33,29 +42,42 @@ def demo(
     """Simulate the default house on real TMY weather, fit the forecaster and
     BayesianCCR with GP experts, run receding-horizon CCR-MPC with LM-IES and one
     NUTS planning step, judge it against the thermostat, PI and the oracle, and
-    write an HTML report.
+    write an HTML report (under a temporary name, renamed into OUT at the end).
     """
+    check_out_dir(out)
+    check_span("--days", days)
+    check_count("--horizon", horizon)
+    if horizon % 4:
+        fail(f"--horizon {horizon} must be a multiple of the demo's 4-step blocks")
+    check_count("--members", members, 2)
+    check_count("--max-iter", max_iter)
+    check_count("--nuts-horizon", nuts_horizon)
+    if nuts_horizon % 4:
+        fail(f"--nuts-horizon {nuts_horizon} must be a multiple of 4-step blocks")
+    check_count("--nuts-draws", nuts_draws)
+    check_count("--nuts-chains", nuts_chains)
     from bayes_ccr.demo import run_demo
 
     limit_threads()
     try:
-        res = run_demo(
-            out,
-            days=days,
-            horizon=horizon,
-            members=members,
-            max_iter=max_iter,
-            nuts_horizon=nuts_horizon,
-            nuts_draws=nuts_draws,
-            nuts_chains=nuts_chains,
-            seed=seed,
-            log=lambda m: typer.echo(m, err=True),
-            progress=lambda name: Progress(f"      {name}", every=4),
-        )
+        with staged_dir(out) as tmp:
+            res = run_demo(
+                tmp,
+                days=days,
+                horizon=horizon,
+                members=members,
+                max_iter=max_iter,
+                nuts_horizon=nuts_horizon,
+                nuts_draws=nuts_draws,
+                nuts_chains=nuts_chains,
+                seed=seed,
+                log=lambda m: typer.echo(m, err=True),
+                progress=lambda name: Progress(f"      {name}", every=4),
+            )
+            report = out / Path(res["report"]).relative_to(tmp)
     except (ValueError, OSError) as exc:
         fail(str(exc))
-        return
-    typer.echo(f"\nreport: {res['report']}")
+    typer.echo(f"\nreport: {report}")
     typer.echo(f"{'controller':12s} {'K·h':>7s} {'kWh':>7s} {'cost':>7s} {'cov90':>6s}")
     for name, k in res["kpis"].items():
         cov = "-" if k["coverage_90"] is None else f"{k['coverage_90']:.2f}"

@@ -7,9 +7,22 @@ from typing import Annotated
 
 import typer
 
-from bayes_ccr.commands.common import ConfigOption, fail, limit_threads
+from bayes_ccr.commands.common import (
+    ConfigOption,
+    check_count,
+    check_out_dir,
+    fail,
+    limit_threads,
+    staged_dir,
+)
+from bayes_ccr.data.cli import DATE_FORMAT_HELP, DROP_HELP, TIME_COLUMN_HELP
 
-__all__ = ["fit"]
+__all__ = ["EXPERT_NAMES", "GATE_NAMES", "fit"]
+
+#: The expert and gate registries' names (tests keep them equal), known here
+#: without importing torch, so that a bad name fails at once.
+EXPERT_NAMES = ("gp", "sparse_gp", "bnn", "poly")
+GATE_NAMES = ("xgboost", "forest", "softmax")
 
 
 def fit(
@@ -43,38 +56,76 @@ def fit(
     seed: Annotated[
         int, typer.Option(help="Seed of clustering, gate and experts.")
     ] = 0,
+    time_column: Annotated[str | None, typer.Option(help=TIME_COLUMN_HELP)] = None,
+    date_format: Annotated[str | None, typer.Option(help=DATE_FORMAT_HELP)] = None,
+    drop_invalid: Annotated[bool, typer.Option(help=DROP_HELP)] = False,
     config: Annotated[Path | None, ConfigOption()] = None,
 ) -> None:
     """Fit a BayesianCCR forward model (dynamic with lags, or static) and save it.
 
-    The saved directory holds JSON and npz files only (no pickle); `control` and
-    `closed-loop` reuse it with --model.
+    The rows must be evenly spaced in time; the model records their step, and
+    `control`, `closed-loop` and `calibrate` refuse data of another step. The
+    saved directory holds JSON and npz files only (no pickle), written under a
+    temporary name and renamed at the end; `control` and `closed-loop` reuse it
+    with --model.
     """
-    from bayes_ccr.ccr import BayesianCCR
+    if expert not in EXPERT_NAMES:
+        fail(f"--expert must be one of {', '.join(EXPERT_NAMES)}, got {expert!r}")
+    if gate not in GATE_NAMES:
+        fail(f"--gate must be one of {', '.join(GATE_NAMES)}, got {gate!r}")
+    check_count("--clusters", clusters)
+    check_count("--y-lags", y_lags, 0)
+    check_count("--u-lags", u_lags, 0)
+    check_count("--delay", delay, 0)
+    check_out_dir(out)
+
+    from bayes_ccr.data import DataError
+    from bayes_ccr.data.cli import read
+
+    try:
+        ds, notes = read(
+            data,
+            target=target,
+            inputs=inputs,
+            controls=controls,
+            time_column=time_column,
+            date_format=date_format,
+            drop_invalid=drop_invalid,
+        )
+    except DataError as exc:
+        fail(str(exc))
     from bayes_ccr.control.lags import LagSpec
+
+    spec = LagSpec(
+        exogenous=ds.inputs,
+        controls=ds.controls,
+        target=ds.target,
+        y_lags=y_lags,
+        u_lags=u_lags if ds.controls else 0,
+        control_delay=delay if ds.controls else 0,
+    )
+    try:
+        ds.require_rows(spec.max_lag + 20, "fitting")
+        if spec.max_lag:
+            ds.require_consecutive("a model with lags (--y-lags, --u-lags, --delay)")
+    except DataError as exc:
+        fail(str(exc))
+    for note in notes:
+        typer.echo(f"note: {note}", err=True)
+
+    from bayes_ccr.ccr import BayesianCCR
     from bayes_ccr.control.model import DynamicModel
-    from bayes_ccr.data import DataError, load_csv
 
     limit_threads()
     try:
-        ds = load_csv(data, target=target, inputs=inputs, controls=controls)
-        spec = LagSpec(
-            exogenous=ds.inputs,
-            controls=ds.controls,
-            target=ds.target,
-            y_lags=y_lags,
-            u_lags=u_lags if ds.controls else 0,
-            control_delay=delay if ds.controls else 0,
-        )
-        ds.require_rows(spec.max_lag + 20, "fitting")
         est = BayesianCCR(
             gate=gate, expert=expert, n_clusters=clusters, random_state=seed
         )
-        model = DynamicModel(est, spec).fit(ds.frame)
-        model.save(out)
+        model = DynamicModel(est, spec).fit(ds.frame, step=ds.step)
+        with staged_dir(out) as tmp:
+            model.save(tmp)
     except (DataError, ValueError, OSError) as exc:
         fail(str(exc))
-        return
     typer.echo(
         f"fitted {expert} experts on {len(ds)} rows "
         f"({len(spec.feature_names())} features, {model.estimator.n_clusters_} "

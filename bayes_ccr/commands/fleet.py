@@ -7,7 +7,15 @@ from typing import Annotated, Any
 
 import typer
 
-from bayes_ccr.commands.common import ConfigOption, fail, limit_threads
+from bayes_ccr.commands.common import (
+    ConfigOption,
+    check_count,
+    check_out_dir,
+    check_span,
+    check_start,
+    fail,
+    limit_threads,
+)
 
 __all__ = ["fleet"]
 
@@ -55,7 +63,8 @@ def fleet(
         str, typer.Option(help="greensboro, sandpoint or a weather CSV.")
     ] = "greensboro",
     start: Annotated[
-        str, typer.Option(help="First day of the evaluation window, MM-DD.")
+        str,
+        typer.Option(help="First day of the evaluation window, MM-DD (e.g. 01-15)."),
     ] = "01-15",
     days: Annotated[float, typer.Option(help="Days in the evaluation window.")] = 1.0,
     controller: Annotated[
@@ -113,8 +122,12 @@ def fleet(
     houses; failures with house id and error; engine throughput and bytes per
     task) and OUT/report/index.html. A failed task is retried once, then
     reported; the others are kept. Exit status: the number of failed tasks
-    (capped at 125); 0 when all ran; 2 with no fleet.json for a bad option.
+    (capped at 125); 0 when all ran; 2 with no fleet.json for a bad option
+    (every option, the window and any results.json a resume would read are
+    checked before the engine starts).
     """
+    from bayes_ccr.commands.fit import EXPERT_NAMES
+    from bayes_ccr.commands.planning import check_loop_options
     from bayes_ccr.fleet import (
         FleetConfig,
         draw_houses,
@@ -124,12 +137,31 @@ def fleet(
         run_fleet,
     )
 
-    limit_threads()
     if (houses is None) == (houses_file is None):
         fail("give exactly one of --houses N and --houses-file FILE")
     if houses is not None and houses < 1:
         fail(f"--houses must be a positive number of houses, got {houses}")
     names = _controllers(controller or ["thermostat"])
+    check_out_dir(out)
+    start = check_start(start)
+    check_span("--days", days)
+    check_span("--train-days", train_days)
+    check_loop_options(
+        horizon=horizon,
+        blocking=blocking,
+        members=members,
+        draws=draws,
+        chains=chains,
+        forecast=forecast,
+        max_iter=max_iter,
+        plans=any(n.startswith("ccr") for n in names),
+    )
+    if expert not in EXPERT_NAMES:
+        fail(f"--expert must be one of {', '.join(EXPERT_NAMES)}, got {expert!r}")
+    check_count("--workers", workers)
+    if resume:
+        _check_resumable(out)
+    limit_threads()
     try:
         scheduler = parse_scheduler(scheduler)
         if workers is not None and workers < 1:
@@ -198,17 +230,73 @@ def fleet(
         raise typer.Exit(code=min(summary["n_failed"], MAX_EXIT))
 
 
+def _check_resumable(out: Path) -> None:
+    """Every results.json a resume reads must be one a fleet run wrote.
+
+    A resume compares each file's ``run_info.task`` with the task; a file
+    edited into another shape would otherwise fail deep inside the run.
+    """
+    import json
+    import math
+
+    from bayes_ccr.fleet.run import FLEET_METRICS
+
+    for path in sorted((out / "houses").glob("*/*/results.json")):
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            fail(
+                f"{path}: not valid JSON ({exc}); delete it or pass --no-resume "
+                "to run that house again"
+            )
+        info = data.get("run_info") if isinstance(data, dict) else None
+        bad = None
+        if not isinstance(data, dict):
+            bad = f"holds a JSON {type(data).__name__}, not an object"
+        elif not isinstance(info, dict) or not isinstance(info.get("task"), dict):
+            bad = "has no run_info.task object"
+        else:
+            for key in FLEET_METRICS:
+                v = data.get(key)
+                if v is not None and (
+                    isinstance(v, bool)
+                    or not isinstance(v, int | float)
+                    or not math.isfinite(v)
+                ):
+                    bad = f"{key} is {v!r}, not a number"
+                    break
+        if bad:
+            fail(
+                f"{path} is not a result a fleet run wrote ({bad}); delete it or "
+                "pass --no-resume to run that house again"
+            )
+
+
 def _check_window(cfg: Any) -> None:
     """The evaluation window (+ horizon) must lie inside the weather year."""
     import pandas as pd
 
+    from bayes_ccr.commands.planning import warmup_steps
     from bayes_ccr.control.closed_loop import start_time
     from bayes_ccr.data.weather import load_weather
 
-    wx = load_weather(cfg.weather)
+    wx = load_weather(cfg.weather)  # a DataError is a ValueError
     t0 = start_time(cfg.start, wx)
     step = wx.index[1] - wx.index[0]
-    n = round(pd.Timedelta(days=cfg.days) / step) + int(cfg.loop["horizon"]) + 1
+    n_steps = round(pd.Timedelta(days=cfg.days) / step)
+    ccr = [c for c in cfg.controllers if c.startswith("ccr")]
+    warm = warmup_steps(None)
+    if n_steps < 1 or (ccr and n_steps <= warm):
+        raise ValueError(
+            f"--days {cfg.days:g} gives {n_steps} steps of {step}"
+            + (
+                f", but {ccr[0]} hands the first {warm} to the fallback thermostat "
+                "while its lags fill up"
+                if ccr
+                else ""
+            )
+        )
+    n = n_steps + int(cfg.loop["horizon"]) + 1
     if t0 < wx.index[0] or t0 + step * n > wx.index[-1]:
         raise ValueError(
             f"the window {t0} + {cfg.days:g} days (+ the {cfg.loop['horizon']}-step "

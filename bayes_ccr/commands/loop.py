@@ -5,14 +5,28 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any
 
+import pandas as pd
 import typer
 
 from bayes_ccr.commands.common import (
     ConfigOption,
     Progress,
+    check_hour,
+    check_out_dir,
+    check_span,
+    check_start,
     fail,
     limit_threads,
+    staged_dir,
     write_json,
+)
+from bayes_ccr.commands.fit import EXPERT_NAMES
+from bayes_ccr.commands.planning import (
+    check_loop_options,
+    check_model_step,
+    load_plant_model,
+    load_weather_or_fail,
+    warmup_steps,
 )
 
 __all__ = ["closed_loop", "control"]
@@ -26,7 +40,8 @@ def closed_loop(
         str, typer.Option(help="greensboro, sandpoint or a weather CSV.")
     ] = "greensboro",
     start: Annotated[
-        str, typer.Option(help="First day of the evaluation window, MM-DD.")
+        str,
+        typer.Option(help="First day of the evaluation window, MM-DD (e.g. 01-15)."),
     ] = "01-15",
     days: Annotated[float, typer.Option(help="Days in the evaluation window.")] = 2.0,
     controller: Annotated[str, typer.Option(help=_CONTROLLER_HELP)] = "ccr-ies",
@@ -59,21 +74,44 @@ def closed_loop(
 
     Writes OUT/results.json (discomfort_kh, discomfort_mse, energy_kwh,
     energy_cost, total_cost, coverage_90, step_time_median_s, n_steps, ...) and
-    OUT/trajectories.csv. Without --model, CCR controllers fit a model on
-    emulator data from before the window (and say so).
+    OUT/trajectories.csv, renamed into place when the run is done. Without
+    --model, CCR controllers fit a model on emulator data from before the
+    window (and say so). Every option, the window and a --model (its columns
+    and time step against the weather's) are checked before the run starts; a
+    CCR window must be longer than the steps its lags take to fill.
     """
     from bayes_ccr.control.closed_loop import (
         CONTROLLERS,
         ClosedLoopConfig,
         run_closed_loop_experiment,
+        start_time,
+        write_results,
     )
-    from bayes_ccr.control.model import DynamicModel
 
-    limit_threads()
     if controller not in CONTROLLERS:
         fail(
             f"--controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}"
         )
+    check_out_dir(out)
+    start = check_start(start)
+    check_span("--days", days)
+    check_span("--train-days", train_days)
+    ccr = controller.startswith("ccr")
+    check_loop_options(
+        horizon=horizon,
+        blocking=blocking,
+        members=members,
+        draws=draws,
+        chains=chains,
+        forecast=forecast,
+        max_iter=max_iter,
+        plans=ccr,
+    )
+    if expert not in EXPERT_NAMES:
+        fail(f"--expert must be one of {', '.join(EXPERT_NAMES)}, got {expert!r}")
+    if heat_pump not in ("gshp", "ashp"):
+        fail(f"--heat-pump must be gshp or ashp, got {heat_pump!r}")
+    fitted = None if model is None else load_plant_model(model)
     settings: dict[str, Any] = {}
     if controller in ("ccr-ies", "ccr-esmda"):
         settings["n_members"] = members
@@ -81,6 +119,8 @@ def closed_loop(
         settings["max_iter"] = max_iter
     if controller == "ccr-nuts":
         settings.update(n_draws=draws, n_warmup=draws, n_chains=chains)
+        if fitted is not None and not fitted.supports_torch:
+            fail(f"--controller ccr-nuts needs gradients; the model {model} has none")
     try:
         cfg = ClosedLoopConfig(
             weather=weather,
@@ -96,19 +136,44 @@ def closed_loop(
             forecast=forecast,
             seed=seed,
         )
-        fitted = None if model is None else DynamicModel.load(model)
-        if fitted is None and controller.startswith("ccr"):
-            typer.echo(
-                f"no --model: fitting a {expert} CCR model on {train_days:g} days "
-                "of emulator data before the window",
-                err=True,
-            )
-        res = run_closed_loop_experiment(
-            cfg, model=fitted, out_dir=out, progress=Progress(controller, every=4)
+    except ValueError as exc:
+        fail(str(exc))
+    wx = load_weather_or_fail(weather)
+    step = wx.index[1] - wx.index[0]
+    check_model_step(fitted, step, f"the weather {weather!r}")
+    t0 = start_time(start, wx)
+    n_steps = round(pd.Timedelta(days=days) / step)
+    if n_steps < 1:
+        fail(f"--days {days:g} is shorter than one {step} step")
+    if ccr and n_steps <= (warm := warmup_steps(fitted)):
+        fail(
+            f"--days {days:g} gives {n_steps} steps, but {controller} hands the "
+            f"first {warm} to the fallback thermostat while its lags fill up; "
+            f"give at least {(warm + 1) * step / pd.Timedelta(days=1):.3g} days"
         )
+    end = t0 + step * (n_steps + horizon + 1)
+    if t0 < wx.index[0] or end > wx.index[-1]:
+        fail(
+            f"the window {t0} + {days:g} days (+ the {horizon}-step horizon) lies "
+            f"outside the weather year {wx.index[0]} .. {wx.index[-1]}"
+        )
+
+    limit_threads()
+    if fitted is None and ccr:
+        typer.echo(
+            f"no --model: fitting a {expert} CCR model on {train_days:g} days "
+            "of emulator data before the window",
+            err=True,
+        )
+    keep: dict[str, Any] = {}
+    try:
+        res = run_closed_loop_experiment(
+            cfg, model=fitted, progress=Progress(controller, every=4), keep=keep
+        )
+        with staged_dir(out) as tmp:
+            write_results(res, keep["history"], keep["controller"], tmp)
     except (ValueError, FileNotFoundError, OSError) as exc:
         fail(str(exc))
-        return
     typer.echo(f"wrote {out / 'results.json'}")
     for key in (
         "discomfort_kh",
@@ -129,7 +194,7 @@ def control(
         str, typer.Option(help="greensboro, sandpoint or a weather CSV.")
     ] = "greensboro",
     start: Annotated[
-        str, typer.Option(help="Day of the plan's origin, MM-DD.")
+        str, typer.Option(help="Day of the plan's origin, MM-DD (e.g. 01-15).")
     ] = "01-15",
     hour: Annotated[float, typer.Option(help="Hour of day of the origin.")] = 0.0,
     model: Annotated[
@@ -156,26 +221,48 @@ def control(
     """Plan one horizon: a posterior over the heat-pump power trajectory.
 
     Writes OUT/plan.json (method, control_bands, temperature_intervals,
-    setpoint, bounds, n_forward_evals, wall_time_s) and OUT/posterior.nc.
+    setpoint, bounds, n_forward_evals, wall_time_s) and OUT/posterior.nc, both
+    renamed into place once both are written. Options are checked first.
     """
-    from bayes_ccr.control.planning import METHODS
+    from bayes_ccr.control.closed_loop import start_time
+    from bayes_ccr.control.planning import GRADIENT_METHODS, METHODS
 
-    limit_threads()
     if method not in METHODS:
         fail(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+    check_out_dir(out)
+    start = check_start(start)
+    check_hour(hour)
+    check_loop_options(
+        horizon=horizon,
+        blocking=blocking,
+        members=members,
+        draws=draws,
+        chains=chains,
+        forecast=forecast,
+    )
+    fitted = None if model is None else load_plant_model(model)
+    if method in GRADIENT_METHODS and fitted is not None and not fitted.supports_torch:
+        fail(f"--method {method} needs gradients; the model {model} has no torch path")
     settings: dict[str, Any] = {}
     if method in ("lm_ies", "esmda"):
         settings["n_members"] = members
     if method in ("nuts", "random_walk"):
         settings.update(n_draws=draws, n_warmup=draws, n_chains=chains)
-    try:
-        from bayes_ccr.commands.planning import plan_at
+    wx = load_weather_or_fail(weather)
+    step = wx.index[1] - wx.index[0]
+    check_model_step(fitted, step, f"the weather {weather!r}")
+    origin = (start_time(start, wx) + pd.Timedelta(hours=hour)).floor(step)
+    if origin + step * (horizon + 1) > wx.index[-1]:
+        fail(f"the {horizon}-step horizon from {origin} runs past the weather")
 
+    limit_threads()
+    from bayes_ccr.commands.planning import plan_at
+
+    try:
         p = plan_at(
-            weather=weather,
-            start=start,
-            hour=hour,
-            model_path=model,
+            weather=wx,
+            origin=origin,
+            model=fitted,
             horizon=horizon,
             method=method,
             settings=settings,
@@ -183,10 +270,9 @@ def control(
             forecast=forecast,
             seed=seed,
         )
+        with staged_dir(out) as tmp:
+            write_json(tmp / "plan.json", p.to_dict())
+            p.posterior.to_netcdf(tmp / "posterior.nc")
     except (ValueError, FileNotFoundError, OSError) as exc:
         fail(str(exc))
-        return
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "plan.json", p.to_dict())
-    p.posterior.to_netcdf(out / "posterior.nc")
     typer.echo(f"wrote {out / 'plan.json'} and {out / 'posterior.nc'}")

@@ -3,13 +3,74 @@
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from bayes_ccr.data.errors import DataError
+from bayes_ccr.data.dataset import Dataset
+from bayes_ccr.data.errors import DataError, DataWarning
 from bayes_ccr.data.loaders import data_columns, load_csv
+
+__all__ = ["DATE_FORMAT_HELP", "DROP_HELP", "TIME_COLUMN_HELP", "inspect", "read"]
+
+TIME_COLUMN_HELP = (
+    "Time column (default: looked up by name: Date/Time, time, timestamp, "
+    "datetime, date); 'none' for a file without one."
+)
+DATE_FORMAT_HELP = (
+    "strptime format of the time column, e.g. '%d/%m/%Y %H:%M' (default: ISO 8601 "
+    "and EnergyPlus MM/DD are recognised; day/month order is never guessed)."
+)
+DROP_HELP = "Drop rows with empty, non-numeric or non-finite cells (and say how many)."
+
+
+def read(
+    path: Path,
+    *,
+    target: str | None,
+    inputs: list[str] | None = None,
+    controls: list[str] | None = None,
+    time_column: str | None = None,
+    date_format: str | None = None,
+    drop_invalid: bool = False,
+    regular: bool = True,
+) -> tuple[Dataset, list[str]]:
+    """``load_csv`` with the command line's conventions.
+
+    ``time_column="none"`` means no time column, the target defaults to the
+    last column, and a drop warning becomes a note. Returns the Dataset and
+    the notes; raises DataError.
+    """
+    tcol: str | bool | None = (
+        False
+        if time_column is not None and time_column.lower() == "none"
+        else time_column
+    )
+    if target is None:
+        others = data_columns(path, tcol)
+        if not others:
+            raise DataError(f"{path}: no columns besides the time column")
+        target = others[-1]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", DataWarning)
+        ds = load_csv(
+            path,
+            target=target,
+            inputs=inputs,
+            controls=controls,
+            time_column=tcol,
+            drop_invalid=drop_invalid,
+            date_format=date_format,
+            regular=regular,
+        )
+    notes = [
+        str(w.message).replace("(drop_invalid=True)", "(--drop-invalid)")
+        for w in caught
+        if issubclass(w.category, DataWarning)
+    ]
+    return ds, notes
 
 
 def inspect(
@@ -24,30 +85,33 @@ def inspect(
         list[str] | None,
         typer.Option("--control", help="A control column (repeat for several)."),
     ] = None,
-    time_column: Annotated[
-        str | None, typer.Option(help="Time column (default: looked up by name).")
-    ] = None,
+    time_column: Annotated[str | None, typer.Option(help=TIME_COLUMN_HELP)] = None,
+    date_format: Annotated[str | None, typer.Option(help=DATE_FORMAT_HELP)] = None,
+    drop_invalid: Annotated[bool, typer.Option(help=DROP_HELP)] = False,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print JSON instead of a table.")
     ] = False,
 ) -> None:
-    """Print inputs, controls, target, units, ranges and row count of a data file.
+    """Print inputs, controls, target, units, ranges, step and row count of a file.
 
-    Exits with status 2 and a one-line reason when the file is not usable.
+    Exits with status 2 and a one-line reason when the file is not usable: bad
+    cells, unordered, duplicated, ambiguous or unevenly spaced times among them.
     """
-    from bayes_ccr.cli import fail
+    from bayes_ccr.commands.common import fail
 
     try:
-        if target is None:
-            others = data_columns(path, time_column)
-            if not others:
-                raise DataError(f"{path}: no columns besides the time column")
-            target = others[-1]
-        ds = load_csv(path, target=target, controls=controls, time_column=time_column)
+        ds, dropped = read(
+            path,
+            target=target,
+            controls=controls,
+            time_column=time_column,
+            date_format=date_format,
+            drop_invalid=drop_invalid,
+        )
     except DataError as exc:
         fail(str(exc))
-        return
     info = ds.summary()
+    info["notes"] = [*dropped, *info["notes"]]
     if as_json:
         typer.echo(json.dumps(info, indent=2))
         return
@@ -55,10 +119,11 @@ def inspect(
     from rich.markup import escape
     from rich.table import Table
 
+    step = f", step {info['step']}" if info["step"] else ""
     table = Table(
         title=escape(
             f"{info['source']}: {info['n_rows']} rows, "
-            f"{info['time_start']} .. {info['time_end']}"
+            f"{info['time_start']} .. {info['time_end']}{step}"
         )
     )
     for col in ("role", "name", "unit", "min", "max", "mean"):

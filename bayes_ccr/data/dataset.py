@@ -36,6 +36,10 @@ class Dataset:
         Rows removed on the caller's explicit request (``drop_invalid=True``).
     notes : tuple of str
         Things worth knowing that are not errors (constant columns, ...).
+    step : Timedelta or None
+        Spacing of the file's rows (checked even); None without a time column
+        or when uneven rows were accepted. After ``drop_invalid`` removed rows
+        the frame has gaps of several steps (:meth:`require_consecutive`).
     """
 
     frame: pd.DataFrame
@@ -46,6 +50,7 @@ class Dataset:
     source: str = "<memory>"
     n_dropped: int = 0
     notes: tuple[str, ...] = field(default_factory=tuple)
+    step: pd.Timedelta | None = None
 
     @property
     def features(self) -> list[str]:
@@ -86,6 +91,26 @@ class Dataset:
                 f"{self.source}: {len(self)} rows, but {use} needs at least {n_min}"
             )
 
+    def require_consecutive(self, use: str) -> None:
+        """Raise a DataError if dropped rows left gaps in time (lags bridge them).
+
+        Parameters
+        ----------
+        use : str
+            What needs consecutive rows, for the message (e.g. "a model with lags").
+        """
+        if not self.n_dropped or self.step is None:
+            return
+        idx = pd.DatetimeIndex(self.frame.index)
+        ns = idx.to_numpy().astype("datetime64[ns]").astype(np.int64)
+        gaps = np.flatnonzero(np.diff(ns) != pd.Timedelta(self.step).value)
+        if gaps.size:
+            raise DataError(
+                f"{self.source}: {self.n_dropped} dropped rows leave gaps in time "
+                f"(the first after {idx[gaps[0]]}), but {use} needs consecutive "
+                "rows; repair those rows instead of dropping them"
+            )
+
     def constant_columns(self) -> list[str]:
         """Feature and target columns whose values do not vary."""
         cols = [*self.features, self.target]
@@ -123,6 +148,7 @@ class Dataset:
             "n_dropped": self.n_dropped,
             "time_start": str(idx[0]) if len(idx) else None,
             "time_end": str(idx[-1]) if len(idx) else None,
+            "step": None if self.step is None else str(self.step),
             "columns": [describe(c, "input") for c in self.inputs]
             + [describe(c, "control") for c in self.controls]
             + [describe(self.target, "target")],

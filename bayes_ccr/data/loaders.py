@@ -7,12 +7,19 @@ Parquet files with a time column. Columns are always matched by name.
 Every problem raises a :class:`DataError` naming the file, the column and the
 first bad row. Rows are removed only when the caller asks (``drop_invalid``),
 and the count is reported in ``Dataset.n_dropped`` and a :class:`DataWarning`.
+
+Times are checked on every row of the file, before any row is dropped: they
+must parse in one unambiguous format (:mod:`bayes_ccr.data.timeindex`),
+increase strictly and, unless ``regular=False``, be evenly spaced; the step is
+kept in ``Dataset.step``. The cost is linear in rows and columns (a 20,000-column
+file loads in seconds).
 """
 
 from __future__ import annotations
 
 import csv
 import warnings
+from collections import Counter
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -25,9 +32,11 @@ from bayes_ccr.data.schema import parse_header
 from bayes_ccr.data.timeindex import (
     DEFAULT_BASE_YEAR,
     TimeParseError,
+    format_timedelta,
     looks_like_energyplus,
     parse_energyplus_dates,
     parse_timestamps,
+    regular_step,
 )
 
 __all__ = ["data_columns", "load_csv", "resolve_column"]
@@ -45,6 +54,8 @@ def load_csv(
     drop_invalid: bool = False,
     min_rows: int = 2,
     base_year: int = DEFAULT_BASE_YEAR,
+    date_format: str | None = None,
+    regular: bool = True,
 ) -> Dataset:
     """Load a CSV (or Parquet, by suffix) file into a validated Dataset.
 
@@ -72,6 +83,14 @@ def load_csv(
         Fewest rows accepted (after any dropping).
     base_year : int, default 2001
         Year given to the first row of EnergyPlus dates, which carry none.
+    date_format : str, optional
+        ``strptime`` format of the time column (e.g. ``"%d/%m/%Y %H:%M"``).
+        Default: ISO 8601 and EnergyPlus dates are recognised, and day/month
+        order is taken from the data only when a row settles it.
+    regular : bool, default True
+        Require evenly spaced rows (what lagged features assume); a gap or an
+        uneven row is an error naming the row. False accepts uneven times
+        (``Dataset.step`` is then None unless the rows happen to be even).
 
     Returns
     -------
@@ -81,7 +100,8 @@ def load_csv(
     ------
     DataError
         For a missing file, unreadable text, missing, duplicated or ambiguous
-        columns, bad cells, bad timestamps, a constant target or too few rows.
+        columns, bad cells, bad, ambiguous, unordered or unevenly spaced
+        timestamps, a constant target or too few rows.
     """
     path = Path(path)
     src = str(path)
@@ -95,7 +115,8 @@ def load_csv(
     tgt = resolve_column(target, names, src, "target")
     ctl = [resolve_column(c, names, src, "control") for c in (controls or [])]
     if inputs is None:
-        inp = [c for c in names if c != tgt and c not in ctl]
+        ctl_set = set(ctl)
+        inp = [c for c in names if c != tgt and c not in ctl_set]
     else:
         inp = [resolve_column(c, names, src, "input") for c in inputs]
     _check_roles(inp, ctl, tgt, src)
@@ -104,6 +125,11 @@ def load_csv(
         raise DataError(
             f"{src}: no input or control columns besides the target {tgt!r}"
         )
+
+    # Times of every row of the file, before any row is dropped.
+    index, step = _time_index(
+        raw, time_name, src, line_offset, base_year, date_format, regular
+    )
 
     # Numbers: every used cell must be a finite number.
     values = pd.DataFrame({c: _to_float(raw[c]) for c in used})
@@ -123,7 +149,7 @@ def load_csv(
             )
         n_dropped = int(rows_bad.sum())
         keep = ~rows_bad
-        values, raw = values.loc[keep], raw.loc[keep]
+        values, index = values.loc[keep], index[keep]
         warnings.warn(
             f"{src}: dropped {n_dropped} of {len(rows_bad)} rows with empty, "
             "non-numeric or non-finite cells (drop_invalid=True)",
@@ -131,7 +157,6 @@ def load_csv(
             stacklevel=2,
         )
 
-    index = _time_index(raw, time_name, src, line_offset, base_year)
     values.index = index
     if len(values) < min_rows:
         raise DataError(f"{src}: {len(values)} rows, at least {min_rows} needed")
@@ -144,14 +169,23 @@ def load_csv(
         columns=infos,
         source=src,
         n_dropped=n_dropped,
+        step=step,
     )
     const = ds.constant_columns()
     if tgt in const:
         raise DataError(f"{src}: target column {tgt!r} is constant; nothing to learn")
     notes = [f"constant column (no range for scaling): {c!r}" for c in const]
-    ignored = [c for c in names if c not in used]
+    used_set = set(used)
+    ignored = [c for c in names if c not in used_set]
     if ignored:
-        notes.append(f"columns not used: {', '.join(map(repr, ignored))}")
+        shown = ", ".join(map(repr, ignored[:20]))
+        more = f" and {len(ignored) - 20} more" if len(ignored) > 20 else ""
+        notes.append(f"columns not used: {shown}{more}")
+    if n_dropped and step is not None:
+        notes.append(
+            f"{n_dropped} dropped rows leave gaps in time: lagged features need "
+            "consecutive rows"
+        )
     return Dataset(**{**ds.__dict__, "notes": tuple(notes)})
 
 
@@ -183,12 +217,17 @@ def resolve_column(name: str, available: Sequence[str], source: str, role: str) 
         cands = by_base if len(by_base) > 1 else hits
         raise DataError(
             f"{source}: {role} column {name!r} is ambiguous; it matches "
-            + ", ".join(map(repr, cands))
+            + _name_list(cands)
         )
     raise DataError(
         f"{source}: {role} column {name!r} not found; columns are "
-        + ", ".join(map(repr, available))
+        + _name_list(available)
     )
+
+
+def _name_list(names: Sequence[str], limit: int = 30) -> str:
+    shown = ", ".join(map(repr, names[:limit]))
+    return shown + (f" and {len(names) - limit} more" if len(names) > limit else "")
 
 
 def _read_raw(path: Path) -> tuple[pd.DataFrame, int]:
@@ -210,6 +249,7 @@ def _read_raw(path: Path) -> tuple[pd.DataFrame, int]:
         body = frame
         offset = -1  # no lines in a Parquet file
     elif suffix in {".csv", ".txt", ""}:
+        _check_separator(path)
         try:
             table = pd.read_csv(
                 path,
@@ -254,6 +294,26 @@ def _read_raw(path: Path) -> tuple[pd.DataFrame, int]:
     return body, offset
 
 
+def _check_separator(path: Path) -> None:
+    """Refuse a file whose header is split by ';' or tabs instead of commas."""
+    try:
+        with path.open("rb") as f:
+            head = f.read(1 << 16)
+    except OSError as exc:
+        raise DataError(f"{path}: cannot read ({_one_line(exc)})") from exc
+    first = next(
+        (ln for ln in head.decode("utf-8-sig", "replace").splitlines() if ln.strip()),
+        "",
+    )
+    for sep, name in ((";", "semicolons (';')"), ("\t", "tabs")):
+        if first.count(sep) > first.count(","):
+            raise DataError(
+                f"{path}: the header is separated by {name}, not commas; "
+                "bayes-ccr reads comma-separated files with '.' decimals "
+                "(re-save the file with ',' separators)"
+            )
+
+
 def _find_time_column(
     raw: pd.DataFrame, time_column: str | bool | None, src: str
 ) -> str | None:
@@ -276,7 +336,7 @@ def _check_roles(inp: list[str], ctl: list[str], tgt: str, src: str) -> None:
     for role, cols in (("input", inp), ("control", ctl)):
         if tgt in cols:
             raise DataError(f"{src}: target {tgt!r} is also listed as an {role}")
-        dup = sorted({c for c in cols if cols.count(c) > 1})
+        dup = sorted(c for c, n in Counter(cols).items() if n > 1)
         if dup:
             raise DataError(
                 f"{src}: {role} column(s) listed twice: {', '.join(map(repr, dup))}"
@@ -321,32 +381,62 @@ def _where(i: int, line_offset: int) -> str:
 
 
 def _time_index(
-    raw: pd.DataFrame, time_name: str | None, src: str, offset: int, base_year: int
-) -> pd.Index:
+    raw: pd.DataFrame,
+    time_name: str | None,
+    src: str,
+    offset: int,
+    base_year: int,
+    date_format: str | None,
+    regular: bool,
+) -> tuple[pd.Index, pd.Timedelta | None]:
+    """The time index of every row and its step (None when there is no time)."""
     if time_name is None:
-        return pd.RangeIndex(len(raw), name="step")
+        return pd.RangeIndex(len(raw), name="step"), None
     col = raw[time_name].reset_index(drop=True)
-    rows = raw.index.to_numpy()  # original positions, for messages after dropping
+    eplus = (
+        date_format is None
+        and not pd.api.types.is_datetime64_any_dtype(col)
+        and looks_like_energyplus(col)
+    )
     try:
-        if not pd.api.types.is_datetime64_any_dtype(col) and looks_like_energyplus(col):
+        if eplus:
             index = parse_energyplus_dates(col, base_year=base_year)
         else:
-            index = parse_timestamps(col)
+            index = parse_timestamps(col, date_format=date_format)
     except TimeParseError as exc:
-        where = _where(int(rows[exc.row]), offset)
+        where = _where(exc.row, offset)
         raise DataError(f"{src}: column {time_name!r}, {where}: {exc}") from exc
-    if index.tz is not None:
-        index = index.tz_convert("UTC").tz_localize(None)
-    deltas = np.diff(index.asi8)
+    ns = index.to_numpy().astype("datetime64[ns]").astype(np.int64)
+    deltas = np.diff(ns)
     if deltas.size and (deltas <= 0).any():
         k = int(np.flatnonzero(deltas <= 0)[0]) + 1
         kind = "duplicated" if deltas[k - 1] == 0 else "earlier than the row before"
-        where = _where(int(rows[k]), offset)
-        raise DataError(
-            f"{src}: column {time_name!r}, {where}: timestamp {index[k]} is {kind} "
-            "(times must increase strictly)"
+        hint = (
+            "; EnergyPlus dates carry no year, and only 12/31 followed by 01/01 "
+            "starts a new one"
+            if eplus and kind != "duplicated"
+            else ""
         )
-    return index
+        raise DataError(
+            f"{src}: column {time_name!r}, {_where(k, offset)}: timestamp "
+            f"{str(col.iloc[k]).strip()!r} ({index[k]}) is {kind} "
+            f"(times must increase strictly{hint})"
+        )
+    step, bad = regular_step(pd.DatetimeIndex(index))
+    if bad is not None:
+        if regular:
+            assert step is not None
+            gap = pd.Timedelta(int(deltas[bad - 1]), unit="ns")
+            n_off = int((deltas != step.value).sum())
+            raise DataError(
+                f"{src}: column {time_name!r}, {_where(bad, offset)}: "
+                f"{str(col.iloc[bad]).strip()!r} is {format_timedelta(gap)} after "
+                f"the row before, but the rows are {format_timedelta(step)} apart "
+                f"elsewhere ({n_off} uneven step{'s' if n_off > 1 else ''}); rows "
+                "must be evenly spaced: fill the gap or resample the file"
+            )
+        step = None
+    return index, step
 
 
 def _one_line(exc: BaseException) -> str:

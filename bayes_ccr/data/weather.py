@@ -52,11 +52,19 @@ d = 2.41 m, damping exp(-z/d) = 0.44 and a lag of about 48 days.
 
 User CSV
 --------
-A ``time`` column (parseable dates), a regular step, and at least the columns
-``temp_air, ghi, dni, dhi`` (names may carry a unit in brackets,
-``"temp_air [C]"``; the bracket is dropped). Optional: the other columns above.
-``temp_ground`` is computed when absent, which needs at least
+A ``time`` column (dates in one unambiguous format, see
+:mod:`bayes_ccr.data.timeindex`; day/month order is never guessed), strictly
+increasing, and at least the columns ``temp_air, ghi, dni, dhi`` (names may
+carry a unit in brackets, ``"temp_air [C]"``; the bracket is dropped; the
+values must be in the units of the table above). Optional: the other columns
+above. ``temp_ground`` is computed when absent, which needs at least
 :data:`MIN_DAYS_FOR_GROUND` days of data to fit the annual harmonic.
+
+The file is put on the grid by linear interpolation, which bridges at most
+:data:`MAX_GAP` between two rows: a longer gap (missing days) is an error
+naming the row, not a straight line drawn through it. Every value must be
+finite and within :data:`PLAUSIBLE_RANGES` (a physical range per column: an
+air temperature of 280 is kelvin, not °C, and is refused with that hint).
 """
 
 from __future__ import annotations
@@ -71,7 +79,9 @@ from bayes_ccr.data.errors import DataError
 
 __all__ = [
     "GROUND_DEPTH",
+    "MAX_GAP",
     "MIN_DAYS_FOR_GROUND",
+    "PLAUSIBLE_RANGES",
     "SITES",
     "SOIL_DIFFUSIVITY",
     "TMY_YEAR",
@@ -85,6 +95,37 @@ TMY_YEAR = 2021
 GROUND_DEPTH = 2.0  # m
 SOIL_DIFFUSIVITY = 0.05  # m²/day
 MIN_DAYS_FOR_GROUND = 300
+#: Longest span between two rows of a user CSV that interpolation may bridge.
+MAX_GAP = pd.Timedelta("3h")
+#: Plausible range (inclusive) of each user-CSV column in its documented unit:
+#: the extremes measured on Earth, widened a little; irradiance may dip slightly
+#: below zero in pyranometer data (clipped to zero after the check).
+PLAUSIBLE_RANGES: dict[str, tuple[float, float]] = {
+    "temp_air": (-90.0, 60.0),
+    "temp_dew": (-100.0, 40.0),
+    "relative_humidity": (0.0, 100.5),
+    "pressure": (300.0, 1100.0),
+    "wind_speed": (0.0, 115.0),
+    "wind_direction": (0.0, 360.0),
+    "ghi": (-20.0, 1500.0),
+    "dni": (-20.0, 1500.0),
+    "dhi": (-20.0, 1000.0),
+    "ghi_infrared": (0.0, 700.0),
+    "temp_ground": (-50.0, 50.0),
+}
+_UNITS = {
+    "temp_air": "°C",
+    "temp_dew": "°C",
+    "relative_humidity": "%",
+    "pressure": "mbar",
+    "wind_speed": "m/s",
+    "wind_direction": "deg",
+    "ghi": "W/m²",
+    "dni": "W/m²",
+    "dhi": "W/m²",
+    "ghi_infrared": "W/m²",
+    "temp_ground": "°C",
+}
 
 # File names inside the installed pvlib's data folder.
 SITES = {"greensboro": "723170TYA.CSV", "sandpoint": "703165TY.csv"}
@@ -274,9 +315,17 @@ def _strip_unit(name: str) -> str:
 
 
 def _load_user_csv(path: Path, step: pd.Timedelta) -> pd.DataFrame:
+    from bayes_ccr.data.loaders import _check_separator
+    from bayes_ccr.data.timeindex import (
+        TimeParseError,
+        format_timedelta,
+        parse_timestamps,
+    )
+
+    _check_separator(path)
     try:
-        raw = pd.read_csv(path)
-    except (OSError, ValueError) as exc:
+        raw = pd.read_csv(path, dtype=str, keep_default_na=False)
+    except (OSError, ValueError, UnicodeDecodeError) as exc:
         raise DataError(f"{path}: cannot read as CSV ({exc})") from exc
     raw.columns = [_strip_unit(c) for c in raw.columns]
     if "time" not in raw.columns:
@@ -284,18 +333,66 @@ def _load_user_csv(path: Path, step: pd.Timedelta) -> pd.DataFrame:
     missing = [c for c in _REQUIRED_USER if c not in raw.columns]
     if missing:
         raise DataError(f"{path}: required weather column(s) {missing} missing")
+
+    def where(i: int) -> str:
+        return f"row {i + 1} (line {i + 2})"
+
     try:
-        times = pd.DatetimeIndex(pd.to_datetime(raw["time"]))
-    except (ValueError, TypeError) as exc:
-        raise DataError(f"{path}: column 'time' does not parse as dates") from exc
-    if times.tz is not None:
-        times = times.tz_localize(None)
-    if len(times) < 2 or not times.is_monotonic_increasing or times.has_duplicates:
+        times = parse_timestamps(raw["time"])
+    except TimeParseError as exc:
+        raise DataError(f"{path}: column 'time', {where(exc.row)}: {exc}") from exc
+    if len(times) < 2:
         raise DataError(f"{path}: 'time' must be strictly increasing with >= 2 rows")
+    ns = times.to_numpy().astype("datetime64[ns]").astype(np.int64)
+    deltas = np.diff(ns)
+    if (deltas <= 0).any():
+        k = int(np.flatnonzero(deltas <= 0)[0]) + 1
+        kind = "duplicated" if deltas[k - 1] == 0 else "earlier than the row before"
+        raise DataError(
+            f"{path}: column 'time', {where(k)}: {raw['time'].iloc[k]!r} is {kind} "
+            "(times must increase strictly)"
+        )
+    long = np.flatnonzero(deltas > MAX_GAP.value)
+    if long.size:
+        k = int(long[0]) + 1
+        gap = pd.Timedelta(int(deltas[k - 1]), unit="ns")
+        raise DataError(
+            f"{path}: column 'time', {where(k)}: {raw['time'].iloc[k]!r} is "
+            f"{format_timedelta(gap)} after the row before ({long.size} such "
+            f"gap{'s' if long.size > 1 else ''}); interpolation bridges at most "
+            f"{format_timedelta(MAX_GAP)}: fill the missing rows"
+        )
     cols = [c for c in [*_REQUIRED_USER, *_OPTIONAL_USER] if c in raw.columns]
-    data = raw[cols].apply(pd.to_numeric, errors="coerce")
-    data.index = times
-    _check_finite(data, str(path))
+    data = pd.DataFrame(
+        {
+            c: pd.to_numeric(raw[c].str.strip(), errors="coerce").to_numpy(float)
+            for c in cols
+        },
+        index=times,
+    )
+    for c in cols:
+        v = data[c].to_numpy()
+        bad = np.flatnonzero(~np.isfinite(v))
+        if bad.size:
+            i = int(bad[0])
+            raise DataError(
+                f"{path}: column {c!r}, {where(i)}: {raw[c].iloc[i]!r} is not a "
+                f"finite number ({bad.size} such cell{'s' if bad.size > 1 else ''})"
+            )
+        lo, hi = PLAUSIBLE_RANGES[c]
+        out_of = np.flatnonzero((v < lo) | (v > hi))
+        if out_of.size:
+            i = int(out_of[0])
+            hint = (
+                " (kelvin? give °C)"
+                if _UNITS[c] == "°C" and 200.0 <= v[i] <= 350.0
+                else ""
+            )
+            raise DataError(
+                f"{path}: column {c!r}, {where(i)}: {v[i]:g} lies outside the "
+                f"plausible range {lo:g} .. {hi:g} {_UNITS[c]}{hint} "
+                f"({out_of.size} such value{'s' if out_of.size > 1 else ''})"
+            )
     index = pd.date_range(times[0].ceil(step), times[-1], freq=step)
     if len(index) < 2:
         raise DataError(f"{path}: span too short for step {step}")

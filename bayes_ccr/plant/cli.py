@@ -13,8 +13,7 @@ __all__ = ["simulate"]
 
 
 def _fail(message: str) -> None:
-    # Imported here: bayes_ccr.cli imports this module to register the command.
-    from bayes_ccr.cli import fail
+    from bayes_ccr.commands.common import fail
 
     fail(message)
 
@@ -27,7 +26,9 @@ def simulate(
     days: Annotated[float, typer.Option(help="Length of the run in days.")] = 60.0,
     start: Annotated[
         str | None,
-        typer.Option(help="First day as MM-DD (default: the weather's first row)."),
+        typer.Option(
+            help="First day as MM-DD, e.g. 01-15 (default: the weather's first row)."
+        ),
     ] = None,
     step: Annotated[str, typer.Option(help="Time step; must divide 1 h.")] = "15min",
     seed: Annotated[int, typer.Option(help="Seed of the excitation and noise.")] = 0,
@@ -37,25 +38,33 @@ def simulate(
 ) -> None:
     """Simulate the default house under exciting inputs; write the experiment-2 table.
 
-    Exits with status 2 and a one-line reason on bad input.
+    Exits with status 2 and a one-line reason on bad input, before simulating;
+    the file is written under a temporary name and renamed at the end.
     """
-    from bayes_ccr.data.weather import load_weather
+    from bayes_ccr.commands.common import (
+        check_out_file,
+        check_span,
+        check_start,
+        staged_file,
+    )
+    from bayes_ccr.data.weather import load_weather, parse_step
     from bayes_ccr.plant.generator import generate_dataset, write_dataset
     from bayes_ccr.plant.heat_pump import HeatPump
 
-    if out.suffix.lower() not in (".csv", ".parquet", ".pq"):
-        _fail(f"--out must end in .csv or .parquet, got {out.name!r}")
-    if not days > 0:
-        _fail(f"--days must be positive, got {days}")
+    check_out_file(out, (".csv", ".parquet", ".pq"))
+    check_span("--days", days)
+    if start is not None:
+        start = check_start(start)
     if heat_pump not in ("gshp", "ashp"):
         _fail(f"--heat-pump must be 'gshp' or 'ashp', got {heat_pump!r}")
     try:
+        parse_step(step)
         wx = load_weather(weather, step=step)
         data = generate_dataset(
             wx, days=days, start=start, heat_pump=HeatPump.default(heat_pump), seed=seed
         )
-        path = write_dataset(data, out)
+        with staged_file(out) as tmp:
+            write_dataset(data, tmp)
     except (DataError, ValueError, OSError) as exc:
         _fail(str(exc))
-        return
-    typer.echo(f"wrote {len(data)} rows to {path}")
+    typer.echo(f"wrote {len(data)} rows to {out}")
