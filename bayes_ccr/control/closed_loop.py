@@ -192,12 +192,11 @@ class ClosedLoopConfig:
 
 
 def start_time(start: str, weather: pd.DataFrame) -> pd.Timestamp:
-    year = weather.index[0].year
-    try:
-        ts = pd.Timestamp(f"{year}-{start}")
-    except ValueError as exc:
-        raise ValueError(f"start must be MM-DD, got {start!r}") from exc
-    return ts
+    from bayes_ccr.data.timeindex import parse_month_day
+
+    # MM-DD only: "1-15-2030" or "12" must not become a time or a month start.
+    month, day = parse_month_day(start)
+    return pd.Timestamp(year=weather.index[0].year, month=month, day=day)
 
 
 def fit_default_model(
