@@ -31,6 +31,7 @@ ensemble can resolve.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -370,6 +371,109 @@ class ControlProblem:
         )
         return np.asarray(self._residuals(res.y, U, res.features, th, _NP))
 
+    def lean_predictor(self) -> Any:
+        """The model's predictor with ``mean_and_grad``, or None (no adjoint).
+
+        ``model.lean()`` when it gives one, else the model itself when it has
+        ``mean_and_grad``.
+        """
+        key = "lean_predictor"
+        if key not in self._cache:
+            pred = None
+            lean = getattr(self.model, "lean", None)
+            if lean is not None:
+                try:
+                    pred = lean()
+                except NotImplementedError:  # e.g. an estimator without a lean form
+                    pred = None
+            if pred is None or not hasattr(pred, "mean_and_grad"):
+                pred = self.model if hasattr(self.model, "mean_and_grad") else None
+            self._cache[key] = pred
+        return self._cache[key]
+
+    def forward_vjp(
+        self, theta: npt.ArrayLike, *, predictor: Any = None
+    ) -> tuple[np.ndarray, Callable[[npt.ArrayLike], np.ndarray]]:
+        """:meth:`forward` with its vector-Jacobian product, in numpy.
+
+        Parameters
+        ----------
+        theta : array (n_members, n_params)
+            Block controls in the bounded space.
+        predictor : object with ``mean_and_grad``, optional
+            Default :meth:`lean_predictor`.
+
+        Returns
+        -------
+        Y : ndarray (n_members, n_obs)
+            Equal to ``forward(theta)``.
+        vjp : callable ``vjp(G) -> dtheta``
+            ``G`` (n_members, n_obs) -> ``dtheta[i] = G[i] @ dY[i]/dtheta[i]``,
+            (n_members, n_params). Rows of diverged members are NaN. The energy
+            term's derivative uses the torch path's floor, d sqrt(P + 1e-12).
+        """
+        from bayes_ccr.control.adjoint import rollout_mean_vjp
+        from bayes_ccr.control.rollout import _plausible_range
+
+        pred = self.lean_predictor() if predictor is None else predictor
+        if pred is None:
+            raise ValueError(
+                "forward_vjp needs a predictor with mean_and_grad: this model has "
+                "no lean form; use torch_forward (or pass predictor=)"
+            )
+        th = np.asarray(theta, dtype=float)
+        if th.ndim == 1:
+            th = th[None]
+        U = self.expand(th)
+        spec, w = self.spec, self.weights
+        T, feats, roll_vjp = rollout_mean_vjp(
+            pred,
+            spec,
+            self.hist,
+            self._cache["forecast_mean"],
+            U,
+            y_range=_plausible_range(self.model, spec),
+        )
+        Y = np.asarray(self._residuals(T, U, feats, th, _NP))
+        layout = self.residual_layout()
+        lo_t, hi_t = self.band_path
+        # relu'(0) = 0 and clamp passes P = 0, as in torch.
+        band_slope = ((T - hi_t) > 0).astype(float) - ((lo_t - T) > 0)
+        coef = np.sqrt(2.0 * w.energy * self.price_path * self.step_hours)
+        power = U.sum(-1)
+        energy_slope = (
+            coef * 0.5 / np.sqrt(np.maximum(power, 0.0) + 1e-12) * (power >= 0.0)
+        )
+        n, nb, C = th.shape[0], self.n_blocks, spec.n_controls
+        E = spec.n_exogenous
+        if w.guard > 0:
+            glo, gspan = self._guard_scale()
+            z = (feats[..., E:] - glo) / gspan
+            guard_slope = ((z - 1.0) > 0).astype(float) - (-z > 0)
+            guard_slope *= np.sqrt(w.guard) / gspan
+
+        def vjp(G: npt.ArrayLike) -> np.ndarray:
+            g = np.asarray(G, dtype=float)
+            if g.shape != Y.shape:
+                raise ValueError(f"G must have shape {Y.shape}, got {g.shape}")
+            gT = g[:, layout["temperature"]] + g[:, layout["band"]] * band_slope
+            gfeats = None
+            if w.guard > 0:
+                gfeats = np.zeros(feats.shape)
+                gfeats[..., E:] = g[:, layout["guard"], None] * guard_slope
+            gU = roll_vjp(gT, gfeats)
+            gU += (g[:, layout["energy"]] * energy_slope)[..., None]
+            dth = gU.reshape(n, nb, -1, C).sum(2)
+            if w.smoothness > 0:
+                gm = np.sqrt(w.smoothness) * g[:, layout["smoothness"]].reshape(
+                    n, nb, C
+                )
+                dth += gm
+                dth[:, :-1] -= gm[:, 1:]
+            return dth.reshape(n, nb * C)
+
+        return Y, vjp
+
     def torch_forward(self, theta: Any) -> Any:
         """The same forward in torch, differentiable in ``theta``."""
         import torch
@@ -416,6 +520,7 @@ class ControlProblem:
             lower=np.tile(lo, self.n_blocks),
             upper=np.tile(hi, self.n_blocks),
             torch_forward=torch_fwd,
+            forward_vjp=self.forward_vjp if self.lean_predictor() is not None else None,
         )
 
     def energy_kwh(self, theta: npt.ArrayLike) -> np.ndarray:

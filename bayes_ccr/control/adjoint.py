@@ -1,0 +1,210 @@
+"""Reverse-mode adjoint of the mean rollout, by hand in numpy.
+
+Gradient samplers need the value and the gradient of the control posterior for
+many chains at once. Eager torch autograd through :func:`rollout_torch` pays
+its per-operation dispatch (about 10-30 µs) for every operation of every one of
+the horizon's steps; here the forward is the numpy mean rollout, and its
+vector-Jacobian product is backpropagation through time written out by hand,
+vectorised over members with a Python loop only over time.
+
+The forward is :func:`~bayes_ccr.control.rollout.rollout` with ``sample=False``:
+at step t the feature row is (see :mod:`bayes_ccr.control.lags`)
+
+    x_t = [ e_t (E) | u_t (C) | u_{t-1} .. u_{t-L} (C each) | y_{t-1} .. y_{t-K} ]
+
+and y_t = m(x_t), the predictor's mean, becomes the next lagged target. Given
+the cotangents ḡT_t of the temperatures and ḡx_t of the features, the adjoint
+λ_t = dL/dy_t obeys the linear recursion, run backwards in time,
+
+    λ_t = ḡT_t + Σ_{j=1..K} ( λ_{t+j} ∂m/∂x[y lag j] (x_{t+j}) + ḡx_{t+j}[y lag j] )
+
+and the controls collect a_s = λ_s ∇m(x_s) + ḡx_s from every row that holds
+them: ∂L/∂u_t = Σ_{j=0..L} a_{t+j}[u lag j]. Only the recursion loops over
+time (three small numpy operations per step); the rest is vectorised.
+
+Members whose fed-back temperature leaves the plausible range are dead from
+that step, exactly as in ``rollout``: their temperatures are NaN from there on
+and their gradient rows are all NaN, so a sampler rejects them by row and never
+averages them into the others.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from bayes_ccr.control.lags import LagSpec
+from bayes_ccr.control.rollout import History, _check_inputs, _plausible_range
+
+__all__ = ["MeanGradPredictor", "TorchMeanGrad", "rollout_mean_vjp"]
+
+
+class MeanGradPredictor(Protocol):
+    """A one-step predictor with its mean's gradient in the raw inputs."""
+
+    def mean_and_grad(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Predictive mean (n,) and d mean / d X (n, n_features) for rows X."""
+        ...
+
+
+class TorchMeanGrad:
+    """``mean_and_grad`` from a model's torch path, by autograd (slow fallback).
+
+    One autograd call per rollout step: correct for any model with
+    ``predict_moments_torch``, but it pays eager torch's dispatch at every step.
+    Use the lean predictor (``model.lean()``) where there is one.
+
+    Parameters
+    ----------
+    model : object with ``predict_moments_torch(X) -> (mean, var)``
+    """
+
+    def __init__(self, model: Any) -> None:
+        self.model = model
+
+    def mean_and_grad(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Mean (n,) and its gradient (n, n_features) at the rows of ``X``."""
+        import torch
+
+        x = torch.tensor(np.asarray(X, dtype=float), requires_grad=True)
+        m, _ = self.model.predict_moments_torch(x)
+        (g,) = torch.autograd.grad(m.sum(), x)
+        return m.detach().numpy(), g.numpy()
+
+    def training_range(self) -> tuple[np.ndarray, np.ndarray]:
+        """The wrapped model's training range (for the divergence guard)."""
+        return self.model.training_range()
+
+
+def rollout_mean_vjp(
+    predictor: MeanGradPredictor,
+    spec: LagSpec,
+    history: History,
+    exog: npt.ArrayLike,
+    U: npt.ArrayLike,
+    *,
+    y_range: tuple[float, float] | None = None,
+) -> tuple[np.ndarray, np.ndarray, Callable[..., np.ndarray]]:
+    """Mean rollout over the horizon and its vector-Jacobian product in ``U``.
+
+    Parameters
+    ----------
+    predictor : object with ``mean_and_grad(X) -> (mean (n,), dmean_dX (n, F))``
+        E.g. ``DynamicModel.lean()``. Rows are independent (a member's mean
+        depends on its own row only).
+    spec : LagSpec the predictor was fitted on
+    history : History at the origin
+    exog : array (horizon, E) or (n_members, horizon, E)
+    U : array (n_members, horizon, C), or (n_members, horizon) for one control
+        As in :func:`~bayes_ccr.control.rollout.rollout`.
+    y_range : (low, high), optional
+        Plausible range of the fed-back temperature (the divergence guard).
+        Default: from ``predictor.training_range()`` as ``rollout`` derives it
+        from its model, or no guard when the predictor has none.
+
+    Returns
+    -------
+    T : ndarray (n_members, horizon)
+        Mean temperatures, equal to ``rollout(..., sample=False).y``; NaN from
+        the step a member diverges.
+    feats : ndarray (n_members, horizon, n_features)
+        The feature rows fed at each step.
+    vjp : callable ``vjp(gT, gfeats=None) -> gU``
+        ``gT`` (n_members, horizon) and optional ``gfeats`` (n_members,
+        horizon, n_features) are cotangents of ``T`` and ``feats``; ``gU``
+        (n_members, horizon, C) is ``Σ gT ∂T/∂U + Σ gfeats ∂feats/∂U``.
+        Rows of diverged members are NaN.
+    """
+    e, u = _check_inputs(spec, history, exog, U)
+    n, h, C = u.shape
+    E, L, K, F = spec.n_exogenous, spec.u_lags, spec.y_lags, spec.n_features
+    yc = E + C * (L + 1)  # first lagged-target column
+    lo, hi = _plausible_range(predictor, spec) if y_range is None else y_range
+
+    # Time-major buffers, so each step's rows are one contiguous block.
+    X = np.empty((h, n, F))
+    X[:, :, :E] = e.transpose(1, 0, 2)
+    uT = u.transpose(1, 0, 2)
+    u_all = np.concatenate(
+        [np.broadcast_to(np.asarray(history.u, float)[:, None], (L, n, C)), uT]
+    )
+    for j in range(L + 1):  # u lag j at step t is u_all[L + t - j]
+        X[:, :, E + j * C : E + (j + 1) * C] = u_all[L - j : L - j + h]
+    # Fed-back targets, oldest first: y_all[K + t] is the lag fed after step t.
+    y_all = np.empty((K + h, n))
+    y_all[:K] = np.asarray(history.y, float)[:, None]
+    fallback = float(history.y[-1]) if K else 0.0
+    grads = np.zeros((h, n, F))
+    out = np.empty((h, n))
+    alive = np.ones(n, dtype=bool)
+    dead_any = False
+    for t in range(h):
+        x = X[t]
+        if K:
+            x[:, yc:] = y_all[t : t + K][::-1].T  # lag 1 (newest) first
+        if not dead_any:
+            m, grads[t] = predictor.mean_and_grad(x)
+            m = np.asarray(m, dtype=float)
+        else:
+            m = np.full(n, np.nan)
+            if alive.any():
+                m[alive], grads[t, alive] = predictor.mean_and_grad(x[alive])
+        alive &= np.isfinite(m) & (m >= lo) & (m <= hi)
+        if not alive.all():
+            dead_any = True
+            m = np.where(alive, m, np.nan)
+        out[t] = m
+        if K:
+            y_all[K + t] = np.where(alive, m, fallback) if dead_any else m
+    dead = ~alive
+    T = np.ascontiguousarray(out.T)
+    feats = np.ascontiguousarray(X.transpose(1, 0, 2))
+    # A dead member's gradients after its death are zero here and its rows are
+    # NaN in the result: nothing of it reaches another member.
+    grads[:, dead] = 0.0
+    # D[t, j-1] = ∂y_{t+j}/∂(y lag j of step t+j): the recursion's coefficients.
+    D = np.zeros((h, K, n))
+    for j in range(1, K + 1):
+        D[: h - j, j - 1] = grads[j:, :, yc + j - 1]
+
+    def vjp(gT: npt.ArrayLike, gfeats: npt.ArrayLike | None = None) -> np.ndarray:
+        """Cotangents of (T, feats) -> cotangent of U, shape (n, horizon, C)."""
+        g = np.asarray(gT, dtype=float)
+        if g.shape != (n, h):
+            raise ValueError(f"gT must have shape ({n}, {h}), got {g.shape}")
+        c = np.where(dead[None], 0.0, g.T)  # (h, n); dead rows: NaN at the end
+        gx = None
+        if gfeats is not None:
+            gx = np.asarray(gfeats, dtype=float)
+            if gx.shape != (n, h, F):
+                raise ValueError(
+                    f"gfeats must have shape ({n}, {h}, {F}), got {gx.shape}"
+                )
+            gx = np.where(dead[:, None, None], 0.0, gx).transpose(1, 0, 2)
+            c = c.copy()
+            for j in range(1, K + 1):  # y lag j of step s is y_{s-j}
+                c[: h - j] += gx[j:, :, yc + j - 1]
+        lam = np.zeros((h + K, n))
+        if K == 0:
+            lam[:h] = c
+        elif K == 1:
+            d0 = D[:, 0]
+            for t in range(h - 1, -1, -1):
+                lam[t] = c[t] + d0[t] * lam[t + 1]
+        else:
+            for t in range(h - 1, -1, -1):
+                lam[t] = c[t] + (D[t] * lam[t + 1 : t + 1 + K]).sum(0)
+        A = lam[:h, :, None] * grads[:, :, E:yc]  # (h, n, C(L+1))
+        if gx is not None:
+            A += gx[:, :, E:yc]
+        gU = A[:, :, :C].copy()
+        for j in range(1, L + 1):  # u lag j of step s is u_{s-j}
+            gU[: h - j] += A[j:, :, j * C : (j + 1) * C]
+        gU = gU.transpose(1, 0, 2).copy()
+        gU[dead] = np.nan
+        return gU
+
+    return T, feats, vjp
