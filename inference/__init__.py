@@ -15,6 +15,8 @@ chees         ChEES-HMC: many chains in lock-step, one batched gradient per leap
 random_walk   Adaptive Metropolis, batched over chains, for black-box forwards.
 nelder_mead   MAP by Nelder-Mead (the paper's baseline).
 lbfgs         MAP by L-BFGS-B with torch gradients.
+laplace       Gauss-Newton Laplace Gaussian in free space, checked by PSIS k-hat and
+              corrected by independence Metropolis-Hastings or importance resampling.
 
 Tools
 -----
@@ -36,6 +38,7 @@ from inference.errors import (
 )
 from inference.esmda import esmda
 from inference.ies import lm_ies
+from inference.laplace import laplace
 from inference.linalg import Localization, gaspari_cohn, horizon_taper
 from inference.mcmc import nuts, random_walk
 from inference.optimize import lbfgs, nelder_mead
@@ -56,6 +59,7 @@ __all__ = [
     "esmda",
     "gaspari_cohn",
     "horizon_taper",
+    "laplace",
     "lbfgs",
     "lm_ies",
     "log_density_and_grad",
