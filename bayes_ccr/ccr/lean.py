@@ -237,6 +237,60 @@ class _GPBlock:
             var_z = latent + p["noise"][:, None]
         return mu, ((p["y_scale"] ** 2)[:, None] * var_z).T
 
+    @functools.cached_property
+    def _fast(self) -> dict[str, np.ndarray]:
+        """What :meth:`mean_np` needs: the squared distances as one product.
+
+        With a = (x − c)·f/ℓ and b likewise (f = √5 for the Matérn, so that
+        r = |a − b|), d² = [a, |a|², 1] · [−2b; 1; |b|²]: one (n, d + 2) x
+        (d + 2, M) product per expert instead of four passes over (n, M).
+        """
+        p = self.arrays
+        f = _SQRT5 if self.kernel == "matern52" else 1.0
+        B = p["B"] * f
+        G, M, d = B.shape
+        aug = np.empty((G, d + 2, M), dtype=B.dtype)
+        aug[:, :d] = -2.0 * B.transpose(0, 2, 1)
+        aug[:, d] = 1.0
+        aug[:, d + 1] = np.einsum("gmd,gmd->gm", B, B)
+        return {
+            "aug": aug,
+            "inv_ls": (f / p["ls"])[:, None],
+            "center": p["center"][:, None],
+            "weights": (p["os"][:, None] * p["alpha"])[..., None],  # (G, M, 1)
+        }
+
+    def mean_np(self, Xs: np.ndarray) -> np.ndarray:
+        """Means (n, G): :meth:`forward`'s without variances, in fewer passes."""
+        q, p = self._fast, self.arrays
+        G, n, d = q["center"].shape[0], Xs.shape[0], Xs.shape[1]
+        A = np.empty((G, n, d + 2), dtype=Xs.dtype)
+        a = A[..., :d]
+        np.subtract(Xs[None], q["center"], out=a)
+        a *= q["inv_ls"]
+        np.einsum("gnd,gnd->gn", a, a, out=A[..., d])
+        A[..., d + 1] = 1.0
+        D = A @ q["aug"]  # squared distances (G, n, M)
+        if self.kernel == "rbf":
+            D *= -0.5
+            np.minimum(D, 0.0, out=D)
+            np.exp(D, out=D)
+            kw = D
+        else:
+            np.maximum(D, 0.0, out=D)
+            r = np.sqrt(D, out=D)
+            e = np.negative(r)
+            np.exp(e, out=e)
+            # (1 + r + r²/3) e^{−r}, Horner in r.
+            kw = r * (1.0 / 3.0)
+            kw += 1.0
+            kw *= r
+            kw += 1.0
+            kw *= e
+        mean_z = (kw @ q["weights"])[..., 0]
+        mean_z += p["const"][:, None]
+        return (p["y_mean"][:, None] + p["y_scale"][:, None] * mean_z).T
+
     def mean_grad(self, Xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Means (n, G) and their gradients in the scaled inputs (n, G, d)."""
         p = self.arrays
@@ -555,10 +609,23 @@ class LeanCCR:
         return mean.reshape(lead), var.reshape(lead)
 
     def mean(self, X: npt.ArrayLike) -> np.ndarray:
-        """Mixture mean (...): the experts' means only, no variance solve."""
+        """Mixture mean (...): the experts' means only, no variance solve.
+
+        GP blocks take a numpy-only route with fewer passes over the
+        cross-covariance (``_GPBlock.mean_np``); it equals the shared formula
+        to rounding (tested), and the planning rollout spends its time here.
+        """
         Xs, lead = self._scaled(X)
         W, _ = self._gate_np(Xs)
-        M, _ = self._experts(Xs, _NP, False, False)
+        mus = [
+            b.mean_np(Xs)
+            if isinstance(b, _GPBlock)
+            else b.forward(b.arrays, Xs, _NP, False)[0]
+            for b in self.blocks
+        ]
+        M = _NP.cat(mus)
+        if not self._identity_order:
+            M = M[:, self.order]
         return (W * M).sum(-1).reshape(lead)
 
     def mean_and_grad(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

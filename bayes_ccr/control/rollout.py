@@ -190,37 +190,65 @@ def rollout(
     rng = np.random.default_rng(seed)
     y_ok = _plausible_range(model, spec)
     alive = np.ones(n, dtype=bool)
-    y_lag = [np.full(n, v) for v in history.y]  # oldest first
-    u_lag = [np.broadcast_to(r, (n, spec.n_controls)) for r in history.u]
     out = np.empty((n, h))
     var = None if sample or not with_var else np.empty((n, h))
     predict = _step_predictor(model, lean, sample, var is not None, rng)
-    feats = np.empty((n, h, spec.n_features))
+    feats, k_y = _fixed_features(spec, history, e, u)
+    # Targets fed back, oldest first: the history, then one column per step.
+    y_seq = np.empty((n, spec.y_lags + h))
+    y_seq[:, : spec.y_lags] = history.y
+    y_lo, y_hi = y_ok
     for t in range(h):
-        parts = [e[:, t], u[:, t]]
-        parts += [u_lag[-j] for j in range(1, spec.u_lags + 1)]
-        parts += [y_lag[-j][:, None] for j in range(1, spec.y_lags + 1)]
-        x = np.hstack(parts)
-        feats[:, t] = x
-        y_t = np.full(n, np.nan)
-        all_alive = bool(alive.all())
-        if all_alive or alive.any():
-            y_a, v_a = predict(x if all_alive else x[alive])
-            y_t[alive] = y_a
+        # Lagged targets y_{t-1}, ..., y_{t-y_lags}: the only inputs fed back.
+        feats[:, t, k_y:] = y_seq[:, t : t + spec.y_lags][:, ::-1]
+        x = feats[:, t]
+        if n and alive.all():  # the common case, without masks
+            y_a, v_a = predict(x)
+            y_t = np.array(y_a, dtype=float)
             if var is not None:
-                var[alive, t] = v_a
-        if var is not None:
-            var[~alive, t] = np.nan
-        alive &= np.isfinite(y_t) & (y_t >= y_ok[0]) & (y_t <= y_ok[1])
+                var[:, t] = v_a
+        else:
+            y_t = np.full(n, np.nan)
+            if alive.any():
+                y_a, v_a = predict(x[alive])
+                y_t[alive] = y_a
+                if var is not None:
+                    var[alive, t] = v_a
+            if var is not None:
+                var[~alive, t] = np.nan
+        ok = np.isfinite(y_t)
+        ok &= y_t >= y_lo
+        ok &= y_t <= y_hi
+        alive &= ok
         out[:, t] = y_t
-        # Dead members keep a harmless lag so their rows stay finite.
-        y_t = np.where(alive, y_t, history.y[-1] if spec.y_lags else 0.0)
-        out[~alive, t] = np.nan
+        if alive.all():
+            y_fed = y_t
+        else:
+            out[~alive, t] = np.nan
+            # Dead members keep a harmless lag so their rows stay finite.
+            y_fed = np.where(alive, y_t, history.y[-1] if spec.y_lags else 0.0)
         if spec.y_lags:
-            y_lag = [*y_lag[1:], y_t]
-        if spec.u_lags:
-            u_lag = [*u_lag[1:], u[:, t]]
+            y_seq[:, spec.y_lags + t] = y_fed
     return RolloutResult(y=out, var=var, features=feats)
+
+
+def _fixed_features(
+    spec: LagSpec, history: History, e: np.ndarray, u: np.ndarray
+) -> tuple[np.ndarray, int]:
+    """Feature rows (n, h, n_features) with every column the rollout does not
+    feed back filled in (exogenous, controls and their lags), and the first
+    lagged-target column."""
+    n, h, c = u.shape
+    E = spec.n_exogenous
+    feats = np.empty((n, h, spec.n_features))
+    feats[:, :, :E] = e
+    feats[:, :, E : E + c] = u
+    # Controls oldest first, the history before the planned ones.
+    u_seq = np.concatenate([np.broadcast_to(history.u, (n, spec.u_lags, c)), u], axis=1)
+    for j in range(1, spec.u_lags + 1):
+        k = E + c * j
+        feats[:, :, k : k + c] = u_seq[:, spec.u_lags - j : spec.u_lags - j + h]
+    return feats, E + c * (1 + spec.u_lags)
 
 
 def _lean_form(model: Any) -> Any:
