@@ -20,7 +20,15 @@ the cotangents ḡT_t of the temperatures and ḡx_t of the features, the adjoin
 
 and the controls collect a_s = λ_s ∇m(x_s) + ḡx_s from every row that holds
 them: ∂L/∂u_t = Σ_{j=0..L} a_{t+j}[u lag j]. Only the recursion loops over
-time (three small numpy operations per step); the rest is vectorised.
+time; the rest is vectorised over members and steps.
+
+numpy calls per step, all on (n_members,) or (n_members, n_features) arrays:
+forward, one lag assignment, one ``mean_and_grad``, one gradient store and
+five for the divergence guard; backward, three for K >= 2 lags (two for K =
+1). The control columns' L + 1 shifted sums, the cotangents of the lagged
+features and the gradient coefficients are vectorised over the horizon. Kept
+for the backward pass: the gradients at every step (horizon × n_members ×
+n_features).
 
 Members whose fed-back temperature leaves the plausible range are dead from
 that step, exactly as in ``rollout``: their temperatures are NaN from there on

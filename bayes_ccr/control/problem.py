@@ -375,21 +375,19 @@ class ControlProblem:
         """The model's predictor with ``mean_and_grad``, or None (no adjoint).
 
         ``model.lean()`` when it gives one, else the model itself when it has
-        ``mean_and_grad``.
+        ``mean_and_grad``. Asked each time, not kept: the estimator caches its
+        lean form and rebuilds it after a refit, as ``rollout`` sees it.
         """
-        key = "lean_predictor"
-        if key not in self._cache:
-            pred = None
-            lean = getattr(self.model, "lean", None)
-            if lean is not None:
-                try:
-                    pred = lean()
-                except NotImplementedError:  # e.g. an estimator without a lean form
-                    pred = None
-            if pred is None or not hasattr(pred, "mean_and_grad"):
-                pred = self.model if hasattr(self.model, "mean_and_grad") else None
-            self._cache[key] = pred
-        return self._cache[key]
+        pred = None
+        lean = getattr(self.model, "lean", None)
+        if lean is not None:
+            try:
+                pred = lean()
+            except NotImplementedError:  # e.g. an estimator without a lean form
+                pred = None
+        if pred is None or not hasattr(pred, "mean_and_grad"):
+            pred = self.model if hasattr(self.model, "mean_and_grad") else None
+        return pred
 
     def forward_vjp(
         self, theta: npt.ArrayLike, *, predictor: Any = None
