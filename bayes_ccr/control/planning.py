@@ -18,12 +18,17 @@ __all__ = ["METHODS", "Plan", "plan"]
 METHODS = {
     "lm_ies": ("inference.ies", "lm_ies"),
     "esmda": ("inference.esmda", "esmda"),
+    "chees": ("inference.chees", "chees"),
+    "laplace": ("inference.laplace", "laplace"),
     "nuts": ("inference.mcmc", "nuts"),
     "random_walk": ("inference.mcmc", "random_walk"),
     "nelder_mead": ("inference.optimize", "nelder_mead"),
     "lbfgs": ("inference.optimize", "lbfgs"),
 }
-GRADIENT_METHODS = {"nuts", "lbfgs"}
+# Methods that need the torch forward, and those that take either gradient route
+# (a numpy adjoint, ``forward_vjp``, or torch autograd).
+TORCH_METHODS = {"nuts", "lbfgs"}
+GRADIENT_METHODS = TORCH_METHODS | {"chees", "laplace"}
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
 
 
@@ -128,7 +133,8 @@ def plan(
     Parameters
     ----------
     problem : ControlProblem
-    method : {"lm_ies", "esmda", "nuts", "random_walk", "nelder_mead", "lbfgs"}
+    method : {"lm_ies", "esmda", "chees", "laplace", "nuts", "random_walk", \
+"nelder_mead", "lbfgs"}
     seed : int, Generator or None
         Seeds the method and the posterior predictive sampling.
     n_predictive : int
@@ -144,18 +150,21 @@ def plan(
         raise ValueError(
             f"unknown method {method!r}; choose one of {', '.join(METHODS)}"
         )
-    if method in GRADIENT_METHODS and not getattr(
-        problem.model, "supports_torch", False
+    inverse = problem.to_inverse_problem()
+    has_torch = inverse.torch_forward is not None
+    if (method in TORCH_METHODS and not has_torch) or (
+        method in GRADIENT_METHODS and not has_torch and inverse.forward_vjp is None
     ):
         raise ValueError(
             f"{method} needs gradients, but this model has no torch path (use a "
-            "softmax gate and torch-capable experts, or a gradient-free method)"
+            "softmax gate and torch-capable experts, or a gradient-free method: "
+            "lm_ies, esmda or random_walk)"
         )
     module, name = METHODS[method]
     solver = getattr(importlib.import_module(module), name)
     rng = np.random.default_rng(seed)
     method_seed = int(rng.integers(2**31))
-    posterior = solver(problem.to_inverse_problem(), seed=method_seed, **settings)
+    posterior = solver(inverse, seed=method_seed, **settings)
     flat = posterior.draws.reshape(-1, posterior.draws.shape[-1])
     controls = problem.expand(flat)
     pick = rng.choice(len(flat), size=n_predictive, replace=len(flat) < n_predictive)

@@ -1,0 +1,59 @@
+"""plan() with the gradient methods: ChEES-HMC and Laplace beside NUTS.
+
+The linear room of conftest.py has a torch path only (no lean form, so no numpy
+adjoint): the gradient samplers then take torch autograd. Short runs: what is
+checked here is the wiring (shapes, bounds, the gradient routes, the error for a
+model with neither), not calibration, which tests/inference and
+tests/calibration/test_inverse.py check.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bayes_ccr.control import ControlProblem, plan
+from tests.seeds import seeded
+
+SETPOINT = np.r_[np.full(8, 17.5), np.full(8, 21.0)]
+
+
+def _problem(room, hist, forecast):  # type: ignore[no-untyped-def]
+    return ControlProblem(
+        model=room,
+        forecast=forecast,
+        setpoint=SETPOINT,
+        bounds=(0.0, 2.0),
+        horizon=16,
+        blocking=4,
+        history=hist,
+        price=0.2,
+    )
+
+
+@pytest.mark.parametrize(
+    ("method", "settings"),
+    [
+        ("chees", {"n_chains": 16, "n_draws": 40, "n_warmup": 40}),
+        ("laplace", {"n_draws": 200}),
+    ],
+)
+def test_gradient_methods_plan(room, history, forecast, method, settings):  # type: ignore[no-untyped-def]
+    cp = _problem(room, history, forecast)
+    p = plan(cp, method, seed=seeded(1), n_predictive=50, **settings)
+    assert p.method == method
+    assert p.controls.shape[1:] == (16, 1)
+    assert np.all((p.controls >= 0.0) & (p.controls <= 2.0))
+    assert p.temperature.shape == (50, 16)
+    assert p.posterior.std().min() > 0  # a distribution, not a point
+    # The room is cold before the setpoint step: the plan heats more after it.
+    q = p.control_quantiles()["0.5"][:, 0]
+    assert q[8:].mean() > q[:4].mean()
+
+
+def test_gradient_methods_need_a_gradient_route(make_room, history, forecast):  # type: ignore[no-untyped-def]
+    room = make_room()
+    room.supports_torch = False
+    for method in ("chees", "laplace", "nuts"):
+        with pytest.raises(ValueError, match=f"{method} needs gradients.*lm_ies"):
+            plan(_problem(room, history, forecast), method)
