@@ -135,7 +135,7 @@ class InverseProblem:
 
     # Derived, validated arrays (set in __post_init__).
     _d: Array = field(init=False, repr=False)
-    _noise_chol: Array = field(init=False, repr=False)
+    _noise_chol: Array | None = field(init=False, repr=False)  # None: diagonal
     _noise_diag: bool = field(init=False, repr=False)
     _noise_sd: Array = field(init=False, repr=False)
     _mean: Array | None = field(init=False, repr=False)
@@ -172,7 +172,8 @@ class InverseProblem:
                 raise ValueError("noise_std must be finite and > 0")
             set_("_noise_diag", True)
             set_("_noise_sd", sd)
-            set_("_noise_chol", np.diag(sd))
+            # No dense (n_obs, n_obs) factor: a kept problem would carry it.
+            set_("_noise_chol", None)
         else:
             cov = np.asarray(self.noise_cov, dtype=float)
             if cov.shape != (n_obs, n_obs):
@@ -306,11 +307,14 @@ class InverseProblem:
     @property
     def noise_covariance(self) -> Array:
         """The noise covariance ``C_D``, shape (n_obs, n_obs)."""
-        return self._noise_chol @ self._noise_chol.T
+        chol = self.noise_chol
+        return chol @ chol.T
 
     @property
     def noise_chol(self) -> Array:
         """Lower Cholesky factor ``L`` of the noise covariance ``C_D = L L^T``."""
+        if self._noise_chol is None:
+            return np.diag(self._noise_sd)
         return self._noise_chol.copy()
 
     # ------------------------------------------------------------- transforms
@@ -493,9 +497,10 @@ class InverseProblem:
             "lo": t(np.where(np.isfinite(self._lo), self._lo, 0.0)),
             "hi": t(np.where(np.isfinite(self._hi), self._hi, 0.0)),
             "kind": torch.as_tensor(self._kind, device=like.device),
-            "noise_chol": t(self._noise_chol),
             "noise_sd": t(self._noise_sd),
         }
+        if self._noise_chol is not None:
+            out["noise_chol"] = t(self._noise_chol)
         if self._mean is not None:
             out["mean"] = t(self._mean)
             out["prior_sd"] = t(self._prior_sd)
@@ -616,7 +621,10 @@ class InverseProblem:
     def sample_noise(self, n: int, seed: SeedLike = None) -> Array:
         """Draw ``n`` noise vectors ``N(0, C_D)``, shape (n, n_obs)."""
         rng = np.random.default_rng(seed)
-        return rng.standard_normal((n, self.n_obs)) @ self._noise_chol.T
+        z = rng.standard_normal((n, self.n_obs))
+        if self._noise_chol is None:
+            return z * self._noise_sd  # the same numbers as z @ diag(sd)
+        return z @ self._noise_chol.T
 
     def initial_free(self) -> Array:
         """A default free-space starting point: the prior mean (or box centre)."""

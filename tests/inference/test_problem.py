@@ -109,6 +109,29 @@ def test_full_noise_cov_equals_diagonal_std() -> None:
     np.testing.assert_allclose(a.log_posterior(x), b.log_posterior(x))
 
 
+def test_diagonal_noise_keeps_no_dense_factor_and_the_same_numbers() -> None:
+    """A kept problem (every CCR-MPC plan holds one) must not carry an
+    (n_obs, n_obs) matrix for a diagonal noise; what is computed from the
+    factor is the same as from the dense diagonal it replaced."""
+    sd = np.linspace(0.1, 2.0, 288)
+    pb = InverseProblem(
+        forward=lambda x: np.repeat(x, 144, axis=1),
+        observations=np.zeros(288),
+        noise_std=sd,
+        prior_mean=np.zeros(2),
+        prior_std=1.0,
+    )
+    dense = np.diag(sd)
+    held = [v for v in vars(pb).values() if isinstance(v, np.ndarray)]
+    assert max(a.size for a in held) < 288**2
+    np.testing.assert_array_equal(pb.noise_chol, dense)
+    np.testing.assert_array_equal(pb.noise_covariance, dense @ dense.T)
+    z = np.random.default_rng(4).standard_normal((50, 288))
+    np.testing.assert_array_equal(pb.sample_noise(50, seed=4), z @ dense.T)
+    x = torch.zeros((3, 2), dtype=torch.float64)
+    assert "noise_chol" not in pb._torch_consts(x)
+
+
 def test_log_penalty_enters_the_posterior() -> None:
     pen = bounded_problem(log_penalty=lambda x: -2.0 * np.abs(x).sum(-1))
     plain = bounded_problem()
