@@ -735,16 +735,17 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         mean, var = mixture_moments(W, M, V)
         return mean, var
 
-    def lean(self, *, dtype: str = "float64") -> LeanCCR:
+    def lean(self, *, dtype: str = "float64", n_inducing: int | None = None) -> LeanCCR:
         """The predictive over plain arrays, numpy and torch twins (cached).
 
         See :mod:`bayes_ccr.ccr.lean`: the base mixture (no recalibration),
         batched over leading dimensions, with ``mean_and_grad``; rebuilt after
-        a refit.
+        a refit.  ``n_inducing`` caps the points per GP expert (an
+        approximation, ``LeanCCR.from_estimator``).
         """
         from bayes_ccr.ccr.lean import lean_ccr
 
-        return lean_ccr(self, dtype=dtype)
+        return lean_ccr(self, dtype=dtype, n_inducing=n_inducing)
 
     # --------------------------------------------------------------- save/load
     def save(self, path: str | Path) -> None:

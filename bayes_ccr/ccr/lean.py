@@ -78,7 +78,7 @@ if TYPE_CHECKING:
 
     from bayes_ccr.ccr.estimator import BayesianCCR
 
-__all__ = ["DTYPES", "LeanCCR", "lean_ccr"]
+__all__ = ["DTYPES", "LeanCCR", "lean_ccr", "reduce_gp"]
 
 #: Values of ``dtype``.
 DTYPES = ("float64", "float32")
@@ -687,7 +687,13 @@ class LeanCCR:
 
     # -------------------------------------------------------------- builder
     @classmethod
-    def from_estimator(cls, est: BayesianCCR, *, dtype: str = "float64") -> LeanCCR:
+    def from_estimator(
+        cls,
+        est: BayesianCCR,
+        *,
+        dtype: str = "float64",
+        n_inducing: int | None = None,
+    ) -> LeanCCR:
         """Build the lean form of a fitted estimator (prefer ``est.lean()``).
 
         Parameters
@@ -695,6 +701,12 @@ class LeanCCR:
         est : BayesianCCR
             Fitted, with the built-in gates and experts.
         dtype : {"float64", "float32"}
+        n_inducing : int or None
+            At most this many points per GP expert (``None``: the fit's).  A GP
+            with more (an exact GP's training rows, a sparse GP's inducing
+            points) is replaced by a sparse GP on a subset of its points: see
+            :func:`reduce_gp`.  An approximation; the benchmark measures what
+            it costs in held-out CRPS.
 
         Raises
         ------
@@ -706,6 +718,14 @@ class LeanCCR:
         check_is_fitted(est, "experts_")
         if dtype not in DTYPES:
             raise ValueError(f"dtype must be one of {DTYPES}, got {dtype!r}")
+        if n_inducing is not None and (
+            isinstance(n_inducing, bool)
+            or not isinstance(n_inducing, int | np.integer)
+            or n_inducing < 1
+        ):
+            raise ValueError(
+                f"n_inducing must be a positive integer or None, got {n_inducing!r}"
+            )
         kind, gate_arrays = _gate_arrays(est.gate_)
         groups: dict[tuple[str, bool], list[tuple[int, dict[str, Any]]]] = {}
         singles: list[_Block] = []
@@ -713,6 +733,9 @@ class LeanCCR:
             spec = _expert_spec(e)
             if spec[0] == "gp":
                 _, kernel, sparse, arrays = spec
+                if n_inducing is not None and len(arrays["B"]) > n_inducing:
+                    arrays = reduce_gp(kernel, sparse, arrays, int(n_inducing))
+                    sparse = True
                 groups.setdefault((kernel, sparse), []).append((col, arrays))
             elif spec[0] == "poly":
                 singles.append(_PolyBlock((col,), _cast(spec[1], dtype)))
@@ -908,7 +931,116 @@ def _gp_block(
     return _GPBlock(kernel, sparse, tuple(c for c, _ in members), _cast(arrays, dtype))
 
 
-def lean_ccr(est: BayesianCCR, *, dtype: str = "float64") -> LeanCCR:
+def _kernel_matrix(kernel: str, A: np.ndarray, B: np.ndarray, os_: float) -> np.ndarray:
+    """k(A, B) for points already centred and divided by the lengthscales."""
+    d2 = np.maximum(
+        (A * A).sum(-1)[:, None] + (B * B).sum(-1)[None, :] - 2.0 * (A @ B.T), 0.0
+    )
+    if kernel == "rbf":
+        return os_ * np.exp(-0.5 * d2)
+    r = np.sqrt(5.0 * d2)
+    return os_ * (1.0 + r + (5.0 / 3.0) * d2) * np.exp(-r)
+
+
+def _greedy_subset(K: np.ndarray, m: int) -> np.ndarray:
+    """At most m indices by pivoted Cholesky of K: each the point the chosen
+    ones explain least (largest residual prior variance); deterministic.  Stops
+    early once every point is explained to 1e-10 of its prior variance (more
+    would only make k(Z', Z') singular)."""
+    n = K.shape[0]
+    resid = np.diag(K).astype(np.float64).copy()
+    floor = 1e-10 * float(resid.max())
+    F = np.zeros((n, m))
+    chosen: list[int] = []
+    for i in range(m):
+        j = int(np.argmax(resid))
+        if resid[j] <= floor:
+            break
+        chosen.append(j)
+        col = (K[:, j] - F[:, :i] @ F[j, :i]) / math.sqrt(resid[j])
+        F[:, i] = col
+        resid = np.maximum(resid - col * col, 0.0)
+        resid[chosen] = -np.inf
+    return np.sort(np.asarray(chosen, dtype=np.int64))
+
+
+def reduce_gp(
+    kernel: str, sparse: bool, arrays: dict[str, Any], m: int
+) -> dict[str, Any]:
+    """A GP expert's posterior carried by ``m`` of its points, as a sparse GP.
+
+    The points Z' are chosen from the expert's own (training rows of an exact
+    GP, inducing points of a sparse one) by pivoted Cholesky of their prior
+    covariance.  The expert's posterior of f(Z') (mean μ', covariance Σ') then
+    becomes the variational distribution of a whitened sparse GP on Z'
+    (m' = L'⁻¹μ', S' = L'⁻¹Σ'L'⁻ᵀ, L' = chol(k(Z', Z') + jitter)): its
+    predictive mean k(x, Z')K'⁻¹μ' is the projection of the expert's mean on
+    the span of k(·, Z').  Exact when Z' holds every point (tested); with
+    fewer, an approximation, and not a cheap one on the default closed-loop
+    model: 64 of its 128 inducing points raised the held-out CRPS by about
+    20 % (``benchmarks/bench_lean.py``).
+
+    Parameters
+    ----------
+    kernel : {"matern52", "rbf"}
+    sparse : bool
+        Whether ``arrays`` describe a sparse (True) or exact GP.
+    arrays : dict
+        The expert's arrays as :class:`LeanCCR` collects them.
+    m : int
+        Points to keep (at most the expert's).
+
+    Returns
+    -------
+    dict
+        Arrays of a sparse GP expert, in the same form.
+    """
+    B = np.asarray(arrays["B"], dtype=np.float64)
+    os_ = float(arrays["os"])
+    K = _kernel_matrix(kernel, B, B, os_)
+    idx = _greedy_subset(K, min(int(m), B.shape[0]))
+    m = idx.size
+    alpha = np.asarray(arrays["alpha"])
+    if sparse:
+        # u = L v with L Lᵀ = k(Z, Z) + jitter: q(u) = N(L m, L S Lᵀ), and
+        # L m = (k(Z, Z) + jitter) α.  Its marginal on Z' keeps the jitter, so
+        # keeping every point gives the expert back exactly.
+        jitter = float(arrays["jitter"])
+        L = solve_triangular(
+            arrays["L_inv_T"].T, np.eye(B.shape[0]), lower=True, check_finite=False
+        )
+        mu = ((K + jitter * np.eye(B.shape[0])) @ alpha)[idx]
+        cov = (L @ arrays["S"] @ L.T)[np.ix_(idx, idx)]
+    else:
+        # The exact posterior of f(Z'): mean k(Z', X) α, covariance
+        # k(Z', Z') − V ᵀV with V = L⁻¹ k(X, Z').
+        jitter = 1e-6  # gpytorch's variational jitter in float64
+        mu = K[idx] @ alpha
+        V = solve_triangular(arrays["chol"], K[idx].T, lower=True, check_finite=False)
+        cov = K[np.ix_(idx, idx)] - V.T @ V
+    cov = 0.5 * (cov + cov.T)
+    Lp = np.linalg.cholesky(K[np.ix_(idx, idx)] + jitter * np.eye(m))
+    L_inv = solve_triangular(Lp, np.eye(m), lower=True, check_finite=False)
+    m_w = L_inv @ mu
+    return {
+        "center": arrays["center"],
+        "ls": arrays["ls"],
+        "B": B[idx],
+        "alpha": L_inv.T @ m_w,
+        "L_inv_T": L_inv.T.copy(),
+        "S": L_inv @ cov @ L_inv.T,
+        "jitter": jitter,
+        "const": arrays["const"],
+        "os": os_,
+        "noise": arrays["noise"],
+        "y_mean": arrays["y_mean"],
+        "y_scale": arrays["y_scale"],
+    }
+
+
+def lean_ccr(
+    est: BayesianCCR, *, dtype: str = "float64", n_inducing: int | None = None
+) -> LeanCCR:
     """``est``'s lean form, cached on the estimator until it is refitted.
 
     The cache is keyed by the options and remembers the fitted parts it was
@@ -931,10 +1063,11 @@ def lean_ccr(est: BayesianCCR, *, dtype: str = "float64") -> LeanCCR:
     if cache is None or not _same(cache[0], token):
         cache = (token, {})
         est.__dict__["_lean_cache"] = cache
-    store: dict[str, LeanCCR] = cache[1]
-    if dtype not in store:
-        store[dtype] = LeanCCR.from_estimator(est, dtype=dtype)
-    return store[dtype]
+    store: dict[tuple[str, int | None], LeanCCR] = cache[1]
+    key = (dtype, n_inducing)
+    if key not in store:
+        store[key] = LeanCCR.from_estimator(est, dtype=dtype, n_inducing=n_inducing)
+    return store[key]
 
 
 def _same(a: tuple[Any, ...], b: tuple[Any, ...]) -> bool:

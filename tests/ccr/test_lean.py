@@ -406,3 +406,43 @@ def test_extrapolation_guard_is_kept(dynamic):
     if dynamic.estimator.expert == "poly":  # a cubic explodes out there
         assert np.isnan(new.y[2:]).all()
         assert np.isfinite(new.y[:2]).all()
+
+
+# ------------------------------------------------------------------- n_inducing
+def test_projecting_a_sparse_gp_onto_all_its_points_is_exact(mixed):
+    """reduce_gp keeping every point reproduces the expert (same jitter, same Z)."""
+    from bayes_ccr.ccr.lean import _expert_spec, _gp_block, reduce_gp
+
+    e = mixed.experts_[2]  # the RBF GP that delegated to a sparse GP
+    _, kernel, sparse, arrays = _expert_spec(e)
+    assert sparse
+    m = len(arrays["B"])
+    ref = _gp_block(kernel, True, [(0, arrays)], "float64")
+    red = _gp_block(kernel, True, [(0, reduce_gp(kernel, True, arrays, m))], "float64")
+    Xs = mixed.scaler_.transform(_points())
+    from bayes_ccr.ccr.lean import _NP
+
+    for a, b in zip(
+        ref.forward(ref.arrays, Xs, _NP, True),
+        red.forward(red.arrays, Xs, _NP, True),
+        strict=True,
+    ):
+        np.testing.assert_allclose(a, b, atol=1e-8, rtol=0)
+
+
+def test_fewer_inducing_points_keep_the_twins_consistent(mixed):
+    lean = mixed.lean(n_inducing=6)
+    assert all(
+        b.sparse and b.arrays["B"].shape[1] <= 6
+        for b in lean.blocks
+        if type(b).__name__ == "_GPBlock"
+    )
+    X = _points()
+    _check_torch(lean, X)
+    _check_grad(lean, X)
+    np.testing.assert_allclose(lean.mean(X), lean.moments(X)[0], atol=1e-10, rtol=0)
+    # An approximation: close to the full model, not equal to it.
+    full = mixed.lean().mean(X)
+    assert 0 < np.abs(lean.mean(X) - full).max() < 0.5 * np.ptp(full)
+    with pytest.raises(ValueError, match="n_inducing"):
+        mixed.lean(n_inducing=0)
