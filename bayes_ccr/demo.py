@@ -151,6 +151,8 @@ def run_demo(
             if name == "ccr-ies"
             else {},
             seed=seed,
+            # The report draws the first plan: keep them all (a short run).
+            keep_plans=True,
         )
         keep: dict[str, Any] = {}
         prog = progress(name) if progress is not None else None

@@ -334,6 +334,7 @@ def main(argv: list[str] | None = None) -> int:
                 method_settings={"n_members": args.members, "max_iter": 10},
                 forecast="perfect",
                 seed=args.seed,
+                keep_plans=True,  # surrogate_view reads every plan's paths
             )
             keep: dict[str, Any] = {}
             tic = time.perf_counter()

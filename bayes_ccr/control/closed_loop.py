@@ -117,6 +117,11 @@ class ClosedLoopConfig:
         default house.
     heat_pump_size : electrical ``p_max`` (kW) of the heat pump; ``None``: the
         default size of ``heat_pump``.
+    heat_pump_p_min : minimum on-power (kW) of the heat pump (0: none); every
+        controller and the training data follow ``HeatPump.admissible``.
+    keep_plans : which full CCR-MPC plans the controller keeps (see
+        :class:`~bayes_ccr.control.mpc.MPCSettings`; default none, the
+        per-step records are always kept).
     """
 
     weather: str = "greensboro"
@@ -138,6 +143,8 @@ class ClosedLoopConfig:
     seed: int = 0
     building: dict[str, float] | None = None
     heat_pump_size: float | None = None
+    heat_pump_p_min: float = 0.0
+    keep_plans: bool | int = False
 
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLERS:
@@ -181,14 +188,21 @@ class ClosedLoopConfig:
         """The :class:`~bayes_ccr.plant.HeatPump` of this run."""
         from bayes_ccr.plant import HeatPump
 
+        p_min = self.heat_pump_p_min
+        if isinstance(p_min, bool) or not isinstance(p_min, int | float):
+            raise ValueError(f"heat_pump_p_min must be a number (kW), got {p_min!r}")
+        extra = {"p_min": float(p_min)} if p_min else {}
         if self.heat_pump_size is None:
-            return HeatPump.default(self.heat_pump)
+            if not extra:
+                return HeatPump.default(self.heat_pump)
+            make = HeatPump.gshp if self.heat_pump == "gshp" else HeatPump.ashp
+            return make(**extra)
         size = self.heat_pump_size
         if isinstance(size, bool) or not isinstance(size, int | float):
             raise ValueError(f"heat_pump_size must be a number (kW), got {size!r}")
         if self.heat_pump == "gshp":
-            return HeatPump.gshp(p_max=float(size))
-        return HeatPump.ashp(p_max=float(size))
+            return HeatPump.gshp(p_max=float(size), **extra)
+        return HeatPump.ashp(p_max=float(size), **extra)
 
 
 def start_time(start: str, weather: pd.DataFrame) -> pd.Timestamp:
@@ -382,6 +396,7 @@ def run_closed_loop_experiment(
             weights=config.weights,
             replan_every=config.replan_every,
             warm_start=config.warm_start,
+            keep_plans=config.keep_plans,
         )
         source = make_forecast_source(
             config.forecast, weather, t0, model.spec.exogenous, seed=config.seed
@@ -396,6 +411,7 @@ def run_closed_loop_experiment(
             fallback=Thermostat.for_plant(plant),
             step=str(step),
             seed=config.seed + 2,
+            admissible=hp.admissible,
         )
     times = []
     y = plant.observe()

@@ -172,6 +172,13 @@ class MPCSettings:
         Steps between plans. 1 (default) is the receding horizon of §3.3.2; in
         between plans the last plan's summary controls are applied in turn, so
         ``replan_every >= horizon`` is the batch (open-loop) mode of §3.3.1.
+    keep_plans : bool or int
+        Which full plans :attr:`CCRMPC.plans` keeps: ``False`` (default)
+        none, ``True`` every one, an int ``N`` the ``N`` most recent. Each
+        step's summary (applied control, lead-time intervals) is always in
+        :attr:`CCRMPC.records`; a plan holds its posterior, predictive paths
+        and problem (a few hundred kB at a 96-step horizon), so keeping every
+        plan of a week-long run costs hundreds of MB.
     """
 
     horizon: int = 96
@@ -183,10 +190,16 @@ class MPCSettings:
     warm_start: bool = True
     n_predictive: int = 200
     replan_every: int = 1
+    keep_plans: bool | int = False
 
     def __post_init__(self) -> None:
         from bayes_ccr.control.planning import METHODS
 
+        keep = self.keep_plans
+        if not isinstance(keep, bool) and not (isinstance(keep, int) and keep >= 0):
+            raise ValueError(
+                f"keep_plans must be True, False or an integer >= 0, got {keep!r}"
+            )
         if not (isinstance(self.replan_every, int) and self.replan_every >= 1):
             raise ValueError(
                 f"replan_every must be an integer >= 1, got {self.replan_every!r}"
@@ -266,6 +279,17 @@ class CCRMPC:
         Used until ``spec.max_lag`` measurements are in.
     step : str
     seed : int, Generator or None
+    admissible : callable, optional
+        Maps the clipped control to one the actuator accepts (e.g.
+        ``HeatPump.admissible``, for a heat pump with a minimum on-power);
+        ``None``: clipping to ``bounds`` only.
+
+    Attributes
+    ----------
+    records : list of dict
+        One summary per step (mode, applied control, lead-time intervals).
+    plans : list of Plan
+        Full plans, as many as ``settings.keep_plans`` asks for.
     """
 
     def __init__(
@@ -279,6 +303,7 @@ class CCRMPC:
         fallback: Any = None,
         step: str = "15min",
         seed: int | np.random.Generator | None = None,
+        admissible: Callable[[np.ndarray], Any] | None = None,
     ) -> None:
         spec = model.spec
         if spec.control_delay < 1:
@@ -294,6 +319,7 @@ class CCRMPC:
         self.bounds = bounds
         self.settings = settings if settings is not None else MPCSettings()
         self.fallback = fallback
+        self.admissible = admissible
         self._rng = np.random.default_rng(seed)
         self._y: list[float] = []
         self._u: list[np.ndarray] = []
@@ -381,7 +407,7 @@ class CCRMPC:
             if self.fallback is not None:
                 self.fallback.make_step(y)
             assert self._last is not None
-            u = np.clip(self._last.control_at(j, self.settings.summary), *self.bounds)
+            u = self._admit(self._last.control_at(j, self.settings.summary))
             self.records.append(
                 {
                     "k": self.k,
@@ -423,13 +449,28 @@ class CCRMPC:
                     }
                 )
             else:
-                u = np.clip(p.first_control(self.settings.summary), *self.bounds)
+                u = self._admit(p.first_control(self.settings.summary))
                 self._last = p
                 self._last_k = self.k
-                self.plans.append(p)
+                self._keep(p)
                 self.records.append(self._record(p, u, time.perf_counter() - t0))
         self._u.append(u)
         return float(u[0])
+
+    def _admit(self, u: np.ndarray) -> np.ndarray:
+        """Clip to the bounds, then apply the actuator's rule if one is given."""
+        u = np.clip(u, *self.bounds)
+        if self.admissible is None:
+            return u
+        return np.atleast_1d(np.asarray(self.admissible(u), dtype=float))
+
+    def _keep(self, p: Plan) -> None:
+        keep = self.settings.keep_plans
+        if keep is False or keep == 0:
+            return
+        self.plans.append(p)
+        if keep is not True:
+            del self.plans[: -int(keep)]
 
     def _replay_offset(self) -> int | None:
         """Steps since the last plan while its controls are still to be applied."""

@@ -187,10 +187,7 @@ class OracleMPC:
         inp = self._inputs(k, h)
         theta = self._solve(inp, pl.state, h)
         self._prev = theta
-        p_max = pl.heat_pump.p_max
-        u = float(np.clip(theta[0], 0.0, p_max))
-        p_min = pl.heat_pump.p_min
-        if 0 < u < p_min:
-            u = 0.0 if u < 0.5 * p_min else p_min
+        # The heat pump's one rule: clip, then (0, p_min) to the nearer end.
+        u = float(pl.heat_pump.admissible(theta[0]))
         self._u_last = u
         return u

@@ -16,7 +16,7 @@ from bayes_ccr.plant.generator import (
     generate_dataset,
     write_dataset,
 )
-from bayes_ccr.plant.heat_pump import COP_COEFFICIENTS, HeatPump
+from bayes_ccr.plant.heat_pump import COP_COEFFICIENTS, HeatPump, admissible_power
 from bayes_ccr.plant.kpis import closed_loop_kpis
 from bayes_ccr.plant.plant import Controller, Plant, run_closed_loop
 from bayes_ccr.plant.scenario import Scenario
@@ -37,6 +37,7 @@ __all__ = [
     "Scenario",
     "ScenarioWindow",
     "Thermostat",
+    "admissible_power",
     "closed_loop_kpis",
     "generate_dataset",
     "heating_windows",

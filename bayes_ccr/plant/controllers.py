@@ -16,7 +16,8 @@ PI controller
     ``u = clip(Kp·e + Kp/Ti·∫e dt, 0, p_max)`` with ``e = setpoint - y``, in
     kW electric per K. Anti-windup by conditional integration: the integral is
     frozen while the output is saturated and the error would push it further.
-    Outputs below the heat pump's ``p_min`` become 0.
+    Outputs go through the heat pump's rule for powers below ``p_min``
+    (:func:`~bayes_ccr.plant.heat_pump.admissible_power`).
 
     Tuning (``for_plant``): SIMC rules (Skogestad 2003) on a first-order-plus-
     delay model of the fast response of the room to heat. Heat entering the air
@@ -37,6 +38,8 @@ import math
 from typing import TYPE_CHECKING
 
 import numpy as np
+
+from bayes_ccr.plant.heat_pump import admissible_power
 
 if TYPE_CHECKING:
     from bayes_ccr.plant.plant import Plant
@@ -100,8 +103,12 @@ class Thermostat:
     def for_plant(
         cls, plant: Plant, n_steps: int | None = None, **kwargs: float
     ) -> Thermostat:
-        """A thermostat at ``plant``'s setpoints with ``p_on = p_max``."""
-        kwargs.setdefault("p_on", plant.heat_pump.p_max)
+        """A thermostat at ``plant``'s setpoints with ``p_on = p_max``.
+
+        A given ``p_on`` is mapped to an admissible power of the heat pump.
+        """
+        hp = plant.heat_pump
+        kwargs["p_on"] = float(hp.admissible(kwargs.get("p_on", hp.p_max)))
         return cls(plant.setpoint_schedule(n_steps), **kwargs)
 
     def make_step(self, y: float) -> float:
@@ -131,7 +138,8 @@ class PIController:
     dt_hours : float
         Control step (h), > 0.
     p_min : float
-        Outputs in (0, p_min) are mapped to 0.
+        Minimum on-power; outputs in (0, p_min) go to the nearer of 0 and
+        p_min (:func:`~bayes_ccr.plant.heat_pump.admissible_power`).
     """
 
     def __init__(
@@ -195,5 +203,4 @@ class PIController:
         if not ((u_trial > self.p_max and e > 0) or (u_trial < 0 and e < 0)):
             self.integral = trial
         u = self.kp * (e + self.integral / self.ti_hours)
-        u = min(max(u, 0.0), self.p_max)
-        return 0.0 if u < self.p_min else u
+        return float(admissible_power(u, self.p_min, self.p_max))

@@ -82,7 +82,8 @@ class ExcitationController:
     setpoint, lower, upper : array
         Setpoint and comfort bounds per step (°C).
     heat_pump : HeatPump
-        Gives ``p_max`` and ``p_min`` (levels below ``p_min`` become ``p_min``).
+        Gives ``p_max`` and the rule for levels below ``p_min``
+        (``HeatPump.admissible``: the nearer of 0 and ``p_min``).
     dt_hours : float
         Control step (h).
     seed : int, Generator or None
@@ -104,9 +105,8 @@ class ExcitationController:
         if not (self._sp.shape == self._lo.shape == self._hi.shape):
             raise ValueError("setpoint, lower and upper must have one shape")
         self._thermostat = Thermostat(self._sp, p_on=heat_pump.p_max)
-        levels = np.array(_LEVELS) * heat_pump.p_max
-        self._levels = np.where(
-            (levels > 0) & (levels < heat_pump.p_min), heat_pump.p_min, levels
+        self._levels = np.asarray(
+            heat_pump.admissible(np.array(_LEVELS) * heat_pump.p_max), dtype=float
         )
         self._per_hour = 1.0 / dt_hours
         self.k = 0

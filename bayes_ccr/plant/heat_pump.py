@@ -1,7 +1,12 @@
 """Heat pumps: ground-source (GSHP) and air-source (ASHP).
 
-The control is the electrical power ``P`` (kW) in ``{0} ∪ [p_min, p_max]``;
-the heat delivered is ``Q = COP(ΔT)·P``. COP follows the fitted curves of
+The control is the electrical power ``P`` (kW) in ``{0} ∪ [p_min, p_max]``.
+Every controller and the data generator map what they would like to apply to
+that set with one rule, :func:`admissible_power` (``HeatPump.admissible``):
+clip to ``[0, p_max]``, then send a power in ``(0, p_min)`` to the nearer of 0
+and ``p_min`` (the middle goes up). The plant itself still refuses anything
+else (``check_power``), so a controller that forgot the rule fails loudly.
+The heat delivered is ``Q = COP(ΔT)·P``. COP follows the fitted curves of
 Staffell et al. (2012, "A review of domestic heat pumps", Energy Environ. Sci.
 5:9291), in the supply-minus-source temperature difference ΔT (K)::
 
@@ -35,13 +40,47 @@ from typing import Literal
 
 import numpy as np
 
-__all__ = ["COP_COEFFICIENTS", "HeatPump"]
+__all__ = ["COP_COEFFICIENTS", "HeatPump", "admissible_power"]
 
 # Staffell et al. (2012): COP = c0 + c1 ΔT + c2 ΔT².
 COP_COEFFICIENTS = {
     "ashp": (6.81, -0.121, 0.000630),
     "gshp": (8.77, -0.150, 0.000734),
 }
+
+
+def admissible_power(
+    power: float | np.ndarray, p_min: float, p_max: float
+) -> float | np.ndarray:
+    """The admissible electrical power nearest to a requested one (kW).
+
+    The admissible set is ``{0} ∪ [p_min, p_max]``: the request is clipped to
+    ``[0, p_max]``, then a power in ``(0, p_min)`` goes to 0 below
+    ``p_min / 2`` and to ``p_min`` from there on (the nearest admissible
+    value; the same rule for every controller and the data generator).
+
+    Parameters
+    ----------
+    power : float or array
+        Requested power(s) (kW); must be finite.
+    p_min, p_max : float
+        Minimum on-power and maximum power, ``0 <= p_min <= p_max``.
+
+    Returns
+    -------
+    float or array
+        Same shape as ``power`` (a float for a scalar).
+    """
+    if not 0 <= p_min <= p_max:
+        raise ValueError(f"need 0 <= p_min <= p_max, got p_min={p_min}, p_max={p_max}")
+    u = np.asarray(power, dtype=float)
+    if not np.all(np.isfinite(u)):
+        raise ValueError(f"power must be finite, got {power!r}")
+    u = np.clip(u, 0.0, p_max)
+    if p_min > 0:
+        low = (u > 0) & (u < p_min)
+        u = np.where(low, np.where(u < 0.5 * p_min, 0.0, p_min), u)
+    return float(u) if u.ndim == 0 else u
 
 
 @dataclass(frozen=True)
@@ -130,6 +169,10 @@ class HeatPump:
             self.dt_max,
         )
         return np.maximum(c0 + c1 * dt + c2 * dt * dt, self.cop_min)
+
+    def admissible(self, power: float | np.ndarray) -> float | np.ndarray:
+        """The admissible power nearest to ``power`` (:func:`admissible_power`)."""
+        return admissible_power(power, self.p_min, self.p_max)
 
     def check_power(self, power: float) -> float:
         """Validate an electrical power (kW) and return it as a float."""

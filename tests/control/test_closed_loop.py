@@ -34,14 +34,22 @@ def _run(controller, tmp_path, model=None, days=0.5, **kw):
     return res, keep
 
 
+WARM = {"n_members": 40, "max_iter": 12}
+
+
+@pytest.fixture(scope="module")
+def warm_run(tmp_path_factory, poly_model):
+    """One warm-started CCR-IES run, shared by the KPI and warm-start tests."""
+    out = tmp_path_factory.mktemp("warm")
+    res, keep = _run("ccr-ies", out, model=poly_model, days=0.2, method_settings=WARM)
+    return res, keep, out / "ccr-ies"
+
+
 @pytest.mark.slow
-def test_kpis_match_a_hand_computation_on_the_trajectory(tmp_path, poly_model):
-    settings = {"n_members": 40, "max_iter": 4}
-    res, keep = _run(
-        "ccr-ies", tmp_path, model=poly_model, days=0.25, method_settings=settings
-    )
-    traj = pd.read_csv(tmp_path / "ccr-ies" / "trajectories.csv", index_col=0)
-    saved = json.loads((tmp_path / "ccr-ies" / "results.json").read_text())
+def test_kpis_match_a_hand_computation_on_the_trajectory(warm_run):
+    res, keep, out = warm_run
+    traj = pd.read_csv(out / "trajectories.csv", index_col=0)
+    saved = json.loads((out / "results.json").read_text())
     T = traj["room_temperature"].to_numpy()
     dev = np.maximum(traj["comfort_lower"] - T, 0) + np.maximum(
         T - traj["comfort_upper"], 0
@@ -53,16 +61,20 @@ def test_kpis_match_a_hand_computation_on_the_trajectory(tmp_path, poly_model):
     assert saved["energy_kwh"] == pytest.approx(energy, rel=1e-9)
     assert saved["energy_cost"] == pytest.approx(cost, rel=1e-9)
     assert saved["total_cost"] == pytest.approx(cost + DISCOMFORT_PRICE * kh, rel=1e-9)
-    assert saved["n_steps"] == len(traj) == 24
-    assert 0.0 <= saved["coverage_90"] <= 1.0
+    assert saved["n_steps"] == len(traj) == 19
     mse = float(np.mean((T - traj["setpoint"].to_numpy()) ** 2))
     assert saved["discomfort_mse"] == pytest.approx(mse, rel=1e-9)
     # Every CCR step after the fallback planned with LM-IES and kept its intervals.
     recs = keep["controller"].records
     planned = [r for r in recs if r["mode"] == "lm_ies"]
-    assert len(planned) >= 24 - 9
+    assert len(planned) >= 19 - 9
     assert all(r["lead1_lo90"] <= r["lead1_hi90"] for r in planned)
     assert res["coverage_90"] == saved["coverage_90"]
+    # coverage_90 is the share of lead-1 intervals holding the next reading.
+    measured = np.r_[keep["history"]["measured_temperature"].to_numpy(), np.nan]
+    measured[-1] = keep["plant"].observe()
+    hits = [r["lead1_lo90"] <= measured[r["k"] + 1] <= r["lead1_hi90"] for r in planned]
+    assert saved["coverage_90"] == pytest.approx(np.mean(hits), abs=1e-12)
 
 
 @pytest.mark.slow
@@ -76,16 +88,13 @@ def test_oracle_is_not_beaten_by_the_baselines(tmp_path):
 
 
 @pytest.mark.slow
-def test_warm_start_lowers_forward_evaluations(tmp_path, poly_model):
-    settings = {"n_members": 40, "max_iter": 12}
-    _, kw = _run(
-        "ccr-ies", tmp_path, model=poly_model, days=0.2, method_settings=settings
-    )
+def test_warm_start_lowers_forward_evaluations(warm_run, poly_model):
+    _, kw, _ = warm_run
     cold_cfg = ClosedLoopConfig(
         start="01-20",
         days=0.2,
         controller="ccr-ies",
-        method_settings=settings,
+        method_settings=WARM,
         warm_start=False,
         **FAST,
     )
@@ -122,3 +131,26 @@ def test_bad_configurations(tmp_path, poly_model):
     )
     with pytest.raises(ValueError, match="fitted on other columns"):
         _run("ccr-ies", tmp_path, model=other)
+
+
+@pytest.mark.parametrize("controller", ["thermostat", "pi", "oracle", "ccr-ies"])
+def test_a_heat_pump_with_a_minimum_power_runs_every_controller(
+    tmp_path, poly_model, controller
+):
+    """p_min = 0.6 kW (of 1.5): every controller maps its request with the heat
+    pump's rule, so the plant (which refuses powers in (0, p_min)) runs."""
+    settings = {"n_members": 20, "max_iter": 3} if controller == "ccr-ies" else {}
+    res, keep = _run(
+        controller,
+        tmp_path,
+        model=poly_model if controller == "ccr-ies" else None,
+        days=0.2,
+        heat_pump_p_min=0.6,
+        replan_every=2,
+        method_settings=settings,
+    )
+    power = keep["history"]["power"].to_numpy()
+    assert res["n_steps"] == len(power) == 19
+    assert np.all((power == 0.0) | ((power >= 0.6) & (power <= 1.5 + 1e-12)))
+    if controller in ("pi", "ccr-ies"):
+        assert np.any(power == 0.6)  # requests below p_min were lifted to it

@@ -1,5 +1,5 @@
-"""CCR-MPC modes: re-planning interval (every step, every k steps, batch) and
-the fallback when a plan fails."""
+"""CCR-MPC modes: re-planning interval (every step, every k steps, batch), the
+fallback when a plan fails, which plans are kept, and the actuator's rule."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 
 from bayes_ccr.control import MPCSettings
 from bayes_ccr.control.mpc import CCRMPC
-from bayes_ccr.plant import Scenario
+from bayes_ccr.plant import HeatPump, Scenario
 
 
 def _constant_weather(origin, times, rng):
@@ -17,11 +17,23 @@ def _constant_weather(origin, times, rng):
 
 
 class _Fixed:
+    def __init__(self, u=0.5):
+        self.u = u
+
     def make_step(self, y):
-        return 0.5
+        return self.u
 
 
-def _run(room, replan_every, n_steps=14, horizon=8, fallback=True):
+def _run(
+    room,
+    replan_every,
+    n_steps=14,
+    horizon=8,
+    fallback=True,
+    keep_plans=True,
+    admissible=None,
+    fallback_u=0.5,
+):
     settings = MPCSettings(
         horizon=horizon,
         blocking=2,
@@ -29,6 +41,7 @@ def _run(room, replan_every, n_steps=14, horizon=8, fallback=True):
         method_settings={"n_members": 30},
         n_predictive=20,
         replan_every=replan_every,
+        keep_plans=keep_plans,
     )
     mpc = CCRMPC(
         room,
@@ -37,8 +50,9 @@ def _run(room, replan_every, n_steps=14, horizon=8, fallback=True):
         start=pd.Timestamp("2001-01-15 08:00"),
         bounds=(0.0, 2.0),
         settings=settings,
-        fallback=_Fixed() if fallback else None,
+        fallback=_Fixed(fallback_u) if fallback else None,
         seed=3,
+        admissible=admissible,
     )
     y = 20.0
     applied = []
@@ -109,3 +123,41 @@ def test_a_diverging_model_without_fallback_raises(make_room) -> None:
     mpc.fallback = None
     with pytest.raises(NonFiniteForwardError):
         mpc.make_step(20.0)
+
+
+def test_plans_are_kept_only_as_asked(room) -> None:
+    """Summaries always; full plans (each holding its problem) only on request."""
+    every, _ = _run(room, replan_every=1, n_steps=6, keep_plans=True)
+    none, applied = _run(room, replan_every=1, n_steps=6, keep_plans=False)
+    last2, _ = _run(room, replan_every=1, n_steps=6, keep_plans=2)
+    assert len(every.plans) == 5
+    assert none.plans == []
+    assert len(none.records) == 6
+    assert [r["u"] for r in none.records] == applied  # the same run, same seed
+    assert "lead1_lo90" in none.records[-1]
+    assert none._last is not None  # the latest plan is still used (replay, warm start)
+    assert len(last2.plans) == 2
+    for kept, full in zip(last2.plans, every.plans[-2:], strict=True):
+        np.testing.assert_array_equal(kept.controls, full.controls)
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, "all"])
+def test_bad_keep_plans_is_refused(bad) -> None:
+    with pytest.raises(ValueError, match="keep_plans"):
+        MPCSettings(keep_plans=bad)
+
+
+def test_a_minimum_power_is_respected_by_the_actuator_rule(room) -> None:
+    """p_min = 0.8 kW: the room needs about 0.7 kW, so the plans' medians fall in
+    (0, p_min) (the negative control, without the rule, applies them); with
+    the heat pump's rule every applied power is 0 or at least p_min."""
+    hp = HeatPump.gshp(p_max=2.0, p_min=0.8)
+    _, raw = _run(room, replan_every=2, n_steps=10, fallback_u=0.0)
+    assert any(0 < u < hp.p_min for u in raw)
+    mpc, ok = _run(
+        room, replan_every=2, n_steps=10, fallback_u=0.0, admissible=hp.admissible
+    )
+    assert all(u == 0.0 or hp.p_min <= u <= hp.p_max for u in ok)
+    for u in ok:
+        hp.check_power(u)  # what the plant would refuse
+    assert [r["u"] for r in mpc.records] == ok

@@ -53,6 +53,16 @@ def test_inputs_are_exciting(ten_days):
     assert ten_days[ROOM].between(14.0, 26.0).all()
 
 
+def test_a_minimum_power_shapes_the_excitation(greensboro):
+    """p_min = 0.5 kW: the generator's levels follow the heat pump's rule (the
+    plant would refuse a power in (0, p_min))."""
+    hp = HeatPump.gshp(p_min=0.5)
+    df = generate_dataset(greensboro, days=2, start="01-10", heat_pump=hp, seed=3)
+    power = df[ELEC].to_numpy()
+    assert np.all((power == 0) | ((power >= 0.5) & (power <= hp.p_max + 1e-12)))
+    assert np.any(power == 0.5)  # the 1/4 level (0.375 kW) went up to p_min
+
+
 def test_same_seed_same_data(greensboro, ten_days):
     again = generate_dataset(greensboro, days=10, start="01-10", seed=3)
     pd.testing.assert_frame_equal(ten_days, again)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from bayes_ccr.plant.building import RCBuilding
-from bayes_ccr.plant.heat_pump import HeatPump
+from bayes_ccr.plant.heat_pump import HeatPump, admissible_power
 from bayes_ccr.plant.windows import heating_windows
 
 
@@ -54,6 +54,27 @@ def test_minimum_on_power():
     assert hp.check_power(0.5) == 0.5
     with pytest.raises(ValueError, match="p_min"):
         hp.check_power(0.2)
+
+
+def test_admissible_power_is_the_nearest_admissible_value():
+    """{0} ∪ [p_min, p_max]: clip, then (0, p_min) to the nearer end."""
+    hp = HeatPump.gshp(p_min=0.5)  # p_max 1.5
+    asked = np.array([-1.0, 0.0, 0.1, 0.2499, 0.25, 0.3, 0.5, 0.9, 1.5, 2.0])
+    got = hp.admissible(asked)
+    np.testing.assert_array_equal(
+        got, [0.0, 0.0, 0.0, 0.0, 0.5, 0.5, 0.5, 0.9, 1.5, 1.5]
+    )
+    for u in got:
+        hp.check_power(u)  # the plant accepts every one
+    assert hp.admissible(0.3) == 0.5
+    assert isinstance(hp.admissible(0.3), float)
+    # No minimum: clipping only, numbers unchanged.
+    u = np.linspace(0.0, 1.5, 31)
+    np.testing.assert_array_equal(HeatPump.gshp().admissible(u), u)
+    with pytest.raises(ValueError, match="finite"):
+        hp.admissible(float("nan"))
+    with pytest.raises(ValueError, match="p_min"):
+        admissible_power(0.3, 2.0, 1.0)
 
 
 @pytest.mark.parametrize(
