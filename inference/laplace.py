@@ -21,13 +21,16 @@ logit, 1 for the exponentials).
 
 How the work is split:
 
-1. the mode, by damped Gauss-Newton (Levenberg-Marquardt): per iteration one Jacobian
-   (one batched call, below), then the steps ``(H + mu I)^{-1} grad`` for a ladder of
-   damping values ``mu`` evaluated together in one batched forward call, keeping the
-   best; it stops when the Newton decrement ``grad^T H^{-1} grad`` is below ``tol``.
-   ``optimizer="lbfgs"`` runs scipy's L-BFGS-B first and polishes with the same steps.
-   Gradients come from :func:`inference.potential.log_density_and_grad`
-   (``forward_vjp`` when given, else torch autograd).
+1. the mode, by scipy's L-BFGS-B on the free-space density (one gradient per
+   iteration, :func:`inference.potential.log_density_and_grad`: ``forward_vjp`` when
+   given, else torch autograd), polished by damped Gauss-Newton (Levenberg-Marquardt)
+   steps: per iteration one Jacobian (one batched call, below), then the steps
+   ``(H + mu I)^{-1} grad`` for a ladder of damping values ``mu``, evaluated together
+   in one batched forward call, keeping the best; it stops when the Newton decrement
+   ``grad^T H^{-1} grad`` is at most ``tol`` (after one last Newton step).
+   ``optimizer="gauss_newton"`` skips L-BFGS. On the 24 h control problem
+   (``benchmarks/bench_laplace.py``) L-BFGS then one polishing step took 1.8 s, the
+   Gauss-Newton iterations alone 13 Jacobians and 5.8 s, to the same mode.
 2. ``J_x`` at a point, by one batched call: the vjp of ``forward_vjp`` with the
    identity rows as cotangents (width ``n_obs``), or torch forward mode
    (``torch.func.jvp`` with identity tangents over the batch of ``n_params`` copies
@@ -92,7 +95,7 @@ Array = npt.NDArray[np.floating[Any]]
 
 CORRECTIONS = ("imh", "importance", None)
 JACOBIANS = ("auto", "vjp", "jacfwd", "jacrev")
-OPTIMIZERS = ("gauss_newton", "lbfgs")
+OPTIMIZERS = ("lbfgs", "gauss_newton")
 # Damping ladder of the batched Levenberg-Marquardt step, relative to mean(diag H).
 _DAMPING = (0.0, 1e-3, 1e-2, 1e-1, 1.0, 10.0)
 
@@ -109,8 +112,8 @@ def laplace(
     df: float = 3.0,
     proposal_scale: float = 1.0,
     jacobian: str = "auto",
-    optimizer: str = "gauss_newton",
-    max_iter: int = 50,
+    optimizer: str = "lbfgs",
+    max_iter: int = 200,
     tol: float = 1e-8,
     max_jitter: float = 1e-6,
     batch_size: int = 1000,
@@ -149,12 +152,15 @@ def laplace(
         cotangents (one call of ``n_obs`` rows); ``"jacfwd"`` torch forward mode (one
         batched call of ``n_params`` rows); ``"jacrev"`` torch reverse mode (``n_obs``
         rows). ``"auto"``: ``"vjp"`` when ``forward_vjp`` is given, else
-        ``"jacfwd"`` if ``n_params <= n_obs``, else ``"jacrev"``.
-    optimizer : {"gauss_newton", "lbfgs"}
-        Mode search: batched Levenberg-Marquardt from ``init``, or scipy's L-BFGS-B
-        followed by Levenberg-Marquardt polishing.
+        ``"jacfwd"`` if ``n_params <= n_obs``, else ``"jacrev"``. Eager torch's
+        forward mode is slow per operation: on the 24 h control problem (288 x 24)
+        one Jacobian took 1.4 s by ``"jacfwd"``, 0.96 s by ``"jacrev"`` and 0.22 s by
+        ``"vjp"``.
+    optimizer : {"lbfgs", "gauss_newton"}
+        Mode search: scipy's L-BFGS-B followed by Levenberg-Marquardt polishing, or
+        the batched Levenberg-Marquardt iterations alone.
     max_iter : int
-        Most Gauss-Newton iterations (and L-BFGS iterations for ``"lbfgs"``).
+        Most L-BFGS iterations, and most Gauss-Newton iterations.
     tol : float
         Stop when the Newton decrement ``grad^T H^{-1} grad`` (squared distance to the
         predicted mode, in posterior standard deviations) is at most ``tol``.
@@ -403,9 +409,9 @@ def _find_mode(
             lp, g = value_and_grad(z)
 
     converged, decrement, it = False, np.inf, 0
-    jac_x, jac_at = None, None
+    jac_x, stale = None, True
     for it in range(1, max_iter + 1):  # noqa: B007 (it is reported)
-        jac_x, jac_at = _jacobian(problem, z, jac_route, counter), z
+        jac_x, stale = _jacobian(problem, z, jac_route, counter), False
         hess = gauss_newton_hessian(problem, z, jac_x, g)
         # Away from the mode the transform term can make H indefinite: the step
         # only needs some positive definite model, so allow any jitter here.
@@ -414,15 +420,23 @@ def _find_mode(
         decrement = float(g @ step)
         if decrement <= tol:
             converged = True
+            # A last Newton step, at most sqrt(tol) sds long, costs one forward row
+            # and one gradient; J is not refreshed for it. Its gain (at most tol / 2)
+            # can be below the round-off of lp, so only a loss beyond tol refuses it.
+            cand = z + step
+            if _log_density_batched(problem, cand[None], 1, counter)[0] >= lp - tol:
+                z = cand
+                lp, g = value_and_grad(z)
+                decrement = float(g @ _chol_solve(chol, g))
             break
         cand = z + _damped_steps(hess, g, step)
         lp_c = _log_density_batched(problem, cand, cand.shape[0], counter)
         best = int(np.argmax(lp_c))
         if not lp_c[best] > lp:
             break  # no step up: round-off level, or stuck (reported by converged)
-        z = cand[best]
+        z, stale = cand[best], True
         lp, g = value_and_grad(z)
-    if jac_at is not z:
+    if stale:
         jac_x = _jacobian(problem, z, jac_route, counter)
     assert jac_x is not None
     hess = gauss_newton_hessian(problem, z, jac_x, g)

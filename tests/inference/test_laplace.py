@@ -19,10 +19,17 @@ from tests.seeds import seeded
 from tests.tolerance import ALPHA, z_crit
 
 
-def test_exact_on_192_parameter_linear_gaussian() -> None:
+@pytest.mark.parametrize("optimizer", ["lbfgs", "gauss_newton"])
+def test_exact_on_192_parameter_linear_gaussian(optimizer: str) -> None:
     """Linear forward, Gaussian prior, no bounds: the Laplace Gaussian is the posterior."""
     case = linear_gaussian_case()
-    post = laplace(case.problem, n_draws=1000, seed=seeded(0), correction=None)
+    post = laplace(
+        case.problem,
+        n_draws=1000,
+        seed=seeded(0),
+        correction=None,
+        optimizer=optimizer,
+    )
     np.testing.assert_allclose(
         post.info["mode_free"], case.posterior_mean, rtol=0, atol=1e-8
     )
