@@ -11,7 +11,7 @@ import typer
 
 from bayes_ccr.data.dataset import Dataset
 from bayes_ccr.data.errors import DataError, DataWarning
-from bayes_ccr.data.loaders import data_columns, load_csv
+from bayes_ccr.data.loaders import load_csv
 
 __all__ = ["DATE_FORMAT_HELP", "DROP_HELP", "TIME_COLUMN_HELP", "inspect", "read"]
 
@@ -24,6 +24,8 @@ DATE_FORMAT_HELP = (
     "and EnergyPlus MM/DD are recognised; day/month order is never guessed)."
 )
 DROP_HELP = "Drop rows with empty, non-numeric or non-finite cells (and say how many)."
+#: Rows of the inspect table; wider files show the first inputs and say so.
+MAX_TABLE_ROWS = 200
 
 
 def read(
@@ -48,11 +50,6 @@ def read(
         if time_column is not None and time_column.lower() == "none"
         else time_column
     )
-    if target is None:
-        others = data_columns(path, tcol)
-        if not others:
-            raise DataError(f"{path}: no columns besides the time column")
-        target = others[-1]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", DataWarning)
         ds = load_csv(
@@ -130,7 +127,14 @@ def inspect(
         table.add_column(
             col, justify="right" if col in {"min", "max", "mean"} else "left"
         )
-    for c in info["columns"]:
+    columns = info["columns"]
+    hidden = 0
+    if len(columns) > MAX_TABLE_ROWS:  # a 20,000-row table helps nobody
+        shown = [c for c in columns if c["role"] != "input"]
+        keep = [c for c in columns if c["role"] == "input"][: MAX_TABLE_ROWS // 2]
+        hidden = len(columns) - len(shown) - len(keep)
+        columns = keep + shown
+    for c in columns:
         table.add_row(
             c["role"],
             escape(c["name"]),
@@ -141,6 +145,8 @@ def inspect(
         )
     console = Console(width=160)
     console.print(table)
+    if hidden:
+        console.print(f"({hidden} more inputs not shown; --json lists every column)")
     n_in = sum(c["role"] == "input" for c in info["columns"])
     n_ctl = sum(c["role"] == "control" for c in info["columns"])
     console.print(escape(f"{n_in} inputs, {n_ctl} controls, target {ds.target!r}"))

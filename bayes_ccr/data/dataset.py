@@ -130,16 +130,24 @@ class Dataset:
     def summary(self) -> dict[str, Any]:
         """Schema and ranges as plain data (what ``bayes-ccr data inspect`` prints)."""
 
-        def describe(name: str, role: str) -> dict[str, Any]:
-            col = self.frame[name]
-            return {
+        cols = [*self.inputs, *self.controls, self.target]
+        roles = ["input"] * len(self.inputs) + ["control"] * len(self.controls)
+        values = self.frame[cols].to_numpy(dtype=float)
+        if len(values):  # one pass over the array, not one pandas call per column
+            lo, hi, mean = values.min(axis=0), values.max(axis=0), values.mean(axis=0)
+        else:
+            lo = hi = mean = np.full(len(cols), np.nan)
+        described = [
+            {
                 "name": name,
                 "role": role,
                 "unit": self.columns[name].unit,
-                "min": float(col.min()),
-                "max": float(col.max()),
-                "mean": float(col.mean()),
+                "min": float(lo[j]),
+                "max": float(hi[j]),
+                "mean": float(mean[j]),
             }
+            for j, (name, role) in enumerate(zip(cols, [*roles, "target"], strict=True))
+        ]
 
         idx = self.frame.index
         return {
@@ -149,8 +157,6 @@ class Dataset:
             "time_start": str(idx[0]) if len(idx) else None,
             "time_end": str(idx[-1]) if len(idx) else None,
             "step": None if self.step is None else str(self.step),
-            "columns": [describe(c, "input") for c in self.inputs]
-            + [describe(c, "control") for c in self.controls]
-            + [describe(self.target, "target")],
+            "columns": described,
             "notes": list(self.notes),
         }

@@ -46,7 +46,7 @@ TIME_NAMES = ("date/time", "time", "timestamp", "datetime", "date")
 
 def load_csv(
     path: str | Path,
-    target: str,
+    target: str | None,
     inputs: Sequence[str] | None = None,
     controls: Sequence[str] | None = None,
     time_column: str | bool | None = None,
@@ -63,10 +63,11 @@ def load_csv(
     ----------
     path : str or Path
         A ``.csv``/``.txt`` or ``.parquet`` file.
-    target : str
+    target : str or None
         Target column. Names match exactly (after stripping whitespace), else
         by the name without unit (``Zone Mean Air Temperature`` style base), else
         by a unique case-insensitive substring; an ambiguous name is an error.
+        None takes the last column besides the time (as in the paper's files).
     inputs : sequence of str, optional
         Exogenous feature columns. Default: every column that is not the time,
         the target or a control.
@@ -112,6 +113,10 @@ def load_csv(
     # Which columns play which role.
     time_name = _find_time_column(raw, time_column, src)
     names = [c for c in raw.columns if c != time_name]
+    if target is None:
+        if not names:
+            raise DataError(f"{src}: no columns besides the time column")
+        target = names[-1]
     tgt = resolve_column(target, names, src, "target")
     ctl = [resolve_column(c, names, src, "control") for c in (controls or [])]
     if inputs is None:
@@ -132,7 +137,7 @@ def load_csv(
     )
 
     # Numbers: every used cell must be a finite number.
-    values = pd.DataFrame({c: _to_float(raw[c]) for c in used})
+    values = pd.DataFrame(_to_floats(raw, used), columns=used)
     bad = ~np.isfinite(values.to_numpy())
     n_dropped = 0
     if bad.any():
@@ -254,7 +259,7 @@ def _read_raw(path: Path) -> tuple[pd.DataFrame, int]:
             table = pd.read_csv(
                 path,
                 header=None,
-                dtype=str,
+                dtype=object,
                 keep_default_na=False,
                 encoding="utf-8-sig",
                 skip_blank_lines=True,
@@ -270,8 +275,11 @@ def _read_raw(path: Path) -> tuple[pd.DataFrame, int]:
             raise DataError(
                 f"{src}: not a readable CSV file ({_one_line(exc)})"
             ) from exc
-        header = [str(c) if isinstance(c, str) else "" for c in table.iloc[0]]
-        body = table.iloc[1:].reset_index(drop=True)
+        # One 2-D object block: pandas' per-column costs (a block per column)
+        # made a 20,000-column file take seconds in every later step.
+        cells = table.to_numpy(dtype=object)
+        header = [str(c) if isinstance(c, str) else "" for c in cells[0]]
+        body = pd.DataFrame(cells[1:], dtype=object)
         offset = 2  # data row 0 is line 2 (header is line 1, blank lines aside)
     else:
         raise DataError(
@@ -289,8 +297,7 @@ def _read_raw(path: Path) -> tuple[pd.DataFrame, int]:
                 f"{src}: duplicated column {h!r} (columns {seen[h] + 1} and {i + 1})"
             )
         seen[h] = i
-    body = body.copy()
-    body.columns = stripped
+    body = body.set_axis(stripped, axis=1)
     return body, offset
 
 
@@ -348,11 +355,29 @@ def _check_roles(inp: list[str], ctl: list[str], tgt: str, src: str) -> None:
         )
 
 
-def _to_float(col: pd.Series) -> np.ndarray:
-    if pd.api.types.is_numeric_dtype(col) and not pd.api.types.is_bool_dtype(col):
-        return col.to_numpy(dtype=float, na_value=np.nan)
-    text = col.astype(str).str.strip()
-    return pd.to_numeric(text, errors="coerce").to_numpy(dtype=float)
+def _to_floats(raw: pd.DataFrame, used: list[str]) -> np.ndarray:
+    """Cells of the used columns as floats (n_rows, n_used); bad cells are NaN.
+
+    Text is parsed in one ``to_numeric`` call over every text cell: one call
+    per column cost about a millisecond each, 20 s for a 20,000-column file.
+    """
+    out = np.empty((len(raw), len(used)), dtype=float)
+    where = raw.columns.get_indexer(used)
+    dtypes = raw.dtypes.to_numpy()[where]
+    text_cols = []
+    for j, dt in enumerate(dtypes):
+        if pd.api.types.is_numeric_dtype(dt) and not pd.api.types.is_bool_dtype(dt):
+            out[:, j] = raw.iloc[:, where[j]].to_numpy(dtype=float, na_value=np.nan)
+        else:
+            text_cols.append(j)
+    if text_cols:
+        block = raw.iloc[:, where[text_cols]]
+        cells = pd.Series(block.to_numpy(dtype=object).ravel(order="F"), dtype=object)
+        parsed = pd.to_numeric(cells.astype(str).str.strip(), errors="coerce")
+        out[:, text_cols] = parsed.to_numpy(dtype=float).reshape(
+            (len(raw), len(text_cols)), order="F"
+        )
+    return out
 
 
 def _describe_bad(cell: object) -> str:

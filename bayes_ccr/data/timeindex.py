@@ -142,7 +142,7 @@ def parse_timestamps(
     )
     if date_format is not None:
         return _parse_with(
-            text, date_format, f"does not match date_format {date_format!r}"
+            text, date_format, f"does not match date_format={date_format!r}"
         )
     styles = {"ISO 8601": _ISO, "year/month/day": _YEAR_FIRST, "a/b/yyyy": _DAY_MONTH}
     style = next(
