@@ -1024,6 +1024,14 @@ CASES: dict[str, Case] = {
         ["demo", "--horizon", "0", "--out", "d"],
         ("--horizon must be an integer >= 1",),
     ),
+    "closed_loop_seed_negative": lambda e: (
+        ["closed-loop", "--seed", "-1", "--out", "r"],
+        ("--seed must be an integer >= 0",),
+    ),
+    "simulate_seed_negative": lambda e: (
+        ["simulate", "--seed", "-3", "--out", "d.csv"],
+        ("--seed must be an integer >= 0",),
+    ),
     "demo_out_is_a_file": lambda e: (
         ["demo", "--out", str(e.write("d", "keep"))],
         ("exists and is not a directory",),

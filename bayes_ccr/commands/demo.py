@@ -56,6 +56,7 @@ def demo(
         fail(f"--nuts-horizon {nuts_horizon} must be a multiple of 4-step blocks")
     check_count("--nuts-draws", nuts_draws)
     check_count("--nuts-chains", nuts_chains)
+    check_count("--seed", seed, 0)
     from bayes_ccr.demo import run_demo
 
     limit_threads()

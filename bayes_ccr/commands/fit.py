@@ -77,6 +77,7 @@ def fit(
     check_count("--y-lags", y_lags, 0)
     check_count("--u-lags", u_lags, 0)
     check_count("--delay", delay, 0)
+    check_count("--seed", seed, 0)
     check_out_dir(out)
 
     from bayes_ccr.data import DataError

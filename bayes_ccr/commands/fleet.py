@@ -159,6 +159,7 @@ def fleet(
     if expert not in EXPERT_NAMES:
         fail(f"--expert must be one of {', '.join(EXPERT_NAMES)}, got {expert!r}")
     check_count("--workers", workers)
+    check_count("--seed", seed, 0)
     if resume:
         _check_resumable(out)
     limit_threads()

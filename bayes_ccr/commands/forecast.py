@@ -58,6 +58,7 @@ def forecast(
     check_hour(hour)
     check_count("--horizon", horizon)
     check_span("--train-days", train_days)
+    check_count("--seed", seed, 0)
 
     import pandas as pd
 

@@ -11,6 +11,7 @@ import typer
 from bayes_ccr.commands.common import (
     ConfigOption,
     Progress,
+    check_count,
     check_hour,
     check_out_dir,
     check_span,
@@ -111,6 +112,7 @@ def closed_loop(
         fail(f"--expert must be one of {', '.join(EXPERT_NAMES)}, got {expert!r}")
     if heat_pump not in ("gshp", "ashp"):
         fail(f"--heat-pump must be gshp or ashp, got {heat_pump!r}")
+    check_count("--seed", seed, 0)
     fitted = None if model is None else load_plant_model(model)
     settings: dict[str, Any] = {}
     if controller in ("ccr-ies", "ccr-esmda"):
@@ -232,6 +234,7 @@ def control(
     check_out_dir(out)
     start = check_start(start)
     check_hour(hour)
+    check_count("--seed", seed, 0)
     check_loop_options(
         horizon=horizon,
         blocking=blocking,

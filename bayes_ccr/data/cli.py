@@ -12,6 +12,7 @@ import typer
 from bayes_ccr.data.dataset import Dataset
 from bayes_ccr.data.errors import DataError, DataWarning
 from bayes_ccr.data.loaders import load_csv
+from bayes_ccr.data.timeindex import format_timedelta
 
 __all__ = ["DATE_FORMAT_HELP", "DROP_HELP", "TIME_COLUMN_HELP", "inspect", "read"]
 
@@ -116,7 +117,7 @@ def inspect(
     from rich.markup import escape
     from rich.table import Table
 
-    step = f", step {info['step']}" if info["step"] else ""
+    step = f", step {format_timedelta(ds.step)}" if ds.step is not None else ""
     table = Table(
         title=escape(
             f"{info['source']}: {info['n_rows']} rows, "

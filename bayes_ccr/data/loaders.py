@@ -362,7 +362,7 @@ def _to_floats(raw: pd.DataFrame, used: list[str]) -> np.ndarray:
     per column cost about a millisecond each, 20 s for a 20,000-column file.
     """
     out = np.empty((len(raw), len(used)), dtype=float)
-    where = raw.columns.get_indexer(used)
+    where = raw.columns.get_indexer(pd.Index(used))
     dtypes = raw.dtypes.to_numpy()[where]
     text_cols = []
     for j, dt in enumerate(dtypes):

@@ -42,6 +42,7 @@ def simulate(
     the file is written under a temporary name and renamed at the end.
     """
     from bayes_ccr.commands.common import (
+        check_count,
         check_out_file,
         check_span,
         check_start,
@@ -53,6 +54,7 @@ def simulate(
 
     check_out_file(out, (".csv", ".parquet", ".pq"))
     check_span("--days", days)
+    check_count("--seed", seed, 0)
     if start is not None:
         start = check_start(start)
     if heat_pump not in ("gshp", "ashp"):
