@@ -22,7 +22,10 @@ range. Every term is written as a residual with a unit-noise
 pseudo-observation, so the Gaussian ensemble smoothers (which take no
 ``log_penalty``) optimise exactly the same posterior as MCMC: the energy term,
 linear in P, is the residual sqrt(2 w_E price_t Δt P_t), which is real because
-P >= 0.
+P >= 0. A negative price (a spot market paying for consumption) uses
+0 <= P <= P_max: price·P = |price|·(P_max - P) - |price|·P_max, so its residual
+is sqrt(2 w_E |price_t| Δt (P_max - P_t)) and the rest is a constant
+(:meth:`ControlProblem.energy_offset`), which leaves the posterior unchanged.
 
 The controls are piecewise constant over ``blocking`` steps (move blocking), so
 the posterior's dimension, horizon / blocking × n_controls, stays within what an
@@ -132,7 +135,8 @@ class ControlProblem:
     comfort_band : (below, above) or (lower array, upper array)
         Offsets from the setpoint in K (scalars), or absolute bounds per step.
     price : float or array (horizon,)
-        Electricity price per kWh.
+        Electricity price per kWh; may be negative (a spot price that pays for
+        consumption, see the module docstring).
     weights : ControlWeights
     blocking : int or None
         Steps per control block (must divide the horizon); None = every step.
@@ -201,8 +205,6 @@ class ControlProblem:
             if np.any(lo_t > hi_t):
                 raise ValueError("comfort band lower bound above upper bound")
         price = _per_step(self.price, h, "price")
-        if np.any(price < 0):
-            raise ValueError("price must be >= 0")
         dt = _step_hours(self.step)
         cache = {
             "lo": lo.copy(),
@@ -338,9 +340,10 @@ class ControlProblem:
         lo_t, hi_t = (xp.asarray(a) for a in self.band_path)
         relu = xp.relu
         parts = [T, relu(lo_t - T) + relu(T - hi_t)]
-        coef = xp.asarray(np.sqrt(2.0 * w.energy * self.price_path * self.step_hours))
-        power = U.sum(-1)
-        parts.append(coef * xp.sqrt(xp.clip(power, 0.0)))
+        coef, sign, p_max = self._energy_terms()
+        # P where the price is >= 0, P_max - P where it is negative (module doc).
+        head = U.sum(-1) * xp.asarray(sign) + xp.asarray(p_max * (sign < 0))
+        parts.append(xp.asarray(coef) * xp.sqrt(xp.clip(head, 0.0)))
         if w.smoothness > 0:
             prev = xp.asarray(
                 self.hist.u[-1] if self.spec.u_lags else self.control_bounds[0]
@@ -355,6 +358,22 @@ class ControlProblem:
             out = (relu(-z) + relu(z - 1.0)).sum(-1)
             parts.append(np.sqrt(w.guard) * out)
         return xp.cat(parts, 1)
+
+    def _energy_terms(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """Per-step residual coefficient sqrt(2 w |price| dt), price sign, P_max."""
+        price = self.price_path
+        coef = np.sqrt(2.0 * self.weights.energy * np.abs(price) * self.step_hours)
+        sign = np.where(price < 0, -1.0, 1.0)
+        return coef, sign, float(self.control_bounds[1].sum())
+
+    def energy_offset(self) -> float:
+        """The constant the energy residuals leave out: ½ Σ r² + offset = w·cost.
+
+        ``-w_E Σ_t |price_t| P_max Δt`` over the negative-price steps (module
+        docstring); 0 when no price is negative.
+        """
+        coef, sign, p_max = self._energy_terms()
+        return float(-0.5 * (coef**2 * (sign < 0)).sum() * p_max)
 
     def forward(self, theta: npt.ArrayLike) -> np.ndarray:
         """Batched forward (n_members, n_params) -> (n_members, n_obs), numpy."""
@@ -408,7 +427,8 @@ class ControlProblem:
         vjp : callable ``vjp(G) -> dtheta``
             ``G`` (n_members, n_obs) -> ``dtheta[i] = G[i] @ dY[i]/dtheta[i]``,
             (n_members, n_params). Rows of diverged members are NaN. The energy
-            term's derivative uses the torch path's floor, d sqrt(P + 1e-12).
+            term's derivative uses the torch path's floor, d sqrt(P + 1e-12)
+            (of P_max - P at a negative price).
         """
         from bayes_ccr.control.adjoint import rollout_mean_vjp
         from bayes_ccr.control.rollout import _plausible_range
@@ -437,10 +457,10 @@ class ControlProblem:
         lo_t, hi_t = self.band_path
         # relu'(0) = 0 and clamp passes P = 0, as in torch.
         band_slope = ((T - hi_t) > 0).astype(float) - ((lo_t - T) > 0)
-        coef = np.sqrt(2.0 * w.energy * self.price_path * self.step_hours)
-        power = U.sum(-1)
+        coef, sign, p_max = self._energy_terms()
+        head = U.sum(-1) * sign + p_max * (sign < 0)
         energy_slope = (
-            coef * 0.5 / np.sqrt(np.maximum(power, 0.0) + 1e-12) * (power >= 0.0)
+            coef * sign * 0.5 / np.sqrt(np.maximum(head, 0.0) + 1e-12) * (head >= 0.0)
         )
         n, nb, C = th.shape[0], self.n_blocks, spec.n_controls
         E = spec.n_exogenous

@@ -345,7 +345,12 @@ def test_fitted_control_problem_forward_vjp(fitted):
 SETPOINT = np.r_[np.full(8, 17.5), np.full(24, 21.0)]
 
 
-def _problem(spec, weights, *, hi_power=2.0, blocking=4, seed=0):
+# A spot price that goes negative for a third of the horizon (BOPTEST's highly
+# dynamic profile does): the energy residual switches to P_max - P there.
+SPOT_PRICE = 0.1 + 0.2 * np.sin(np.linspace(0.0, 2 * np.pi, 32))
+
+
+def _problem(spec, weights, *, hi_power=2.0, blocking=4, seed=0, price=0.2):
     model = ToyRoom(spec, "tanh", seed=seed)
     model.hi[spec.n_exogenous : spec.n_features - spec.y_lags] = hi_power
     rng = np.random.default_rng(seed)
@@ -364,17 +369,22 @@ def _problem(spec, weights, *, hi_power=2.0, blocking=4, seed=0):
         history=hist,
         weights=weights,
         comfort_band=(-0.5, 0.5),
+        price=price,
     )
 
 
+@pytest.mark.parametrize("price", ["positive", "negative"])
 @pytest.mark.parametrize("n_controls", [1, 2])
-def test_forward_vjp_equals_autograd_of_torch_forward(n_controls):
+def test_forward_vjp_equals_autograd_of_torch_forward(n_controls, price):
     spec = _spec(2, 2, n_controls)
     w = ControlWeights(smoothness=0.7, guard=3.0)
-    cp = _problem(spec, w, hi_power=1.2)
+    spot = price == "negative"
+    cp = _problem(spec, w, hi_power=1.2, price=SPOT_PRICE if spot else 0.2)
+    assert (cp.price_path < 0).any() == spot
     rng = np.random.default_rng(seeded(9))
     theta = rng.uniform(0.0, 2.0, (6, cp.n_params))
     theta[0, :3] = 0.0  # P = 0: the energy term's floor
+    theta[1, -3:] = 2.0  # P = P_max (one control): the floor at a negative price
     Y, vjp = cp.forward_vjp(theta)
     np.testing.assert_allclose(Y, cp.forward(theta), rtol=1e-12, atol=1e-12)
     layout = cp.residual_layout()

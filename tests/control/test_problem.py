@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from bayes_ccr.control import ControlProblem, ControlWeights, plan
+from tests.seeds import seeded
 
 SETPOINT = np.r_[np.full(24, 17.5), np.full(72, 21.0)]
 
@@ -145,7 +146,7 @@ def test_same_seed_same_plan(room, history, forecast):
         ({"history": None}, "history is required"),
         ({"setpoint": np.zeros(10)}, "setpoint must be a scalar or cover"),
         ({"comfort_band": (1.0, 2.0)}, "below <= 0 <= above"),
-        ({"price": -1.0}, "price must be >= 0"),
+        ({"price": np.nan}, "price contains NaN or inf"),
         ({"step": "soon"}, "not a time step"),
     ],
 )
@@ -176,3 +177,45 @@ def test_diverging_nominal_rollout_still_gives_a_problem(make_room, history, for
     assert np.all(np.isfinite(sd))
     assert np.all(sd > 0)
     cp.to_inverse_problem()
+
+
+def test_negative_price_energy_residual_is_cost_plus_constant(room, history, forecast):
+    """At a negative price the residual is sqrt(2 w |price| dt (P_max - P)): half
+    its square is the energy cost plus a constant, so the posterior is unchanged."""
+    price = 0.1 + 0.3 * np.sin(np.linspace(0.0, 4 * np.pi, 96))
+    assert (price < 0).any()
+    w = ControlWeights(energy=1.7)
+    cp = make_problem(room, history, forecast, price=price, weights=w)
+    theta = np.random.default_rng(seeded(3)).uniform(0, 2, size=(5, cp.n_params))
+    y = cp.forward(theta)
+    assert np.isfinite(y).all()
+    e = y[:, cp.residual_layout()["energy"]]
+    assert (e >= 0).all()
+    half_sq = 0.5 * (e**2).sum(axis=1)
+    const = -1.7 * (np.abs(price) * (price < 0)).sum() * 2.0 * cp.step_hours
+    assert cp.energy_offset() == pytest.approx(const, rel=1e-12)
+    np.testing.assert_allclose(
+        half_sq + cp.energy_offset(), 1.7 * cp.energy_cost(theta), rtol=1e-9
+    )
+    # Negative control: the old residual sqrt(2 w price dt P) is not real here.
+    with np.errstate(invalid="ignore"):
+        old = np.sqrt(2 * 1.7 * price * cp.step_hours * cp.expand(theta)[..., 0])
+    assert np.isnan(old).any()
+
+
+def test_negative_price_mirrors_the_positive_posterior(make_room, history, forecast):
+    """With comfort out of the way the energy posterior is exp(-w·price·P·dt)
+    on [0, P_max]: a price of -c gives the mirror image P -> P_max - P of +c.
+    Paid to consume, the plan runs the heat pump near full power."""
+    room = make_room(b=0.05, c=0.03)  # full power all day stays plausible
+    loose = {
+        "weights": ControlWeights(comfort_std=100.0, energy=5.0),
+        "comfort_band": (np.full(96, -50.0), np.full(96, 150.0)),
+    }
+    med = {}
+    for sign in (1.0, -1.0):
+        cp = make_problem(room, history, forecast, price=sign * 0.3, **loose)
+        p = plan(cp, "lm_ies", seed=seeded(2), n_members=100)
+        med[sign] = float(np.median(p.controls))
+    assert med[1.0] < 0.8 < 1.2 < med[-1.0]
+    assert abs(med[-1.0] - (2.0 - med[1.0])) < 0.3
