@@ -1,7 +1,8 @@
 """Laplace (Gauss-Newton, PSIS-checked, IMH-corrected) on the 24 h control problem.
 
 Run: ``OMP_NUM_THREADS=1 python -m benchmarks.bench_laplace`` (``--quick`` for a
-shorter reference run, ``--lbfgs`` to time the L-BFGS mode search as well).
+shorter reference run, ``--gauss-newton`` to time the Gauss-Newton-only mode search
+against the default L-BFGS one).
 
 The problem is bench_control's: the default closed-loop model (GP experts, softmax
 gate) planning 96 steps of 15 min with blocking 4, i.e. 24 block controls in
@@ -48,7 +49,9 @@ def main(argv: list[str] | None = None) -> None:
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="shorter reference")
-    parser.add_argument("--lbfgs", action="store_true", help="time L-BFGS too")
+    parser.add_argument(
+        "--gauss-newton", action="store_true", help="time optimizer='gauss_newton' too"
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     warnings.simplefilter("ignore")  # k-hat warnings: the numbers are printed
@@ -86,11 +89,11 @@ def main(argv: list[str] | None = None) -> None:
             f"{post.n_forward_evals} | {i['n_iterations']} | {i['khat']:.2f} | "
             f"{i['ess_weights']:.1f} | {acc} |"
         )
-    if args.lbfgs:
-        post = laplace(ip, n_draws=1000, seed=0, optimizer="lbfgs", max_iter=500)
+    if args.gauss_newton:
+        post = laplace(ip, n_draws=1000, seed=0, optimizer="gauss_newton")
         i = post.info
         print(
-            f"| imh, cold, optimizer=lbfgs | {post.wall_time_s:.2f} | "
+            f"| imh, cold, optimizer=gauss_newton | {post.wall_time_s:.2f} | "
             f"{i['mode_wall_time_s']:.2f} | {post.n_forward_evals} | "
             f"{i['n_iterations']} | {i['khat']:.2f} | {i['ess_weights']:.1f} | "
             f"{i['acceptance_rate']:.3f} |"
