@@ -60,12 +60,16 @@ CONTROLLERS = (
     "ccr-nm",
     "ccr-ies",
     "ccr-esmda",
+    "ccr-chees",
+    "ccr-laplace",
     "ccr-nuts",
 )
 _METHOD = {
     "ccr-nm": "nelder_mead",
     "ccr-ies": "lm_ies",
     "ccr-esmda": "esmda",
+    "ccr-chees": "chees",
+    "ccr-laplace": "laplace",
     "ccr-nuts": "nuts",
 }
 

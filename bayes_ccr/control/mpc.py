@@ -338,6 +338,27 @@ class CCRMPC:
         fn = getattr(importlib.import_module(module), name)
         return "init" in inspect.signature(fn).parameters
 
+    def _n_starts(self) -> int | None:
+        """Starting points the method takes: members, chains, or None for one point."""
+        import importlib
+
+        from bayes_ccr.control.planning import METHODS, POINT_INIT_METHODS
+
+        if self.settings.method in POINT_INIT_METHODS:
+            return None
+        ms = self.settings.method_settings
+        module, name = METHODS[self.settings.method]
+        params = inspect.signature(
+            getattr(importlib.import_module(module), name)
+        ).parameters
+        for key in ("n_members", "n_chains"):
+            if key in params:
+                default = params[key].default
+                if default is inspect.Parameter.empty:
+                    default = 100
+                return int(ms.get(key, default))
+        return None
+
     @property
     def k(self) -> int:
         """Steps taken so far."""
@@ -366,11 +387,15 @@ class CCRMPC:
         prev = self._last
         if prev is None or not self.settings.warm_start or not self._method_takes_init:
             return None
-        n = int(self.settings.method_settings.get("n_members", 100))
+        n_starts = self._n_starts()
         per_step = prev.controls  # (n_draws, horizon, C)
         shift = self.k - self._last_k
-        if per_step.shape[0] < 2 or shift >= per_step.shape[1]:
+        if shift >= per_step.shape[1] or (n_starts and per_step.shape[0] < 2):
             return None
+        if n_starts is None:
+            # One starting point (optimisers, Laplace): the previous median.
+            per_step = np.median(per_step, axis=0, keepdims=True)
+        n = n_starts or 1
         rows = self._rng.choice(
             per_step.shape[0], size=n, replace=per_step.shape[0] < n
         )
@@ -379,7 +404,12 @@ class CCRMPC:
         shifted = np.concatenate([per_step[rows, shift:], tail], axis=1)
         blk = problem.blocking or 1
         blocks = shifted.reshape(n, problem.n_blocks, blk, -1).mean(axis=2)
-        return blocks.reshape(n, problem.n_params)
+        # Samplers and optimisers start strictly inside the bounds (free space).
+        lo, hi = problem.control_bounds
+        eps = 1e-6 * (hi - lo)
+        blocks = np.clip(blocks, lo + eps, hi - eps)
+        out = blocks.reshape(n, problem.n_params)
+        return out if n_starts else out[0]
 
     def make_step(self, y: float) -> float:
         """Read measurement ``y`` (°C) at the current step, return the power (kW)."""

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -28,6 +28,8 @@ METHODS = {
 # Methods that need the torch forward, and those that take either gradient route
 # (a numpy adjoint, ``forward_vjp``, or torch autograd).
 TORCH_METHODS = {"nuts", "lbfgs"}
+# Methods whose ``init`` is one point (n_params,), not members or chains.
+POINT_INIT_METHODS = {"laplace", "lbfgs", "nelder_mead"}
 GRADIENT_METHODS = TORCH_METHODS | {"chees", "laplace"}
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
 
@@ -46,12 +48,19 @@ class Plan:
         Posterior predictive room temperature: sampled rollouts (mixture component,
         noise and, if given, forecast sample paths) under posterior control draws.
     problem : ControlProblem
+    chosen : int or None
+        With the ``"risk"`` decision rule: the row of ``controls`` it applies.
+    decision_info : dict or None
+        What the rule saw (candidates, how many kept the constraint, the
+        chosen draw's predicted violation or CVaR and its energy cost).
     """
 
     posterior: Any
     controls: np.ndarray
     temperature: np.ndarray
     problem: ControlProblem
+    chosen: int | None = None
+    decision_info: dict[str, Any] | None = None
 
     @property
     def method(self) -> str:
@@ -72,16 +81,28 @@ class Plan:
         q = np.quantile(self.temperature, levels, axis=0)
         return {_key(lv): q[i] for i, lv in enumerate(levels)}
 
-    def first_control(self, summary: str = "median") -> np.ndarray:
-        """The control to apply now: posterior median (default), mean or MAP."""
+    def first_control(self, summary: str | None = None) -> np.ndarray:
+        """The control to apply now: posterior median, mean, MAP or the risk rule.
+
+        ``None`` (default): the problem's ``decision`` (``"median"`` unless set).
+        """
         return self.control_at(0, summary)
 
-    def control_at(self, step: int, summary: str = "median") -> np.ndarray:
+    def control_at(self, step: int, summary: str | None = None) -> np.ndarray:
         """The summary control ``step`` steps after the plan's origin."""
         if not 0 <= step < self.controls.shape[1]:
             raise ValueError(
                 f"step must lie in 0..{self.controls.shape[1] - 1}, got {step}"
             )
+        if summary is None:
+            summary = self.problem.decision
+        if summary == "risk":
+            if self.chosen is None:
+                raise ValueError(
+                    "this plan has no risk-aware choice: plan a problem with "
+                    "decision='risk' (and a risk term)"
+                )
+            return np.asarray(self.controls[self.chosen, step])
         draws = self.controls[:, step, :]
         if summary == "median":
             return np.asarray(np.median(draws, axis=0))
@@ -91,7 +112,9 @@ class Plan:
             if self.posterior.map is None:
                 raise ValueError(f"{self.method} gives no MAP; use 'median' or 'mean'")
             return np.asarray(self.problem.expand(self.posterior.map)[0, step])
-        raise ValueError(f"summary must be 'median', 'mean' or 'map', got {summary!r}")
+        raise ValueError(
+            f"summary must be 'median', 'mean', 'map' or 'risk', got {summary!r}"
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """The ``plan.json`` content (lists, JSON-safe)."""
@@ -113,6 +136,12 @@ class Plan:
             "n_forward_evals": int(self.posterior.n_forward_evals),
             "wall_time_s": float(self.posterior.wall_time_s),
             "diagnostics": jsonable(diag),
+            "decision": self.problem.decision,
+            "applied_first_control": self.first_control().tolist(),
+            "risk": None
+            if self.problem.risk is None
+            else jsonable(asdict(self.problem.risk)),
+            "decision_info": jsonable(self.decision_info),
         }
 
 
@@ -160,6 +189,9 @@ def plan(
             "softmax gate and torch-capable experts, or a gradient-free method: "
             "lm_ies, esmda or random_walk)"
         )
+    from bayes_ccr.control.risk import check_method
+
+    check_method(method, settings, problem.risk)
     module, name = METHODS[method]
     solver = getattr(importlib.import_module(module), name)
     rng = np.random.default_rng(seed)
@@ -180,6 +212,16 @@ def plan(
         sample=True,
         seed=rng,
     ).y
+    chosen, info = None, None
+    if problem.decision == "risk":
+        from bayes_ccr.control.risk import choose_draw
+
+        chosen, info = choose_draw(problem, flat, rng)
     return Plan(
-        posterior=posterior, controls=controls, temperature=temps, problem=problem
+        posterior=posterior,
+        controls=controls,
+        temperature=temps,
+        problem=problem,
+        chosen=chosen,
+        decision_info=info,
     )
