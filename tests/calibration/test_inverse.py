@@ -235,3 +235,71 @@ def test_sbc_all_four_methods_on_a_tiny_control_problem(ccr_dynamic, capsys) -> 
             assert not ok, "the overconfident control must fail"
         else:
             assert ok, (name, pooled, res.min_p_value)
+
+
+# ---------------------------------------- ChEES-HMC, 2 and 8 parameters
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("horizon", "blocking", "n_chains"), [(4, 2, 8), (16, 2, 4)], ids=["2p", "8p"]
+)
+def test_sbc_chees_on_control_problems(  # type: ignore[no-untyped-def]
+    ccr_dynamic, capsys, horizon, blocking, n_chains
+) -> None:
+    """ChEES-HMC (``inference.chees``) on the 2- and 8-parameter problems above.
+
+    One run on the stacked product of 30 simulations (60 or 240 parameters,
+    all chains in lock-step; a torch gradient through the rollouts of all of
+    them costs ~20 or ~40 ms). Where the ensembles under-cover (8 parameters)
+    an MCMC method must not: pooled 50 % and 90 % band coverage (means of
+    30·n_params indicators, n_eff >= 30) within z·sqrt(l (1 - l) / 30), every
+    rank p-value above 1e-3 / n_checks, z the Bonferroni threshold of the
+    test's n_checks = 2 + n_params checks at a family-wise rate of 1e-3.
+    Measured (seed 11, torch gradients): 2 parameters, 90 % coverage 0.92,
+    50 % 0.53; 8 parameters 0.89 and 0.49 (0.88 and 0.48 with the numpy
+    adjoint; 8-parameter ensembles 0.83). Negative control: the same draws
+    shrunk to half their spread per simulation fail the same checks (8
+    parameters: 0.53 and 0.23).
+    """
+    from scipy import stats
+
+    from inference import chees
+    from tests.seeds import seeded
+
+    problem = _problem(ccr_dynamic, horizon=horizon, blocking=blocking)
+    n_sims, p = 30, problem.n_params
+    kept: dict[bytes, Posterior] = {}
+
+    def method(pb, rng):  # type: ignore[no-untyped-def]
+        key = pb.d.tobytes()
+        if key not in kept:
+            kept[key] = chees(pb, n_chains=n_chains, n_draws=50, n_warmup=150, seed=rng)
+        return kept[key]
+
+    def shrunk(pb, rng):  # type: ignore[no-untyped-def]
+        post = method(pb, rng)
+        blocks = post.draws.reshape(post.n_chains, post.n_draws, n_sims, p)
+        centre = blocks.mean(axis=(0, 1))
+        draws = centre + 0.5 * (blocks - centre)
+        return Posterior(draws=draws.reshape(post.draws.shape), method="shrunk")
+
+    kw = {"n_sims": n_sims, "n_rank_draws": 19, "n_bins": 5, "stacked": True}
+    n_checks = 2 + p
+    z = float(stats.norm.ppf(1 - 1e-3 / (2 * n_checks)))
+    rows = {}
+    for name, fn in (("chees", method), ("shrunk chees", shrunk)):
+        res = sbc(problem, fn, seed=seeded(11), **kw)
+        cov = {lv: float(np.mean(res.coverage[lv])) for lv in (0.5, 0.9)}
+        ok = all(
+            abs(cov[lv] - lv) <= coverage_tolerance(n_sims, lv, z) for lv in cov
+        ) and bool(res.min_p_value > 1e-3 / n_checks)
+        rows[name] = (cov, res.min_p_value, ok)
+    with capsys.disabled():
+        print(f"\nSBC of ChEES, {p} parameters, {n_sims} stacked simulations:")
+        for name, (cov, p_min, ok) in rows.items():
+            print(
+                f"  {name:12s} 50 % coverage {cov[0.5]:.3f}, 90 % {cov[0.9]:.3f} "
+                f"(tolerance ±{coverage_tolerance(n_sims, 0.9, z):.3f}), "
+                f"min rank p {p_min:.3g}, passes {ok}"
+            )
+    assert rows["chees"][2], rows["chees"]
+    assert not rows["shrunk chees"][2]
