@@ -37,9 +37,12 @@ Where this departs from the paper
   ``Σ`` is a covariance of the *starting ensemble* in free space (an LM-IES ensemble by
   default: chains start where the ensemble already is), dense (Ledoit-Wolf shrinkage to
   its diagonal) when there are at least ``10 n_params`` points, else diagonal. With
-  ``adapt_mass`` it is re-estimated once, at mid warm-up, from the chains' pooled
-  states of the second warm-up quarter, after which the dual averaging restarts (as
-  Stan does after a metric window). ``ε``, ``T`` and the ChEES criterion live in the
+  ``adapt_mass`` it is re-estimated twice from the chains' pooled states, of warm-up
+  iterations [15 %, 30 %) and [30 %, 60 %) (directions the starting ensemble got too
+  narrow widen once the chains move with the first estimate; with 4 chains on 240
+  parameters a single window left some stuck), each time restarting the dual
+  averaging from its averaged step size and the iterate average of ``T`` (as Stan
+  restarts after a metric window). ``ε``, ``T`` and the ChEES criterion live in the
   whitened coordinates ``w = L^{-1} z`` (``Σ = L L^T``), where the velocity is
   ``L^T p``: the criterion is then invariant to the metric, as the identity-metric
   paper's is to nothing but rotations.
@@ -145,8 +148,8 @@ def chees(
     jitter : {"halton", "uniform"}
         How the trajectory length is jittered.
     adapt_mass : bool
-        Re-estimate the metric from the pooled chains at mid warm-up (needs
-        ``n_warmup >= 20``).
+        Re-estimate the metric from the pooled chains during warm-up (needs
+        ``n_warmup >= 20``; see the module docstring).
     learning_rate : float
         Adam learning rate for ``log T``.
     blas_threads : int or None
@@ -209,7 +212,9 @@ def chees(
         eps = _initial_step_size(potential, metric, z, lp, grad, rng, target_accept)
         da = _DualAveraging(eps)
         traj = _TrajectoryAdam(1.0, learning_rate)
-        mass_at = n_warmup // 2 if adapt_mass and n_warmup >= 20 else -1
+        # Metric windows [start, end) of warm-up iterations; the metric is
+        # re-estimated from each window's pooled states at its end.
+        windows = _metric_windows(n_warmup) if adapt_mass else []
         window: list[Array] = []
         n_total = n_warmup + n_draws
         draws = np.empty((n_chains, n_draws, p))
@@ -256,12 +261,13 @@ def chees(
             z = np.where(move[:, None], res.z, z)
             lp = np.where(move, res.lp, lp)
             grad = np.where(move[:, None], res.grad, grad)
-            if warm and mass_at > 0 and it >= n_warmup // 4:
+            if windows and windows[0][0] <= it < windows[0][1]:
                 window.append(z.copy())
-            if it == mass_at - 1:
+            if windows and it == windows[0][1] - 1:
                 metric = _Metric.from_samples(np.concatenate(window))
                 window = []
-                da = _DualAveraging(da.current)
+                windows.pop(0)
+                da = _DualAveraging(da.final)
                 traj = _TrajectoryAdam(traj.current, learning_rate)
             if not warm:
                 k = it - n_warmup
@@ -368,6 +374,20 @@ class _Metric:
         if self.chol is None:
             return mom * self.sd
         return mom @ self.chol
+
+
+def _metric_windows(n_warmup: int) -> list[tuple[int, int]]:
+    """Warm-up windows whose pooled states re-estimate the metric.
+
+    ``[0.15, 0.3)`` and ``[0.3, 0.6)`` of warm-up: the second sees chains that
+    already move with the first's metric, so directions the starting ensemble
+    got too narrow are widened twice; the last 40 % tunes ``ε`` and ``T`` for
+    the final metric. None with fewer than 20 warm-up iterations.
+    """
+    if n_warmup < 20:
+        return []
+    a, b, c = (round(f * n_warmup) for f in (0.15, 0.3, 0.6))
+    return [(a, b), (b, c)]
 
 
 def _ledoit_wolf(x: Array) -> Array:

@@ -111,13 +111,18 @@ def test_small_correlated_gaussian() -> None:
 def test_192_parameter_linear_gaussian() -> None:
     """The 192-parameter posterior, for any seed (as the NUTS test, test_mcmc.py).
 
-    The problem's own torch forward: the torch gradient route. 64 chains start
-    at an LM-IES ensemble; the metric is diagonal from it, then dense from the
-    pooled warm-up chains (6400 > 10 x 192 points).
+    With the numpy adjoint of ``x @ G.T`` (the torch route gives the same
+    gradients, test_potential.py, at several times the cost). 64 chains start at
+    an LM-IES ensemble; the metric is diagonal from it, then dense from the
+    pooled warm-up chains (3840 > 10 x 192 points in the last window).
     """
     case = linear_gaussian_case()
-    post = chees(case.problem, n_chains=64, n_draws=200, n_warmup=200, seed=seeded(0))
-    assert post.info["gradient"] == "torch"
+    g = case.G
+    problem = dataclasses.replace(
+        case.problem, forward_vjp=lambda x: (x @ g.T, lambda c: c @ g)
+    )
+    post = chees(problem, n_chains=64, n_draws=200, n_warmup=200, seed=seeded(0))
+    assert post.info["gradient"] == "vjp"
     assert post.info["metric"] == "dense"
     check = moment_check(post.draws, case.posterior_mean, case.posterior_std)
     assert check.ess_bulk.min() > 1000
@@ -137,7 +142,7 @@ def test_192_parameter_linear_gaussian() -> None:
 
 
 def test_bounded_banana() -> None:
-    """Curved, two-lobed, bounded: the exact moments by quadrature."""
+    """Curved, two-lobed, bounded: the exact moments by quadrature (torch route)."""
     problem = banana_problem()
     post = chees(problem, n_chains=32, n_draws=300, n_warmup=200, seed=seeded(1))
     mean, sd = banana_moments()
@@ -147,6 +152,7 @@ def test_bounded_banana() -> None:
     assert not moment_check(_shrunk(post.draws), mean, sd).ok
     lo, hi = problem.bounds
     assert np.all((post.draws >= lo) & (post.draws <= hi))
+    assert post.info["gradient"] == "torch"
     # Both lobes of theta_1 (+- sqrt(1 - theta_0)) are visited by most chains.
     frac_neg = (post.draws[..., 1] < 0).mean(axis=1)
     assert np.mean((frac_neg > 0) & (frac_neg < 1)) > 0.5
@@ -210,7 +216,7 @@ def test_same_seed_same_numbers() -> None:
 
 def test_starting_points_and_superchains() -> None:
     pb, mean, cov = small_gaussian()
-    kw = {"n_draws": 5, "n_warmup": 20, "seed": 0}
+    kw = {"n_draws": 10, "n_warmup": 20, "seed": 0}
     starts = np.repeat(mean[None] + np.eye(3)[[0, 1]] * 0.1, 4, axis=0)  # 2 x 4
     post = chees(pb, n_chains=8, init=starts, n_superchains=2, **kw)
     assert post.info["n_superchains"] == 2
@@ -282,8 +288,9 @@ def test_banana_sbc_stacked(capsys) -> None:  # type: ignore[no-untyped-def]
 
     One run on the product of 100 simulations (200 parameters). Pooled over both
     parameters the band coverage is a mean of 200 indicators, correlated at most
-    fully within a simulation (n_eff >= 100): tolerance z sqrt(l (1 - l) / 100)
-    with z the Bonferroni threshold over the two levels.
+    fully within a simulation (n_eff >= 100): tolerance z sqrt(l (1 - l) / 100).
+    Four checks (two levels, two rank tests) share a family-wise false-alarm rate
+    of 1e-3 (Bonferroni): z for 1e-3 / 4 two-sided, rank p-values above 1e-3 / 4.
     """
     problem = dataclasses.replace(banana_problem(), forward_vjp=_banana_vjp)
     cache: dict[bytes, Posterior] = {}
@@ -304,7 +311,7 @@ def test_banana_sbc_stacked(capsys) -> None:  # type: ignore[no-untyped-def]
     kw = {"n_sims": N_SIMS, "n_rank_draws": 19, "n_bins": 5, "stacked": True}
     res = sbc(problem, method, seed=seeded(5), **kw)
     bad = sbc(problem, shrunk, seed=seeded(5), **kw)
-    z = stats.norm.ppf(1 - 1e-3 / 4)  # Bonferroni over two levels at rate 1e-3
+    z, p_min = stats.norm.ppf(1 - 1e-3 / 8), 1e-3 / 4
 
     def passes(r) -> bool:  # type: ignore[no-untyped-def]
         return (
@@ -313,7 +320,7 @@ def test_banana_sbc_stacked(capsys) -> None:  # type: ignore[no-untyped-def]
                 <= z * np.sqrt(lv * (1 - lv) / N_SIMS)
                 for lv in (0.5, 0.9)
             )
-            and r.min_p_value > 0.01
+            and r.min_p_value > p_min
         )
 
     with capsys.disabled():
