@@ -78,12 +78,13 @@ def nuts(
     target_accept_prob: float = 0.8,
     dtype: str = "float64",
 ) -> Posterior:
-    """Sample with pyro's NUTS on the free-space potential (needs ``torch_forward``).
+    """Sample with pyro's NUTS on the free-space potential (needs a gradient route).
 
     Parameters
     ----------
     problem : InverseProblem
-        Must have ``torch_forward``.
+        Must have ``torch_forward`` or ``forward_vjp`` (the numpy adjoint is used
+        when given).
     n_chains, n_draws, n_warmup : int
         Chains (run one after another), kept draws per chain, warm-up steps per chain.
     seed : int, Generator or None
@@ -107,10 +108,10 @@ def nuts(
         over the tree), ``diverging``, ``step_size``, ``n_steps`` (leapfrog steps) and
         ``tree_depth`` (``ceil(log2(n_steps + 1))``, derived from ``n_steps``).
     """
-    if problem.torch_forward is None:
+    if problem.torch_forward is None and problem.forward_vjp is None:
         raise ValueError(
-            "nuts needs gradients: build the InverseProblem with torch_forward=..., or "
-            "use random_walk for a black-box forward"
+            "nuts needs gradients: build the InverseProblem with torch_forward=... "
+            "or forward_vjp=..., or use random_walk for a black-box forward"
         )
     import pyro
     import torch
@@ -124,9 +125,11 @@ def nuts(
     chain_seeds = rng.integers(0, 2**31 - 1, size=n_chains)
     counter = {"n": 0}
 
+    log_density = _torch_log_density(problem)
+
     def potential_fn(params: dict[str, Any]) -> Any:
         counter["n"] += 1
-        energy = -problem.torch_log_density_free(params["z"])
+        energy = -log_density(params["z"])
         # NaN/inf from the forward: infinite energy, so NUTS marks the leaf divergent
         # and never moves there (a NaN would compare False and slip through).
         return torch.where(
@@ -216,6 +219,36 @@ def nuts(
         info={"n_warmup": n_warmup, "full_mass": full_mass},
         problem=problem,
     )
+
+
+def _torch_log_density(problem: InverseProblem) -> Any:
+    """``z -> log p(z | d)`` for pyro, differentiable in ``z``.
+
+    With ``forward_vjp`` the value and gradient come from the numpy adjoint
+    (:func:`inference.potential.log_density_and_grad`) wrapped as one autograd
+    node: the same density as the torch path without eager torch's per-operation
+    cost through a long rollout. Otherwise autograd through ``torch_forward``.
+    """
+    import torch
+
+    if problem.forward_vjp is None:
+        return problem.torch_log_density_free
+
+    from inference.potential import log_density_and_grad
+
+    class _LogDensity(torch.autograd.Function):
+        @staticmethod
+        def forward(ctx: Any, z: Any) -> Any:
+            lp, grad, _ = log_density_and_grad(problem, z.detach().numpy()[None])
+            ctx.save_for_backward(torch.as_tensor(grad[0], dtype=z.dtype))
+            return torch.as_tensor(lp[0], dtype=z.dtype)
+
+        @staticmethod
+        def backward(ctx: Any, g: Any) -> Any:
+            (grad,) = ctx.saved_tensors
+            return g * grad
+
+    return _LogDensity.apply
 
 
 def random_walk(

@@ -27,10 +27,10 @@ METHODS = {
 }
 # Methods that need the torch forward, and those that take either gradient route
 # (a numpy adjoint, ``forward_vjp``, or torch autograd).
-TORCH_METHODS = {"nuts", "lbfgs"}
+TORCH_METHODS = {"lbfgs"}
 # Methods whose ``init`` is one point (n_params,), not members or chains.
 POINT_INIT_METHODS = {"laplace", "lbfgs", "nelder_mead"}
-GRADIENT_METHODS = TORCH_METHODS | {"chees", "laplace"}
+GRADIENT_METHODS = TORCH_METHODS | {"chees", "laplace", "nuts"}
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
 
 

@@ -1,0 +1,71 @@
+"""pyro NUTS on the numpy adjoint: the same density as the torch path, sampled."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from inference import InverseProblem, nuts
+from inference.mcmc import _torch_log_density
+from inference.testing import moment_check
+from tests.seeds import seeded
+
+
+def _problem(with_torch: bool) -> tuple[InverseProblem, np.ndarray, np.ndarray]:
+    """3 bounded-free correlated parameters; the exact Gaussian posterior too."""
+    import torch
+
+    rng = np.random.default_rng(21)
+    g = rng.normal(size=(4, 3))
+    d = rng.normal(size=4)
+    sd = 0.5
+    prec = np.eye(3) + g.T @ g / sd**2
+    cov = np.linalg.inv(prec)
+    mean = cov @ g.T @ d / sd**2
+
+    def forward_vjp(x: np.ndarray):  # type: ignore[no-untyped-def]
+        return x @ g.T, lambda gy: np.asarray(gy) @ g
+
+    pb = InverseProblem(
+        forward=lambda x: x @ g.T,
+        observations=d,
+        noise_std=sd,
+        prior_mean=np.zeros(3),
+        prior_std=1.0,
+        forward_vjp=forward_vjp,
+        torch_forward=(lambda x: x @ torch.as_tensor(g).T) if with_torch else None,
+    )
+    return pb, mean, np.sqrt(np.diag(cov))
+
+
+def test_adjoint_node_equals_torch_autograd() -> None:
+    import torch
+
+    pb, _, _ = _problem(with_torch=True)
+    bare = InverseProblem(
+        forward=pb.forward,
+        observations=pb.observations,
+        noise_std=pb.noise_std,
+        prior_mean=pb.prior_mean,
+        prior_std=pb.prior_std,
+        torch_forward=pb.torch_forward,
+    )
+    for z0 in np.random.default_rng(seeded(5)).normal(size=(4, 3)):
+        grads = []
+        for problem in (pb, bare):
+            z = torch.tensor(z0, dtype=torch.float64, requires_grad=True)
+            lp = _torch_log_density(problem)(z)
+            lp.backward()
+            grads.append((float(lp), z.grad.numpy().copy()))
+        assert np.isclose(grads[0][0], grads[1][0], rtol=1e-12)
+        np.testing.assert_allclose(grads[0][1], grads[1][1], rtol=1e-10, atol=1e-12)
+
+
+def test_nuts_samples_a_problem_with_only_a_numpy_adjoint() -> None:
+    pb, mean, sd = _problem(with_torch=False)
+    post = nuts(pb, n_chains=2, n_draws=300, n_warmup=150, seed=seeded(0))
+    check = moment_check(post.draws, mean, sd)
+    assert check.ess_bulk.min() > 100
+    assert check.ok, f"worst |z| {check.worst:.2f} > {check.z_crit:.2f}"
+    centre = post.draws.mean(axis=(0, 1))
+    shrunk = centre + 0.7 * (post.draws - centre)
+    assert not moment_check(shrunk, mean, sd).ok
