@@ -40,12 +40,18 @@ Where this departs from the paper
   ``adapt_mass`` it is re-estimated twice from the chains' pooled states, of warm-up
   iterations [15 %, 30 %) and [30 %, 60 %) (directions the starting ensemble got too
   narrow widen once the chains move with the first estimate; with 4 chains on 240
-  parameters a single window left some stuck), each time restarting the dual
-  averaging from its averaged step size and the iterate average of ``T`` (as Stan
-  restarts after a metric window). ``ε``, ``T`` and the ChEES criterion live in the
-  whitened coordinates ``w = L^{-1} z`` (``Σ = L L^T``), where the velocity is
-  ``L^T p``: the criterion is then invariant to the metric, as the identity-metric
-  paper's is to nothing but rotations.
+  parameters a single window left some stuck), each time restarting the Adam state
+  and iterate average of ``T``; dual averaging runs on through warm-up (restarting it
+  too, as Stan does after a metric window, tripled the warm-up divergences in short
+  warm-ups and changed nothing else measured). ``ε``, ``T`` and the ChEES criterion
+  live in the whitened coordinates ``w = L^{-1} z`` (``Σ = L L^T``), where the
+  velocity is ``L^T p``, so the criterion does not depend on how the metric scales
+  the free coordinates.
+* The default starting ensemble has ``max(n_chains, n_params + 1)`` members rather
+  than ``n_chains``: with fewer members than parameters LM-IES collapses in most
+  directions (8 members on 240 independent Gaussian parameters: the diagonal metric
+  was 1/17 of the posterior sd at the median, and 150 warm-up iterations left max
+  R-hat 1.6-1.8; with 241 members 1.1). Its forward calls cost no gradients.
 * Starting trajectory length ``T = 1`` (one standard deviation of the starting ensemble,
   in whitened units) instead of one step, so a short warm-up suffices.
 * Divergences: a chain whose energy error exceeds 1000 (checked at every leapfrog step)
@@ -127,12 +133,12 @@ def chees(
     seed : int, Generator or None
     init : None, array_like or Posterior
         Where the chains start. ``None``: an :func:`inference.lm_ies` ensemble of
-        ``n_chains`` members (its ``log_penalty``-free posterior), superchain ``k``
-        starting at member ``k``. An array (n_chains, n_params) or (n_params,) in the
-        bounded space: each chain at its row (all at one point for a vector). A
-        :class:`Posterior`: ``n_superchains`` of its flat draws, chosen at random. The
-        metric comes from the whole ensemble (the posterior's flat draws, or the rows
-        of the array).
+        ``max(n_chains, n_params + 1)`` members (its ``log_penalty``-free
+        posterior), superchain ``k`` starting at member ``k``. An array
+        (n_chains, n_params) or (n_params,) in the bounded space: each chain at its
+        row (all at one point for a vector). A :class:`Posterior`:
+        ``n_superchains`` of its flat draws, chosen at random. The metric comes from
+        the whole ensemble (the posterior's flat draws, or the rows of the array).
     n_superchains : int, optional
         Number of superchains (must divide ``n_chains``). Default: ``n_chains // 4``
         when ``n_chains`` is a multiple of 4 of at least 8, else ``n_chains``; with an
@@ -267,7 +273,6 @@ def chees(
                 metric = _Metric.from_samples(np.concatenate(window))
                 window = []
                 windows.pop(0)
-                da = _DualAveraging(da.final)
                 traj = _TrajectoryAdam(traj.current, learning_rate)
             if not warm:
                 k = it - n_warmup
@@ -452,8 +457,11 @@ def _starting_points(
         if init is None:
             from inference.ies import lm_ies
 
+            # At least n_params + 1 members: a smaller ensemble collapses in most
+            # directions and its diagonal metric with it (see the docstring).
+            n_members = max(n_chains, p + 1)
             ens_post = lm_ies(
-                problem, n_members=n_chains, seed=rng, ignore_log_penalty=True
+                problem, n_members=n_members, seed=rng, ignore_log_penalty=True
             )
             n_evals = ens_post.n_forward_evals
             kind = "lm_ies"

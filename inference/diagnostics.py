@@ -16,8 +16,9 @@ superchain means (paper Eqns 15-19; ``N`` draws per chain, ``f`` one parameter):
 * ``nR̂ = sqrt(1 + B_ν / W_ν)``.
 
 Chains that have forgotten their common start make the superchain means agree up to
-Monte Carlo error, so ``nR̂`` is near 1; superchains stuck apart make it large. The
-paper suggests accepting ``nR̂ < 1 + δ`` with ``δ`` about 0.01 for ``K`` in the tens.
+Monte Carlo error, so ``nR̂`` is near 1; superchains stuck apart make it large. For
+independent draws ``B_ν / W_ν`` is about ``χ²_{K-1} / ((K - 1) M N)``, the scale
+against which a threshold ``1 + δ`` is read (tests/inference/test_chees.py).
 """
 
 from __future__ import annotations
