@@ -8,7 +8,9 @@
    weather before the window; CCR-MPC only ever sees its forecasts.
 4. Receding-horizon CCR-MPC with LM-IES over the window, judged on the plant
    against the thermostat, the PI controller and the oracle.
-5. One planning step with NUTS, started from the LM-IES plan's mean.
+5. The first plan's full 24 h problem with the many-chain sampler (ChEES-HMC,
+   chains started at the LM-IES members) and the Laplace posterior, each set
+   beside a short pyro NUTS run (the reference) in the agreement section.
 6. The report: HTML page, PNG figures, arviz NetCDF, KPIs as JSON.
 """
 
@@ -62,7 +64,9 @@ def run_demo(
     blocking: int = 4,
     members: int = 100,
     max_iter: int = 10,
-    nuts_horizon: int = 16,
+    mcmc_chains: int = 64,
+    mcmc_draws: int = 25,
+    mcmc_warmup: int = 75,
     nuts_draws: int = 100,
     nuts_chains: int = 2,
     train_days: float = 28.0,
@@ -84,17 +88,16 @@ def run_demo(
         GP_PARAMS,
         ClosedLoopConfig,
         default_spec,
-        make_forecast_source,
         run_closed_loop_experiment,
         start_time,
         with_previous_year,
     )
     from bayes_ccr.control.model import DynamicModel
-    from bayes_ccr.control.mpc import MPCSettings, problem_at
     from bayes_ccr.data.weather import load_weather
-    from bayes_ccr.plant import HeatPump, Scenario, heating_windows
+    from bayes_ccr.plant import HeatPump, heating_windows
     from bayes_ccr.plant.generator import generate_dataset
     from bayes_ccr.report import build_report
+    from inference.agreement import agreement
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -172,8 +175,8 @@ def run_demo(
             f"({time.perf_counter() - tic:.0f} s)"
         )
 
-    # 5. The first CCR plan, and one NUTS planning step at the same origin.
-    ies_plan = applied = realised = nuts_post = None
+    # 5. The first CCR plan's problem, by the sampler, Laplace and NUTS.
+    ies_plan = applied = realised = mcmc_post = agr = None
     if kept:
         ctl = kept["controller"]
         hist = kept["history"]
@@ -184,42 +187,54 @@ def run_demo(
         realised = hist["room_temperature"].to_numpy()[k0 + 1 : k0 + 1 + h]
         if len(realised) < h:
             realised = None
+        problem = ies_plan.problem
+        init = ies_plan.posterior
+        posts = {"lm_ies": ies_plan.posterior}
         tic = time.perf_counter()
-        settings = MPCSettings(horizon=nuts_horizon, blocking=blocking, method="nuts")
-        source = make_forecast_source(
-            "xgboost", wx, t0, model.spec.exogenous, seed=seed
+        mcmc_post = plan(
+            problem,
+            "chees",
+            seed=seed,
+            n_chains=mcmc_chains,
+            n_draws=mcmc_draws,
+            n_warmup=mcmc_warmup,
+            init=init,
+        ).posterior
+        posts["chees"] = mcmc_post
+        diag = mcmc_post.diagnostics()
+        log(
+            f"[5/6] ChEES-HMC {mcmc_chains} chains x {mcmc_draws} draws on the "
+            f"{problem.horizon}-step problem ({problem.n_params} blocks) in "
+            f"{time.perf_counter() - tic:.1f} s: max R-hat "
+            f"{np.max(diag['r_hat']):.3f}, min bulk ESS {np.min(diag['ess_bulk']):.0f}"
         )
-        spec = model.spec
-        ys = hist["measured_temperature"].to_numpy()[: k0 + 1]
-        us = hist["power"].to_numpy()[:k0]
-        origin = hist.index[k0]
-        problem = problem_at(
-            model,
-            source,
-            Scenario(),
-            origin=origin,
-            step=hist.index[1] - hist.index[0],
-            y_past=ys[-spec.y_lags :],
-            u_past=us[len(us) - spec.u_lags :],
-            bounds=(0.0, hp.p_max),
-            settings=settings,
-            rng=np.random.default_rng(seed),
+        tic = time.perf_counter()
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            posts["laplace"] = plan(
+                problem, "laplace", seed=seed, init=np.median(init.flat_draws(), 0)
+            ).posterior
+        khat = posts["laplace"].info.get("khat", float("nan"))
+        log(
+            f"      Laplace in {time.perf_counter() - tic:.1f} s, PSIS k-hat "
+            f"{khat:.2f}" + (" (not trusted)" if caught else "")
         )
-        init = ies_plan.posterior.mean()[: problem.n_params]
-        nuts_plan = plan(
+        tic = time.perf_counter()
+        posts["nuts"] = plan(
             problem,
             "nuts",
             seed=seed,
             n_chains=nuts_chains,
             n_draws=nuts_draws,
             n_warmup=nuts_draws,
-            init=init,
-        )
-        nuts_post = nuts_plan.posterior
-        rhat = np.nanmax(nuts_post.diagnostics().get("r_hat", np.nan))
+            init=mcmc_post.draws[:nuts_chains, -1],
+        ).posterior
+        agr = agreement(posts, reference="nuts")
+        worst = max(r["max_abs_smd"] for r in agr.rows)
         log(
-            f"[5/6] NUTS {nuts_chains}x{nuts_draws} draws on a {nuts_horizon}-step "
-            f"horizon in {time.perf_counter() - tic:.0f} s; max R-hat {rhat:.3f}"
+            f"      NUTS reference {nuts_chains}x{nuts_draws} draws in "
+            f"{time.perf_counter() - tic:.0f} s; largest |mean difference| "
+            f"{worst:.2f} reference sds (agreement section)"
         )
     config = {
         "weather": weather,
@@ -229,7 +244,8 @@ def run_demo(
         "blocking": blocking,
         "lm_ies_members": members,
         "lm_ies_max_iter": max_iter,
-        "nuts": f"{nuts_chains} chains x {nuts_draws} draws, horizon {nuts_horizon}",
+        "chees": f"{mcmc_chains} chains x {mcmc_draws} draws ({mcmc_warmup} warm-up)",
+        "nuts_reference": f"{nuts_chains} chains x {nuts_draws} draws",
         "model": "BayesianCCR(gate='softmax', expert='gp', n_clusters=2), "
         f"expert_params={GP_PARAMS}",
         "lags": str(default_spec().to_dict()),
@@ -246,7 +262,8 @@ def run_demo(
         applied=applied,
         realised=realised,
         ies_posterior=None if ies_plan is None else ies_plan.posterior,
-        nuts_posterior=nuts_post,
+        mcmc_posterior=mcmc_post,
+        agreement=agr,
         calibration=calib,
     )
     log(f"[6/6] report written in {time.perf_counter() - t_start:.0f} s total")

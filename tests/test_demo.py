@@ -18,8 +18,11 @@ def test_reduced_demo_writes_a_consistent_report(tmp_path):
         horizon=16,
         members=30,
         max_iter=3,
-        nuts_horizon=8,
-        nuts_draws=20,
+        mcmc_chains=8,
+        mcmc_draws=10,
+        mcmc_warmup=10,
+        nuts_chains=1,
+        nuts_draws=10,
         train_days=10.0,
         calibration_days=2.0,
         log=lambda m: None,
@@ -34,12 +37,15 @@ def test_reduced_demo_writes_a_consistent_report(tmp_path):
         "pit.png",
         "ies_objective.png",
         "mcmc_diagnostics.png",
+        "agreement.png",
     ):
         png = tmp_path / name
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
         assert f'src="{name}"' in page
     assert (tmp_path / "posterior_ies.nc").stat().st_size > 0
-    assert (tmp_path / "posterior_nuts.nc").stat().st_size > 0
+    assert (tmp_path / "posterior_mcmc.nc").stat().st_size > 0
+    agr = json.loads((tmp_path / "agreement.json").read_text())
+    assert [r["method"] for r in agr["rows"]] == ["nuts", "lm_ies", "chees", "laplace"]
     kpis = json.loads((tmp_path / "kpis.json").read_text())
     assert set(kpis) == {"thermostat", "pi", "oracle", "ccr-ies"}
     for name, k in kpis.items():

@@ -31,17 +31,22 @@ def demo(
     ] = 96,
     members: Annotated[int, typer.Option(help="LM-IES ensemble size.")] = 100,
     max_iter: Annotated[int, typer.Option(help="LM-IES iterations per step.")] = 10,
-    nuts_horizon: Annotated[int, typer.Option(help="Horizon of the NUTS step.")] = 16,
+    chains: Annotated[
+        int, typer.Option(help="ChEES-HMC chains on the 24 h planning step.")
+    ] = 64,
+    draws: Annotated[int, typer.Option(help="ChEES-HMC draws per chain.")] = 25,
+    warmup: Annotated[int, typer.Option(help="ChEES-HMC warm-up iterations.")] = 75,
     nuts_draws: Annotated[
-        int, typer.Option(help="NUTS draws (and warm-up) per chain.")
+        int, typer.Option(help="NUTS reference draws (and warm-up) per chain.")
     ] = 100,
-    nuts_chains: Annotated[int, typer.Option(help="NUTS chains.")] = 2,
+    nuts_chains: Annotated[int, typer.Option(help="NUTS reference chains.")] = 2,
     seed: Annotated[int, typer.Option(help="Seed of everything.")] = 0,
     config: Annotated[Path | None, ConfigOption()] = None,
 ) -> None:
     """Simulate the default house on real TMY weather, fit the forecaster and
-    BayesianCCR with GP experts, run receding-horizon CCR-MPC with LM-IES and one
-    NUTS planning step, judge it against the thermostat, PI and the oracle, and
+    BayesianCCR with GP experts, run receding-horizon CCR-MPC with LM-IES, sample
+    the first plan's 24 h problem with ChEES-HMC and Laplace beside a short NUTS
+    reference, judge the loop against the thermostat, PI and the oracle, and
     write an HTML report (under a temporary name, renamed into OUT at the end).
     """
     check_out_dir(out)
@@ -51,10 +56,10 @@ def demo(
         fail(f"--horizon {horizon} must be a multiple of the demo's 4-step blocks")
     check_count("--members", members, 2)
     check_count("--max-iter", max_iter)
-    check_count("--nuts-horizon", nuts_horizon)
-    if nuts_horizon % 4:
-        fail(f"--nuts-horizon {nuts_horizon} must be a multiple of 4-step blocks")
-    check_count("--nuts-draws", nuts_draws)
+    check_count("--chains", chains, 2)
+    check_count("--draws", draws, 4)
+    check_count("--warmup", warmup)
+    check_count("--nuts-draws", nuts_draws, 4)
     check_count("--nuts-chains", nuts_chains)
     check_count("--seed", seed, 0)
     from bayes_ccr.demo import run_demo
@@ -68,7 +73,9 @@ def demo(
                 horizon=horizon,
                 members=members,
                 max_iter=max_iter,
-                nuts_horizon=nuts_horizon,
+                mcmc_chains=chains,
+                mcmc_draws=draws,
+                mcmc_warmup=warmup,
                 nuts_draws=nuts_draws,
                 nuts_chains=nuts_chains,
                 seed=seed,

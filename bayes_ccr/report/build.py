@@ -5,7 +5,7 @@ What lands in ``out_dir``:
 * ``index.html``: the page (see :func:`bayes_ccr.report.html.write_report`);
 * one PNG per figure it could draw (the names are in :data:`FIGURE_FILES`);
 * ``kpis.json``: the KPIs as given (NaN and infinities written as ``null``);
-* ``posterior_ies.nc`` / ``posterior_nuts.nc``: the arviz ``InferenceData`` of each
+* ``posterior_ies.nc`` / ``posterior_mcmc.nc``: the arviz ``InferenceData`` of each
   posterior given (:meth:`inference.posterior.Posterior.to_netcdf`).
 
 A section whose input is None is left out, and the page says so in its notes
@@ -39,8 +39,8 @@ SECTION_TITLES: dict[str, str] = {
     "pit": "Forward-model calibration: PIT histogram",
     "calibration_scores": "Forward-model calibration: scores",
     "ies_objective": "LM-IES objective per iteration",
-    "mcmc": "MCMC diagnostics (NUTS): trace and rank plots",
-    "mcmc_table": "MCMC diagnostics (NUTS): R-hat and ESS",
+    "mcmc": "MCMC diagnostics: trace and rank plots",
+    "mcmc_table": "MCMC diagnostics: R-hat and ESS",
     "agreement": "Inverse methods beside the NUTS reference",
     "agreement_table": "Inverse methods beside the NUTS reference: table",
     "cost": "Inverse-method cost",
@@ -60,6 +60,7 @@ FIGURE_FILES: dict[str, str] = {
 }
 
 RHAT_OK = 1.01
+_METHOD_NAMES = {"chees": "ChEES-HMC", "nuts": "NUTS", "random_walk": "random walk"}
 
 
 def _lead1_frame(
@@ -118,7 +119,7 @@ def build_report(
     applied: Any = None,
     realised: Any = None,
     ies_posterior: Any = None,
-    nuts_posterior: Any = None,
+    mcmc_posterior: Any = None,
     calibration: Mapping[str, Any] | None = None,
     agreement: Any = None,
     title: str = "bayes-ccr uncertainty report",
@@ -148,9 +149,9 @@ def build_report(
         (``plan.first_control()`` in a receding-horizon loop).
     realised : array of shape (horizon,), optional
         The plant's room temperature over that horizon.
-    ies_posterior, nuts_posterior : inference.posterior.Posterior, optional
-        LM-IES and NUTS posteriors (I-ES objective figure; MCMC figure and R-hat /
-        ESS table); each is also written as NetCDF.
+    ies_posterior, mcmc_posterior : inference.posterior.Posterior, optional
+        LM-IES and MCMC (ChEES-HMC, NUTS, ...) posteriors (I-ES objective
+        figure; MCMC figure and R-hat / ESS table); each is also written as NetCDF.
     calibration : dict, optional
         Forward-model calibration on held-out data: ``nominal``, ``empirical``
         (coverage per nominal level), ``n`` (held-out values), ``pit`` (array),
@@ -350,16 +351,18 @@ def build_report(
     else:
         skip("ies_objective", "no LM-IES posterior was given")
 
-    if nuts_posterior is not None:
-        nuts_posterior.to_netcdf(out / "posterior_nuts.nc")
-        written.append("posterior_nuts.nc")
-        table = _mcmc_table(nuts_posterior)
+    if mcmc_posterior is not None:
+        sampler = _METHOD_NAMES.get(mcmc_posterior.method, mcmc_posterior.method)
+        mcmc_posterior.to_netcdf(out / "posterior_mcmc.nc")
+        written.append("posterior_mcmc.nc")
+        table = _mcmc_table(mcmc_posterior)
         if table is not None:
             fig.plot_mcmc_diagnostics(
-                nuts_posterior.to_arviz(),
+                mcmc_posterior.to_arviz(),
                 figure(
                     "mcmc",
-                    "Traces (left) and rank histograms per chain (right, arviz) of "
+                    f"{sampler}: traces (left) and rank histograms per chain "
+                    "(right, arviz) of "
                     "the first control parameters (theta[i]: heat-pump power of "
                     "control block i); well-mixed chains give flat, overlapping "
                     "rank histograms.",
@@ -370,15 +373,16 @@ def build_report(
             bad = [r["parameter"] for r in table if not r[f"R-hat < {RHAT_OK}"]]
             if bad:
                 notes.append(
-                    f"R-hat is {RHAT_OK} or more for {', '.join(bad)}: the NUTS "
+                    f"R-hat is {RHAT_OK} or more for {', '.join(bad)}: the {sampler} "
                     "chains have not mixed; treat its bands with care."
                 )
         else:
-            skip("mcmc", "the NUTS posterior has too few draws or is not MCMC")
-            skip("mcmc_table", "the NUTS posterior has too few draws or is not MCMC")
+            why = "the MCMC posterior has too few draws or is not MCMC"
+            skip("mcmc", why)
+            skip("mcmc_table", why)
     else:
-        skip("mcmc", "no NUTS posterior was given")
-        skip("mcmc_table", "no NUTS posterior was given")
+        skip("mcmc", "no MCMC posterior was given")
+        skip("mcmc_table", "no MCMC posterior was given")
 
     if agreement is not None:
         from bayes_ccr.report.agreement import agreement_table, plot_agreement
@@ -408,7 +412,7 @@ def build_report(
     for label, post in (
         ("planning step", getattr(plan, "posterior", None)),
         ("LM-IES", ies_posterior),
-        ("NUTS", nuts_posterior),
+        ("MCMC", mcmc_posterior),
     ):
         if post is not None and id(post) not in seen and hasattr(post, "draws"):
             seen.add(id(post))

@@ -136,7 +136,7 @@ def full_report(tmp_path_factory):
         applied=np.median(plan.control_quantiles()["0.5"], axis=1) + 0.1,
         realised=plan.temperature_quantiles()["0.5"] + 0.1,
         ies_posterior=ies,
-        nuts_posterior=nuts,
+        mcmc_posterior=nuts,
         calibration={
             "nominal": [0.5, 0.8, 0.9, 0.95],
             "empirical": [0.48, 0.79, 0.91, 0.94],
@@ -201,7 +201,7 @@ def test_kpis_json_round_trips(full_report):
 
 
 def test_netcdf_reads_back_with_arviz(full_report):
-    idata = az.from_netcdf(str(full_report.out / "posterior_nuts.nc"))
+    idata = az.from_netcdf(str(full_report.out / "posterior_mcmc.nc"))
     theta = idata.posterior["theta"].transpose("chain", "draw", "param").values
     np.testing.assert_array_equal(theta, full_report.nuts.draws)
     assert idata.attrs["method"] == "nuts"
@@ -213,7 +213,7 @@ def test_netcdf_reads_back_with_arviz(full_report):
 
 def test_mcmc_table_matches_diagnostics(full_report):
     page = full_report.index.read_text(encoding="utf-8")
-    table = page.split('id="mcmc-diagnostics-nuts-r-hat-and-ess"')[1]
+    table = page.split('id="mcmc-diagnostics-r-hat-and-ess"')[1]
     table = table.split("</section>")[0]
     assert table.count("<tr>") == 1 + 3
     rhat = full_report.nuts.diagnostics()["r_hat"]
@@ -237,9 +237,9 @@ def test_missing_sections_are_reported_as_skipped(tmp_path):
     page = index.read_text(encoding="utf-8")
     for key in ("mcmc", "mcmc_table", "ies_objective", "closed_loop", "pit"):
         assert f"Skipped: {html.escape(SECTION_TITLES[key])}" in page, key
-    assert "no NUTS posterior was given" in page
+    assert "no MCMC posterior was given" in page
     assert "<img" not in page
-    assert not (tmp_path / "posterior_nuts.nc").exists()
+    assert not (tmp_path / "posterior_mcmc.nc").exists()
     assert (tmp_path / "kpis.json").is_file()
 
 
