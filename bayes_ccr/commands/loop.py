@@ -23,16 +23,21 @@ from bayes_ccr.commands.common import (
 )
 from bayes_ccr.commands.fit import EXPERT_NAMES
 from bayes_ccr.commands.planning import (
+    check_gradients,
     check_loop_options,
     check_model_step,
     load_plant_model,
     load_weather_or_fail,
+    method_settings,
     warmup_steps,
 )
 
 __all__ = ["closed_loop", "control"]
 
-_CONTROLLER_HELP = "thermostat | pi | oracle | ccr-nm | ccr-ies | ccr-esmda | ccr-nuts"
+_CONTROLLER_HELP = (
+    "thermostat | pi | oracle | ccr-nm | ccr-ies | ccr-esmda | ccr-chees | "
+    "ccr-laplace | ccr-nuts"
+)
 
 
 def closed_loop(
@@ -54,8 +59,14 @@ def closed_loop(
     blocking: Annotated[int, typer.Option(help="Steps per control block.")] = 4,
     members: Annotated[int, typer.Option(help="Ensemble size (ES-MDA, LM-IES).")] = 100,
     max_iter: Annotated[int, typer.Option(help="LM-IES iterations per step.")] = 10,
-    draws: Annotated[int, typer.Option(help="NUTS draws per chain.")] = 200,
-    chains: Annotated[int, typer.Option(help="NUTS chains.")] = 2,
+    draws: Annotated[
+        int | None,
+        typer.Option(help="Draws per chain (ccr-chees, ccr-nuts; default: its own)."),
+    ] = None,
+    chains: Annotated[
+        int | None,
+        typer.Option(help="Chains (ccr-chees 64, ccr-nuts 2 unless given)."),
+    ] = None,
     forecast: Annotated[
         str, typer.Option(help="xgboost | persistence | perfect.")
     ] = "xgboost",
@@ -115,14 +126,14 @@ def closed_loop(
     check_count("--seed", seed, 0)
     fitted = None if model is None else load_plant_model(model)
     settings: dict[str, Any] = {}
-    if controller in ("ccr-ies", "ccr-esmda"):
-        settings["n_members"] = members
-    if controller == "ccr-ies":
-        settings["max_iter"] = max_iter
-    if controller == "ccr-nuts":
-        settings.update(n_draws=draws, n_warmup=draws, n_chains=chains)
-        if fitted is not None and not fitted.supports_torch:
-            fail(f"--controller ccr-nuts needs gradients; the model {model} has none")
+    if ccr:
+        from bayes_ccr.control.closed_loop import _METHOD
+
+        method = _METHOD[controller]
+        settings = method_settings(
+            method, members=members, draws=draws, chains=chains, max_iter=max_iter
+        )
+        check_gradients(method, fitted, model)
     try:
         cfg = ClosedLoopConfig(
             weather=weather,
@@ -206,13 +217,29 @@ def control(
     horizon: Annotated[int, typer.Option(help="Planning horizon in steps.")] = 96,
     method: Annotated[
         str,
-        typer.Option(help="lm_ies | esmda | nuts | random_walk | nelder_mead | lbfgs"),
+        typer.Option(
+            help="lm_ies | esmda | chees | laplace | nuts | random_walk | "
+            "nelder_mead | lbfgs"
+        ),
     ] = "lm_ies",
     members: Annotated[int, typer.Option(help="Ensemble size (ES-MDA, LM-IES).")] = 100,
     draws: Annotated[
-        int, typer.Option(help="Draws per chain (NUTS, random walk).")
-    ] = 200,
-    chains: Annotated[int, typer.Option(help="Chains (NUTS, random walk).")] = 2,
+        int | None,
+        typer.Option(help="Draws per chain (samplers; default: the method's own)."),
+    ] = None,
+    chains: Annotated[
+        int | None,
+        typer.Option(help="Chains (chees 64, nuts 2, random walk 4 unless given)."),
+    ] = None,
+    compare: Annotated[
+        str | None,
+        typer.Option(
+            help="Also solve the same problem with these methods (comma-separated, "
+            "e.g. nuts,chees,laplace) and write OUT/agreement.json and "
+            "agreement.png: every method beside the reference (nuts if listed, "
+            "else the first)."
+        ),
+    ] = None,
     blocking: Annotated[int, typer.Option(help="Steps per control block.")] = 4,
     forecast: Annotated[
         str, typer.Option(help="xgboost | persistence | perfect.")
@@ -227,10 +254,16 @@ def control(
     renamed into place once both are written. Options are checked first.
     """
     from bayes_ccr.control.closed_loop import start_time
-    from bayes_ccr.control.planning import GRADIENT_METHODS, METHODS
+    from bayes_ccr.control.planning import METHODS
 
     if method not in METHODS:
         fail(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+    others = [m.strip() for m in compare.split(",")] if compare else []
+    for m in others:
+        if m not in METHODS:
+            fail(f"--compare: {m!r} is not a method; choose from {', '.join(METHODS)}")
+        if m == method:
+            fail(f"--compare lists {m!r}, which is already the --method")
     check_out_dir(out)
     start = check_start(start)
     check_hour(hour)
@@ -244,13 +277,9 @@ def control(
         forecast=forecast,
     )
     fitted = None if model is None else load_plant_model(model)
-    if method in GRADIENT_METHODS and fitted is not None and not fitted.supports_torch:
-        fail(f"--method {method} needs gradients; the model {model} has no torch path")
-    settings: dict[str, Any] = {}
-    if method in ("lm_ies", "esmda"):
-        settings["n_members"] = members
-    if method in ("nuts", "random_walk"):
-        settings.update(n_draws=draws, n_warmup=draws, n_chains=chains)
+    for m in (method, *others):
+        check_gradients(m, fitted, model)
+    settings = method_settings(method, members=members, draws=draws, chains=chains)
     wx = load_weather_or_fail(weather)
     step = wx.index[1] - wx.index[0]
     check_model_step(fitted, step, f"the weather {weather!r}")
@@ -273,9 +302,46 @@ def control(
             forecast=forecast,
             seed=seed,
         )
+        agr = None
+        if others:
+            agr = _compare(p, method, others, members, draws, chains, seed)
         with staged_dir(out) as tmp:
             write_json(tmp / "plan.json", p.to_dict())
             p.posterior.to_netcdf(tmp / "posterior.nc")
+            if agr is not None:
+                from bayes_ccr.report.agreement import plot_agreement
+
+                write_json(tmp / "agreement.json", agr.to_dict())
+                plot_agreement(agr, tmp / "agreement.png")
     except (ValueError, FileNotFoundError, OSError) as exc:
         fail(str(exc))
     typer.echo(f"wrote {out / 'plan.json'} and {out / 'posterior.nc'}")
+    if agr is not None:
+        typer.echo(f"agreement with {agr.reference} (OUT/agreement.json):")
+        for r in agr.rows:
+            typer.echo(
+                f"  {r['method']:12s} {r['wall_time_s']:7.1f} s  max |SMD| "
+                f"{r['max_abs_smd']:5.2f}  sd ratio {r['sd_ratio_min']:.2f}-"
+                f"{r['sd_ratio_max']:.2f}"
+            )
+
+
+def _compare(
+    p: Any,
+    method: str,
+    others: list[str],
+    members: int,
+    draws: int | None,
+    chains: int | None,
+    seed: int,
+) -> Any:
+    """Every method of ``--compare`` on the plan's problem, against a reference."""
+    from bayes_ccr.control.planning import plan
+    from inference.agreement import agreement
+
+    posts = {method: p.posterior}
+    for m in others:
+        kw = method_settings(m, members=members, draws=draws, chains=chains)
+        posts[m] = plan(p.problem, m, seed=seed, **kw).posterior
+    reference = "nuts" if "nuts" in posts else others[0]
+    return agreement(posts, reference=reference)

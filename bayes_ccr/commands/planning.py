@@ -18,10 +18,13 @@ if TYPE_CHECKING:
 
 __all__ = [
     "FORECASTS",
+    "SAMPLER_DEFAULTS",
+    "check_gradients",
     "check_loop_options",
     "check_model_step",
     "load_plant_model",
     "load_weather_or_fail",
+    "method_settings",
     "plan_at",
     "warmup_steps",
 ]
@@ -34,8 +37,8 @@ def check_loop_options(
     horizon: int,
     blocking: int | None,
     members: int,
-    draws: int,
-    chains: int,
+    draws: int | None,
+    chains: int | None,
     forecast: str,
     max_iter: int | None = None,
     plans: bool = True,
@@ -55,6 +58,61 @@ def check_loop_options(
     check_count("--chains", chains)
     if forecast not in FORECASTS:
         fail(f"--forecast must be one of {', '.join(FORECASTS)}, got {forecast!r}")
+
+
+#: Chains and draws of each sampler when the user gives none.
+SAMPLER_DEFAULTS = {
+    "chees": {"n_chains": 64, "n_draws": 50, "n_warmup": 100},
+    "nuts": {"n_chains": 2, "n_draws": 200, "n_warmup": 200},
+    "random_walk": {"n_chains": 4, "n_draws": 2000, "n_warmup": 2000},
+}
+
+
+def method_settings(
+    method: str,
+    *,
+    members: int,
+    draws: int | None,
+    chains: int | None,
+    max_iter: int | None = None,
+) -> dict[str, Any]:
+    """Keywords of an inverse method from the loop commands' options.
+
+    ``draws`` / ``chains`` None: the sampler's defaults (:data:`SAMPLER_DEFAULTS`;
+    a many-chain sampler wants tens of chains where NUTS runs two).
+    """
+    out: dict[str, Any] = {}
+    if method in ("lm_ies", "esmda"):
+        out["n_members"] = members
+    if method == "lm_ies" and max_iter is not None:
+        out["max_iter"] = max_iter
+    if method in SAMPLER_DEFAULTS:
+        out.update(SAMPLER_DEFAULTS[method])
+        if draws is not None:
+            out.update(n_draws=draws, n_warmup=draws)
+        if chains is not None:
+            out["n_chains"] = chains
+    return out
+
+
+def check_gradients(method: str, fitted: DynamicModel | None, where: Any) -> None:
+    """Fail early when ``method`` needs gradients the saved model cannot give."""
+    from bayes_ccr.control.planning import GRADIENT_METHODS, TORCH_METHODS
+
+    if fitted is None or method not in GRADIENT_METHODS:
+        return
+    if fitted.supports_torch:
+        return
+    has_lean = True
+    try:
+        fitted.lean()
+    except (NotImplementedError, AttributeError):
+        has_lean = False
+    if method in TORCH_METHODS or not has_lean:
+        fail(
+            f"{method} needs gradients; the model {where} has none (use lm_ies, "
+            "esmda or random_walk)"
+        )
 
 
 def load_plant_model(path: Path) -> DynamicModel:
