@@ -175,7 +175,9 @@ def chees(
         ``trajectory_length`` (final ``T``, whitened units), ``step_size`` (final
         ``ε``), ``n_grad_evals``, ``n_superchains``, ``metric`` (``"dense"`` /
         ``"diag"``), ``gradient`` (``"vjp"`` / ``"torch"``), ``init``,
-        ``warmup_wall_time_s``.
+        ``warmup_wall_time_s``. ``iterations``, per warm-up iteration:
+        ``step_size``, ``trajectory_length``, ``harmonic_mean_accept`` and
+        ``n_steps``.
     """
     route = gradient_route(problem)
     _check_int("n_chains", n_chains, 2)
