@@ -45,7 +45,12 @@ import numpy as np
 import numpy.typing as npt
 
 from bayes_ccr.control.lags import LagSpec
-from bayes_ccr.control.rollout import History, _check_inputs, _plausible_range
+from bayes_ccr.control.rollout import (
+    History,
+    _check_innovations,
+    _check_inputs,
+    _plausible_range,
+)
 
 __all__ = ["MeanGradPredictor", "TorchMeanGrad", "rollout_mean_vjp"]
 
@@ -95,6 +100,7 @@ def rollout_mean_vjp(
     U: npt.ArrayLike,
     *,
     y_range: tuple[float, float] | None = None,
+    innovations: npt.ArrayLike | None = None,
 ) -> tuple[np.ndarray, np.ndarray, Callable[..., np.ndarray]]:
     """Mean rollout over the horizon and its vector-Jacobian product in ``U``.
 
@@ -112,6 +118,9 @@ def rollout_mean_vjp(
         Plausible range of the fed-back temperature (the divergence guard).
         Default: from ``predictor.training_range()`` as ``rollout`` derives it
         from its model, or no guard when the predictor has none.
+    innovations : array (n_members, horizon), optional
+        Added to the mean at each step before it is fed back, as in
+        ``rollout``; constants in ``U``, so the recursion is unchanged.
 
     Returns
     -------
@@ -128,6 +137,7 @@ def rollout_mean_vjp(
     """
     e, u = _check_inputs(spec, history, exog, U)
     n, h, C = u.shape
+    innov = _check_innovations(innovations, n, h)
     E, L, K, F = spec.n_exogenous, spec.u_lags, spec.y_lags, spec.n_features
     yc = E + C * (L + 1)  # first lagged-target column
     lo, hi = _plausible_range(predictor, spec) if y_range is None else y_range
@@ -160,6 +170,8 @@ def rollout_mean_vjp(
             m = np.full(n, np.nan)
             if alive.any():
                 m[alive], grads[t, alive] = predictor.mean_and_grad(x[alive])
+        if innov is not None:
+            m = m + innov[:, t]
         alive &= np.isfinite(m) & (m >= lo) & (m <= hi)
         if not alive.all():
             dead_any = True

@@ -162,8 +162,10 @@ class MPCSettings:
     method_settings : dict
         Keywords for the method (``n_members``, ``max_iter``, ``n_draws``...).
     weights : ControlWeights
-    summary : {"median", "mean", "map"}
-        What of the first control's posterior is applied.
+    summary : {"median", "mean", "map", "risk"}
+        The decision rule: what of the control posterior is applied
+        (``"risk"``: the draw :func:`bayes_ccr.control.risk.choose_draw` picks;
+        it needs ``risk``).
     warm_start : bool
         Start each plan from the previous posterior shifted by one step.
     n_predictive : int
@@ -179,6 +181,10 @@ class MPCSettings:
         :attr:`CCRMPC.records`; a plan holds its posterior, predictive paths
         and problem (a few hundred kB at a 96-step horizon), so keeping every
         plan of a week-long run costs hundreds of MB.
+    risk : RiskSpec or None
+        A chance constraint or CVaR over scenario rollouts in place of the
+        comfort terms (:mod:`bayes_ccr.control.risk`); every plan draws fresh
+        scenarios from the controller's seed.
     """
 
     horizon: int = 96
@@ -191,6 +197,7 @@ class MPCSettings:
     n_predictive: int = 200
     replan_every: int = 1
     keep_plans: bool | int = False
+    risk: Any = None
 
     def __post_init__(self) -> None:
         from bayes_ccr.control.planning import METHODS
@@ -209,10 +216,17 @@ class MPCSettings:
             raise ValueError(
                 f"unknown method {self.method!r}; choose one of {', '.join(METHODS)}"
             )
-        if self.summary not in ("median", "mean", "map"):
+        from bayes_ccr.control.risk import DECISIONS, RiskSpec, check_method
+
+        if self.summary not in DECISIONS:
             raise ValueError(
-                f"summary must be median, mean or map, got {self.summary!r}"
+                f"summary must be one of {', '.join(DECISIONS)}, got {self.summary!r}"
             )
+        if self.risk is not None and not isinstance(self.risk, RiskSpec):
+            raise ValueError(f"risk must be a RiskSpec or None, got {self.risk!r}")
+        if self.summary == "risk" and self.risk is None:
+            raise ValueError("summary 'risk' needs a risk term (risk=RiskSpec(...))")
+        check_method(self.method, self.method_settings, self.risk)
 
 
 def problem_at(
@@ -244,6 +258,9 @@ def problem_at(
         u=np.asarray(u_past, dtype=float).reshape(spec.u_lags, spec.n_controls),
     )
     lower, upper = scenario.comfort_bounds(targets)
+    risk = settings.risk
+    if risk is not None:
+        risk = risk.reseeded(int(rng.integers(2**31)))
     return ControlProblem(
         model=model,
         forecast=exog,
@@ -256,6 +273,8 @@ def problem_at(
         weights=settings.weights,
         blocking=settings.blocking,
         history=hist,
+        risk=risk,
+        decision=settings.summary,
     )
 
 
@@ -519,6 +538,8 @@ class CCRMPC:
             "step_time_s": seconds,
             "n_forward_evals": int(p.posterior.n_forward_evals),
         }
+        for key, value in (p.decision_info or {}).items():
+            rec[f"decision_{key}"] = value
         temps = p.temperature
         for lead in LEAD_STEPS:
             if lead <= temps.shape[1]:

@@ -30,6 +30,13 @@ is sqrt(2 w_E |price_t| Δt (P_max - P_t)) and the rest is a constant
 The controls are piecewise constant over ``blocking`` steps (move blocking), so
 the posterior's dimension, horizon / blocking × n_controls, stays within what an
 ensemble can resolve.
+
+With ``risk`` (a :class:`~bayes_ccr.control.risk.RiskSpec`) setpoint tracking
+gives way to a chance constraint or the CVaR of discomfort over S scenario rollouts
+(weather sample paths × model noise draws), one rollout call for the members
+× (S + 1) rows (the mean path first); see :mod:`bayes_ccr.control.risk` for
+the posterior this defines. ``decision`` names the rule that picks the applied
+control from the posterior (median, mean, MAP or the risk-aware choice).
 """
 
 from __future__ import annotations
@@ -142,6 +149,13 @@ class ControlProblem:
         Steps per control block (must divide the horizon); None = every step.
     history : History
         Measured past at the origin (last targets and controls).
+    risk : RiskSpec or None
+        A chance constraint or CVaR term over scenario rollouts in place of the
+        comfort terms (:mod:`bayes_ccr.control.risk`); None: the mean rollout.
+    decision : {"median", "mean", "map", "risk"}
+        The rule that picks the applied control from the posterior
+        (:meth:`bayes_ccr.control.planning.Plan.first_control`); ``"risk"``
+        needs ``risk``.
     """
 
     model: Any
@@ -155,6 +169,8 @@ class ControlProblem:
     weights: ControlWeights = field(default_factory=ControlWeights)
     blocking: int | None = None
     history: History | None = None
+    risk: Any = None
+    decision: str = "median"
     _cache: dict[str, Any] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -206,6 +222,19 @@ class ControlProblem:
                 raise ValueError("comfort band lower bound above upper bound")
         price = _per_step(self.price, h, "price")
         dt = _step_hours(self.step)
+        from bayes_ccr.control.risk import DECISIONS, RiskSpec
+
+        if self.risk is not None and not isinstance(self.risk, RiskSpec):
+            raise ValueError(f"risk must be a RiskSpec or None, got {self.risk!r}")
+        if self.decision not in DECISIONS:
+            raise ValueError(
+                f"decision must be one of {', '.join(DECISIONS)}, got {self.decision!r}"
+            )
+        if self.decision == "risk" and self.risk is None:
+            raise ValueError(
+                "decision 'risk' needs a risk term (risk=RiskSpec(...)): it picks "
+                "the draw that keeps the chance constraint or CVaR"
+            )
         cache = {
             "lo": lo.copy(),
             "hi": hi.copy(),
@@ -320,19 +349,35 @@ class ControlProblem:
         span = np.where(hi > lo, hi - lo, 1.0)
         return lo[e:], span[e:]
 
-    def residual_layout(self) -> dict[str, slice]:
-        """Where each term sits in the forward output."""
+    def scenarios(self) -> Any:
+        """The fixed scenarios of the risk term (drawn once, then cached)."""
+        if self.risk is None:
+            raise ValueError("this problem has no risk term, hence no scenarios")
+        if "scenarios" not in self._cache:
+            from bayes_ccr.control.risk import make_scenarios
+
+            self._cache["scenarios"] = make_scenarios(self)
+        return self._cache["scenarios"]
+
+    def _plain_parts(self) -> list[tuple[str, int]]:
         h, w = self.horizon, self.weights
         parts = [("temperature", h), ("band", h), ("energy", h)]
         if w.smoothness > 0:
             parts.append(("smoothness", self.n_params))
         if w.guard > 0:
             parts.append(("guard", h))
-        out, start = {}, 0
-        for name, n in parts:
-            out[name] = slice(start, start + n)
-            start += n
-        return out
+        return parts
+
+    def residual_layout(self) -> dict[str, slice]:
+        """Where each term sits in the forward output."""
+        parts = self._plain_parts()
+        if self.risk is not None:
+            # The risk term replaces setpoint tracking (unless it is kept); the
+            # mean path's comfort band stays, alone beyond the risk's lead steps.
+            drop = set() if self.risk.tracking else {"temperature"}
+            parts = [p for p in parts if p[0] not in drop]
+            parts += self.risk.layout(self.horizon)
+        return _slices(parts)
 
     def _residuals(self, T: Any, U: Any, feats: Any, theta: Any, xp: Any) -> Any:
         """Forward output rows from mean temperatures, controls and features."""
@@ -378,17 +423,53 @@ class ControlProblem:
     def forward(self, theta: npt.ArrayLike) -> np.ndarray:
         """Batched forward (n_members, n_params) -> (n_members, n_obs), numpy."""
         th = np.asarray(theta, dtype=float)
+        if th.ndim == 1:
+            th = th[None]
         U = self.expand(th)
+        exog, innov, k = self._rows(th.shape[0])
         res = rollout(
             self.model,
             self.spec,
             self.hist,
-            self._cache["forecast_mean"],
-            U,
+            exog,
+            np.repeat(U, k, axis=0) if k > 1 else U,
             sample=False,
             with_var=False,
+            innovations=innov,
         )
-        return np.asarray(self._residuals(res.y, U, res.features, th, _NP))
+        return np.asarray(self._assemble(res.y, U, res.features, th, _NP))
+
+    def _rows(self, n: int) -> tuple[np.ndarray, np.ndarray | None, int]:
+        """Rollout rows per member: the mean path, then the S scenarios.
+
+        Returns the exogenous inputs and innovations of all n·k rows (member
+        by member) and k = S + 1 (k = 1 and no innovations without a risk term).
+        """
+        mean = self._cache["forecast_mean"]
+        if self.risk is None:
+            return mean, None, 1
+        sc = self.scenarios()
+        h = self.horizon
+        exog = np.concatenate([mean[None, :h], sc.exog])
+        innov = np.vstack([np.zeros((1, h)), sc.innovations])
+        return np.tile(exog, (n, 1, 1)), np.tile(innov, (n, 1)), sc.n + 1
+
+    def _assemble(self, T: Any, U: Any, feats: Any, theta: Any, xp: Any) -> Any:
+        """Forward rows from the rollout of all rows (see :meth:`_rows`)."""
+        if self.risk is None:
+            return self._residuals(T, U, feats, theta, xp)
+        from bayes_ccr.control.risk import risk_residuals
+
+        n, k = theta.shape[0], self.scenarios().n + 1
+        base = self._residuals(T[0::k], U, feats[0::k], theta, xp)
+        plain, start, cols = self._plain_parts(), 0, []
+        keep = self.residual_layout()
+        for name, size in plain:
+            if name in keep:
+                cols.append(base[:, start : start + size])
+            start += size
+        T_sc = T.reshape(n, k, self.horizon)[:, 1:]
+        return xp.cat([*cols, risk_residuals(self, T_sc)], 1)
 
     def lean_predictor(self) -> Any:
         """The model's predictor with ``mean_and_grad``, or None (no adjoint).
@@ -444,16 +525,21 @@ class ControlProblem:
             th = th[None]
         U = self.expand(th)
         spec, w = self.spec, self.weights
-        T, feats, roll_vjp = rollout_mean_vjp(
+        exog, innov, k = self._rows(th.shape[0])
+        T_all, feats_all, roll_vjp = rollout_mean_vjp(
             pred,
             spec,
             self.hist,
-            self._cache["forecast_mean"],
-            U,
+            exog,
+            np.repeat(U, k, axis=0) if k > 1 else U,
             y_range=_plausible_range(self.model, spec),
+            innovations=innov,
         )
-        Y = np.asarray(self._residuals(T, U, feats, th, _NP))
-        layout = self.residual_layout()
+        Y = np.asarray(self._assemble(T_all, U, feats_all, th, _NP))
+        # The plain terms act on the mean rows; the risk rows on the scenarios.
+        T, feats = T_all[0::k], feats_all[0::k]
+        layout = _slices(self._plain_parts())
+        own = self.residual_layout()
         lo_t, hi_t = self.band_path
         # relu'(0) = 0 and clamp passes P = 0, as in torch.
         band_slope = ((T - hi_t) > 0).astype(float) - ((lo_t - T) > 0)
@@ -471,15 +557,38 @@ class ControlProblem:
             guard_slope *= np.sqrt(w.guard) / gspan
 
         def vjp(G: npt.ArrayLike) -> np.ndarray:
-            g = np.asarray(G, dtype=float)
-            if g.shape != Y.shape:
-                raise ValueError(f"G must have shape {Y.shape}, got {g.shape}")
+            g_own = np.asarray(G, dtype=float)
+            if g_own.shape != Y.shape:
+                raise ValueError(f"G must have shape {Y.shape}, got {g_own.shape}")
+            # The cotangent in the plain layout (zero where a term is dropped).
+            g = np.zeros((n, max(sl.stop for sl in layout.values())))
+            for name, sl in own.items():
+                if name in layout:
+                    g[:, layout[name]] = g_own[:, sl]
             gT = g[:, layout["temperature"]] + g[:, layout["band"]] * band_slope
             gfeats = None
             if w.guard > 0:
                 gfeats = np.zeros(feats.shape)
                 gfeats[..., E:] = g[:, layout["guard"], None] * guard_slope
-            gU = roll_vjp(gT, gfeats)
+            if k == 1:
+                gU = roll_vjp(gT, gfeats)
+            else:
+                from bayes_ccr.control.risk import risk_vjp
+
+                h = self.horizon
+                T_sc = T_all.reshape(n, k, h)[:, 1:]
+                rows = [sl for name, sl in own.items() if name.startswith("risk")]
+                risk_cols = g_own[:, rows[0].start : rows[-1].stop]
+                gT_all = np.zeros((n, k, h))
+                gT_all[:, 0] = gT
+                gT_all[:, 1:] = risk_vjp(self, T_sc, risk_cols)
+                gf_all = None
+                if gfeats is not None:
+                    gf_all = np.zeros((n, k, *feats.shape[1:]))
+                    gf_all[:, 0] = gfeats
+                    gf_all = gf_all.reshape(n * k, *feats.shape[1:])
+                gU = roll_vjp(gT_all.reshape(n * k, h), gf_all)
+                gU = gU.reshape(n, k, h, C).sum(1)
             gU += (g[:, layout["energy"]] * energy_slope)[..., None]
             dth = gU.reshape(n, nb, -1, C).sum(2)
             if w.smoothness > 0:
@@ -497,30 +606,41 @@ class ControlProblem:
         import torch
 
         U = self._expand_torch(theta)
+        exog, innov, k = self._rows(theta.shape[0])
         T, _, feats = rollout_torch(
             self.model,
             self.spec,
             self.hist,
-            self._cache["forecast_mean"],
-            U,
+            exog,
+            U.repeat_interleave(k, dim=0) if k > 1 else U,
             return_features=True,
+            innovations=innov,
         )
-        return self._residuals(T, U, feats, theta, _Torch(torch))
+        return self._assemble(T, U, feats, theta, _Torch(torch))
 
     def observations(self) -> np.ndarray:
         """Pseudo-observations: the setpoint, then zeros for every penalty term."""
         n_obs = self.residual_layout()
         total = max(s.stop for s in n_obs.values())
         d = np.zeros(total)
-        d[n_obs["temperature"]] = self.setpoint_path
+        if "temperature" in n_obs:
+            d[n_obs["temperature"]] = self.setpoint_path
         return d
 
     def noise_std(self) -> np.ndarray:
         """Per-residual noise: tracking std, band softness, then ones."""
         layout = self.residual_layout()
         sd = np.ones(max(s.stop for s in layout.values()))
-        sd[layout["temperature"]] = self._tracking_std()
-        sd[layout["band"]] = self.weights.band_std
+        if "temperature" in layout:
+            sd[layout["temperature"]] = self._tracking_std()
+        if "band" in layout:
+            sd[layout["band"]] = self.weights.band_std
+        if self.risk is not None:
+            from bayes_ccr.control.risk import risk_noise
+
+            names = [name for name in layout if name.startswith("risk")]
+            start, stop = layout[names[0]].start, layout[names[-1]].stop
+            sd[start:stop] = risk_noise(self)
         return sd
 
     def to_inverse_problem(self) -> Any:
@@ -549,6 +669,15 @@ class ControlProblem:
         """Planned energy cost per member over the horizon."""
         U = self.expand(theta).sum(axis=2)
         return (U * self.price_path * self.step_hours).sum(axis=1)
+
+
+def _slices(parts: list[tuple[str, int]]) -> dict[str, slice]:
+    """Consecutive slices for (name, size) parts."""
+    out, start = {}, 0
+    for name, n in parts:
+        out[name] = slice(start, start + n)
+        start += n
+    return out
 
 
 class _NPOps:

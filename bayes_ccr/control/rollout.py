@@ -157,6 +157,7 @@ def rollout(
     seed: int | np.random.Generator | None = None,
     with_var: bool = True,
     lean: bool = True,
+    innovations: npt.ArrayLike | None = None,
 ) -> RolloutResult:
     """Roll the one-step model over the horizon for every member at once.
 
@@ -180,6 +181,11 @@ def rollout(
         which is what a planning forward needs.
     lean : bool
         Use the model's lean predictive form where it has one (module docstring).
+    innovations : array (n_members, horizon), optional
+        With ``sample=False``: added to the predicted mean at each step before
+        it is fed back, ``y_t = m(x_t) + innovations[:, t]`` (a fixed draw of
+        the model's noise, so a scenario rollout is a smooth function of the
+        controls; :mod:`bayes_ccr.control.risk`).
 
     Returns
     -------
@@ -187,6 +193,7 @@ def rollout(
     """
     e, u = _check_inputs(spec, history, exog, U)
     n, h, _ = u.shape
+    innov = _check_innovations(innovations, n, h, sample)
     rng = np.random.default_rng(seed)
     y_ok = _plausible_range(model, spec)
     alive = np.ones(n, dtype=bool)
@@ -216,6 +223,8 @@ def rollout(
                     var[alive, t] = v_a
             if var is not None:
                 var[~alive, t] = np.nan
+        if innov is not None:
+            y_t = y_t + innov[:, t]
         ok = np.isfinite(y_t)
         ok &= y_t >= y_lo
         ok &= y_t <= y_hi
@@ -230,6 +239,22 @@ def rollout(
         if spec.y_lags:
             y_seq[:, spec.y_lags + t] = y_fed
     return RolloutResult(y=out, var=var, features=feats)
+
+
+def _check_innovations(
+    innovations: npt.ArrayLike | None, n: int, h: int, sample: bool = False
+) -> np.ndarray | None:
+    """Additive innovations as an (n, h) array, or None."""
+    if innovations is None:
+        return None
+    if sample:
+        raise ValueError("innovations go with sample=False (the mean rollout)")
+    a = np.asarray(innovations, dtype=float)
+    if a.shape != (n, h) or not np.all(np.isfinite(a)):
+        raise ValueError(
+            f"innovations must be finite and of shape ({n}, {h}), got {a.shape}"
+        )
+    return a
 
 
 def _fixed_features(
@@ -335,12 +360,13 @@ def rollout_torch(
     *,
     return_features: bool = False,
     lean: bool = True,
+    innovations: npt.ArrayLike | None = None,
 ) -> Any:
     """Mean propagation in torch, differentiable in ``U``.
 
-    Same numbers as ``rollout(..., sample=False)``; needs the model's lean form
-    (``model.lean().moments_torch``, used unless ``lean=False``) or
-    ``model.predict_moments_torch``.
+    Same numbers as ``rollout(..., sample=False)`` (``innovations`` too); needs
+    the model's lean form (``model.lean().moments_torch``, used unless
+    ``lean=False``) or ``model.predict_moments_torch``.
 
     Returns
     -------
@@ -370,6 +396,8 @@ def rollout_torch(
     u_lag = [u_hist[i].expand(n, spec.n_controls) for i in range(spec.u_lags)]
     form = _lean_form(model) if lean else None
     predict = form.moments_torch if form is not None else model.predict_moments_torch
+    innov = _check_innovations(innovations, n, h)
+    innov_t = None if innov is None else torch.as_tensor(innov, dtype=torch.float64)
     means, varis, feats = [], [], []
     for t in range(h):
         parts = [e[:, t], U[:, t]]
@@ -377,6 +405,8 @@ def rollout_torch(
         parts += [y_lag[-j].unsqueeze(-1) for j in range(1, spec.y_lags + 1)]
         x = torch.cat(parts, dim=1)
         m, v = predict(x)
+        if innov_t is not None:
+            m = m + innov_t[:, t]
         means.append(m)
         varis.append(v)
         feats.append(x)

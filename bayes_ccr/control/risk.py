@@ -1,0 +1,611 @@
+"""Decisions that use the uncertainty: scenario rollouts, a chance constraint or CVaR.
+
+Today's CCR-MPC plans on the *mean* rollout. With a :class:`RiskSpec` on a
+:class:`~bayes_ccr.control.problem.ControlProblem`, every forward call also
+rolls each member's controls through S **scenarios**: S weather sample paths
+of the forecaster (cycled when it gave fewer than S, the mean path when it gave
+none) × a draw of the model's predictive noise. A scenario's temperature obeys
+
+    T_{s,t} = m(x_{s,t}) + σ_{s,t} z_{s,t},      z_{s,t} ~ N(0, 1) fixed,
+
+with m the model's predictive mean fed back through the lags (so a draw's
+error compounds along the horizon, as in a sampled rollout), σ_{s,t} the
+model's predictive standard deviation along the nominal (mid-power) rollout of
+that weather path, and z drawn once per problem (common random numbers). The
+scenarios are therefore a smooth function of the controls, every forward call
+sees the same ones, and the numpy adjoint (``rollout_mean_vjp``, batched over
+the members × (S + 1) rows) and the torch path give their gradients. Two
+approximations, stated: the model's noise enters as a Gaussian of the
+mixture's variance (not its components), and its scale is taken along the
+nominal path, not the planned one.
+
+Comfort then becomes one of two risk terms over the first L steps of the
+horizon (``lead_steps``, default 8 = 2 h at 15 min). The setpoint-tracking
+term goes (``tracking=True`` keeps it beside the risk term); the comfort-band
+term of the mean path stays, and alone governs the steps after L. Why not the
+whole horizon: the model's noise compounds through its lags, so the open-loop
+spread of the scenarios grows to about 2 K at 12 h on the default house
+(measured), and a constraint on it would make the plan heat for risks that
+feedback removes (the controller replans long before then, with new
+measurements). The risk the applied controls commit to is that of the first
+steps; L should cover at least the steps between plans.
+
+**chance** (``objective="chance"``): P(T_t < lower_t) <= ε and
+P(T_t > upper_t) <= ε at every step t <= L. From the S scenario temperatures
+at step t (mean μ_t, standard deviation s_t) the ε-quantile of a *new* draw is
+bounded by the Student-t prediction bound
+
+    q^lo_t = μ_t - k_ε s_t,   q^hi_t = μ_t + k_ε s_t,
+    k_ε = -t_{S-1}^{-1}(ε) · sqrt(1 + 1/S),
+
+which holds with probability exactly ε for Gaussian scenarios, whatever S
+(the estimation error of μ_t and s_t from S draws is in the t quantile and the
+sqrt(1 + 1/S) factor; a plain Gaussian quantile would overshoot ε at S = 16).
+The constraint enters as the hinge residuals relu(lower_t - q^lo_t) and
+relu(q^hi_t - upper_t) with noise σ_c (``softness``), so the posterior is
+
+    p(u) ∝ exp(-w_E Σ price·P·Δt - ½ Σ_{t<=L} [relu(lo_t - q^lo_t)² +
+                relu(q^hi_t - hi_t)²] / σ_c² - band - smoothness - guard),
+
+a soft version of the chance-constrained problem: its mode violates the
+constraint by about σ_c² × (the energy gradient) (below 0.01 K at
+σ_c = 0.02 K). Without the tracking term nothing but the energy cost
+concentrates this posterior, so a risk plan wants an energy weight w_E well
+above the tracking plan's (the energy cost of a day is a few currency units:
+at w_E = 1 the posterior would hardly prefer the cheaper of two plans). Since
+the comfort band is much wider than the predictive spread, at most one side
+binds at a step, and P(outside the band) <= ε there.
+
+**CVaR** (``objective="cvar"``): the discomfort of scenario s is
+D_s = Σ_{t<=L} (relu(lo_t - T_{s,t}) + relu(T_{s,t} - hi_t)) Δt in K·h (the
+``tdis_tot`` of :mod:`bayes_ccr.plant.kpis`), and the risk term is
+w_D · CVaR_α(D) with w_D the price of a K·h (``cvar_weight``): the mean of the
+worst (1 - α) S scenarios (the sorted form, exact for the empirical
+distribution, so no Rockafellar-Uryasev auxiliary variable enters the
+posterior). Its residual is sqrt(2 w_D CVaR_α), like the energy term's.
+
+Both are residuals with unit (or σ_c) pseudo-observations, so the ensemble
+smoothers (residuals), the samplers (the potential) and the optimisers target
+the same posterior. A Laplace approximation *without* a correction cannot
+honour an active one-sided constraint (its Gaussian at the mode puts about
+half its mass past it) and is refused (:data:`RISK_REFUSED`).
+
+**Decision rule** ``"risk"``: of the posterior draws (at most
+``max_candidates``), apply the most probable (the smallest misfit of the whole
+objective) among those that keep the constraint on a *fresh* set of
+scenarios (a validation draw, so the choice is not scored on the scenarios it
+was fitted to): every step's predicted violation probability at most ε
+(chance), or simply the most probable (CVaR, whose term is in the misfit).
+When no draw keeps it, the one that comes closest. A whole trajectory is
+applied, not a per-step summary that no draw planned.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
+
+if TYPE_CHECKING:
+    from bayes_ccr.control.problem import ControlProblem
+
+__all__ = [
+    "DECISIONS",
+    "RISK_OBJECTIVES",
+    "RISK_REFUSED",
+    "RiskSpec",
+    "Scenarios",
+    "check_method",
+    "choose_draw",
+    "make_scenarios",
+    "prediction_factor",
+    "scenario_fan",
+    "violation_frequency",
+    "violation_probability",
+]
+
+#: Decision rules: what of the control posterior is applied.
+DECISIONS = ("median", "mean", "map", "risk")
+
+#: Risk terms a RiskSpec may put in the objective.
+RISK_OBJECTIVES = ("chance", "cvar")
+
+#: (method, setting, value) combinations that cannot honour a risk term.
+RISK_REFUSED = (("laplace", "correction", None),)
+
+
+@dataclass(frozen=True)
+class RiskSpec:
+    """A risk term in the control objective (see the module docstring).
+
+    Parameters
+    ----------
+    objective : {"chance", "cvar"}
+    epsilon : float in (0, 1)
+        Chance constraint: the allowed probability of leaving the comfort band
+        at each step (per side).
+    alpha : float in (0, 1)
+        CVaR level: the mean of the worst ``1 - alpha`` of the scenarios.
+    n_scenarios : int >= 4
+        S, scenario rollouts per member (weather paths × model noise draws).
+    cvar_weight : float > 0
+        w_D, currency per K·h of discomfort in the CVaR term.
+    tracking : bool
+        Keep the setpoint-tracking term of the mean path beside the risk term.
+    lead_steps : int >= 1 or None
+        L, the steps from the origin the risk term covers (module docstring);
+        None: the whole horizon. Cut to the horizon when longer.
+    softness : float > 0
+        Noise (K) of the chance hinge rows: how soft the constraint's wall is.
+        The mode overshoots it by about softness² × the energy gradient, so it
+        is far below the band's ``band_std`` (the energy weight of a risk plan
+        is larger than a tracking plan's: nothing else concentrates it).
+    seed : int
+        Draws the scenarios (which weather paths, the noise z).
+    max_candidates : int >= 1
+        Posterior draws the ``"risk"`` decision rule scores.
+    """
+
+    objective: str = "chance"
+    epsilon: float = 0.05
+    alpha: float = 0.9
+    n_scenarios: int = 16
+    cvar_weight: float = 1.0
+    tracking: bool = False
+    lead_steps: int | None = 8
+    softness: float = 0.02
+    seed: int = 0
+    max_candidates: int = 100
+
+    def __post_init__(self) -> None:
+        if self.objective not in RISK_OBJECTIVES:
+            raise ValueError(
+                f"risk objective must be one of {', '.join(RISK_OBJECTIVES)}, "
+                f"got {self.objective!r}"
+            )
+        for name in ("epsilon", "alpha"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not 0 < v < 1:
+                raise ValueError(f"{name} must lie in (0, 1), got {v!r}")
+        s = self.n_scenarios
+        if isinstance(s, bool) or not isinstance(s, int | np.integer) or s < 4:
+            raise ValueError(f"n_scenarios must be an integer >= 4, got {s!r}")
+        for name in ("cvar_weight", "softness"):
+            w = getattr(self, name)
+            if not (isinstance(w, int | float) and math.isfinite(w) and w > 0):
+                raise ValueError(f"{name} must be positive and finite, got {w!r}")
+        m = self.max_candidates
+        if isinstance(m, bool) or not isinstance(m, int | np.integer) or m < 1:
+            raise ValueError(f"max_candidates must be an integer >= 1, got {m!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int | np.integer):
+            raise ValueError(f"seed must be an integer, got {self.seed!r}")
+        L = self.lead_steps
+        if L is not None and (
+            isinstance(L, bool) or not isinstance(L, int | np.integer) or L < 1
+        ):
+            raise ValueError(f"lead_steps must be an integer >= 1 or None, got {L!r}")
+
+    def leads(self, horizon: int) -> int:
+        """L cut to the horizon."""
+        return horizon if self.lead_steps is None else min(self.lead_steps, horizon)
+
+    def reseeded(self, seed: int) -> RiskSpec:
+        """The same risk term with other scenarios."""
+        return dataclasses.replace(self, seed=int(seed))
+
+    def layout(self, horizon: int) -> list[tuple[str, int]]:
+        """Names and sizes of the risk rows of the forward output."""
+        if self.objective == "chance":
+            L = self.leads(horizon)
+            return [("risk_lower", L), ("risk_upper", L)]
+        return [("risk_cvar", 1)]
+
+
+@dataclass(frozen=True)
+class Scenarios:
+    """The fixed scenarios of one control problem.
+
+    Attributes
+    ----------
+    exog : ndarray (S, horizon, E)
+        Weather path of each scenario.
+    scale : ndarray (S, horizon)
+        σ_{s,t}: the model's predictive std along the nominal rollout.
+    innovations : ndarray (S, horizon)
+        σ_{s,t} z_{s,t}, added to the mean at each step.
+    paths : ndarray (S,)
+        Index of each scenario's forecast sample path (-1: the one path given).
+    """
+
+    exog: np.ndarray
+    scale: np.ndarray
+    innovations: np.ndarray
+    paths: np.ndarray
+
+    @property
+    def n(self) -> int:
+        """S."""
+        return int(self.exog.shape[0])
+
+
+def check_method(method: str, settings: dict[str, Any], risk: RiskSpec | None) -> None:
+    """Refuse a risk term with a method that cannot honour it (module doc)."""
+    if risk is None:
+        return
+    import inspect
+
+    from bayes_ccr.control.planning import METHODS
+
+    for name, key, value in RISK_REFUSED:
+        if method != name:
+            continue
+        import importlib
+
+        module, fn = METHODS[name]
+        default = (
+            inspect.signature(getattr(importlib.import_module(module), fn))
+            .parameters[key]
+            .default
+        )
+        if settings.get(key, default) == value:
+            raise ValueError(
+                f"a {risk.objective} risk term cannot be honoured by {method} with "
+                f"{key}={value!r}: its Gaussian at the mode puts about half its mass "
+                "past an active constraint; use its correction ('imh') or another "
+                "method (lm_ies, esmda, chees, nuts, random_walk)"
+            )
+
+
+def prediction_factor(epsilon: float, n: int) -> float:
+    """k_ε: P(new draw < μ̂ - k ŝ) = ε for n Gaussian draws (module docstring)."""
+    from scipy import stats
+
+    return float(-stats.t.ppf(epsilon, n - 1) * math.sqrt(1.0 + 1.0 / n))
+
+
+def make_scenarios(problem: ControlProblem, risk: RiskSpec | None = None) -> Scenarios:
+    """Draw the S scenarios of ``problem`` (its own ``risk`` unless one is given)."""
+    from bayes_ccr.control.rollout import rollout
+
+    spec_r = problem.risk if risk is None else risk
+    if spec_r is None:
+        raise ValueError("make_scenarios needs a RiskSpec")
+    rng = np.random.default_rng(spec_r.seed)
+    S, h = spec_r.n_scenarios, problem.horizon
+    f = np.asarray(problem.forecast, dtype=float)
+    if f.ndim == 3:
+        # Every path once before any twice, in a random order.
+        reps = -(-S // f.shape[0])
+        order = np.concatenate([rng.permutation(f.shape[0]) for _ in range(reps)])
+        paths = order[:S]
+        exog = f[paths, :h]
+    else:
+        paths = np.full(S, -1)
+        exog = np.broadcast_to(f[:h], (S, h, f.shape[-1])).copy()
+    lo, hi = problem.control_bounds
+    mid = np.broadcast_to(0.5 * (lo + hi), (S, h, problem.spec.n_controls))
+    nominal = rollout(
+        problem.model, problem.spec, problem.hist, exog, mid, sample=False
+    )
+    assert nominal.var is not None
+    var = np.asarray(nominal.var, dtype=float)
+    bad = ~np.isfinite(var)
+    if bad.any():
+        # A diverged nominal path: the largest variance seen stands in (as for
+        # the tracking term's v_t).
+        good = var[~bad]
+        var = np.where(bad, good.max() if good.size else 0.0, var)
+    scale = np.sqrt(np.maximum(var, 0.0))
+    z = rng.standard_normal((S, h))
+    return Scenarios(exog=exog, scale=scale, innovations=scale * z, paths=paths)
+
+
+# --------------------------------------------------------------- risk rows
+def _is_numpy(a: Any) -> bool:
+    return isinstance(a, np.ndarray)
+
+
+def _cvar_weights(alpha: float, n: int) -> np.ndarray:
+    """Weights on the sorted (worst first) scenarios: the empirical CVaR_α."""
+    k = (1.0 - alpha) * n
+    w = np.zeros(n)
+    full = math.floor(k)
+    w[:full] = 1.0 / k
+    if full < n and k > full:
+        w[full] = (k - full) / k
+    return w
+
+
+def _moments(T: Any) -> tuple[Any, Any]:
+    """Scenario mean and std (ddof 1, floored) over axis 1 of (n, S, h)."""
+    S = T.shape[1]
+    mu = T.mean(1)
+    d = T - mu[:, None]
+    var = (d * d).sum(1) / (S - 1)
+    sd = np.sqrt(var + 1e-12) if _is_numpy(T) else (var + 1e-12).sqrt()
+    return mu, sd
+
+
+def _band(problem: ControlProblem) -> tuple[np.ndarray, np.ndarray]:
+    """The comfort band over the risk term's L steps."""
+    assert problem.risk is not None
+    L = problem.risk.leads(problem.horizon)
+    lo, hi = problem.band_path
+    return lo[:L], hi[:L]
+
+
+def _discomfort(problem: ControlProblem, T: Any) -> Any:
+    """D_s in K·h per member and scenario over the L steps, (n, S)."""
+    lo, hi = _band(problem)
+    T = T[..., : len(lo)]
+    if _is_numpy(T):
+        out = np.maximum(lo - T, 0.0) + np.maximum(T - hi, 0.0)
+    else:
+        import torch
+
+        lo_t = torch.as_tensor(np.array(lo), dtype=torch.float64)
+        hi_t = torch.as_tensor(np.array(hi), dtype=torch.float64)
+        out = torch.relu(lo_t - T) + torch.relu(T - hi_t)
+    return out.sum(-1) * problem.step_hours
+
+
+def risk_residuals(problem: ControlProblem, T: Any) -> Any:
+    """Risk rows (n, n_risk) from scenario temperatures T (n, S, h), numpy or torch."""
+    risk = problem.risk
+    assert risk is not None
+    lo, hi = _band(problem)
+    S = T.shape[1]
+    if risk.objective == "chance":
+        k = prediction_factor(risk.epsilon, S)
+        mu, sd = _moments(T[..., : len(lo)])
+        if _is_numpy(T):
+            r_lo = np.maximum(lo - (mu - k * sd), 0.0)
+            r_hi = np.maximum(mu + k * sd - hi, 0.0)
+            return np.concatenate([r_lo, r_hi], 1)
+        import torch
+
+        lo_t = torch.as_tensor(np.array(lo), dtype=torch.float64)
+        hi_t = torch.as_tensor(np.array(hi), dtype=torch.float64)
+        r_lo = torch.relu(lo_t - (mu - k * sd))
+        r_hi = torch.relu(mu + k * sd - hi_t)
+        return torch.cat([r_lo, r_hi], 1)
+    D = _discomfort(problem, T)
+    w = _cvar_weights(risk.alpha, S)
+    coef = math.sqrt(2.0 * risk.cvar_weight)
+    if _is_numpy(D):
+        c = -np.sort(-D, axis=1) @ w
+        return (coef * np.sqrt(np.maximum(c, 0.0)))[:, None]
+    import torch
+
+    srt = torch.sort(D, dim=1, descending=True).values
+    c = srt @ torch.as_tensor(w, dtype=torch.float64)
+    # sqrt'(0) is infinite; the same floor as the energy term's torch path.
+    return (coef * torch.sqrt(torch.clamp(c, min=0.0) + 1e-12))[:, None]
+
+
+def risk_vjp(problem: ControlProblem, T: np.ndarray, G: np.ndarray) -> np.ndarray:
+    """Cotangent of the scenario temperatures (n, S, h) from that of the risk rows."""
+    risk = problem.risk
+    assert risk is not None
+    lo, hi = _band(problem)
+    n, S, h = T.shape
+    L = len(lo)
+    out = np.zeros((n, S, h))
+    TL = T[..., :L]
+    if risk.objective == "chance":
+        k = prediction_factor(risk.epsilon, S)
+        mu, sd = _moments(TL)
+        # relu'(0) = 0, as torch's.
+        a_lo = -G[:, :L] * ((lo - (mu - k * sd)) > 0)  # dL/dq_lo
+        a_hi = G[:, L:] * ((mu + k * sd - hi) > 0)  # dL/dq_hi
+        z = (TL - mu[:, None]) / ((S - 1) * sd[:, None])  # ds/dT_s
+        out[..., :L] = (a_lo + a_hi)[:, None] / S + (a_hi - a_lo)[:, None] * k * z
+        return out
+    D = _discomfort(problem, T)
+    w = _cvar_weights(risk.alpha, S)
+    order = np.argsort(-D, axis=1, kind="stable")
+    wt = np.empty_like(D)
+    np.put_along_axis(wt, order, np.broadcast_to(w, D.shape), axis=1)
+    c = (wt * D).sum(1)
+    coef = math.sqrt(2.0 * risk.cvar_weight)
+    dc = G[:, 0] * coef * 0.5 / np.sqrt(np.maximum(c, 0.0) + 1e-12) * (c >= 0)
+    slope = (hi < TL).astype(float) - (lo > TL)
+    out[..., :L] = (dc[:, None] * wt)[..., None] * slope * problem.step_hours
+    return out
+
+
+def risk_noise(problem: ControlProblem) -> np.ndarray:
+    """Noise std of the risk rows: the softness of the chance hinges, 1 for CVaR."""
+    risk = problem.risk
+    assert risk is not None
+    if risk.objective == "chance":
+        return np.full(2 * risk.leads(problem.horizon), risk.softness)
+    return np.ones(1)
+
+
+# --------------------------------------------------------------- decisions
+def violation_probability(
+    T: npt.ArrayLike, lower: npt.ArrayLike, upper: npt.ArrayLike
+) -> np.ndarray:
+    """Per-step fraction of temperature paths (n_paths, horizon) outside the band."""
+    a = np.asarray(T, dtype=float)
+    return ((a < np.asarray(lower)) | (a > np.asarray(upper))).mean(axis=0)
+
+
+def choose_draw(
+    problem: ControlProblem,
+    theta: npt.ArrayLike,
+    seed: int | np.random.Generator | None = None,
+) -> tuple[int, dict[str, Any]]:
+    """The ``"risk"`` decision rule: which posterior draw to apply (module doc).
+
+    Each candidate is scored by the problem's own misfit, ½ Σ ((Y - d)/σ)²
+    (the negative log posterior up to a constant), on a *fresh* set of
+    scenarios; of those whose chance hinges are all zero there (every step's
+    predicted violation at most ε), the best-scoring is applied. Without one,
+    the draw with the smallest largest hinge. A CVaR term is scored by the
+    misfit alone (it is in it).
+
+    Parameters
+    ----------
+    problem : ControlProblem with a ``risk``
+    theta : array (n_draws, n_params)
+        Posterior draws of the block controls.
+    seed : int, Generator or None
+        Draws the candidates (when there are more than ``max_candidates``)
+        and the fresh validation scenarios.
+
+    Returns
+    -------
+    index : int
+        Row of ``theta`` to apply.
+    info : dict
+        ``n_candidates``, ``n_feasible`` (chance: hinges zero; CVaR: finite),
+        the chosen draw's ``misfit``, ``max_hinge_k`` (chance) or ``cvar_kh``
+        (CVaR), and its ``energy_cost``.
+    """
+    risk = problem.risk
+    if risk is None:
+        raise ValueError("the 'risk' decision rule needs a problem with a RiskSpec")
+    th = np.asarray(theta, dtype=float)
+    rng = np.random.default_rng(seed)
+    n = th.shape[0]
+    cand = np.arange(n)
+    if n > risk.max_candidates:
+        cand = np.sort(rng.choice(n, size=risk.max_candidates, replace=False))
+    fresh = dataclasses.replace(
+        problem, risk=risk.reseeded(int(rng.integers(2**31))), decision="median"
+    )
+    Y = fresh.forward(th[cand])
+    r = (Y - fresh.observations()) / fresh.noise_std()
+    misfit = 0.5 * (r * r).sum(axis=1)
+    ok = np.isfinite(misfit)
+    layout = fresh.residual_layout()
+    info: dict[str, Any] = {"n_candidates": len(cand)}
+    if risk.objective == "chance":
+        hinge = np.concatenate(
+            [Y[:, layout["risk_lower"]], Y[:, layout["risk_upper"]]], axis=1
+        )
+        worst = np.where(ok, hinge.max(axis=1), np.inf)
+        feasible = ok & (worst <= 1e-9)
+        if feasible.any():
+            pick = int(np.flatnonzero(feasible)[np.argmin(misfit[feasible])])
+        else:
+            pick = int(np.argmin(worst))
+        info.update(n_feasible=int(feasible.sum()), max_hinge_k=float(worst[pick]))
+    else:
+        pick = int(np.argmin(np.where(ok, misfit, np.inf)))
+        c = Y[pick, layout["risk_cvar"]][0] ** 2 / (2 * risk.cvar_weight)
+        info.update(n_feasible=int(ok.sum()), cvar_kh=float(c))
+    info["misfit"] = float(misfit[pick])
+    info["energy_cost"] = float(problem.energy_cost(th[cand[pick]])[0])
+    return int(cand[pick]), info
+
+
+def scenario_fan(
+    plan: Any, *, n_scenarios: int = 16, seed: int = 0, summary: str | None = None
+) -> dict[str, np.ndarray]:
+    """Weather paths and the temperature paths they give under a plan's controls.
+
+    The plan's own scenarios when its problem has a risk term, else
+    ``n_scenarios`` drawn here; the controls are the plan's decision
+    (``summary``, default the problem's ``decision``) at every step.
+
+    Returns
+    -------
+    dict
+        ``weather`` (S, horizon, E) and ``temperature`` (S, horizon) of the
+        scenarios, ``mean_temperature`` (horizon,) of the mean path,
+        ``controls`` (horizon, C), ``lower``, ``upper`` (horizon,),
+        ``violation`` (horizon,) the fraction of scenarios outside the band.
+    """
+    from bayes_ccr.control.rollout import rollout
+
+    problem = plan.problem
+    sc = (
+        problem.scenarios()
+        if problem.risk is not None
+        else make_scenarios(problem, RiskSpec(n_scenarios=n_scenarios, seed=seed))
+    )
+    h = problem.horizon
+    u = np.stack([plan.control_at(j, summary) for j in range(h)])  # (h, C)
+    U = np.broadcast_to(u, (sc.n + 1, *u.shape))
+    f = np.asarray(problem.forecast, dtype=float)
+    mean_path = f.mean(axis=0) if f.ndim == 3 else f
+    res = rollout(
+        problem.model,
+        problem.spec,
+        problem.hist,
+        np.concatenate([mean_path[None, :h], sc.exog]),
+        U,
+        sample=False,
+        with_var=False,
+        innovations=np.vstack([np.zeros((1, h)), sc.innovations]),
+    )
+    lo, hi = problem.band_path
+    return {
+        "weather": sc.exog,
+        "temperature": res.y[1:],
+        "mean_temperature": res.y[0],
+        "controls": u,
+        "lower": lo,
+        "upper": hi,
+        "violation": violation_probability(res.y[1:], lo, hi),
+    }
+
+
+# ------------------------------------------------------------- the room
+def violation_frequency(
+    room: npt.ArrayLike,
+    lower: npt.ArrayLike,
+    upper: npt.ArrayLike,
+    epsilon: float | None = None,
+) -> dict[str, float | None]:
+    """Realised frequency of steps outside the band, and its binomial tolerance.
+
+    Violations of neighbouring steps are correlated, so the tolerance uses an
+    effective number of independent steps, n_eff = n (1 - ρ₁)/(1 + ρ₁) with ρ₁
+    the lag-1 autocorrelation of the violation indicator (an AR(1) reading;
+    n_eff = n when it is not positive).
+
+    Parameters
+    ----------
+    room, lower, upper : arrays (n_steps,)
+        The room temperature the plant had and its comfort bounds.
+    epsilon : float, optional
+        The promised probability; the tolerance is two binomial standard
+        errors at ``epsilon``, sqrt(ε(1 - ε)/n_eff).
+
+    Returns
+    -------
+    dict
+        ``frequency``, ``n_steps``, ``n_violations``, ``n_eff``, ``rho1`` and,
+        with ``epsilon``, ``tolerance`` (2 standard errors, at least 0.02:
+        the ±2 pp target) and ``calibrated`` (1.0 / 0.0).
+    """
+    y = np.asarray(room, dtype=float)
+    v = ((y < np.asarray(lower)) | (y > np.asarray(upper))).astype(float)
+    n = v.size
+    if n < 2:
+        raise ValueError("need at least 2 steps for a violation frequency")
+    freq = float(v.mean())
+    d = v - freq
+    denom = float((d * d).sum())
+    rho = float((d[1:] * d[:-1]).sum() / denom) if denom > 0 else 0.0
+    n_eff = n * (1 - rho) / (1 + rho) if rho > 0 else float(n)
+    out: dict[str, float | None] = {
+        "frequency": freq,
+        "n_steps": float(n),
+        "n_violations": float(v.sum()),
+        "n_eff": float(n_eff),
+        "rho1": rho,
+    }
+    if epsilon is not None:
+        tol = max(0.02, 2.0 * math.sqrt(epsilon * (1 - epsilon) / max(n_eff, 1.0)))
+        out["tolerance"] = tol
+        out["calibrated"] = float(abs(freq - epsilon) <= tol)
+    return out

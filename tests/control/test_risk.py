@@ -1,0 +1,439 @@
+"""Scenario rollouts, the chance constraint and CVaR, and the risk-aware decision rule.
+
+The adjoint of every risk term is checked against autograd of the torch path
+(negative prices and tracking included). The chance constraint is checked
+where it binds: the MAP plan of a linear-Gaussian room, under fresh sampled
+rollouts of the same predictive, leaves the band with probability ε at the
+constrained steps, to a tolerance derived from the number of scenarios; a
+model whose scenarios are shrunk (an overconfident predictive) fails the same
+check.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from bayes_ccr.control import ControlProblem, ControlWeights, History, plan
+from bayes_ccr.control.adjoint import rollout_mean_vjp
+from bayes_ccr.control.risk import (
+    RiskSpec,
+    Scenarios,
+    check_method,
+    choose_draw,
+    prediction_factor,
+    scenario_fan,
+    violation_frequency,
+    violation_probability,
+)
+from bayes_ccr.control.rollout import rollout, rollout_torch
+from tests.control.conftest import LinearRoom
+from tests.control.test_adjoint import ToyRoom, _inputs, _rel_err, _spec
+from tests.seeds import seeded
+
+TOL = 1e-9
+
+
+class LeanRoom(LinearRoom):
+    """The linear room with its mean's gradient (so forward_vjp exists)."""
+
+    def predict_mean(self, X):
+        return self._mean(np.asarray(X, dtype=float))
+
+    def mean_and_grad(self, X):
+        X = np.asarray(X, dtype=float)
+        g = np.zeros_like(X)
+        g[:, 0], g[:, 1], g[:, 2], g[:, 3] = self.a, self.b, self.c, 1 - self.a
+        return self._mean(X), g
+
+
+# ------------------------------------------------------------ innovations
+def test_innovations_are_added_before_feedback():
+    room = LinearRoom()
+    hist = History(y=np.array([19.0]), u=np.array([[0.3]]))
+    rng = np.random.default_rng(seeded(1))
+    exog = rng.uniform(-5, 5, (3, 10, 1))
+    U = rng.uniform(0, 2, (3, 10, 1))
+    innov = rng.normal(0, 0.1, (3, 10))
+    y = rollout(room, room.spec, hist, exog, U, sample=False, innovations=innov).y
+    # by hand: y_t = m(x_t) + innov_t, fed back
+    ref = np.empty((3, 10))
+    prev_y, prev_u = np.full(3, 19.0), np.full(3, 0.3)
+    for t in range(10):
+        x = np.c_[exog[:, t, 0], U[:, t, 0], prev_u, prev_y]
+        ref[:, t] = room._mean(x) + innov[:, t]
+        prev_y, prev_u = ref[:, t], U[:, t, 0]
+    np.testing.assert_allclose(y, ref, rtol=0, atol=1e-12)
+    yt, _ = rollout_torch(
+        room, room.spec, hist, exog, torch.tensor(U), innovations=innov
+    )
+    np.testing.assert_allclose(yt.numpy(), ref, rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="innovations must be finite and of shape"):
+        rollout(room, room.spec, hist, exog, U, sample=False, innovations=innov[:2])
+    with pytest.raises(ValueError, match="innovations go with sample=False"):
+        rollout(room, room.spec, hist, exog, U, sample=True, innovations=innov)
+
+
+def test_adjoint_with_innovations_equals_autograd():
+    spec = _spec(2, 3, 1)
+    model = ToyRoom(spec, "tanh", seed=seeded(1))
+    hist, exog, U, gT, gf = _inputs(spec, n=5, h=30, seed=seeded(2))
+    innov = np.random.default_rng(seeded(3)).normal(0, 0.2, (5, 30))
+    T, _, vjp = rollout_mean_vjp(model, spec, hist, exog, U, innovations=innov)
+    ref = rollout(model, spec, hist, exog, U, sample=False, innovations=innov)
+    np.testing.assert_array_equal(T, ref.y)
+    Ut = torch.tensor(U, requires_grad=True)
+    Tt, _, ft = rollout_torch(
+        model, spec, hist, exog, Ut, return_features=True, innovations=innov
+    )
+    ((Tt * torch.tensor(gT)).sum() + (ft * torch.tensor(gf)).sum()).backward()
+    assert _rel_err(vjp(gT, gf), Ut.grad.numpy()) < TOL
+    # the innovations matter: without them the path differs
+    assert np.abs(T - rollout_mean_vjp(model, spec, hist, exog, U)[0]).max() > 0.05
+
+
+# --------------------------------------------------------------- the spec
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"epsilon": 0.0}, r"epsilon must lie in \(0, 1\)"),
+        ({"epsilon": 1.0}, r"epsilon must lie in \(0, 1\)"),
+        ({"epsilon": -0.1}, r"epsilon must lie in \(0, 1\)"),
+        ({"epsilon": float("nan")}, r"epsilon must lie in \(0, 1\)"),
+        ({"alpha": 1.2}, r"alpha must lie in \(0, 1\)"),
+        ({"n_scenarios": 3}, "n_scenarios must be an integer >= 4"),
+        ({"objective": "var"}, "risk objective must be one of chance, cvar"),
+        ({"lead_steps": 0}, "lead_steps must be an integer >= 1 or None"),
+        ({"softness": 0.0}, "softness must be positive"),
+    ],
+)
+def test_bad_risk_spec(kw, match):
+    with pytest.raises(ValueError, match=match):
+        RiskSpec(**kw)
+
+
+def _risk_problem(spec, risk, *, price=0.2, tracking_weights=None, n_paths=3, seed=0):
+    model = ToyRoom(spec, "tanh", seed=seed)
+    model.hi[spec.n_exogenous : spec.n_features - spec.y_lags] = 1.2
+    rng = np.random.default_rng(seed)
+    hist = History(
+        y=np.full(spec.y_lags, 19.0),
+        u=rng.uniform(0, 1, (spec.u_lags, spec.n_controls)),
+    )
+    base = np.c_[np.linspace(-2, 6, 40), np.linspace(0, 1, 40)]
+    paths = base[None] + rng.normal(0, 0.5, (n_paths, 40, 2))
+    return ControlProblem(
+        model=model,
+        forecast=paths,
+        setpoint=np.r_[np.full(8, 17.5), np.full(24, 21.0)],
+        bounds=(0.0, 2.0),
+        horizon=32,
+        blocking=4,
+        history=hist,
+        weights=tracking_weights or ControlWeights(smoothness=0.7, guard=3.0),
+        comfort_band=(-0.5, 0.5),
+        price=price,
+        risk=risk,
+    )
+
+
+def test_layout_noise_and_observations_agree():
+    spec = _spec(2, 2, 1)
+    chance = _risk_problem(spec, RiskSpec(n_scenarios=6, lead_steps=10))
+    lay = chance.residual_layout()
+    assert "temperature" not in lay
+    assert lay["risk_lower"].stop - lay["risk_lower"].start == 10
+    assert "band" in lay  # the mean path's band stays, alone after L
+    theta = np.full((2, chance.n_params), 0.7)
+    y = chance.forward(theta)
+    n_obs = max(s.stop for s in lay.values())
+    assert y.shape == (2, n_obs)
+    assert chance.observations().shape == chance.noise_std().shape == (n_obs,)
+    np.testing.assert_array_equal(chance.noise_std()[lay["risk_upper"]], 0.02)
+    kept = _risk_problem(spec, RiskSpec(n_scenarios=6, tracking=True))
+    assert "temperature" in kept.residual_layout()
+    cvar = _risk_problem(spec, RiskSpec(objective="cvar", n_scenarios=6))
+    sl = cvar.residual_layout()["risk_cvar"]
+    assert sl.stop - sl.start == 1
+
+
+@pytest.mark.parametrize("objective", ["chance", "cvar"])
+@pytest.mark.parametrize("tracking", [False, True])
+@pytest.mark.parametrize("price", ["positive", "negative"])
+def test_risk_forward_vjp_equals_autograd(objective, tracking, price):
+    spec = _spec(2, 2, 1)
+    prices = 0.1 + 0.2 * np.sin(np.linspace(0.0, 2 * np.pi, 32))
+    risk = RiskSpec(
+        objective=objective,
+        n_scenarios=7,
+        tracking=tracking,
+        alpha=0.7,
+        lead_steps=20,
+        seed=seeded(4),
+    )
+    cp = _risk_problem(spec, risk, price=prices if price == "negative" else 0.2)
+    rng = np.random.default_rng(seeded(5))
+    theta = rng.uniform(0.0, 2.0, (5, cp.n_params))
+    theta[0, :3] = 0.0
+    Y, vjp = cp.forward_vjp(theta)
+    np.testing.assert_allclose(Y, cp.forward(theta), rtol=1e-12, atol=1e-12)
+    tt = torch.tensor(theta, requires_grad=True)
+    Yt = cp.torch_forward(tt)
+    # torch floors sqrt at 1e-12 inside (CVaR), numpy at the clip: ~1e-6 apart at 0
+    np.testing.assert_allclose(Yt.detach().numpy(), Y, rtol=0, atol=2e-6)
+    lay = cp.residual_layout()
+    risk_rows = [s for n, s in lay.items() if n.startswith("risk")]
+    active = np.concatenate([Y[:, s] for s in risk_rows], 1)
+    assert np.abs(active).max() > 0  # the risk term is exercised
+    G = rng.standard_normal(Y.shape)
+    (Yt * torch.tensor(G)).sum().backward()
+    assert _rel_err(vjp(G), tt.grad.numpy()) < 1e-8
+    # the risk rows alone, so their adjoint cannot hide behind the others
+    Gi = np.zeros_like(G)
+    for s in risk_rows:
+        Gi[:, s] = G[:, s]
+    tt.grad = None
+    (cp.torch_forward(tt) * torch.tensor(Gi)).sum().backward()
+    ref = tt.grad.numpy()
+    assert np.abs(ref).max() > 1e-6
+    assert _rel_err(vjp(Gi), ref) < 1e-8
+
+
+def test_scenarios_cycle_the_forecast_paths_and_stay_fixed():
+    spec = _spec(2, 2, 1)
+    cp = _risk_problem(spec, RiskSpec(n_scenarios=7, seed=seeded(6)), n_paths=3)
+    sc = cp.scenarios()
+    assert isinstance(sc, Scenarios)
+    assert sc.n == 7
+    counts = np.bincount(sc.paths, minlength=3)
+    assert counts.min() >= 2  # every path before any thrice
+    np.testing.assert_array_equal(sc.exog, cp.forecast[sc.paths, :32])
+    assert cp.scenarios() is sc  # drawn once: every forward sees the same
+    theta = np.full((1, cp.n_params), 0.5)
+    np.testing.assert_array_equal(cp.forward(theta), cp.forward(theta))
+    other = dataclasses.replace(cp, risk=cp.risk.reseeded(seeded(6) + 1))
+    assert np.abs(other.forward(theta) - cp.forward(theta)).max() > 0
+
+
+def test_prediction_factor_is_the_t_bound():
+    from scipy import stats
+
+    assert prediction_factor(0.05, 10**6) == pytest.approx(1.6449, abs=1e-3)
+    k16 = prediction_factor(0.05, 16)
+    assert k16 == pytest.approx(
+        -stats.t.ppf(0.05, 15) * math.sqrt(1 + 1 / 16), rel=1e-12
+    )
+    # Monte Carlo: P(new < mean - k sd) over many sets of 16 Gaussian draws
+    rng = np.random.default_rng(seeded(7))
+    x = rng.standard_normal((40000, 17))
+    mu, sd = x[:, :16].mean(1), x[:, :16].std(1, ddof=1)
+    p = float((x[:, 16] < mu - k16 * sd).mean())
+    assert abs(p - 0.05) < 4 * math.sqrt(0.05 * 0.95 / 40000)
+    # negative control: the plain Gaussian quantile overshoots ε at S = 16
+    p_plain = float((x[:, 16] < mu - 1.6449 * sd).mean())
+    assert p_plain - 0.05 > 4 * math.sqrt(0.05 * 0.95 / 40000)
+
+
+# ----------------------------------------------- the chance constraint binds
+def _binding_problem(seed: int, *, eps: float, shrink: float = 1.0):
+    # A leaky room (20 % of the gap to outside lost per step): each step's
+    # temperature costs energy, so the constraint binds at every step.
+    room = LeanRoom(a=0.2, noise_std=0.1)
+    room.hi = np.array([25.0, 3.0, 3.0, 25.0])
+    hist = History(y=np.array([20.3]), u=np.array([[1.2]]))
+    fc = np.full((16, 1), 15.0)
+    cp = ControlProblem(
+        model=room,
+        forecast=fc,
+        setpoint=20.5,
+        bounds=(0.0, 3.0),
+        horizon=16,
+        comfort_band=(-0.5, 2.5),
+        price=0.3,
+        weights=ControlWeights(energy=30.0),
+        history=hist,
+        risk=RiskSpec(epsilon=eps, n_scenarios=48, lead_steps=None, seed=seed),
+    )
+    if shrink != 1.0:  # an overconfident predictive: scenarios too narrow
+        sc = cp.scenarios()
+        cp._cache["scenarios"] = dataclasses.replace(
+            sc, innovations=shrink * sc.innovations, scale=shrink * sc.scale
+        )
+    return cp, room, hist, fc
+
+
+def _map(cp):
+    """The bounded-space MAP by L-BFGS-B on the numpy adjoint (a tight solve:
+    the check is of the objective, not of an optimiser's defaults)."""
+    from scipy import optimize
+
+    d, sd = cp.observations(), cp.noise_std()
+
+    def f(x):
+        Y, vjp = cp.forward_vjp(x[None])
+        r = (Y[0] - d) / sd
+        return 0.5 * float(r @ r), vjp((r / sd)[None])[0]
+
+    lo, hi = cp.control_bounds
+    res = optimize.minimize(
+        f,
+        np.full(cp.n_params, 1.5),
+        jac=True,
+        method="L-BFGS-B",
+        bounds=[(lo[0], hi[0])] * cp.n_params,
+        options={"maxiter": 2000, "ftol": 1e-14, "gtol": 1e-10},
+    )
+    return cp.expand(res.x)[0]
+
+
+def _realised(cp, room, hist, fc, u, seed):
+    T = rollout(
+        room,
+        room.spec,
+        hist,
+        fc,
+        np.broadcast_to(u, (20000, *u.shape)),
+        sample=True,
+        seed=seed,
+    ).y
+    lo, hi = cp.band_path
+    return violation_probability(T, lo, hi)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("eps", [0.05, 0.2])
+def test_chance_constraint_binds_at_epsilon(eps):
+    """The MAP plan's violation probability under the true predictive is ε.
+
+    Where it binds (every step here: heat costs, the room cools), the
+    t-prediction bound makes P(outside) = ε on average over scenario sets. For
+    one set of S scenarios the realised probability at a step varies by about
+    φ(z_ε) sqrt((1 + z²/2)/S); R independent sets average that down, the
+    20,000 fresh rollouts add a binomial error. Tolerance: 4 of those standard
+    errors together (each set counted as one draw, though its steps average
+    some of it out). Negative control: scenarios shrunk to a tenth of the
+    model's spread (an overconfident predictive) leave the band far more often.
+    """
+    from scipy import stats
+
+    R, S = 4, 48
+    z = stats.norm.ppf(1 - eps)
+    sd_set = stats.norm.pdf(z) * math.sqrt((1 + z * z / 2) / S)
+    tol = 4 * math.sqrt(sd_set**2 / R + eps * (1 - eps) / (20000 * R))
+    means, shrunk = [], []
+    for r in range(R):
+        cp, room, hist, fc = _binding_problem(seeded(100 + r), eps=eps)
+        u = _map(cp)
+        means.append(_realised(cp, room, hist, fc, u, seeded(200 + r))[2:-2].mean())
+        # the same plan on shrunk scenarios: overconfident
+        cq, *_ = _binding_problem(seeded(100 + r), eps=eps, shrink=0.1)
+        uq = _map(cq)
+        shrunk.append(_realised(cq, room, hist, fc, uq, seeded(300 + r))[2:-2].mean())
+    assert abs(np.mean(means) - eps) < tol, (means, tol)
+    assert np.mean(shrunk) - eps > tol, (shrunk, tol)
+
+
+# ------------------------------------------------------- decision rules
+def test_risk_decision_rule_applies_a_feasible_draw():
+    spec = _spec(2, 2, 1)
+    risk = RiskSpec(n_scenarios=8, seed=seeded(8), lead_steps=12)
+    cp = dataclasses.replace(
+        _risk_problem(spec, risk, tracking_weights=ControlWeights(energy=20.0)),
+        decision="risk",
+    )
+    p = plan(cp, "esmda", seed=seeded(9), n_members=40)
+    assert p.chosen is not None
+    np.testing.assert_array_equal(p.first_control(), p.controls[p.chosen, 0])
+    np.testing.assert_array_equal(p.control_at(3), p.controls[p.chosen, 3])
+    info = p.decision_info
+    assert info["n_candidates"] == 40
+    if info["n_feasible"]:
+        assert info["max_hinge_k"] == 0.0
+    d = p.to_dict()
+    assert d["decision"] == "risk"
+    assert d["risk"]["epsilon"] == 0.05
+    # the median rule still works on the same plan
+    np.testing.assert_allclose(
+        p.first_control("median"), np.median(p.controls[:, 0], axis=0)
+    )
+    # chosen again by hand: the same draw on the same fresh scenarios
+    flat = p.posterior.draws.reshape(-1, cp.n_params)
+    idx, _ = choose_draw(cp, flat, seed=seeded(10))
+    assert 0 <= idx < len(flat)
+
+
+def test_risk_rule_needs_a_risk_term(room, history, forecast):
+    with pytest.raises(ValueError, match="decision 'risk' needs a risk term"):
+        ControlProblem(
+            model=room,
+            forecast=forecast,
+            setpoint=21.0,
+            bounds=(0.0, 2.0),
+            horizon=16,
+            history=history,
+            decision="risk",
+        )
+    with pytest.raises(ValueError, match="decision must be one of"):
+        ControlProblem(
+            model=room,
+            forecast=forecast,
+            setpoint=21.0,
+            bounds=(0.0, 2.0),
+            horizon=16,
+            history=history,
+            decision="mode",
+        )
+
+
+def test_method_that_cannot_honour_a_chance_constraint_is_refused():
+    risk = RiskSpec()
+    with pytest.raises(ValueError, match="cannot be honoured by laplace"):
+        check_method("laplace", {"correction": None}, risk)
+    check_method("laplace", {}, risk)  # the IMH correction targets the posterior
+    check_method("lm_ies", {}, risk)
+    check_method("laplace", {"correction": None}, None)  # no risk term, no refusal
+    from bayes_ccr.control.mpc import MPCSettings
+
+    with pytest.raises(ValueError, match="cannot be honoured"):
+        MPCSettings(method="laplace", method_settings={"correction": None}, risk=risk)
+    with pytest.raises(ValueError, match="summary 'risk' needs a risk term"):
+        MPCSettings(summary="risk")
+
+
+def test_scenario_fan_shapes():
+    spec = _spec(2, 2, 1)
+    cp = _risk_problem(spec, RiskSpec(n_scenarios=6, seed=seeded(11)))
+    p = plan(cp, "esmda", seed=seeded(12), n_members=20)
+    fan = scenario_fan(p)
+    assert fan["weather"].shape == (6, 32, 2)
+    assert fan["temperature"].shape == (6, 32)
+    assert fan["violation"].shape == (32,)
+    plain = dataclasses.replace(cp, risk=None)
+    fan2 = scenario_fan(plan(plain, "esmda", seed=1, n_members=20), n_scenarios=5)
+    assert fan2["temperature"].shape == (5, 32)
+
+
+# ------------------------------------------------------- the room's record
+def test_violation_frequency_and_its_tolerance():
+    rng = np.random.default_rng(seeded(13))
+    n = 4000
+    lo, hi = np.zeros(n), np.full(n, 10.0)
+    v = rng.random(n) < 0.05
+    room = np.where(v, -1.0, 5.0)
+    out = violation_frequency(room, lo, hi, 0.05)
+    assert out["frequency"] == pytest.approx(v.mean())
+    assert abs(out["rho1"]) < 4 / math.sqrt(n)
+    assert out["n_eff"] == pytest.approx(n, rel=0.2)
+    assert out["calibrated"] == 1.0
+    # runs of 8 equal steps: fewer independent steps, a wider tolerance
+    runs = np.repeat(rng.random(n // 8) < 0.05, 8)
+    out8 = violation_frequency(np.where(runs, -1.0, 5.0), lo, hi, 0.05)
+    assert out8["n_eff"] < n / 4
+    assert out8["tolerance"] >= out["tolerance"]
+    # negative control: a controller that leaves the band 3 times as often
+    bad = np.where(rng.random(n) < 0.15, -1.0, 5.0)
+    assert violation_frequency(bad, lo, hi, 0.05)["calibrated"] == 0.0
