@@ -197,7 +197,8 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer draws")
     parser.add_argument("--part", choices=["a", "b", "both"], default="both")
-    args = parser.parse_args(argv)
+    # parse_known_args: `python -m benchmarks sampler` leaves its own argv.
+    args, _ = parser.parse_known_args(argv)
     import torch
 
     torch.set_num_threads(1)
