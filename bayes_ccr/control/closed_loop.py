@@ -9,7 +9,9 @@ One cost definition for every controller:
 
     total_cost = energy_cost + DISCOMFORT_PRICE · discomfort_kh
 
-with ``energy_cost`` the electricity bill under the scenario's price (currency),
+with ``energy_cost`` the electricity bill under the scenario's price (the
+time-of-use tariff, or a price series given by ``prices``: a CSV or one of
+BOPTEST's profiles, :mod:`bayes_ccr.plant.prices`; currency),
 ``discomfort_kh`` the K·h outside the comfort band, and ``DISCOMFORT_PRICE``
 (currency per K·h) documented below.
 """
@@ -20,7 +22,7 @@ import json
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +60,7 @@ CONTROLLERS = (
     "pi",
     "oracle",
     "ccr-nm",
+    "ccr-paper",
     "ccr-ies",
     "ccr-esmda",
     "ccr-chees",
@@ -66,6 +69,7 @@ CONTROLLERS = (
 )
 _METHOD = {
     "ccr-nm": "nelder_mead",
+    "ccr-paper": "nelder_mead",
     "ccr-ies": "lm_ies",
     "ccr-esmda": "esmda",
     "ccr-chees": "chees",
@@ -126,6 +130,21 @@ class ClosedLoopConfig:
     keep_plans : which full CCR-MPC plans the controller keeps (see
         :class:`~bayes_ccr.control.mpc.MPCSettings`; default none, the
         per-step records are always kept).
+    prices : None (the scenario's time-of-use tariff), a BOPTEST profile
+        (``constant``, ``dynamic``, ``highly_dynamic``) or a price CSV path
+        (``path.csv`` or ``path.csv:column``); the same for every controller.
+    decision : the CCR-MPC decision rule, ``median``, ``mean``, ``map`` or
+        ``risk`` (:mod:`bayes_ccr.control.risk`; needs a risk term).
+    epsilon : a chance constraint P(outside the comfort band) <= epsilon per
+        step in place of the comfort terms (CCR controllers; None: none).
+    cvar_alpha : the CVaR_alpha of discomfort in place of the comfort terms
+        (CCR controllers; not with ``epsilon``).
+    n_scenarios : scenario rollouts per plan of a risk term.
+    risk_tracking : keep the setpoint-tracking term beside the risk term.
+
+    ``ccr-paper`` is the paper's deterministic recipe: the model with hard
+    gating (argmax cluster), Nelder-Mead, the forecast mean (no sample paths)
+    and no model variance in the tracking weight.
     """
 
     weather: str = "greensboro"
@@ -149,6 +168,12 @@ class ClosedLoopConfig:
     heat_pump_size: float | None = None
     heat_pump_p_min: float = 0.0
     keep_plans: bool | int = False
+    prices: str | None = None
+    decision: str = "median"
+    epsilon: float | None = None
+    cvar_alpha: float | None = None
+    n_scenarios: int = 16
+    risk_tracking: bool = False
 
     def __post_init__(self) -> None:
         if self.controller not in CONTROLLERS:
@@ -170,6 +195,60 @@ class ClosedLoopConfig:
         # Built once here so that a bad house fails on construction, naming the field.
         self.make_building()
         self.make_heat_pump()
+        self._check_risk()
+
+    def _check_risk(self) -> None:
+        from bayes_ccr.control.risk import DECISIONS, check_method
+
+        if self.decision not in DECISIONS:
+            raise ValueError(
+                f"decision must be one of {', '.join(DECISIONS)}, got {self.decision!r}"
+            )
+        if self.epsilon is not None and self.cvar_alpha is not None:
+            raise ValueError("give epsilon (chance constraint) or cvar_alpha, not both")
+        risk = self.risk_spec()
+        if risk is not None and self.controller not in _METHOD:
+            raise ValueError(
+                f"a risk term (epsilon / cvar_alpha) needs a CCR controller, "
+                f"not {self.controller}"
+            )
+        if self.decision == "risk" and risk is None:
+            raise ValueError("decision 'risk' needs epsilon or cvar_alpha")
+        if risk is not None:
+            check_method(_METHOD[self.controller], self.method_settings, risk)
+        if self.prices is not None:
+            self.make_scenario()  # a bad price file fails here, naming the row
+
+    def risk_spec(self) -> Any:
+        """The :class:`~bayes_ccr.control.risk.RiskSpec` of this run, or None."""
+        from bayes_ccr.control.risk import RiskSpec
+
+        if self.epsilon is not None:
+            return RiskSpec(
+                objective="chance",
+                epsilon=self.epsilon,
+                n_scenarios=self.n_scenarios,
+                tracking=self.risk_tracking,
+            )
+        if self.cvar_alpha is not None:
+            return RiskSpec(
+                objective="cvar",
+                alpha=self.cvar_alpha,
+                n_scenarios=self.n_scenarios,
+                cvar_weight=DISCOMFORT_PRICE,
+                tracking=self.risk_tracking,
+            )
+        return None
+
+    def make_scenario(self, step: Any = "15min") -> Any:
+        """The :class:`~bayes_ccr.plant.Scenario` of this run (its prices)."""
+        from bayes_ccr.plant import Scenario
+
+        if self.prices is None:
+            return Scenario()
+        from bayes_ccr.plant.prices import load_prices
+
+        return Scenario(prices=load_prices(self.prices, control_step=step))
 
     def make_building(self) -> Any:
         """The :class:`~bayes_ccr.plant.RCBuilding` of this run."""
@@ -316,6 +395,18 @@ def make_forecast_source(
     return ForecasterSource(fc, ext, columns, n_samples=n_samples)
 
 
+def hard_gated(model: DynamicModel) -> DynamicModel:
+    """A copy of ``model`` whose CCR estimator gates hard (argmax cluster)."""
+    import copy
+
+    est = getattr(model, "estimator", None)
+    if est is None or not hasattr(est, "set_params"):
+        raise ValueError("ccr-paper needs a CCR model (hard gating of its clusters)")
+    out = copy.deepcopy(model)
+    out.estimator.set_params(gating="hard")
+    return out
+
+
 def check_model_columns(model: DynamicModel, spec: LagSpec) -> None:
     """Raise a clear error when a loaded model was fitted on other columns."""
     if model.spec != spec:
@@ -340,7 +431,7 @@ def run_closed_loop_experiment(
     receives the ``controller``, the ``plant`` and its ``history`` (for reports).
     """
     from bayes_ccr.data.weather import load_weather
-    from bayes_ccr.plant import PIController, Plant, Scenario, Thermostat
+    from bayes_ccr.plant import PIController, Plant, Thermostat
 
     weather = load_weather(config.weather)
     t0 = start_time(config.start, weather)
@@ -355,7 +446,11 @@ def run_closed_loop_experiment(
         )
     hp = config.make_heat_pump()
     building = config.make_building()
-    scenario = Scenario()
+    scenario = config.make_scenario(step)
+    if scenario.prices is not None:  # the window and the last plan's horizon
+        scenario.prices.at(
+            pd.DatetimeIndex(t0 + step * np.arange(n_steps + config.horizon))
+        )
     plant = Plant(building, hp, weather, scenario, start=t0, seed=config.seed + 1)
     name = config.controller
     fit_info: dict[str, Any] = {}
@@ -392,18 +487,31 @@ def run_closed_loop_experiment(
         else:
             check_model_columns(model, default_spec())
             fit_info = {"fitted_here": False}
+        weights, n_paths = config.weights, 30
+        if name == "ccr-paper":
+            # The paper's recipe: hard CCR, a point forecast, no model variance.
+            model = hard_gated(model)
+            weights = replace(weights, model_variance=False)
+            n_paths = 0
         settings = MPCSettings(
             horizon=config.horizon,
             blocking=config.blocking,
             method=_METHOD[name],
             method_settings=dict(config.method_settings),
-            weights=config.weights,
+            weights=weights,
             replan_every=config.replan_every,
             warm_start=config.warm_start,
             keep_plans=config.keep_plans,
+            risk=config.risk_spec(),
+            summary=config.decision,
         )
         source = make_forecast_source(
-            config.forecast, weather, t0, model.spec.exogenous, seed=config.seed
+            config.forecast,
+            weather,
+            t0,
+            model.spec.exogenous,
+            seed=config.seed,
+            n_samples=max(n_paths, config.n_scenarios if settings.risk else 0),
         )
         controller = CCRMPC(
             model,
@@ -455,9 +563,19 @@ def score(
             if "lead1_lo90" in r
         ]
         coverage = float(np.mean(hits)) if hits else None
+    from bayes_ccr.control.risk import violation_frequency
+
+    scored = violation_frequency(
+        history["room_temperature"].to_numpy(),
+        history["comfort_lower"].to_numpy(),
+        history["comfort_upper"].to_numpy(),
+        getattr(config, "epsilon", None),
+    )
     return {
         "controller": config.controller,
         "config": jsonable(asdict(config)),
+        "prices": getattr(plant.scenario.prices, "name", "time-of-use tariff"),
+        "violation": scored,
         "discomfort_kh": k["tdis_tot"],
         "discomfort_mse": k["discomfort"],
         "energy_kwh": k["energy_kwh"],

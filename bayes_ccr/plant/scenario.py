@@ -9,7 +9,9 @@ Defaults (all configurable):
   BOPTEST where the unoccupied upper bound is loose: a room cooling down from
   21 °C after 22:00 is no discomfort.
 * Time-of-use electricity price (currency units per kWh): 0.30 from 07:00 to
-  23:00 ("peak"), 0.15 otherwise.
+  23:00 ("peak"), 0.15 otherwise; or a price series (``prices``: any CSV with
+  a time column, or BOPTEST's profiles, :mod:`bayes_ccr.plant.prices`), which
+  may go negative.
 * Internal gains (people, appliances): 0.4 kW during the day hours, 0.2 kW at
   night (about 3.3 and 1.7 W/m² on 120 m²).
 * Sensor noise: Gaussian, standard deviation 0.1 K, on the room temperature.
@@ -20,7 +22,8 @@ Hours are local standard time, as in :func:`bayes_ccr.data.weather.load_weather`
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -57,6 +60,9 @@ class Scenario:
         Internal gains (kW), >= 0.
     noise_std : float
         Standard deviation of the sensor noise (K), >= 0.
+    prices : PriceSeries or None
+        A price series in place of the time-of-use tariff
+        (:func:`bayes_ccr.plant.prices.load_prices`); None: the tariff.
     """
 
     setpoint_day: float = 21.0
@@ -72,9 +78,18 @@ class Scenario:
     gains_day: float = 0.4
     gains_night: float = 0.2
     noise_std: float = 0.1
+    prices: Any = field(default=None)
 
     def __post_init__(self) -> None:
+        from bayes_ccr.plant.prices import PriceSeries
+
+        if self.prices is not None and not isinstance(self.prices, PriceSeries):
+            raise ValueError(
+                f"prices must be a PriceSeries or None, got {self.prices!r}"
+            )
         for f in fields(self):
+            if f.name == "prices":
+                continue
             v = getattr(self, f.name)
             if not isinstance(v, int | float) or not math.isfinite(v):
                 raise ValueError(f"{f.name} must be a finite number, got {v!r}")
@@ -113,7 +128,13 @@ class Scenario:
         return lower, np.maximum(upper, lower)
 
     def price(self, index: pd.DatetimeIndex) -> np.ndarray:
-        """Electricity price per kWh at each time."""
+        """Electricity price per kWh at each time (of the step starting there).
+
+        With ``prices``, NaN where the series does not reach (a plant prices its
+        whole weather year up front; a run checks its own window).
+        """
+        if self.prices is not None:
+            return self.prices.at(pd.DatetimeIndex(index), outside="nan")
         peak = _in_hours(pd.DatetimeIndex(index), self.peak_start, self.peak_end)
         return np.where(peak, self.price_peak, self.price_offpeak)
 
