@@ -187,7 +187,7 @@ def rollout_mean_vjp(
     grads[:, dead] = 0.0
     # D[t, j-1] = ∂y_{t+j}/∂(y lag j of step t+j): the recursion's coefficients.
     D = np.zeros((h, K, n))
-    for j in range(1, K + 1):
+    for j in range(1, min(K, h - 1) + 1):
         D[: h - j, j - 1] = grads[j:, :, yc + j - 1]
 
     def vjp(gT: npt.ArrayLike, gfeats: npt.ArrayLike | None = None) -> np.ndarray:
@@ -205,7 +205,7 @@ def rollout_mean_vjp(
                 )
             gx = np.where(dead[:, None, None], 0.0, gx).transpose(1, 0, 2)
             c = c.copy()
-            for j in range(1, K + 1):  # y lag j of step s is y_{s-j}
+            for j in range(1, min(K, h - 1) + 1):  # y lag j of step s is y_{s-j}
                 c[: h - j] += gx[j:, :, yc + j - 1]
         lam = np.zeros((h + K, n))
         if K == 0:
@@ -221,7 +221,8 @@ def rollout_mean_vjp(
         if gx is not None:
             A += gx[:, :, E:yc]
         gU = A[:, :, :C].copy()
-        for j in range(1, L + 1):  # u lag j of step s is u_{s-j}
+        # A lag as long as the horizon reaches no planned control (h - j <= 0).
+        for j in range(1, min(L, h - 1) + 1):  # u lag j of step s is u_{s-j}
             gU[: h - j] += A[j:, :, j * C : (j + 1) * C]
         gU = gU.transpose(1, 0, 2).copy()
         gU[dead] = np.nan

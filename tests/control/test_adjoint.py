@@ -183,6 +183,18 @@ def test_toy_adjoint_equals_autograd(spec, kind):
         assert _rel_err(gU, gU_ref) < TOL
 
 
+@pytest.mark.parametrize("h", [1, 2, 3])
+def test_horizon_shorter_than_the_lags(h):
+    """Lags as long as the horizon reach no planned control (once a crash)."""
+    spec = _spec(3, 3, 1, delay=1)
+    model = ToyRoom(spec, "tanh", seed=seeded(6))
+    hist, exog, U, gT, gf = _inputs(spec, n=3, h=h, seed=seeded(7))
+    T, _, vjp = rollout_mean_vjp(model, spec, hist, exog, U)
+    for g_feats in (None, gf):
+        _, gU_ref = _autograd(model, spec, hist, exog, U, gT, g_feats)
+        assert _rel_err(vjp(gT, g_feats), gU_ref) < TOL
+
+
 @pytest.mark.parametrize("spec", SPECS[:3], ids=["K2L3C1", "K3L2C2", "K2L1C2d0"])
 def test_toy_adjoint_equals_finite_differences(spec):
     """Directional derivatives of the numpy rollout by central differences."""
