@@ -31,6 +31,7 @@ from bayes_ccr.commands.planning import (
     method_settings,
     warmup_steps,
 )
+from bayes_ccr.commands.risk_options import check_risk_options
 
 __all__ = ["closed_loop", "control"]
 
@@ -77,6 +78,44 @@ def closed_loop(
     train_days: Annotated[
         float, typer.Option(help="Days of emulator data to fit on.")
     ] = 28.0,
+    prices: Annotated[
+        str | None,
+        typer.Option(
+            help="Electricity prices: constant | dynamic | highly_dynamic "
+            "(BOPTEST's profiles) or a CSV with a time column (path, or "
+            "path.csv:column); default: the time-of-use tariff."
+        ),
+    ] = None,
+    epsilon: Annotated[
+        float | None,
+        typer.Option(
+            help="Chance constraint: P(outside the comfort band) <= EPSILON at "
+            "each step, in (0, 1), in place of setpoint tracking."
+        ),
+    ] = None,
+    cvar_alpha: Annotated[
+        float | None,
+        typer.Option(
+            "--cvar-alpha", help="CVaR_alpha of discomfort instead, in (0, 1)."
+        ),
+    ] = None,
+    scenarios: Annotated[
+        int, typer.Option(help="Scenario rollouts per plan of a risk term.")
+    ] = 16,
+    decision: Annotated[
+        str,
+        typer.Option(
+            help="median | mean | map | risk (the most probable draw that keeps "
+            "the risk term on fresh scenarios)."
+        ),
+    ] = "median",
+    energy_weight: Annotated[
+        float | None,
+        typer.Option(
+            "--energy-weight",
+            help="Weight on the energy cost (default 1; 30 with a risk term).",
+        ),
+    ] = None,
     seed: Annotated[
         int, typer.Option(help="Seed of data, model, plant noise, planner.")
     ] = 0,
@@ -126,6 +165,7 @@ def closed_loop(
     check_count("--seed", seed, 0)
     fitted = None if model is None else load_plant_model(model)
     settings: dict[str, Any] = {}
+    method = None
     if ccr:
         from bayes_ccr.control.closed_loop import _METHOD
 
@@ -134,6 +174,16 @@ def closed_loop(
             method, members=members, draws=draws, chains=chains, max_iter=max_iter
         )
         check_gradients(method, fitted, model)
+    risk = check_risk_options(
+        method=method,
+        settings=settings,
+        epsilon=epsilon,
+        cvar_alpha=cvar_alpha,
+        scenarios=scenarios,
+        decision=decision,
+        energy_weight=energy_weight,
+        prices=prices,
+    )
     try:
         cfg = ClosedLoopConfig(
             weather=weather,
@@ -148,6 +198,12 @@ def closed_loop(
             expert=expert,
             forecast=forecast,
             seed=seed,
+            weights=risk["weights"],
+            prices=prices,
+            decision=decision,
+            epsilon=epsilon,
+            cvar_alpha=cvar_alpha,
+            n_scenarios=scenarios,
         )
     except ValueError as exc:
         fail(str(exc))
@@ -191,6 +247,7 @@ def closed_loop(
     for key in (
         "discomfort_kh",
         "energy_kwh",
+        "energy_cost",
         "total_cost",
         "coverage_90",
         "step_time_median_s",
@@ -199,6 +256,9 @@ def closed_loop(
         typer.echo(
             f"  {key:20s} {v:.3f}" if isinstance(v, float) else f"  {key:20s} {v}"
         )
+    v = res["violation"]
+    promise = "" if epsilon is None else f" (promised <= {epsilon:g})"
+    typer.echo(f"  {'outside the band':20s} {v['frequency']:.3f} of steps{promise}")
 
 
 def control(
@@ -244,14 +304,53 @@ def control(
     forecast: Annotated[
         str, typer.Option(help="xgboost | persistence | perfect.")
     ] = "xgboost",
+    prices: Annotated[
+        str | None,
+        typer.Option(
+            help="Electricity prices: constant | dynamic | highly_dynamic "
+            "(BOPTEST's profiles) or a CSV with a time column (path, or "
+            "path.csv:column); default: the time-of-use tariff."
+        ),
+    ] = None,
+    epsilon: Annotated[
+        float | None,
+        typer.Option(
+            help="Chance constraint: P(outside the comfort band) <= EPSILON at "
+            "each step, in (0, 1), in place of setpoint tracking."
+        ),
+    ] = None,
+    cvar_alpha: Annotated[
+        float | None,
+        typer.Option(
+            "--cvar-alpha", help="CVaR_alpha of discomfort instead, in (0, 1)."
+        ),
+    ] = None,
+    scenarios: Annotated[
+        int, typer.Option(help="Scenario rollouts per plan of a risk term.")
+    ] = 16,
+    decision: Annotated[
+        str,
+        typer.Option(
+            help="median | mean | map | risk (the most probable draw that keeps "
+            "the risk term on fresh scenarios)."
+        ),
+    ] = "median",
+    energy_weight: Annotated[
+        float | None,
+        typer.Option(
+            "--energy-weight",
+            help="Weight on the energy cost (default 1; 30 with a risk term).",
+        ),
+    ] = None,
     seed: Annotated[int, typer.Option(help="Seed.")] = 0,
     config: Annotated[Path | None, ConfigOption()] = None,
 ) -> None:
     """Plan one horizon: a posterior over the heat-pump power trajectory.
 
     Writes OUT/plan.json (method, control_bands, temperature_intervals,
-    setpoint, bounds, n_forward_evals, wall_time_s) and OUT/posterior.nc, both
-    renamed into place once both are written. Options are checked first.
+    setpoint, bounds, n_forward_evals, wall_time_s, decision, risk,
+    applied_first_control) and OUT/posterior.nc, both renamed into place once
+    both are written. Options are checked first.
     """
     from bayes_ccr.control.closed_loop import start_time
     from bayes_ccr.control.planning import METHODS
@@ -280,6 +379,16 @@ def control(
     for m in (method, *others):
         check_gradients(m, fitted, model)
     settings = method_settings(method, members=members, draws=draws, chains=chains)
+    risk = check_risk_options(
+        method=method,
+        settings=settings,
+        epsilon=epsilon,
+        cvar_alpha=cvar_alpha,
+        scenarios=scenarios,
+        decision=decision,
+        energy_weight=energy_weight,
+        prices=prices,
+    )
     wx = load_weather_or_fail(weather)
     step = wx.index[1] - wx.index[0]
     check_model_step(fitted, step, f"the weather {weather!r}")
@@ -301,6 +410,7 @@ def control(
             blocking=blocking,
             forecast=forecast,
             seed=seed,
+            **risk,
         )
         agr = None
         if others:

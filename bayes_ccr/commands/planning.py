@@ -172,10 +172,16 @@ def plan_at(
     forecast: str,
     seed: int,
     train_days: float = 28.0,
+    risk: Any = None,
+    decision: str = "median",
+    weights: Any = None,
+    prices: str | None = None,
 ) -> Plan:
     """Fit (or take) a model, take the measured past from the emulator, and plan.
 
     ``weather`` and ``origin`` come checked from the command (the horizon fits).
+    ``risk``, ``decision``, ``weights`` and ``prices`` come from
+    :func:`~bayes_ccr.commands.risk_options.check_risk_options`.
     """
     import typer
 
@@ -212,13 +218,29 @@ def plan_at(
     y_past = past[spec.target].to_numpy()[-spec.y_lags :]
     u_col = past[list(spec.controls)].to_numpy()
     u_past = u_col[len(u_col) - 1 - spec.u_lags : len(u_col) - 1]
-    source = make_forecast_source(forecast, wx, origin, spec.exogenous, seed=seed)
-    settings_obj = MPCSettings(horizon=horizon, blocking=blocking, method=method)
+    n_paths = 30 if risk is None else max(30, risk.n_scenarios)
+    source = make_forecast_source(
+        forecast, wx, origin, spec.exogenous, seed=seed, n_samples=n_paths
+    )
+    extra = {} if weights is None else {"weights": weights}
+    settings_obj = MPCSettings(
+        horizon=horizon,
+        blocking=blocking,
+        method=method,
+        risk=risk,
+        summary=decision,
+        **extra,
+    )
+    scenario = Scenario()
+    if prices is not None:
+        from bayes_ccr.plant.prices import load_prices
+
+        scenario = Scenario(prices=load_prices(prices, control_step=step))
     rng = np.random.default_rng(seed)
     problem = problem_at(
         model,
         source,
-        Scenario(),
+        scenario,
         origin=origin,
         step=step,
         y_past=y_past,
