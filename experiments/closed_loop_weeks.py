@@ -2,9 +2,11 @@
 
 Run: ``OMP_NUM_THREADS=1 python -m experiments.closed_loop_weeks``
 (options: ``--sites greensboro sandpoint --days 7 --controllers thermostat pi
-oracle ccr-ies ccr-esmda``; ``--seeds N`` repeats every run with N seeds and
-reports means; ``--scheduler local|ADDRESS`` spreads the runs over a dask
-cluster, ``--workers K``, default ``none``: one after the other here)
+oracle ccr-ies ccr-esmda`` (also ccr-chees, ccr-laplace, ccr-nuts, ccr-nm, with
+the settings of :data:`SETTINGS`); ``--replan-every K`` plans every K steps;
+``--seeds N`` repeats every run with N seeds and reports means;
+``--scheduler local|ADDRESS`` spreads the runs over a dask cluster,
+``--workers K``, default ``none``: one after the other here)
 
 For each site the week starts at the first day of its BOPTEST-style peak-heating
 window (coldest 14 days of the TMY year after a 7-day warm-up). Each CCR
@@ -25,6 +27,19 @@ import argparse
 import json
 import time
 from pathlib import Path
+
+#: Inverse-method settings per controller. The samplers restart each step from
+#: the previous step's posterior shifted by one step (warm start), which is what
+#: lets a short warm-up do: ChEES-HMC 32 chains x (30 warm-up + 10 kept) draws;
+#: NUTS and Nelder-Mead are the slow references (run them with --replan-every).
+SETTINGS: dict[str, dict[str, int]] = {
+    "ccr-ies": {"n_members": 100, "max_iter": 10},
+    "ccr-esmda": {"n_members": 100},
+    "ccr-chees": {"n_chains": 32, "n_warmup": 30, "n_draws": 10},
+    "ccr-laplace": {"n_draws": 400},
+    "ccr-nuts": {"n_chains": 1, "n_warmup": 50, "n_draws": 50, "max_tree_depth": 6},
+    "ccr-nm": {"max_evals": 3000},
+}
 
 COLUMNS = (
     "discomfort_kh",
@@ -65,8 +80,16 @@ def main(argv: list[str] | None = None) -> int:
         "--scheduler", default="none", help="none (default), local or an address"
     )
     ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument(
+        "--replan-every",
+        type=int,
+        default=1,
+        help="steps between plans (1: receding horizon; default 1)",
+    )
     ap.add_argument("--out", type=Path, default=Path("reports/closed_loop_weeks"))
     args = ap.parse_args(argv)
+    if args.replan_every < 1:
+        ap.error(f"--replan-every must be >= 1, got {args.replan_every}")
     if args.seeds < 1:
         ap.error(f"--seeds must be >= 1, got {args.seeds}")
     torch.set_num_threads(1)
@@ -77,11 +100,7 @@ def main(argv: list[str] | None = None) -> int:
         win = heating_windows(load_weather(site))["peak_heating"]
         start = f"{win.start:%m-%d}"
         for name in args.controllers:
-            settings = (
-                {"n_members": 100, "max_iter": 10}
-                if name == "ccr-ies"
-                else ({"n_members": 100} if name == "ccr-esmda" else {})
-            )
+            settings = dict(SETTINGS.get(name, {}))
             for s in seeds:
                 runs.append((site, start, name, s))
                 configs.append(
@@ -91,6 +110,7 @@ def main(argv: list[str] | None = None) -> int:
                         days=args.days,
                         controller=name,
                         method_settings=settings,
+                        replan_every=args.replan_every,
                         seed=s,
                     )
                 )
