@@ -1,9 +1,10 @@
 """The main job (``bayes-ccr demo``): CCR-MPC with uncertainty, end to end.
 
 1. Real TMY weather (Greensboro), the default house and ground-source heat pump.
-2. Emulator data from before the evaluation window; BayesianCCR (softmax gate,
-   GP experts) fitted on the first part, its forward calibration scored on the
-   last days it did not see (blocked in time).
+2. Emulator data from before the evaluation window; BayesianCCR with the one
+   set of defaults (structure and calibration by blocked CV; the softmax gate
+   of the closed loop) fitted on the first part, its forward calibration scored
+   on the last days it did not see (blocked in time).
 3. A weather forecaster (XGBoost on the paper's calendar inputs) fitted on the
    weather before the window; CCR-MPC only ever sees its forecasts.
 4. Receding-horizon CCR-MPC with LM-IES over the window, judged on the plant
@@ -85,7 +86,7 @@ def run_demo(
     from bayes_ccr.ccr.experts.gp import LargeClusterWarning
     from bayes_ccr.control import plan
     from bayes_ccr.control.closed_loop import (
-        GP_PARAMS,
+        PLANNING_GATE,
         ClosedLoopConfig,
         default_spec,
         run_closed_loop_experiment,
@@ -118,20 +119,15 @@ def run_demo(
     split = t0 - pd.Timedelta(days=calibration_days)
     train, held = data.loc[data.index < split], data.loc[data.index >= split]
     tic = time.perf_counter()
-    est = BayesianCCR(
-        gate="softmax",
-        expert="gp",
-        n_clusters=2,
-        random_state=seed,
-        expert_params=GP_PARAMS,
-    )
+    # The closed loop's model (fit_default_model): the defaults, softmax gate.
+    est = BayesianCCR(gate=PLANNING_GATE, random_state=seed)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", LargeClusterWarning)  # asked for by GP_PARAMS
+        warnings.simplefilter("ignore", LargeClusterWarning)  # the GP's default
         model = DynamicModel(est, default_spec()).fit(train)
     calib = forward_calibration(model, held)
     log(
-        f"[2/6] BayesianCCR (softmax gate, GP experts, sparse above "
-        f"{GP_PARAMS['max_exact_samples']} rows) on "
+        f"[2/6] BayesianCCR (defaults, softmax gate; chose "
+        f"{est.structure_['chosen']}) on "
         f"{len(train)} rows in {time.perf_counter() - tic:.0f} s; held-out "
         f"{calibration_days:g} days: 90% coverage {calib['empirical'][2]:.2f}, "
         f"CRPS {calib['crps']:.3f} K"
@@ -246,8 +242,10 @@ def run_demo(
         "lm_ies_max_iter": max_iter,
         "chees": f"{mcmc_chains} chains x {mcmc_draws} draws ({mcmc_warmup} warm-up)",
         "nuts_reference": f"{nuts_chains} chains x {nuts_draws} draws",
-        "model": "BayesianCCR(gate='softmax', expert='gp', n_clusters=2), "
-        f"expert_params={GP_PARAMS}",
+        "model": f"BayesianCCR(gate={PLANNING_GATE!r}) (the defaults); chose "
+        f"{est.structure_['chosen']}, calibration {est.calibration_['method']} "
+        f"(variance factor {est.variance_scale_:.3g}, gate temperature "
+        f"{est.gate_temperature_:.3g})",
         "lags": str(default_spec().to_dict()),
         "train_rows": len(train),
         "heat_pump": f"GSHP, {hp.p_max} kW electric",

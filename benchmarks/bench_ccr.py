@@ -1,29 +1,43 @@
-"""BayesianCCR speed: ``python -m benchmarks.bench_ccr``.
+"""BayesianCCR speed: ``python -m benchmarks.bench_ccr [--large]``.
 
-Targets (issue 4): ``fit`` on 10,000 rows x 7 inputs in under 60 s and
-``predict_dist`` on 10,000 rows in under 1 s, on 2 cores, for polynomial and
-GP experts.  The data is a synthetic regime-switching function (a heat-pump
-on/off step in one input plus smooth weather terms), so K-means finds
-several clusters; GP clusters above the exact GP's ``max_exact_samples``
-(2,000 rows) are fitted by the sparse variational GP, as the GP expert does
-on its own.  Torch is limited to 2 threads (the target machine).
+Targets (issue 15), on 2 cores:
+
+- ``fit`` with GP experts (``expert="gp"``, everything else the defaults: L and
+  the gate chosen by blocked CV, blocked-CV calibration) on 10,000 rows x 7
+  inputs in at most 30 s, and on 100,000 rows in at most 5 min (``--large``);
+- ``predict_dist`` at least 200,000 rows/s on the fitted model;
+- the defaults (``BayesianCCR()``, expert family chosen too) reported beside.
+
+The data is a synthetic regime-switching function (a heat-pump on/off step in
+one input plus smooth weather terms).  Clusters above 500 rows get the sparse
+GP, fitted by SGPR (Titsias' collapsed bound, L-BFGS on a 500-row subset, the
+optimal q(u) in closed form on all rows, inducing points initialised by
+k-means, cluster GPs warm-started at the global GP's hyper-parameters).  The
+same run times one sparse expert on 10,000 rows both ways: ``method="sgpr"``
+against gpytorch's stochastic ``VariationalELBO`` with minibatches and early
+stopping (``method="svgp"``, the previous default), so the ratio carries over
+to another machine.  Torch and BLAS are limited to 2 threads.
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import time
 import warnings
 
-os.environ.setdefault("OMP_NUM_THREADS", "2")
+for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_v, "2")
 
-FIT_TARGET_S = 60.0
-PREDICT_TARGET_S = 1.0
+FIT_TARGET_S = 30.0
+FIT_LARGE_TARGET_S = 300.0
+PREDICT_TARGET_ROWS_S = 200_000.0
 N_ROWS = 10_000
+N_LARGE = 100_000
 N_INPUTS = 7
 
 
-def _data(n: int, seed: int):
+def _data(n: int, seed: int):  # type: ignore[no-untyped-def]
     import numpy as np
 
     rng = np.random.default_rng(seed)
@@ -39,49 +53,88 @@ def _data(n: int, seed: int):
     return X, y
 
 
-def main() -> None:
+def _row(name: str, model, X, y, Xt, yt) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+    import numpy as np
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        t0 = time.perf_counter()
+        model.fit(X, y)
+        fit_s = time.perf_counter() - t0
+    model.predict_dist(Xt[:10])  # warm-up (lazy imports)
+    t0 = time.perf_counter()
+    d = model.predict_dist(Xt)
+    rate = Xt.shape[0] / (time.perf_counter() - t0)
+    lo, hi = d.interval(0.9)
+    cov = float(np.mean((yt >= lo) & (yt <= hi)))
+    s = model.structure_
+    print(
+        f"{name:28s} {X.shape[0]:7d} {s['chosen']:18s} "
+        f"{','.join(str(int(v)) for v in model.cluster_sizes_):20s} {fit_s:7.1f} "
+        f"{rate:12.0f} {float(d.crps(yt).mean()):7.4f} {cov:6.3f}",
+        flush=True,
+    )
+    return fit_s, rate
+
+
+def _sparse_methods(X, y, Xt, yt) -> None:  # type: ignore[no-untyped-def]
+    from bayes_ccr.ccr.experts import make_expert
+
+    print("\none sparse GP expert (128 inducing points), 10,000 rows:")
+    times = {}
+    for method in ("sgpr", "svgp"):
+        e = make_expert("sparse_gp", method=method, random_state=0)
+        t0 = time.perf_counter()
+        e.fit(X, y)
+        times[method] = time.perf_counter() - t0
+        crps = float(e.predict_dist(Xt).crps(yt).mean())
+        print(f"  {method}: fit {times[method]:6.1f} s, held-out CRPS {crps:.4f}")
+    print(f"  sgpr is {times['svgp'] / times['sgpr']:.1f}x faster (same run)")
+
+
+def main(argv: list[str] | None = None) -> None:
     """Print the timing table."""
     import torch
 
     from bayes_ccr.ccr import BayesianCCR
 
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--large", action="store_true", help="also 100,000 rows")
+    args = parser.parse_args(argv)
     torch.set_num_threads(2)
     X, y = _data(N_ROWS, 0)
-    Xt, _ = _data(N_ROWS, 1)
-    configs = {
-        "poly (degree 5), xgboost gate": {
-            "expert": "poly",
-            "expert_params": {"degree": 5},
-        },
-        "poly (degree 3), xgboost gate": {
-            "expert": "poly",
-            "expert_params": {"degree": 3},
-        },
-        "gp, xgboost gate": {"expert": "gp"},
-    }
+    Xt, yt = _data(N_ROWS, 1)
     print(
-        f"{N_ROWS} rows x {N_INPUTS} inputs; targets: fit < {FIT_TARGET_S:.0f} s, "
-        f"predict_dist < {PREDICT_TARGET_S:.0f} s"
+        f"{N_INPUTS} inputs; targets: GP fit <= {FIT_TARGET_S:.0f} s at {N_ROWS} rows"
+        f" (<= {FIT_LARGE_TARGET_S:.0f} s at {N_LARGE}), predict_dist >= "
+        f"{PREDICT_TARGET_ROWS_S:.0f} rows/s"
     )
-    print(f"{'model':34s} {'L':>2s} {'experts':24s} {'fit s':>7s} {'predict s':>10s}")
-    for name, kw in configs.items():
-        model = BayesianCCR(random_state=0, **kw)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            t0 = time.perf_counter()
-            model.fit(X, y)
-            fit_s = time.perf_counter() - t0
-        model.predict_dist(Xt[:10])  # warm-up (lazy imports)
-        t0 = time.perf_counter()
-        model.predict_dist(Xt)
-        pred_s = time.perf_counter() - t0
-        sizes = ",".join(str(int(s)) for s in model.cluster_sizes_)
-        ok = "ok" if fit_s < FIT_TARGET_S and pred_s < PREDICT_TARGET_S else "MISSED"
-        print(
-            f"{name:34s} {model.n_clusters_:2d} {sizes:24s} {fit_s:7.1f} "
-            f"{pred_s:10.3f}  {ok}",
-            flush=True,
+    print(
+        f"{'model':28s} {'rows':>7s} {'chosen':18s} {'cluster sizes':20s} "
+        f"{'fit s':>7s} {'predict r/s':>12s} {'CRPS':>7s} {'cov90':>6s}"
+    )
+    fit_s, rate = _row(
+        "gp experts", BayesianCCR(expert="gp", random_state=0), X, y, Xt, yt
+    )
+    ok = fit_s <= FIT_TARGET_S and rate >= PREDICT_TARGET_ROWS_S
+    print(f"  {'ok' if ok else 'MISSED'} (fit {fit_s:.1f} s, {rate:.0f} rows/s)")
+    _row("defaults (BayesianCCR())", BayesianCCR(random_state=0), X, y, Xt, yt)
+    _row(
+        "poly (degree 3) experts",
+        BayesianCCR(expert="poly", expert_params={"degree": 3}, random_state=0),
+        X,
+        y,
+        Xt,
+        yt,
+    )
+    if args.large:
+        XL, yL = _data(N_LARGE, 2)
+        fit_l, rate_l = _row(
+            "gp experts", BayesianCCR(expert="gp", random_state=0), XL, yL, Xt, yt
         )
+        ok = fit_l <= FIT_LARGE_TARGET_S and rate_l >= PREDICT_TARGET_ROWS_S
+        print(f"  {'ok' if ok else 'MISSED'} (fit {fit_l:.1f} s at {N_LARGE} rows)")
+    _sparse_methods(X, y, Xt, yt)
 
 
 if __name__ == "__main__":

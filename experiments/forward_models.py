@@ -1,21 +1,26 @@
 """Forward-model comparison on the paper's EnergyPlus data (numerical experiment 1).
 
-BayesianCCR with GP experts against every baseline of
+``BayesianCCR()`` with its defaults (``ccr_default``: structure and calibration
+chosen by blocked CV) and named variants against every baseline of
 :mod:`bayes_ccr.ccr.baselines`, under **blocked 6-fold cross-validation inside
-the first year** (rows 0-364 of ``GSHP.csv`` / ``Box.csv``).  The second year
-repeats the first year's weather, so training on year 1 and testing on year 2
-leaks (see ``../shared/data/README.md``); it is never used here.
+the first year** (rows 0-364 of ``GSHP.csv`` / ``Box.csv``, training rows
+sharing a weather group with the test fold removed,
+:func:`~bayes_ccr.data.weather_groups`).  The second year repeats the first
+year's weather, so training on year 1 and testing on year 2 leaks (see
+``../shared/data/README.md``); it is never used here.
 
-For each model and fold: RMSE, mean CRPS, coverage and mean width of the
-central 90 % predictive interval; "overall" pools the six test folds (every
-row of year 1 is predicted exactly once, by a model that did not see it).
+For each model and fold: RMSE, mean CRPS, coverage, mean width and interval
+score of the central 90 % predictive interval; "overall" pools the six test
+folds (every row of year 1 is predicted exactly once, by a model that did not
+see it).  ``vs_best`` divides each CRPS by the better of the single GP and the
+Bayesian-ridge quadratic fitted in the same run (issue 15's targets).
 
 Run::
 
     python -m experiments.forward_models [--data GSHP|Box|both] [--quick]
 
-``--quick`` runs CCR, the single GP and the quadratic only.  Tables are
-printed and written to ``reports/forward_models/<data>.json`` and ``.md``.
+``--quick`` runs the default CCR, the single GP and the quadratic only.  Tables
+are printed and written to ``reports/forward_models/<data>.json`` and ``.md``.
 """
 
 from __future__ import annotations
@@ -46,22 +51,20 @@ def _models(quick: bool) -> dict[str, Callable[[], Any]]:
     from bayes_ccr.ccr.experts import EXPERTS
 
     def ccr(**kw: Any) -> Callable[[], Any]:
-        return lambda: BayesianCCR(expert="gp", random_state=0, **kw)
+        return lambda: BayesianCCR(random_state=0, **kw)
 
-    # ccr_gp is the paper's configuration (XGBoost gate); the others are the
-    # variants reported next to it (forest gate, blocked-CV variance
-    # calibration, hard argmax gating, quadratic Bayesian experts).
+    # ccr_default is what BayesianCCR() does; ccr_gp the paper's configuration
+    # (XGBoost gate, GP experts; L still chosen by blocked CV); the others are
+    # variants reported next to them (uncalibrated, conformal, hard gating).
     models: dict[str, Callable[[], Any]] = {
-        "ccr_gp": ccr(gate="xgboost"),
-        "ccr_gp_forest": ccr(gate="forest"),
-        "ccr_gp_forest_cal": ccr(gate="forest", calibration="blocked_cv"),
-        "ccr_gp_hard": ccr(gate="xgboost", gating="hard"),
-        "ccr_poly2_forest": lambda: BayesianCCR(
-            gate="forest", expert="poly", expert_params={"degree": 2}, random_state=0
-        ),
+        "ccr_default": ccr(),
+        "ccr_uncalibrated": ccr(calibration=None),
+        "ccr_conformal": ccr(calibration="conformal"),
+        "ccr_gp": ccr(gate="xgboost", expert="gp"),
+        "ccr_gp_hard": ccr(gate="xgboost", expert="gp", gating="hard"),
     }
     if quick:
-        for k in ("ccr_gp_forest_cal", "ccr_gp_hard"):
+        for k in ("ccr_uncalibrated", "ccr_conformal", "ccr_gp", "ccr_gp_hard"):
             models.pop(k)
     names = ("gp", "poly2") if quick else BASELINES
     for name in names:
@@ -92,7 +95,7 @@ def load_year_one(name: str) -> tuple[np.ndarray, np.ndarray, list[str]]:
 
 
 def _scores(y: np.ndarray, dist: Any) -> dict[str, float]:
-    from bayes_ccr.metrics import coverage, mean_width, rmse
+    from bayes_ccr.metrics import coverage, interval_score, mean_width, rmse
 
     lo, hi = dist.interval(LEVEL)
     return {
@@ -100,15 +103,22 @@ def _scores(y: np.ndarray, dist: Any) -> dict[str, float]:
         "crps": float(np.mean(dist.crps(y))),
         "coverage90": coverage(y, lo, hi),
         "width90": mean_width(lo, hi),
+        "interval_score90": interval_score(y, lo, hi, LEVEL),
     }
+
+
+def _weather_columns(features: list[str]) -> list[int]:
+    return [i for i, f in enumerate(features) if f.startswith("Environment:")]
 
 
 def run(name: str, quick: bool) -> dict[str, Any]:
     """Blocked CV of every model on dataset ``name``; returns the result dict."""
-    from bayes_ccr.data import blocked_splits
+    from bayes_ccr.data import blocked_splits, weather_groups
+    from bayes_ccr.metrics import interval_score
 
     X, y, features = load_year_one(name)
-    folds = list(blocked_splits(N_YEAR, N_FOLDS))
+    groups = weather_groups(X[:, _weather_columns(features)])
+    folds = list(blocked_splits(N_YEAR, N_FOLDS, groups=groups))
     results: dict[str, Any] = {}
     for mname, factory in _models(quick).items():
         per_fold, means, lows, highs, crps_all = [], [], [], [], []
@@ -128,21 +138,21 @@ def run(name: str, quick: bool) -> dict[str, Any]:
             lows.append(lo)
             highs.append(hi)
             crps_all.append(dist.crps(y[test]))
-            if hasattr(model, "n_clusters_"):
-                extra.append(int(model.n_clusters_))
+            if hasattr(model, "structure_"):
+                extra.append(str(model.structure_["chosen"]))
         if failed is not None:
             print(f"  {name} {mname}: FAILED ({failed})")
             results[mname] = {"error": failed}
             continue
         order = np.concatenate([t for _, t in folds])
         yt = y[order]
+        lo_all, hi_all = np.concatenate(lows), np.concatenate(highs)
         pooled = {
             "rmse": float(np.sqrt(np.mean((np.concatenate(means) - yt) ** 2))),
             "crps": float(np.mean(np.concatenate(crps_all))),
-            "coverage90": float(
-                np.mean((yt >= np.concatenate(lows)) & (yt <= np.concatenate(highs)))
-            ),
-            "width90": float(np.mean(np.concatenate(highs) - np.concatenate(lows))),
+            "coverage90": float(np.mean((yt >= lo_all) & (yt <= hi_all))),
+            "width90": float(np.mean(hi_all - lo_all)),
+            "interval_score90": interval_score(yt, lo_all, hi_all, LEVEL),
         }
         results[mname] = {
             "overall": pooled,
@@ -150,8 +160,14 @@ def run(name: str, quick: bool) -> dict[str, Any]:
             "seconds": time.perf_counter() - t0,
         }
         if extra:
-            results[mname]["n_clusters"] = extra
+            results[mname]["chosen"] = extra
         print(f"  {name} {mname}: {_fmt(pooled)}  ({results[mname]['seconds']:.1f} s)")
+    base = [results[b]["overall"]["crps"] for b in ("gp", "poly2") if b in results]
+    base = [b for b in base if np.isfinite(b)]
+    if base:
+        for r in results.values():
+            if "overall" in r:
+                r["overall"]["vs_best"] = r["overall"]["crps"] / min(base)
     return {
         "data": name,
         "rows": f"0-{N_YEAR - 1} (first year only)",
@@ -168,7 +184,8 @@ def run(name: str, quick: bool) -> dict[str, Any]:
 def _fmt(s: dict[str, float]) -> str:
     return (
         f"RMSE {s['rmse']:.3f}  CRPS {s['crps']:.3f}  "
-        f"cov90 {s['coverage90']:.3f}  width90 {s['width90']:.2f}"
+        f"cov90 {s['coverage90']:.3f}  width90 {s['width90']:.2f}  "
+        f"IS90 {s['interval_score90']:.2f}"
     )
 
 
@@ -185,20 +202,31 @@ def to_markdown(res: dict[str, Any]) -> str:
         "",
         f"Rerun: `{res['command'].strip()}`",
         "",
-        "| model | RMSE | CRPS | 90% coverage | 90% width | seconds |",
-        "| --- | --- | --- | --- | --- | --- |",
+        "| model | RMSE | CRPS | CRPS ÷ best of gp, poly2 | 90% coverage | 90% width "
+        "| 90% interval score | seconds |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     ok = {m: r for m, r in models.items() if "error" not in r}
     for m, r in models.items():
         if "error" in r:
-            lines.append(f"| {m} | failed: {r['error'][:60]} | | | | |")
+            lines.append(f"| {m} | failed: {r['error'][:60]} | | | | | | |")
             continue
         o = r["overall"]
+        ratio = f"{o['vs_best']:.2f}" if "vs_best" in o else ""
         lines.append(
-            f"| {m} | {o['rmse']:.3f} | {o['crps']:.3f} | {o['coverage90']:.3f} | "
-            f"{o['width90']:.2f} | {r['seconds']:.1f} |"
+            f"| {m} | {o['rmse']:.3f} | {o['crps']:.3f} | {ratio} | "
+            f"{o['coverage90']:.3f} | {o['width90']:.2f} | "
+            f"{o['interval_score90']:.2f} | {r['seconds']:.1f} |"
         )
-    for key in ("rmse", "crps", "coverage90", "width90"):
+    chosen = {m: r["chosen"] for m, r in ok.items() if "chosen" in r}
+    if chosen:
+        lines += [
+            "",
+            "Structure chosen per fold (blocked CV inside the training rows)",
+            "",
+        ]
+        lines += [f"- {m}: {', '.join(c)}" for m, c in chosen.items()]
+    for key in ("rmse", "crps", "coverage90", "width90", "interval_score90"):
         lines += ["", f"Per fold: {key}", ""]
         k = len(next(iter(ok.values()))["folds"])
         lines.append("| model | " + " | ".join(f"fold {i}" for i in range(k)) + " |")

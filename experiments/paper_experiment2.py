@@ -58,7 +58,6 @@ def make_estimator(name: str, seed: int) -> Any:
 
     from bayes_ccr.ccr import BayesianCCR
     from bayes_ccr.ccr.baselines import ResidualGaussianRegressor, make_baseline
-    from bayes_ccr.control.closed_loop import GP_PARAMS
 
     if name == "dnn":
         return make_baseline("mlp", random_state=seed)
@@ -98,7 +97,6 @@ def make_estimator(name: str, seed: int) -> Any:
             expert="gp",
             n_clusters=2,
             random_state=seed,
-            expert_params=GP_PARAMS,
         )
     raise ValueError(f"unknown model {name!r}; choose from {', '.join(MODELS)}")
 

@@ -425,7 +425,9 @@ class SoftmaxGate(_Gate):
     weight_decay : float
         L2 penalty on weights (not biases), per row of data.
     max_iter : int
-        L-BFGS iterations.
+        L-BFGS iterations (100: gate probabilities within about 1e-3 of 200
+        iterations' on the step data, at half the cost; the estimator fits a
+        gate per fold and candidate when it chooses its structure).
     random_state : int, Generator or None
     """
 
@@ -438,7 +440,7 @@ class SoftmaxGate(_Gate):
         *,
         hidden: int = 16,
         weight_decay: float = 1e-4,
-        max_iter: int = 200,
+        max_iter: int = 100,
     ) -> None:
         super().__init__(random_state)
         self.hidden = hidden

@@ -7,11 +7,18 @@ A saved model is a directory with two files:
   plus sha256 digests of the arrays and of the meta itself.
 * ``arrays.npz`` — every numpy array of the parts (XGBoost gates keep their
   model in XGBoost's own JSON format, stored as bytes), written with
-  ``np.savez`` and read with ``allow_pickle=False``.  A recalibrated model
-  (``recalibration`` set, format version 2) also stores the base predictive of
-  its calibration rows (``recal.weights/means/variances``), their targets
-  (``recal.y``) and gate regimes (``recal.groups``); the calibrator is refitted
-  from them on load, which gives the same margins / isotonic map exactly.
+  ``np.savez`` and read with ``allow_pickle=False``.  Format 3 keeps the
+  calibration as numbers in ``model.json`` (variance factors, gate
+  temperature) with the chosen structure and its scores.
+
+Older formats still load.  Format 1-2 models had one variance factor and a
+separate ``recalibration`` (conformal, Mondrian or isotonic intervals around
+the mixture, a predictive that could not sample); they stored the base
+predictive of their calibration rows (``recal.weights/means/variances``,
+``recal.y``, ``recal.groups``).  On load that block is used to fit today's
+calibration of the same name (an isotonic one becomes ``"conformal"``), so an
+old recalibrated model samples and plans (:func:`bayes_ccr.ccr.estimator.
+upgrade_params`; ``calibration_["note"]`` says what was converted).
 
 Nothing in either file is executed on load: no pickle, no class names looked up
 outside the fixed registries of gates and experts.  Loading checks the format
@@ -56,9 +63,10 @@ __all__ = [
 ]
 
 FORMAT_NAME = "bayes_ccr.BayesianCCR"
-FORMAT_VERSION = 2
-#: Versions this module reads: 1 (before recalibration) loads with none.
-READ_VERSIONS = (1, 2)
+FORMAT_VERSION = 3
+#: Versions this module reads: 1 (before recalibration) loads with none, 2 with
+#: its recalibration converted (module docstring).
+READ_VERSIONS = (1, 2, 3)
 _JSON = "model.json"
 _NPZ = "arrays.npz"
 _PARAMS = (
@@ -73,11 +81,15 @@ _PARAMS = (
     "max_clusters",
     "cluster_weight",
     "small_cluster",
+    "min_cluster_size",
+    "sharing",
     "em_tol",
     "calibration",
-    "calibration_folds",
-    "recalibration",
-    "recalibration_fraction",
+    "cv_folds",
+    "cv_max_rows",
+    "calibration_fraction",
+    "calibration_level",
+    "selection",
 )
 
 
@@ -140,20 +152,7 @@ def save_model(model: BayesianCCR, path: str | Path) -> None:
         for k, a in arr.items():
             arrays[f"expert{i}.{k}"] = np.asarray(a)
     arrays["labels"] = np.asarray(model.labels_, dtype=np.int64)
-    recal = None
-    cal_dist = getattr(model, "calibration_predictive_", None)
-    if getattr(model, "recalibrator_", None) is not None and cal_dist is not None:
-        arrays["recal.weights"] = np.asarray(cal_dist.weights)
-        arrays["recal.means"] = np.asarray(cal_dist.means)
-        arrays["recal.variances"] = np.asarray(cal_dist.variances)
-        arrays["recal.y"] = np.asarray(model.calibration_y_, dtype=np.float64)
-        arrays["recal.groups"] = np.asarray(model.calibration_groups_, dtype=np.int64)
-        block = model.calibration_block_
-        recal = {
-            "method": model.recalibration_method_,
-            "n_calibration": int(model.n_calibration_),
-            "calibration_block": None if block is None else [int(b) for b in block],
-        }
+    arrays["variance_scales"] = np.asarray(model.variance_scales_, dtype=np.float64)
     for k, a in arrays.items():
         if a.dtype == object:
             raise ValueError(f"array {k!r} has dtype object and cannot be saved safely")
@@ -174,7 +173,11 @@ def save_model(model: BayesianCCR, path: str | Path) -> None:
         "em_rejected_loglik": model.em_rejected_loglik_,
         "em_rejected_steps": list(model.em_rejected_steps_),
         "variance_scale": float(model.variance_scale_),
-        "recalibration": recal,
+        "gate_temperature": float(model.gate_temperature_),
+        "calibration": _jsonable(model.calibration_),
+        "structure": _jsonable(model.structure_),
+        "gate_name": str(model.gate_name_),
+        "expert_key": str(model.expert_key_),
         "scaler": model.scaler_.to_dict(),
         "gate": _jsonable(g_meta),
         "experts": _jsonable(e_metas),
@@ -230,7 +233,7 @@ def load_model(path: str | Path) -> BayesianCCR:
     ModelFormatError
         Missing files, another format or version, or digests that do not match.
     """
-    from bayes_ccr.ccr.estimator import BayesianCCR
+    from bayes_ccr.ccr.estimator import BayesianCCR, upgrade_params
     from bayes_ccr.ccr.experts import expert_from_state
     from bayes_ccr.ccr.gates import gate_from_state
 
@@ -263,7 +266,8 @@ def load_model(path: str | Path) -> BayesianCCR:
             f"{p / _NPZ} was modified after saving (arrays sha256 does not match)"
         )
     try:
-        model = BayesianCCR(**meta["params"])
+        params, legacy = upgrade_params(meta["params"])
+        model = BayesianCCR(**params)
         g_arr = {k[5:]: a for k, a in arrays.items() if k.startswith("gate.")}
         gate = gate_from_state(meta["gate"], g_arr)
         experts = []
@@ -286,11 +290,9 @@ def load_model(path: str | Path) -> BayesianCCR:
         model.em_status_ = str(meta["em_status"])
         model.em_rejected_loglik_ = meta["em_rejected_loglik"]
         model.em_rejected_steps_ = list(meta["em_rejected_steps"])
-        model.variance_scale_ = float(meta["variance_scale"])
-        model.calibration_scores_ = {}
         model.gate_ = gate
         model.experts_ = experts
-        _load_recalibration(model, meta.get("recalibration"), arrays)
+        _load_calibration(model, meta, arrays, legacy)
     except (KeyError, TypeError) as exc:
         raise ModelFormatError(f"{p} is incomplete: {exc!r}") from exc
     if len(experts) != model.n_clusters_:
@@ -325,33 +327,69 @@ def _read_npz(path: Path) -> dict[str, np.ndarray]:
         ) from exc
 
 
-def _load_recalibration(
-    model: BayesianCCR, recal: dict[str, Any] | None, arrays: dict[str, np.ndarray]
+def _load_calibration(
+    model: BayesianCCR,
+    meta: dict[str, Any],
+    arrays: dict[str, np.ndarray],
+    legacy: str | None,
 ) -> None:
-    """Refit the stored calibrator from its calibration predictive (exact)."""
-    import warnings
-
-    from bayes_ccr.calibration.recalibrate import CalibrationWarning
-    from bayes_ccr.ccr.predictive import MixturePredictive
-
-    model._clear_recalibration()
-    if recal is None:
+    """Calibration and structure fields; older formats converted (module doc)."""
+    L = int(meta["n_clusters"])
+    c = float(meta["variance_scale"])
+    params = meta["params"]
+    model.gate_name_ = str(meta.get("gate_name", params.get("gate")))
+    model.expert_key_ = str(meta.get("expert_key", params.get("expert")))
+    if "calibration" in meta:  # format 3
+        scales = np.asarray(arrays["variance_scales"], dtype=np.float64)
+        cal = dict(meta["calibration"])
+        block = cal.get("block")
+        cal["block"] = None if block is None else (int(block[0]), int(block[1]))
+        model.variance_scale_ = c
+        model.variance_scales_ = scales
+        model.gate_temperature_ = float(meta["gate_temperature"])
+        model.calibration_ = cal
+        structure: dict[str, Any] = dict(meta["structure"])
+        model.structure_ = structure
+        model.cv_scores_ = {str(k): float(v) for k, v in structure["scores"].items()}
         return
-    if recal["method"] != model.recalibration:
-        raise ModelFormatError(
-            f"the stored calibrator is {recal['method']!r} but the model's "
-            f"recalibration is {model.recalibration!r}"
-        )
-    dist = MixturePredictive(
-        arrays["recal.weights"], arrays["recal.means"], arrays["recal.variances"]
+    model.structure_ = {
+        "chosen": None,
+        "how": f"saved in format {meta.get('format_version', '1-2')} (no record)",
+        "scores": {},
+    }
+    model.cv_scores_ = {}
+    method = params.get("calibration")
+    model._set_calibration(
+        c, np.full(L, c), 1.0, method=method if legacy is None else None, rows=0
     )
-    with warnings.catch_warnings():
-        # The Mondrian fallbacks were warned about when the model was fitted.
-        warnings.simplefilter("ignore", CalibrationWarning)
-        model._set_recalibrator(
-            dist,
-            np.asarray(arrays["recal.y"], dtype=np.float64),
-            np.asarray(arrays["recal.groups"], dtype=np.int64),
+    recal = meta.get("recalibration")
+    if legacy is None or recal is None:
+        return
+    from bayes_ccr.ccr.structure import conformal_scale, mondrian_scales
+
+    # The stored base predictive already carries the old variance factor c.
+    W = np.asarray(arrays["recal.weights"], dtype=np.float64)
+    M = np.asarray(arrays["recal.means"], dtype=np.float64)
+    V = np.asarray(arrays["recal.variances"], dtype=np.float64)
+    y = np.asarray(arrays["recal.y"], dtype=np.float64)
+    level = float(model.calibration_level)
+    if legacy == "mondrian":
+        g = np.asarray(arrays["recal.groups"], dtype=np.int64)
+        q, scales, fb = mondrian_scales(W, M, V, y, g, level)
+        model._set_calibration(
+            c * q, c * scales, 1.0, method="mondrian", rows=y.size, fallbacks=fb
+        )
+    else:
+        q = conformal_scale(W, M, V, y, level)
+        model._set_calibration(
+            c * q, np.full(L, c * q), 1.0, method="conformal", rows=y.size
         )
     block = recal.get("calibration_block")
-    model.calibration_block_ = None if block is None else (int(block[0]), int(block[1]))
+    model.calibration_["block"] = (
+        None if block is None else (int(block[0]), int(block[1]))
+    )
+    model.calibration_["note"] = (
+        f"converted on load from the format-2 {legacy!r} recalibration: the "
+        f"{'per-regime ' if legacy == 'mondrian' else ''}conformal variance "
+        f"factor at level {level} on its {y.size} stored calibration rows"
+    )

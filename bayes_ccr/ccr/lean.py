@@ -7,11 +7,13 @@ that machinery is paid 96 times per forward. :class:`LeanCCR` is the same
 mixture written over plain arrays, built once from the fitted estimator
 (``BayesianCCR.lean()``):
 
-    p(y | x) = Σ_l w_l(x) N(y; μ_l(x), c·σ_l²(x)),   x_s = (x − min) / scale,
+    p(y | x) = Σ_l w_l(x) N(y; μ_l(x), c_l·σ_l²(x)),   x_s = (x − min) / scale,
 
-w the gate probabilities (or one-hot on their argmax, ``gating="hard"``),
-μ_l, σ_l² the experts' predictive moments (noise included) and c the
-estimator's ``variance_scale_``.  It has
+w the gate probabilities tempered by the estimator's ``gate_temperature_`` τ
+(w ∝ g^{1/τ}; for the softmax gate softmax(z/τ), z the logits), or one-hot on
+their argmax (``gating="hard"``), μ_l, σ_l² the experts' predictive moments
+(noise included) and c_l the estimator's ``variance_scales_``: the calibrated
+mixture ``predict_dist`` returns, whatever the calibration.  It has
 
 * a numpy twin: :meth:`LeanCCR.moments`, :meth:`LeanCCR.mean` (no variance
   solve: what a planning rollout needs), :meth:`LeanCCR.components`
@@ -51,10 +53,8 @@ torch twin takes their probabilities as constants and :meth:`mean_and_grad`
 gives them zero gradient, as the estimator's torch path does.
 
 What it does not do: validate beyond the last dimension of X (NaN in gives NaN
-out, or an arbitrary tree branch), or recalibrate.  A model fitted with
-``recalibration`` set gives its **base** mixture here (the one whose mean and
-variance ``predict`` and the torch path report too); ``recalibration`` records
-the method so that a caller who samples can tell.
+out, or an arbitrary tree branch), or fit a calibration (it evaluates the one
+the estimator fitted; ``calibration`` records the method).
 
 ``dtype="float32"`` stores every array in float32 and computes in it (both
 twins); default float64 agrees with ``predict_dist`` to rounding.
@@ -445,10 +445,12 @@ class LeanCCR:
         The gate's form ("linear": softmax with ``hidden=0``; "constant": a gate
         fitted on one class).
     dtype : {"float64", "float32"}
-    recalibration : str or None
-        The estimator's ``recalibration``; the lean form is the base mixture.
-    variance_scale : float
-        Factor on every expert variance (``variance_scale_``).
+    calibration : str or None
+        The estimator's ``calibration`` (informative: the numbers below are it).
+    variance_scale : ndarray (n_components,)
+        Factor on each component's variances (``variance_scales_``).
+    gate_temperature : float
+        τ of the gate (``gate_temperature_``; 1: the gate as fitted).
     x_min, x_scale : ndarray (n_features,)
         The input scaling x_s = (x − x_min) / x_scale.
     gate_arrays : dict of ndarray
@@ -464,8 +466,9 @@ class LeanCCR:
     gating: str
     gate_kind: str
     dtype: str
-    recalibration: str | None
-    variance_scale: float
+    calibration: str | None
+    variance_scale: np.ndarray
+    gate_temperature: float
     x_min: np.ndarray
     x_scale: np.ndarray
     gate_arrays: dict[str, np.ndarray]
@@ -479,7 +482,13 @@ class LeanCCR:
 
     @functools.cached_property
     def _torch(self) -> dict[str, Any]:
-        t = _to_torch({"x_min": self.x_min, "x_scale": self.x_scale})
+        t = _to_torch(
+            {
+                "x_min": self.x_min,
+                "x_scale": self.x_scale,
+                "vscale": self.variance_scale,
+            }
+        )
         t["gate"] = _to_torch(self.gate_arrays)
         t["order"] = _to_torch({"o": self.order})["o"]
         return t
@@ -517,15 +526,25 @@ class LeanCCR:
         """Mixture weights (n, L), and the softmax gate's hidden layer if any."""
         g, kind = self.gate_arrays, self.gate_kind
         hidden = None
+        if self.gating == "hard":
+            if kind == "softmax":
+                z = np.tanh(Xs @ g["W1"] + g["b1"]) @ g["W2"] + g["b2"]
+                return _one_hot(_NP.softmax(z)), None
+            if kind == "linear":
+                return _one_hot(_NP.softmax(Xs @ g["W"] + g["b"])), None
+            return _one_hot(self._tree_proba(Xs)), None
+        tau = self.gate_temperature
         if kind == "softmax":
             hidden = np.tanh(Xs @ g["W1"] + g["b1"])
-            P = _NP.softmax(hidden @ g["W2"] + g["b2"])
+            z = hidden @ g["W2"] + g["b2"]
+            P = _NP.softmax(z if tau == 1.0 else z / tau)
         elif kind == "linear":
-            P = _NP.softmax(Xs @ g["W"] + g["b"])
+            z = Xs @ g["W"] + g["b"]
+            P = _NP.softmax(z if tau == 1.0 else z / tau)
         else:
             P = self._tree_proba(Xs)
-        if self.gating == "hard":
-            P = _one_hot(P)
+            if tau != 1.0:
+                P = _tempered(P, tau)
         return P, hidden
 
     def _tree_proba(self, Xs: np.ndarray) -> np.ndarray:
@@ -561,7 +580,8 @@ class LeanCCR:
             z = torch.tanh(Xs @ g["W1"] + g["b1"]) @ g["W2"] + g["b2"]
         else:
             z = Xs @ g["W"] + g["b"]
-        return torch.softmax(z, dim=-1)
+        tau = self.gate_temperature
+        return torch.softmax(z if tau == 1.0 else z / tau, dim=-1)
 
     # --------------------------------------------------------------- experts
     def _experts(
@@ -579,9 +599,13 @@ class LeanCCR:
             o = self._torch["order"] if torch_side else self.order
             M = M[:, o]
             V = V[:, o] if V is not None else None
-        if V is not None and self.variance_scale != 1.0:
-            V = V * self.variance_scale
+        if V is not None and not self._unit_scale:
+            V = V * (self._torch["vscale"] if torch_side else self.variance_scale)
         return M, V
+
+    @functools.cached_property
+    def _unit_scale(self) -> bool:
+        return bool(np.all(self.variance_scale == 1.0))
 
     # ----------------------------------------------------------- numpy twin
     def _scaled(self, X: npt.ArrayLike) -> tuple[np.ndarray, tuple[int, ...]]:
@@ -592,7 +616,8 @@ class LeanCCR:
         """Mixture weights, component means and variances, each (..., L).
 
         Variances are predictive (noise included) and include
-        ``variance_scale``: ``predict_dist(X).weights/.means/.variances``.
+        ``variance_scale``, weights the gate temperature:
+        ``predict_dist(X).weights/.means/.variances``.
         """
         Xs, lead = self._scaled(X)
         W, _ = self._gate_np(Xs)
@@ -634,7 +659,8 @@ class LeanCCR:
         Derived by hand: d mean/dx = [Σ_l w_l ∂μ_l/∂x_s + Σ_l μ_l ∂w_l/∂x_s] /
         scale.  The gate term is that of the softmax network, Σ_l w_l (μ_l −
         mean) ∂z_l/∂x_s with z the logits; tree gates and hard gating have none
-        (piecewise constant).  Equal to autograd of :meth:`mean_torch`
+        (piecewise constant); a gate temperature τ divides the logits, so
+        ∂z_l/∂x_s carries 1/τ.  Equal to autograd of :meth:`mean_torch`
         (tested).
         """
         Xs, lead = self._scaled(X)
@@ -653,6 +679,8 @@ class LeanCCR:
         if self.gating == "soft" and self.gate_kind in ("softmax", "linear"):
             g = self.gate_arrays
             wd = W * (M - mean[:, None])  # (n, L)
+            if self.gate_temperature != 1.0:
+                wd /= self.gate_temperature
             if self.gate_kind == "softmax":
                 assert hidden is not None
                 grad += ((1.0 - hidden * hidden) * (wd @ g["W2"].T)) @ g["W1"].T
@@ -758,8 +786,9 @@ class LeanCCR:
             gating=str(est.gating),
             gate_kind=kind,
             dtype=dtype,
-            recalibration=est.recalibration,
-            variance_scale=float(est.variance_scale_),
+            calibration=getattr(est, "calibration", None),
+            variance_scale=np.asarray(est.variance_scales_, dtype=dtype).copy(),
+            gate_temperature=float(est.gate_temperature_),
             x_min=np.asarray(scaler.min_, dtype=dtype).copy(),
             x_scale=np.asarray(scaler.scale_, dtype=dtype).copy(),
             # Tree gates keep float64: their split tests are scikit-learn's.
@@ -776,6 +805,14 @@ def _one_hot(P: np.ndarray) -> np.ndarray:
     H = np.zeros_like(P)
     H[np.arange(P.shape[0]), np.argmax(P, axis=1)] = 1.0
     return H
+
+
+def _tempered(P: np.ndarray, tau: float) -> np.ndarray:
+    """P^{1/τ} row-normalised (``bayes_ccr.ccr.structure.tempered``)."""
+    logp = np.log(np.maximum(P, np.finfo(P.dtype).tiny)) / tau
+    logp -= logp.max(axis=-1, keepdims=True)
+    W = np.exp(logp)
+    return W / W.sum(axis=-1, keepdims=True)
 
 
 def _mixture(W: Any, M: Any, V: Any) -> tuple[Any, Any]:
@@ -1044,8 +1081,9 @@ def lean_ccr(
     """``est``'s lean form, cached on the estimator until it is refitted.
 
     The cache is keyed by the options and remembers the fitted parts it was
-    built from (scaler, gate, experts, variance scale, gating,
-    recalibration): a refit or ``set_params(gating=...)`` rebuilds it. An
+    built from (scaler, gate, experts, variance factors, gate temperature,
+    gating): a refit, a recalibration or ``set_params(gating=...)`` rebuilds
+    it. An
     expert refitted in place, behind the estimator's back, is not noticed.
     """
     from sklearn.utils.validation import check_is_fitted
@@ -1055,9 +1093,9 @@ def lean_ccr(
         est.scaler_,
         est.gate_,
         *est.experts_,
-        float(est.variance_scale_),
+        est.variance_scales_,
+        float(est.gate_temperature_),
         est.gating,
-        est.recalibration,
     )
     cache = est.__dict__.get("_lean_cache")
     if cache is None or not _same(cache[0], token):

@@ -40,7 +40,7 @@ def calibrate(
             "--recalibrate",
             help=(
                 "Recalibrate on the first --calibration-fraction of the rows "
-                "(conformal, mondrian or isotonic), score the rest."
+                "(conformal or mondrian), score the rest."
             ),
         ),
     ] = None,
@@ -69,9 +69,10 @@ def calibrate(
     earliest --calibration-fraction of those rows, max-lag rows are skipped,
     and the report scores the later rest; calibration.json then holds the
     recalibrated numbers, and "recalibration" the method, the row counts and
-    the model's own numbers on the same scored rows ("before").  Conformal
-    methods calibrate intervals only: PIT and CRPS are the base model's
-    ("scores_of" says so).  A model saved with a recalibration uses it as is.
+    the model's own numbers on the same scored rows ("before").  Either
+    method gives the model a conformal variance factor, so every number (PIT
+    and CRPS too) is the recalibrated mixture's.  A model saved with a
+    calibration uses it as is.
 
     The file's rows must be evenly spaced, consecutive (rows dropped by
     --drop-invalid would be bridged by the lags) and of the model's time step
@@ -146,20 +147,20 @@ def calibrate(
                     f"--calibration-fraction {fraction} of {len(y)} "
                     f"rows leaves {max(len(y) - start, 0)} to score; 25 are needed"
                 )
-            est.set_params(recalibration=recalibrate).recalibrate(X[:n_cal], y[:n_cal])
+            est.set_params(calibration=recalibrate).recalibrate(X[:n_cal], y[:n_cal])
             X, y = X[start:], y[start:]
-            before = calibration_summary(y, est.predict_dist(X).base)
+            before = calibration_summary(y, est.predict_dist(X, calibrated=False))
             extra["recalibration"] = {
                 "method": recalibrate,
                 "n_calibration": int(n_cal),
                 "n_gap": int(spec.max_lag),
                 "before": before,
             }
-        elif getattr(est, "recalibration", None) is not None:
+        elif getattr(est, "calibration", None) in RECALIBRATION_METHODS:
             extra["recalibration"] = {
-                "method": est.recalibration,
+                "method": est.calibration,
                 "from_model": True,
-                "n_calibration": int(est.n_calibration_),
+                "n_calibration": int(est.calibration_["rows"]),
             }
         dist = dyn.predict_dist(X)
         with staged_dir(out) as tmp:

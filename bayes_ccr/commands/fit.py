@@ -40,11 +40,21 @@ def fit(
     controls: Annotated[
         list[str] | None, typer.Option("--control", help="Control column (repeat).")
     ] = None,
-    expert: Annotated[str, typer.Option(help="gp | sparse_gp | bnn | poly.")] = "gp",
-    gate: Annotated[str, typer.Option(help="xgboost | forest | softmax.")] = "softmax",
+    expert: Annotated[
+        str,
+        typer.Option(
+            help="auto | gp | sparse_gp | bnn | poly (auto: chosen by blocked CV)."
+        ),
+    ] = "auto",
+    gate: Annotated[
+        str,
+        typer.Option(
+            help="auto | xgboost | forest | softmax (auto: chosen by blocked CV)."
+        ),
+    ] = "auto",
     clusters: Annotated[
         int | None,
-        typer.Option(help="Number of clusters (default: chosen by silhouette)."),
+        typer.Option(help="Number of clusters (default: chosen by blocked CV)."),
     ] = None,
     y_lags: Annotated[
         int, typer.Option(help="Lagged targets (0 = the paper's static map).")
@@ -69,10 +79,11 @@ def fit(
     temporary name and renamed at the end; `control` and `closed-loop` reuse it
     with --model.
     """
-    if expert not in EXPERT_NAMES:
-        fail(f"--expert must be one of {', '.join(EXPERT_NAMES)}, got {expert!r}")
-    if gate not in GATE_NAMES:
-        fail(f"--gate must be one of {', '.join(GATE_NAMES)}, got {gate!r}")
+    if expert != "auto" and expert not in EXPERT_NAMES:
+        known = ", ".join(("auto", *EXPERT_NAMES))
+        fail(f"--expert must be one of {known}, got {expert!r}")
+    if gate != "auto" and gate not in GATE_NAMES:
+        fail(f"--gate must be one of {', '.join(('auto', *GATE_NAMES))}, got {gate!r}")
     check_count("--clusters", clusters)
     check_count("--y-lags", y_lags, 0)
     check_count("--u-lags", u_lags, 0)
@@ -127,8 +138,9 @@ def fit(
             model.save(tmp)
     except (DataError, ValueError, OSError) as exc:
         fail(str(exc))
+    est = model.estimator
     typer.echo(
-        f"fitted {expert} experts on {len(ds)} rows "
-        f"({len(spec.feature_names())} features, {model.estimator.n_clusters_} "
-        f"clusters); saved to {out}"
+        f"fitted {est.expert_key_} experts ({est.structure_['chosen']}) on "
+        f"{len(ds)} rows ({len(spec.feature_names())} features, {est.n_clusters_} "
+        f"clusters, calibration {est.calibration}); saved to {out}"
     )

@@ -105,7 +105,9 @@ def fleet(
     forecast: Annotated[
         str, typer.Option(help="xgboost | persistence | perfect.")
     ] = "xgboost",
-    expert: Annotated[str, typer.Option(help="Expert of each house's model.")] = "gp",
+    expert: Annotated[
+        str, typer.Option(help="Expert of each house's model (auto: by blocked CV).")
+    ] = "auto",
     train_days: Annotated[
         float, typer.Option(help="Days of emulator data each house's model fits on.")
     ] = 28.0,
@@ -156,8 +158,9 @@ def fleet(
         max_iter=max_iter,
         plans=any(n.startswith("ccr") for n in names),
     )
-    if expert not in EXPERT_NAMES:
-        fail(f"--expert must be one of {', '.join(EXPERT_NAMES)}, got {expert!r}")
+    if expert != "auto" and expert not in EXPERT_NAMES:
+        known = ", ".join(("auto", *EXPERT_NAMES))
+        fail(f"--expert must be one of {known}, got {expert!r}")
     check_count("--workers", workers)
     check_count("--seed", seed, 0)
     if resume:

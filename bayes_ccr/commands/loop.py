@@ -71,7 +71,9 @@ def closed_loop(
     forecast: Annotated[
         str, typer.Option(help="xgboost | persistence | perfect.")
     ] = "xgboost",
-    expert: Annotated[str, typer.Option(help="Expert of a model fitted here.")] = "gp",
+    expert: Annotated[
+        str, typer.Option(help="Expert of a model fitted here (auto: by blocked CV).")
+    ] = "auto",
     heat_pump: Annotated[
         str, typer.Option("--heat-pump", help="gshp | ashp.")
     ] = "gshp",
@@ -158,8 +160,9 @@ def closed_loop(
         max_iter=max_iter,
         plans=ccr,
     )
-    if expert not in EXPERT_NAMES:
-        fail(f"--expert must be one of {', '.join(EXPERT_NAMES)}, got {expert!r}")
+    if expert != "auto" and expert not in EXPERT_NAMES:
+        known = ", ".join(("auto", *EXPERT_NAMES))
+        fail(f"--expert must be one of {known}, got {expert!r}")
     if heat_pump not in ("gshp", "ashp"):
         fail(f"--heat-pump must be gshp or ashp, got {heat_pump!r}")
     check_count("--seed", seed, 0)

@@ -48,12 +48,13 @@ __all__ = [
 #: what 3-7 kWh of electricity cost at the default prices (0.15-0.30 per kWh).
 DISCOMFORT_PRICE = 1.0
 
-#: GP experts for planning: clusters above 500 rows get the sparse variational GP.
-#: An exact GP's predictive variance costs O(n·n_train²) per call, and a rollout
-#: calls it once per step: at 1,700 rows a 96-step plan with its 200 sampled
-#: trajectories took 4.3 s against 1.2 s with the sparse GP (measured on this
-#: machine, LM-IES 100 members, 10 iterations).
-GP_PARAMS = {"max_exact_samples": 500}
+#: The closed loop's model is ``BayesianCCR()``'s defaults (structure and
+#: calibration by blocked CV, GP experts sparse above 500 rows) with one
+#: exception: the gate is the softmax network, not chosen among the tree gates.
+#: A planner runs the model ~100 members x 96 steps per plan, many plans per
+#: step; a tree gate is piecewise constant (no gradient for ChEES, Laplace,
+#: L-BFGS) and costs a traversal of every tree at every step.
+PLANNING_GATE = "softmax"
 
 CONTROLLERS = (
     "thermostat",
@@ -156,9 +157,9 @@ class ClosedLoopConfig:
     horizon: int = 96
     blocking: int | None = 4
     method_settings: dict[str, Any] = field(default_factory=dict)
-    expert: str = "gp"
-    gate: str = "softmax"
-    n_clusters: int | None = 2
+    expert: str = "auto"
+    gate: str = PLANNING_GATE
+    n_clusters: int | None = None
     weights: ControlWeights = field(default_factory=ControlWeights)
     forecast: str = "xgboost"
     replan_every: int = 1
@@ -303,16 +304,17 @@ def fit_default_model(
     *,
     heat_pump: Any = None,
     building: Any = None,
-    expert: str = "gp",
-    gate: str = "softmax",
-    n_clusters: int | None = 2,
+    expert: str = "auto",
+    gate: str = PLANNING_GATE,
+    n_clusters: int | None = None,
     seed: int = 0,
 ) -> tuple[DynamicModel, pd.DataFrame]:
     """Simulate ``days`` of exciting emulator data ending at ``end`` and fit on it.
 
     Returns the fitted model and the training data (the model never sees
     anything at or after ``end``). ``building`` and ``heat_pump`` default to the
-    plant generator's default house and GSHP.
+    plant generator's default house and GSHP. The model is ``BayesianCCR``'s
+    defaults with the softmax gate (:data:`PLANNING_GATE`).
     """
     from bayes_ccr.ccr import BayesianCCR
     from bayes_ccr.ccr.experts.gp import LargeClusterWarning
@@ -338,10 +340,9 @@ def fit_default_model(
         expert=expert,
         n_clusters=n_clusters,
         random_state=seed,
-        expert_params=GP_PARAMS if expert == "gp" else None,
     )
     with warnings.catch_warnings():
-        # GP_PARAMS asks for the sparse GP on large clusters: not news to report.
+        # The GP expert's sparse GP on large clusters is its default: not news.
         warnings.simplefilter("ignore", LargeClusterWarning)
         model = DynamicModel(est, default_spec()).fit(data)
     return model, data

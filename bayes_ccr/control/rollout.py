@@ -22,9 +22,10 @@ a :class:`~bayes_ccr.control.model.DynamicModel` of a ``BayesianCCR``, see
 estimator's per-call validation and expert objects. The numbers are today's
 to rounding (about 1e-13), and a sampled rollout draws the same random
 numbers in the same order (component by inverse CDF, then the Gaussian), so a
-seed gives the same trajectories. A recalibrated model samples through its
-own predictive (the lean form is the base mixture). ``lean=False`` keeps the
-object path; other models (baselines) always take it.
+seed gives the same trajectories. The lean form is the calibrated mixture
+(gate temperature and variance factors included), so a calibrated model
+samples through it too. ``lean=False`` keeps the object path; other models
+(baselines) always take it.
 
 A member whose fed-back temperature leaves a wide plausible range (the
 training range of the lagged target widened by twice its span on each side)
@@ -296,8 +297,6 @@ def _step_predictor(
 ) -> Callable[[np.ndarray], tuple[np.ndarray, np.ndarray | None]]:
     """One step's ``x -> (y, var or None)``: a draw, or the mean (and variance)."""
     form = _lean_form(model) if lean else None
-    if form is not None and sample and form.recalibration is not None:
-        form = None  # a recalibrated sample is the estimator's to draw
     if form is not None:
         if sample:
 

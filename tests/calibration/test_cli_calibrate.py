@@ -139,7 +139,7 @@ def test_calibrate_has_help() -> None:
         assert opt in res.output
 
 
-@pytest.mark.parametrize("method", ["conformal", "mondrian", "isotonic"])
+@pytest.mark.parametrize("method", ["conformal", "mondrian"])
 def test_calibrate_recalibrate_keeps_the_schema_and_reports_before(
     fitted, method
 ) -> None:  # type: ignore[no-untyped-def]
@@ -177,7 +177,8 @@ def test_calibrate_recalibrate_keeps_the_schema_and_reports_before(
     rc = r["recalibration"]
     assert (rc["method"], rc["n_calibration"], rc["n_gap"]) == (method, 92, 9)
     assert r["n"] == rc["before"]["n"] == 183 - 92 - 9
-    assert ("scores_of" in r) == (method != "isotonic")
+    # A conformal variance factor: PIT and CRPS are the recalibrated mixture's.
+    assert "scores_of" not in r
     assert "Before recalibration" in (out / "calibration.md").read_text()
     # The same numbers, recomputed here from the saved model and the file.
     dyn = DynamicModel.load(model)
@@ -189,14 +190,14 @@ def test_calibrate_recalibrate_keeps_the_schema_and_reports_before(
         controls=list(spec.controls),
     )
     X, y, _ = make_lagged(ds.frame, spec)
-    est = dyn.estimator.set_params(recalibration=method)
+    est = dyn.estimator.set_params(calibration=method)
     est.recalibrate(X[:92], y[:92])
     d = est.predict_dist(X[101:])
     want = interval_summary(y[101:], {lv: d.interval(lv) for lv in (0.5, 0.8, 0.9)})
     for k in ("0.5", "0.8", "0.9"):
         assert r["coverage"][k] == pytest.approx(want["coverage"][k])
         assert r["width"][k] == pytest.approx(want["width"][k])
-    base = calibration_summary(y[101:], d.base)
+    base = calibration_summary(y[101:], est.predict_dist(X[101:], calibrated=False))
     assert rc["before"]["coverage"] == pytest.approx(base["coverage"])
     assert rc["before"]["crps"] == pytest.approx(base["crps"])
 
@@ -216,7 +217,7 @@ def test_calibrate_uses_a_saved_recalibration(fitted, tmp_path) -> None:  # type
         controls=list(spec.controls),
     )
     X, y, _ = make_lagged(ds.frame, spec)
-    dyn.estimator.set_params(recalibration="isotonic").recalibrate(X[:60], y[:60])
+    dyn.estimator.set_params(calibration="mondrian").recalibrate(X[:60], y[:60])
     saved = dyn.save(tmp_path / "recal_model")
     out = tmp_path / "report"
     res = runner.invoke(
@@ -226,7 +227,7 @@ def test_calibrate_uses_a_saved_recalibration(fitted, tmp_path) -> None:  # type
     assert res.exit_code == 0, res.output
     r = json.loads((out / "calibration.json").read_text())
     assert r["recalibration"] == {
-        "method": "isotonic",
+        "method": "mondrian",
         "from_model": True,
         "n_calibration": 60,
     }

@@ -74,6 +74,9 @@ def closed_loop_run():  # type: ignore[no-untyped-def]
             n_clusters=2,
             random_state=0,
             expert_params={"degree": 1},
+            # The experts' own one-step variance, as measured in the docstring
+            # (the default blocked-CV factor widens it; tests/ccr checks that).
+            calibration=None,
         )
         model = DynamicModel(est, default_spec()).fit(data)
         cfg = ClosedLoopConfig(

@@ -45,7 +45,9 @@ def test_recorded_loglik_is_the_models_training_loglik(step_train):
     X, y = step_train
     model = BayesianCCR(gate="forest", n_clusters=3, em_iter=3, random_state=0, **POLY5)
     model.fit(X, y)
-    d = model.predict_dist(X)
+    # The likelihood EM climbs is the mixture's before calibration (the
+    # blocked-CV variance factor and gate temperature come after EM).
+    d = model.predict_dist(X, calibrated=False)
     np.testing.assert_allclose(
         model.loglik_history_[-1], d.log_prob(y).sum(), rtol=1e-9
     )

@@ -11,6 +11,7 @@ from sklearn.exceptions import NotFittedError
 
 from bayes_ccr.ccr import BayesianCCR, MixturePredictive, SmallClusterWarning
 from bayes_ccr.ccr.experts import EXPERTS, PolyExpert, make_expert
+from bayes_ccr.ccr.structure import tempered
 from bayes_ccr.metrics import coverage
 
 POLY5 = {"expert": "poly", "expert_params": {"degree": 5}}
@@ -32,17 +33,24 @@ def test_predict_dist_is_a_mixture_with_gate_weights(ccr_poly, step_test):
     d = ccr_poly.predict_dist(X[:50])
     assert isinstance(d, MixturePredictive)
     assert d.weights.shape == (50, ccr_poly.n_clusters_) == d.means.shape
-    np.testing.assert_allclose(d.weights, ccr_poly.gate_proba(X[:50]))
+    # Calibrated: gate probabilities tempered by τ, expert variances times c_l.
+    tau = ccr_poly.gate_temperature_
+    np.testing.assert_allclose(d.weights, tempered(ccr_poly.gate_proba(X[:50]), tau))
     np.testing.assert_allclose(ccr_poly.predict(X[:50]), d.mean)
+    raw = ccr_poly.predict_dist(X[:50], calibrated=False)
+    np.testing.assert_allclose(raw.weights, ccr_poly.gate_proba(X[:50]))
     for c, e in enumerate(ccr_poly.experts_):
         m, v = e.predict_moments(ccr_poly.scaler_.transform(X[:50]))
         np.testing.assert_allclose(d.means[:, c], m)
-        np.testing.assert_allclose(d.variances[:, c], v)
+        np.testing.assert_allclose(d.variances[:, c], v * ccr_poly.variance_scales_[c])
+        np.testing.assert_allclose(raw.variances[:, c], v)
 
 
 def test_mixture_of_identical_experts_equals_the_expert(step_train, step_test):
     X, y = step_train
-    model = BayesianCCR(gate="forest", n_clusters=3, random_state=0, **POLY5).fit(X, y)
+    model = BayesianCCR(
+        gate="forest", n_clusters=3, calibration=None, random_state=0, **POLY5
+    ).fit(X, y)
     single = model.experts_[0]
     model.experts_ = [single, single, single]
     Xt = step_test[0][:200]
@@ -115,7 +123,9 @@ def test_soft_gating_widens_between_regimes_hard_gating_is_argmax(ccr_poly, step
     hard = BayesianCCR(gating="hard", gate="xgboost", random_state=0, **POLY5)
     dh = hard.fit(*step_train).predict_dist(near)
     assert set(np.unique(dh.weights)) <= {0.0, 1.0}
-    ds = ccr_poly.predict_dist(near)
+    # The same mixture before calibration (each model has its own factor).
+    dh = hard.predict_dist(near, calibrated=False)
+    ds = ccr_poly.predict_dist(near, calibrated=False)
     np.testing.assert_allclose(dh.mean, ds.hard().mean)
     np.testing.assert_allclose(dh.var, ds.hard().var)
 
@@ -222,14 +232,15 @@ class _FailsOnBigClusters(PolyExpert):
         return super().fit(X, y, sample_weight)
 
 
-def test_expert_that_fails_numerically_is_replaced_with_a_warning(step_train):
-    from bayes_ccr.ccr import ExpertFitWarning
-
-    model = BayesianCCR(n_clusters=2, expert=_FailsOnBigClusters, random_state=0)
-    with pytest.warns(ExpertFitWarning, match="failed to fit"):
+def test_expert_that_fails_numerically_is_never_swapped_for_another_type(step_train):
+    """Every fit of this family fails (the shared one on all rows too): a clear
+    error, not a silent degree-1 polynomial (tests/ccr/test_structure.py has the
+    case where the shared expert fits and takes the failed cluster's place)."""
+    model = BayesianCCR(
+        n_clusters=2, expert=_FailsOnBigClusters, calibration=None, random_state=0
+    )
+    with pytest.raises(RuntimeError, match="shared expert"):
         model.fit(*step_train)
-    assert "poly" in model.expert_names_
-    assert np.all(np.isfinite(model.predict_dist(step_train[0]).var))
 
 
 def test_blocked_cv_calibration_widens_overconfident_experts(step_train, step_test):
@@ -242,7 +253,7 @@ def test_blocked_cv_calibration_widens_overconfident_experts(step_train, step_te
 
     X, y = step_train
     kw = {"expert": _Overconfident, "n_clusters": 2, "random_state": 0}
-    raw = BayesianCCR(**kw).fit(X, y)
+    raw = BayesianCCR(calibration=None, **kw).fit(X, y)
     cal = BayesianCCR(calibration="blocked_cv", **kw).fit(X, y)
     assert raw.variance_scale_ == 1.0
     assert 3.0 < cal.variance_scale_ < 30.0
@@ -250,13 +261,15 @@ def test_blocked_cv_calibration_widens_overconfident_experts(step_train, step_te
     lo_band, hi_band = _coverage_band(len(yt))
     assert not lo_band <= coverage(yt, *raw.predict_dist(Xt).interval(0.9)) <= hi_band
     assert lo_band <= coverage(yt, *cal.predict_dist(Xt).interval(0.9)) <= hi_band
-    np.testing.assert_array_equal(cal.predict(Xt), raw.predict(Xt))
+    # Calibration changes no expert: before it, the two models are the same
+    # (the gate temperature it learns moves the mixture mean a little).
+    np.testing.assert_allclose(
+        cal.predict_dist(Xt, calibrated=False).mean, raw.predict(Xt), rtol=1e-12
+    )
 
 
 def test_bad_calibration_params_raise(step_train):
     with pytest.raises(ValueError, match="calibration must be"):
-        BayesianCCR(calibration="conformal", **POLY5).fit(*step_train)
-    with pytest.raises(ValueError, match="calibration_folds must be >= 2"):
-        BayesianCCR(calibration="blocked_cv", calibration_folds=1, **POLY5).fit(
-            *step_train
-        )
+        BayesianCCR(calibration="isotonic", **POLY5).fit(*step_train)
+    with pytest.raises(ValueError, match="cv_folds must be >= 2"):
+        BayesianCCR(calibration="blocked_cv", cv_folds=1, **POLY5).fit(*step_train)

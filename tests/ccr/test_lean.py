@@ -304,19 +304,33 @@ def test_bad_inputs(data):
         custom.lean()
 
 
-def test_recalibrated_model_gives_the_base_mixture(data):
+@pytest.mark.parametrize("calibration", ["conformal", "mondrian"])
+def test_conformal_model_lean_form_is_its_calibrated_mixture(data, calibration):
+    """The lean form carries the calibration (variance factors, temperature):
+    it equals predict_dist, and differs from the mixture before calibration."""
     X, y = data
     est = BayesianCCR(
         gate="softmax",
         expert="poly",
         n_clusters=2,
         random_state=0,
-        recalibration="conformal",
+        calibration=calibration,
     ).fit(X, y)
     lean = est.lean()
-    assert lean.recalibration == "conformal"
-    base = est.predict_dist(_points()).base
-    np.testing.assert_allclose(lean.moments(_points())[1], base.var, atol=1e-10)
+    assert lean.calibration == calibration
+    d = est.predict_dist(_points())
+    W, M, V = lean.components(_points())
+    np.testing.assert_allclose(W, d.weights, atol=1e-10)
+    np.testing.assert_allclose(M, d.means, atol=1e-10)
+    np.testing.assert_allclose(V, d.variances, rtol=1e-10)
+    raw = est.predict_dist(_points(), calibrated=False)
+    assert not np.allclose(V, raw.variances, rtol=1e-3)
+    # A recalibration on other rows rebuilds the cached lean form.
+    est.recalibrate(X[:100], y[:100])
+    assert est.lean() is not lean
+    np.testing.assert_allclose(
+        est.lean().moments(_points())[1], est.predict_dist(_points()).var, rtol=1e-10
+    )
 
 
 # ------------------------------------------------------------------------ rollouts

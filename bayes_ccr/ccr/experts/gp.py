@@ -17,7 +17,7 @@ Model (gpytorch's split: model / likelihood / objective kept apart):
 - objective: ``ExactMarginalLogLikelihood`` plus the log-priors (MAP type-II),
   maximised by L-BFGS (strong Wolfe line search) for at most ``max_iter``
   iterations from a fixed initialisation. On clusters above
-  ``hyper_subset`` rows (default 500) the hyper-parameters are learned on a
+  ``hyper_subset`` rows (default 300) the hyper-parameters are learned on a
   random subset of that size (drawn from ``random_state``), since each
   gradient costs O(n³); the predictive then conditions on every row.
 
@@ -26,6 +26,10 @@ Priors, chosen for robustness on small clusters (inputs min-max scaled to
 (the dimension-scaled prior of Hvarfner et al. 2024, BoTorch's default),
 outputscale Gamma(2, 0.15), noise Gamma(1.1, 0.05) (BoTorch's); the
 lengthscales start at 0.5·√d clipped to [0.2, 2], the noise at 0.1.
+Shared strength (``prior_center``, what the estimator passes a cluster's GP):
+log-normal priors of log-sd ``prior_width`` centred on another GP's
+hyper-parameters (the GP of all rows), started there, with at most
+``warm_max_iter`` iterations.
 
 Predictions are computed exactly from a Cholesky factor of the training
 covariance (no CG / Lanczos, no fast_pred_var), in float64, and equal
@@ -41,10 +45,11 @@ solve L⁻¹K(X_train, x)); measured faster than a product with a cached K⁻¹
 small predictions (a controller's rollouts), the sparse GP's O(n · M²) is the
 cheaper expert (about 0.3 ms per 100 rows).
 
-Size limit: above ``max_exact_samples`` rows (default 2000) the exact GP's
-O(n³) fit is replaced, with a :class:`LargeClusterWarning`, by the sparse
-variational GP (:class:`~bayes_ccr.ccr.experts.sparse_gp.SparseGPExpert`);
-the expert keeps the name "gp" and delegates to it.
+Size limit: above ``max_exact_samples`` rows (default 500) the exact GP's
+O(n³) fit is replaced, with a :class:`LargeClusterWarning`, by the sparse GP
+(:class:`~bayes_ccr.ccr.experts.sparse_gp.SparseGPExpert`, Titsias' SGPR with
+128 inducing points by default); the expert keeps the name "gp" and delegates
+to it.
 """
 
 from __future__ import annotations
@@ -80,7 +85,9 @@ __all__ = [
     "GPExpert",
     "LargeClusterWarning",
     "build_kernel",
+    "check_prior_center",
     "kernel_numpy",
+    "standardised_center",
     "weighted_likelihood",
 ]
 
@@ -93,14 +100,33 @@ class LargeClusterWarning(UserWarning):
     """An exact GP was asked to fit more rows than ``max_exact_samples``."""
 
 
-def build_kernel(kernel: str, n_inputs: int) -> Any:
-    """``ScaleKernel(Matern 5/2 or RBF, ARD)`` with the priors of the module doc."""
+def build_kernel(
+    kernel: str,
+    n_inputs: int,
+    center: dict[str, Any] | None = None,
+    width: float = 0.5,
+) -> Any:
+    """``ScaleKernel(Matern 5/2 or RBF, ARD)`` with the priors of the module doc.
+
+    ``center`` (``"lengthscale"`` (d,), ``"outputscale"`` in the units the
+    kernel sees) replaces them by log-normal priors of log-sd ``width``
+    centred there, and starts the hyper-parameters at the centre: the shared
+    (hierarchical) prior of a cluster's GP around the GP of all rows.
+    """
     import gpytorch
     import torch
 
-    prior = gpytorch.priors.LogNormalPrior(
-        math.sqrt(2.0) + 0.5 * math.log(n_inputs), math.sqrt(3.0)
-    )
+    if center is not None:
+        ls_c = np.broadcast_to(
+            np.asarray(center["lengthscale"], dtype=np.float64), (n_inputs,)
+        )
+        prior = gpytorch.priors.LogNormalPrior(
+            torch.as_tensor(np.log(ls_c)), torch.full((n_inputs,), float(width))
+        )
+    else:
+        prior = gpytorch.priors.LogNormalPrior(
+            math.sqrt(2.0) + 0.5 * math.log(n_inputs), math.sqrt(3.0)
+        )
     if kernel == "matern52":
         base = gpytorch.kernels.MaternKernel(
             nu=2.5, ard_num_dims=n_inputs, lengthscale_prior=prior
@@ -111,13 +137,17 @@ def build_kernel(kernel: str, n_inputs: int) -> Any:
         )
     else:
         raise ValueError(f"kernel must be one of {_KERNELS}, got {kernel!r}")
-    base.lengthscale = torch.full(
-        (1, n_inputs), float(np.clip(0.5 * math.sqrt(n_inputs), 0.2, 2.0))
-    )
-    scaled = gpytorch.kernels.ScaleKernel(
-        base, outputscale_prior=gpytorch.priors.GammaPrior(2.0, 0.15)
-    )
-    scaled.outputscale = 1.0
+    if center is not None:
+        base.lengthscale = torch.as_tensor(ls_c.copy()).reshape(1, n_inputs)
+        os_c = float(center["outputscale"])
+        os_prior: Any = gpytorch.priors.LogNormalPrior(math.log(os_c), float(width))
+    else:
+        base.lengthscale = torch.full(
+            (1, n_inputs), float(np.clip(0.5 * math.sqrt(n_inputs), 0.2, 2.0))
+        )
+        os_c, os_prior = 1.0, gpytorch.priors.GammaPrior(2.0, 0.15)
+    scaled = gpytorch.kernels.ScaleKernel(base, outputscale_prior=os_prior)
+    scaled.outputscale = os_c
     return scaled.double()
 
 
@@ -168,8 +198,14 @@ def _kernel_scaled(
     return out
 
 
-def weighted_likelihood(noise_floor: float) -> Any:
-    """Gaussian likelihood with noise σ²/w on rows given ``weights=`` (else σ²)."""
+def weighted_likelihood(
+    noise_floor: float, center: float | None = None, width: float = 0.5
+) -> Any:
+    """Gaussian likelihood with noise σ²/w on rows given ``weights=`` (else σ²).
+
+    ``center``: a log-normal prior of log-sd ``width`` on σ² centred there (and
+    the start value), instead of the default Gamma(1.1, 0.05).
+    """
     import gpytorch
     from linear_operator.operators import DiagLinearOperator
 
@@ -182,22 +218,86 @@ def weighted_likelihood(noise_floor: float) -> Any:
                 return noise
             return DiagLinearOperator(noise.diagonal(dim1=-1, dim2=-2) / weights)
 
+    if center is not None:
+        start = max(float(center), 2.0 * noise_floor)
+        prior: Any = gpytorch.priors.LogNormalPrior(math.log(start), float(width))
+    else:
+        start, prior = (
+            max(0.1, 2.0 * noise_floor),
+            gpytorch.priors.GammaPrior(1.1, 0.05),
+        )
     lik = WeightedGaussianLikelihood(
-        noise_prior=gpytorch.priors.GammaPrior(1.1, 0.05),
+        noise_prior=prior,
         noise_constraint=gpytorch.constraints.GreaterThan(noise_floor),
     )
-    lik.noise = max(0.1, 2.0 * noise_floor)
+    lik.noise = start
     return lik.double()
 
 
-def _exact_model(train_x: torch.Tensor, train_y: torch.Tensor, lik: Any, kernel: str):
+def check_prior_center(center: Any, width: float) -> None:
+    """Validate a GP's ``prior_center`` / ``prior_width`` (None is fine)."""
+    if not (np.isfinite(width) and width > 0):
+        raise ValueError(f"prior_width must be positive, got {width!r}")
+    if center is None:
+        return
+    if not isinstance(center, dict) or set(center) != {
+        "lengthscale",
+        "outputscale",
+        "noise",
+    }:
+        raise ValueError(
+            "prior_center must be None or a dict with keys 'lengthscale', "
+            f"'outputscale' and 'noise', got {center!r}"
+        )
+    vals = [*np.ravel(center["lengthscale"]), center["outputscale"], center["noise"]]
+    if not all(np.isfinite(v) and v > 0 for v in vals):
+        raise ValueError(f"prior_center values must be positive, got {center!r}")
+
+
+def standardised_center(
+    center: dict[str, Any] | None, y_scale: float
+) -> tuple[dict[str, Any] | None, float | None]:
+    """``prior_center`` in the units of the standardised y the GP is fitted on."""
+    if center is None:
+        return None, None
+    s2 = float(y_scale) ** 2
+    kc = {
+        "lengthscale": np.asarray(center["lengthscale"], dtype=np.float64),
+        "outputscale": float(center["outputscale"]) / s2,
+    }
+    return kc, float(center["noise"]) / s2
+
+
+def _iterations(max_iter: int, warm: int, center: Any) -> int:
+    """L-BFGS iterations: fewer when warm-started at a prior centre."""
+    return int(max_iter) if center is None else min(int(max_iter), int(warm))
+
+
+def _center_json(center: dict[str, Any] | None) -> dict[str, Any] | None:
+    if center is None:
+        return None
+    return {
+        "lengthscale": [float(v) for v in np.ravel(center["lengthscale"])],
+        "outputscale": float(center["outputscale"]),
+        "noise": float(center["noise"]),
+    }
+
+
+def _exact_model(
+    train_x: torch.Tensor,
+    train_y: torch.Tensor,
+    lik: Any,
+    kernel: str,
+    center: dict[str, Any] | None = None,
+    width: float = 0.5,
+):
     import gpytorch
 
     class ExactGPModel(gpytorch.models.ExactGP):
         def __init__(self) -> None:
             super().__init__(train_x, train_y, lik)
             self.mean_module = gpytorch.means.ConstantMean()
-            self.covar_module = build_kernel(kernel, train_x.shape[1])
+            self.covar_module = build_kernel(kernel, train_x.shape[1], center, width)
 
         def forward(self, x: torch.Tensor) -> Any:
             return gpytorch.distributions.MultivariateNormal(
@@ -218,16 +318,33 @@ class GPExpert(Expert):
         Smallest noise variance, in units of the standardised y.
     max_iter : int, default 50
         L-BFGS iterations for the hyper-parameters.
-    hyper_subset : int, default 500
-        Most rows used to learn the hyper-parameters (a seeded random subset).
-    max_exact_samples : int, default 2000
-        Above this many training rows, switch to the sparse GP with a warning.
+    hyper_subset : int, default 300
+        Most rows used to learn the hyper-parameters (a seeded random subset;
+        300 of 500 rows cost a quarter of the time and about 1 % of held-out
+        CRPS, measured on a smooth 12-input function).
+    max_exact_samples : int, default 500
+        Above this many training rows, switch to the sparse GP with a warning
+        (its predictive costs O(M²) a row against the exact GP's O(n²): a
+        planning rollout calls it 96 times per plan).
     random_state : int, Generator or None
         Seeds the hyper-parameter subset and the sparse GP a large cluster
         switches to; the fit is deterministic on clusters of at most
         ``hyper_subset`` rows whatever it is.
     sparse_params : dict or None
         Keyword arguments for that sparse GP.
+    prior_center : dict or None
+        Shared strength across clusters: ``{"lengthscale": (d,), "outputscale":
+        float, "noise": float}`` in the units of y (what
+        :meth:`hyperparameters` of another GP returns, e.g. the GP of all
+        rows).  The priors become log-normal around these values (log-sd
+        ``prior_width``) and the optimiser starts there, so a small cluster's
+        GP stays near the global one unless its rows say otherwise.
+        ``None``: the default priors of the module docstring.
+    prior_width : float, default 0.5
+        Log-sd of those priors.
+    warm_max_iter : int, default 20
+        L-BFGS iterations when started at ``prior_center`` (a warm start near
+        the optimum: 20 gave the CRPS of 50 at a third of the time).
 
     Attributes
     ----------
@@ -247,10 +364,13 @@ class GPExpert(Expert):
         kernel: str = "matern52",
         noise_floor: float = 1e-4,
         max_iter: int = 50,
-        hyper_subset: int = 500,
-        max_exact_samples: int = 2000,
+        hyper_subset: int = 300,
+        max_exact_samples: int = 500,
         random_state: int | np.random.Generator | None = None,
         sparse_params: dict[str, Any] | None = None,
+        prior_center: dict[str, Any] | None = None,
+        prior_width: float = 0.5,
+        warm_max_iter: int = 20,
     ) -> None:
         self.kernel = kernel
         self.noise_floor = noise_floor
@@ -259,6 +379,9 @@ class GPExpert(Expert):
         self.max_exact_samples = max_exact_samples
         self.random_state = random_state
         self.sparse_params = sparse_params
+        self.prior_center = prior_center
+        self.prior_width = prior_width
+        self.warm_max_iter = warm_max_iter
         self.delegate_: SparseGPExpert | None
 
     @property
@@ -282,6 +405,23 @@ class GPExpert(Expert):
                 f"max_exact_samples must be >= {self.min_samples}, "
                 f"got {self.max_exact_samples!r}"
             )
+        check_prior_center(self.prior_center, self.prior_width)
+        if int(self.warm_max_iter) < 1:
+            raise ValueError(f"warm_max_iter must be >= 1, got {self.warm_max_iter!r}")
+
+    def hyperparameters(self) -> dict[str, Any]:
+        """Fitted lengthscales (d,), outputscale and noise, in the units of y.
+
+        What ``prior_center`` of another GP takes (the shared prior).
+        """
+        self._check_fitted()
+        if self.delegate_ is not None:
+            return self.delegate_.hyperparameters()
+        return {
+            "lengthscale": [float(v) for v in self.lengthscale_],
+            "outputscale": self._np["outputscale"] * self.y_scale_**2,
+            "noise": float(self.noise_),
+        }
 
     def fit(
         self,
@@ -314,6 +454,9 @@ class GPExpert(Expert):
             params: dict[str, Any] = {
                 "kernel": self.kernel,
                 "noise_floor": self.noise_floor,
+                "prior_center": self.prior_center,
+                "prior_width": self.prior_width,
+                "warm_max_iter": self.warm_max_iter,
             }
             params.update(self.sparse_params or {})
             self.delegate_ = SparseGPExpert(random_state=self.random_state, **params)
@@ -331,15 +474,16 @@ class GPExpert(Expert):
             rng = np.random.default_rng(self.random_state)
             sub = np.sort(rng.choice(sub.size, int(self.hyper_subset), replace=False))
         hx, hz, hw = train_x[sub], train_z[sub], train_w[sub]
-        lik = weighted_likelihood(float(self.noise_floor))
-        model = _exact_model(hx, hz, lik, self.kernel)
+        kc, nc = standardised_center(self.prior_center, self.y_scale_)
+        lik = weighted_likelihood(float(self.noise_floor), nc, self.prior_width)
+        model = _exact_model(hx, hz, lik, self.kernel, kc, self.prior_width)
         model.train()
         lik.train()
         mll = gpytorch.mlls.ExactMarginalLogLikelihood(lik, model)
         opt = torch.optim.LBFGS(
             model.parameters(),
             lr=1.0,
-            max_iter=int(self.max_iter),
+            max_iter=_iterations(self.max_iter, self.warm_max_iter, self.prior_center),
             line_search_fn="strong_wolfe",
         )
 
@@ -477,6 +621,9 @@ class GPExpert(Expert):
             "hyper_subset": int(self.hyper_subset),
             "max_exact_samples": int(self.max_exact_samples),
             "sparse_params": self.sparse_params,
+            "prior_center": _center_json(self.prior_center),
+            "prior_width": float(self.prior_width),
+            "warm_max_iter": int(self.warm_max_iter),
         }
 
     def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
@@ -527,8 +674,9 @@ class GPExpert(Expert):
         train_w = torch.as_tensor(np.array(arrays["train_w"], dtype=np.float64))
         if train_x.ndim != 2 or train_x.shape[1] != self.n_features_in_:
             raise ValueError("gp expert state: train_x has the wrong shape")
-        lik = weighted_likelihood(float(self.noise_floor))
-        model = _exact_model(train_x, train_z, lik, self.kernel)
+        kc, nc = standardised_center(self.prior_center, self.y_scale_)
+        lik = weighted_likelihood(float(self.noise_floor), nc, self.prior_width)
+        model = _exact_model(train_x, train_z, lik, self.kernel, kc, self.prior_width)
         model.load_state_dict(arrays_to_state_dict(arrays, "param:"), strict=True)
         self._set_fitted(model, train_x, train_z, train_w)
         return self
