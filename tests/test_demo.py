@@ -5,6 +5,8 @@ from __future__ import annotations
 import json
 import math
 
+import numpy as np
+import pandas as pd
 import pytest
 
 from bayes_ccr.demo import run_demo
@@ -23,7 +25,9 @@ def test_reduced_demo_writes_a_consistent_report(tmp_path):
         mcmc_warmup=10,
         nuts_chains=1,
         nuts_draws=10,
-        train_days=10.0,
+        # 4 days fit (under GP_PARAMS' 500-row sparse switch: an exact GP fits
+        # in seconds, a sparse one in tens); the other 2 are the held-out block.
+        train_days=6.0,
         calibration_days=2.0,
         log=lambda m: None,
     )
@@ -54,8 +58,32 @@ def test_reduced_demo_writes_a_consistent_report(tmp_path):
             assert math.isfinite(k[key])
             assert k[key] == pytest.approx(saved[key])
         assert k["n_steps"] == 14
-    assert 0.0 <= kpis["ccr-ies"]["coverage_90"] <= 1.0
+    # coverage_90 counts the lead-1 intervals in the saved trajectories that
+    # held the next reading (the last step's reading is not in the file).
+    traj = pd.read_csv(tmp_path / "runs" / "ccr-ies" / "trajectories.csv")
+    meas = traj["measured_temperature"].to_numpy()
+    planned = np.flatnonzero(traj["lead1_lo90"].notna().to_numpy())
+    assert planned.size > 0
+    inside = [
+        traj["lead1_lo90"].iloc[k] <= meas[k + 1] <= traj["lead1_hi90"].iloc[k]
+        for k in planned
+        if k + 1 < len(meas)
+    ]
+    n_plans = planned.size
+    cov = kpis["ccr-ies"]["coverage_90"]
+    assert np.sum(inside) / n_plans <= cov + 1e-12
+    assert cov <= (np.sum(inside) + n_plans - len(inside)) / n_plans + 1e-12
+    # Forward calibration: each central interval's coverage is the share of
+    # PIT values inside it (the intervals are the predictive's quantiles), to
+    # within one row for values on an end point.
     cal = res["calibration"]
-    assert len(cal["empirical"]) == 4
-    assert all(0.0 <= c <= 1.0 for c in cal["empirical"])
+    assert cal["nominal"] == [0.5, 0.8, 0.9, 0.95]
+    pit = np.asarray(cal["pit"])
+    assert len(pit) == cal["n"]
+    for level, c in zip(cal["nominal"], cal["empirical"], strict=True):
+        a = (1 - level) / 2
+        assert c == pytest.approx(
+            np.mean((pit >= a) & (pit <= 1 - a)), abs=1.5 / cal["n"]
+        )
+    assert cal["empirical"] == sorted(cal["empirical"])  # nested intervals
     assert math.isfinite(cal["crps"])

@@ -7,6 +7,8 @@ import pytest
 from scipy import integrate, stats
 
 from bayes_ccr import metrics as m
+from tests.seeds import seeded
+from tests.tolerance import p_crit
 
 
 def test_r2_rmse_discomfort_by_hand():
@@ -73,7 +75,7 @@ def test_crps_mixture_equals_component_when_identical():
 
 def test_crps_mixture_against_monte_carlo():
     """A bimodal mixture, where moment-matching to one Gaussian would be wrong."""
-    rng = np.random.default_rng(12)
+    rng = np.random.default_rng(seeded(12))
     w = np.array([[0.4, 0.6]])
     mu = np.array([[-2.0, 3.0]])
     var = np.array([[0.5, 1.5]])
@@ -103,11 +105,11 @@ def test_crps_sample_known_values():
 
 
 def test_pit_and_uniformity_with_negative_control():
-    rng = np.random.default_rng(5)
+    rng = np.random.default_rng(seeded(5))
     y = rng.normal(size=2000)
     good = m.pit_gaussian(y, 0.0, 1.0)
     over = m.pit_gaussian(y, 0.0, 0.5)  # overconfident: too narrow
-    assert m.pit_uniformity(good)[1] > 0.01
+    assert m.pit_uniformity(good)[1] > p_crit(1)  # false alarm 1e-3, not 1e-2
     assert m.pit_uniformity(over)[1] < 1e-6
     pm = m.pit_mixture(y[:5], np.ones((5, 1)), np.zeros((5, 1)), np.ones((5, 1)))
     np.testing.assert_allclose(pm, good[:5])

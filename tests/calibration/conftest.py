@@ -13,6 +13,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.seeds import seeded
+
 NOISE_SMOOTH = 0.2
 NOISE_STEP = 0.1
 
@@ -36,16 +38,16 @@ def make_step(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
 @pytest.fixture(scope="session")
 def smooth_data() -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Train 1000, test 1000 rows of the one-regime function."""
-    return {"train": make_smooth(1000, 1), "test": make_smooth(1000, 2)}
+    return {"train": make_smooth(1000, seeded(1)), "test": make_smooth(1000, seeded(2))}
 
 
 @pytest.fixture(scope="session")
 def step_data() -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """Train 600, calibration 600, test 1000 rows of the two-regime function."""
     return {
-        "train": make_step(600, 11),
-        "cal": make_step(600, 13),
-        "test": make_step(1000, 12),
+        "train": make_step(600, seeded(11)),
+        "cal": make_step(600, seeded(13)),
+        "test": make_step(1000, seeded(12)),
     }
 
 
@@ -54,6 +56,6 @@ def step_mixture(step_data):  # type: ignore[no-untyped-def]
     """BayesianCCR, xgboost gate, 2 exact-GP experts, fitted on the step data."""
     from bayes_ccr.ccr import BayesianCCR
 
-    return BayesianCCR(gate="xgboost", expert="gp", n_clusters=2, random_state=0).fit(
-        *step_data["train"]
-    )
+    return BayesianCCR(
+        gate="xgboost", expert="gp", n_clusters=2, random_state=seeded(0)
+    ).fit(*step_data["train"])

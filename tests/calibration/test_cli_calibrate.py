@@ -77,7 +77,8 @@ def test_calibrate_writes_the_documented_report(fitted) -> None:  # type: ignore
     assert res.exit_code == 0, res.output
     r = json.loads((out / "calibration.json").read_text())
     assert set(r["coverage"]) == {"0.5", "0.8", "0.9", "0.95"}
-    assert all(0.0 <= v <= 1.0 for v in r["coverage"].values())
+    cov = [r["coverage"][k] for k in ("0.5", "0.8", "0.9", "0.95")]
+    assert cov == sorted(cov)  # nested intervals cover more at higher levels
     for key in ("pit_pvalue", "crps", "interval_score", "pit_statistic", "n", "width"):
         assert key in r
     assert r["n"] == 192 - 9  # 2 days at 15 min, less the max lag (9 power lags)

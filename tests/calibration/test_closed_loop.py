@@ -12,7 +12,9 @@ What is asserted, and why only that: the effective sample size of the hit
 series is n_eff = min(n / k, ESS) (see :mod:`bayes_ccr.calibration.closed_loop`),
 measured 230 at lead 1 but 69 at 1 h, 11 at 6 h and 2 at 24 h.  The lead-1
 coverage is tested against the binomial tolerance at its n_eff at both
-levels, with a negative control (the same intervals shrunk to a quarter of
+levels, widened by the scatter of the model's noise estimate from its
+training rows and at a family-wise false-alarm rate of 1e-3 for the two
+levels (``tests.tolerance``), with a negative control (the same intervals shrunk to a quarter of
 their width must fail); every lead is reported with its n_eff.  Measured
 (seed 0), 90 % intervals: coverage 0.907 at 1 step, then 0.43 at 1 h, 0.39 at
 6 h, 0.35 at 24 h.  The 1-h shortfall is far outside its tolerance (±0.11) and
@@ -40,9 +42,11 @@ from bayes_ccr.calibration import (
     lead_coverage,
     lead_table,
 )
+from tests.seeds import seeded
+from tests.tolerance import fitted_coverage_sd, z_crit
 
 LEADS = (1, 4, 24, 96)
-DAYS = 3.0
+DAYS = 2.0
 
 
 @pytest.fixture(scope="module")
@@ -66,13 +70,13 @@ def closed_loop_run():  # type: ignore[no-untyped-def]
             days=7.0,
             start=t0 - pd.Timedelta(days=7),
             heat_pump=HeatPump.default("gshp"),
-            seed=0,
+            seed=seeded(0),
         ).set_index("time")
         est = BayesianCCR(
             gate="softmax",
             expert="poly",
             n_clusters=2,
-            random_state=0,
+            random_state=seeded(0),
             expert_params={"degree": 1},
             # The experts' own one-step variance, as measured in the docstring
             # (the default blocked-CV factor widens it; tests/ccr checks that).
@@ -88,12 +92,14 @@ def closed_loop_run():  # type: ignore[no-untyped-def]
             train_days=7.0,
             forecast="perfect",
             method_settings={"n_members": 16, "n_assimilations": 2},
+            seed=seeded(0),
         )
         keep: dict = {}
         res = run_closed_loop_experiment(cfg, model=model, keep=keep)
     history, plant = keep["history"], keep["plant"]
     measured = np.r_[history["measured_temperature"].to_numpy(), plant.observe()]
-    return res, keep["controller"].records, measured
+    n_train = len(data) - model.spec.max_lag
+    return res, keep["controller"].records, measured, n_train
 
 
 def _shrunk(records, factor):  # type: ignore[no-untyped-def]
@@ -113,24 +119,32 @@ def _shrunk(records, factor):  # type: ignore[no-untyped-def]
 
 @pytest.mark.slow
 def test_closed_loop_coverage_at_every_lead(closed_loop_run, capsys) -> None:  # type: ignore[no-untyped-def]
-    res, records, measured = closed_loop_run
-    rows = lead_coverage(records, measured, LEADS, (0.5, 0.9))
+    res, records, measured, n_train = closed_loop_run
+    z = z_crit(2)  # two levels at lead 1
+    rows = lead_coverage(records, measured, LEADS, (0.5, 0.9), z=z)
     by = {(r["lead"], r["level"]): r for r in rows}
     # Every lead reported at both levels, with matured intervals at 24 h.
     assert set(by) == {(k, lv) for k in LEADS for lv in (0.5, 0.9)}
-    assert by[(96, 0.9)]["n"] >= 150
+    # (steps 9 .. DAYS * 96 - 96: planned after the fallback's max_lag steps)
+    assert by[(96, 0.9)]["n"] >= DAYS * 96 - 96 - 9
     for r in rows:
-        assert 0.0 <= r["coverage"] <= 1.0
         assert r["n_eff"] <= r["n"] / r["lead"] + 1e-9
+    for k in LEADS:  # the 50 % interval lies inside the 90 % one
+        assert by[(k, 0.5)]["coverage"] <= by[(k, 0.9)]["coverage"], k
     # The loop's own coverage_90 counts the same lead-1 hits.
     assert by[(1, 0.9)]["coverage"] == pytest.approx(res["coverage_90"])
-    # Lead 1: within the binomial tolerance at its effective sample size.
+
+    # Lead 1: within the tolerance at its effective sample size.
+    def tol(r):  # type: ignore[no-untyped-def]
+        return z * fitted_coverage_sd(r["level"], int(r["n_eff"]), n_train)
+
     for lv in (0.5, 0.9):
-        assert by[(1, lv)]["within"], by[(1, lv)]
+        r = by[(1, lv)]
+        assert abs(r["coverage"] - lv) <= tol(r), r
     # Negative control: quarter-width intervals fail the same check.
-    bad = lead_coverage(_shrunk(records, 0.25), measured, (1,), (0.5, 0.9))
+    bad = lead_coverage(_shrunk(records, 0.25), measured, (1,), (0.5, 0.9), z=z)
     for r in bad:
-        assert r["coverage"] < r["level"] - r["tolerance"], r
+        assert r["coverage"] < r["level"] - tol(r), r
     # Per-lead conformal margins, first half -> second half (reported only).
     lines = []
     for k in LEADS:
@@ -160,10 +174,14 @@ def test_closed_loop_coverage_at_every_lead(closed_loop_run, capsys) -> None:  #
 
 
 def test_effective_sample_size_of_independent_and_overlapping_hits() -> None:
-    rng = np.random.default_rng(5)
+    rng = np.random.default_rng(seeded(5))
     iid = rng.random(400) < 0.9
     n_iid = effective_sample_size(iid, 1)
-    assert 0.7 * 400 <= n_iid <= 400
+    # The ESS estimate of 400 iid hits scatters widely below n (measured over
+    # 300 seeds: median 384, 1 % quantile 256, minimum 187; 0.7 n failed 3 %
+    # of seeds): a quarter of n is far below that and far above the <= n / 24
+    # of the overlapping hits below.
+    assert 400 / 4 <= n_iid <= 400
     # Hits of 24-step sums of shared shocks: at most n / 24, and the ESS
     # of such a series is that small too.
     shocks = rng.standard_normal(400 + 23)

@@ -7,6 +7,12 @@ blocked split in time) for every expert type (poly and exact GP calibrated;
 sparse GP's coverage within tolerance; BNN not overconfident, too wide at the
 centre); (c) GSHP.csv with blocked splits inside year 1, poly experts
 (numbers printed; only what holds is asserted).
+
+Tolerances (``tests.tolerance``): a fitted model's coverage of n held-out
+values scatters binomially and with the model's own noise estimate from its
+n_train rows; each test's checks (4 levels + PIT, + CRPS) share a
+family-wise false-alarm rate of 1e-3 (Bonferroni). Serially correlated
+emulator residuals count n_eff = n (1 - r) / (1 + r) values (AR(1)).
 """
 
 from __future__ import annotations
@@ -19,12 +25,18 @@ import pytest
 from bayes_ccr.calibration import (
     ScaledVariance,
     calibration_summary,
-    coverage_ok,
-    coverage_tolerance,
 )
-from bayes_ccr.ccr import BayesianCCR
+from bayes_ccr.ccr import BayesianCCR, GaussianPredictive
+from tests.seeds import seeded
+from tests.tolerance import (
+    coverage_within,
+    fitted_coverage_sd,
+    fitted_pit_pvalue,
+    p_crit,
+    z_crit,
+)
 
-PIT_ALPHA = 0.001
+N_CHECKS = 5  # four coverage levels and the PIT test
 
 EXPERTS = {
     "poly": {"degree": 5},
@@ -43,8 +55,18 @@ def _show(label: str, s: dict, capsys) -> None:  # type: ignore[no-untyped-def]
         )
 
 
-def _passes(s: dict) -> bool:
-    return all(coverage_ok(s).values()) and s["pit_pvalue"] > PIT_ALPHA
+def _pit_p(s: dict, n: int, n_train: int) -> float:
+    """PIT p-value of a fitted model (``tests.tolerance.fitted_pit_pvalue``);
+    for serially correlated rows (n < s["n"]) the statistic is deflated by
+    the same AR(1) factor n / s["n"] as the sample size."""
+    stat = s["pit_statistic"] * n / s["n"]
+    bins = int(np.clip(s["n"] // 20, 5, 20))
+    return fitted_pit_pvalue(stat, n, n_train, bins)
+
+
+def _passes(s: dict, n: int, n_train: int, n_checks: int = N_CHECKS) -> bool:
+    coverage = all(coverage_within(s, n, n_train, n_checks).values())
+    return coverage and _pit_p(s, n, n_train) > p_crit(n_checks)
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +77,7 @@ def expert_models(smooth_data):  # type: ignore[no-untyped-def]
             gate="softmax",
             expert=name,
             n_clusters=1,
-            random_state=0,
+            random_state=seeded(0),
             expert_params=params,
         ).fit(*smooth_data["train"])
     return out
@@ -66,41 +88,53 @@ def test_expert_is_calibrated_and_negative_controls_fail(
     expert, expert_models, smooth_data, capsys
 ) -> None:  # type: ignore[no-untyped-def]
     X, y = smooth_data["test"]
+    n_train = len(smooth_data["train"][1])
     model = expert_models[expert]
     s = calibration_summary(y, model.predict_dist(X))
     _show(expert, s, capsys)
-    assert coverage_ok(s) == dict.fromkeys(("0.5", "0.8", "0.9", "0.95"), True)
-    assert s["pit_pvalue"] > PIT_ALPHA
-    # Expected CRPS of the true N(f, σ²) at its own draws is σ/√π = 0.113 for
-    # σ = 0.2; a fitted model pays for its estimation error, within 15 %.
-    assert s["crps"] < 1.15 * 0.2 / np.sqrt(np.pi)
+    checks = N_CHECKS + 1  # and the CRPS
+    assert coverage_within(s, len(y), n_train, checks) == dict.fromkeys(
+        ("0.5", "0.8", "0.9", "0.95"), True
+    )
+    assert _pit_p(s, len(y), n_train) > p_crit(checks)
+    # CRPS against the true predictive N(f(x), 0.2²) on the same rows (paired,
+    # so the scatter of y mostly cancels): a fitted model pays for its
+    # estimation error, by at most 15 % of the truth's score (the spec),
+    # plus the paired difference's own Monte Carlo error.
+    f = np.sin(2 * np.pi * X[:, 0]) + 0.5 * X[:, 1]
+    truth = GaussianPredictive(f, np.full(len(y), 0.2**2)).crps(y)
+    excess = model.predict_dist(X).crps(y) - truth
+    se = excess.std(ddof=1) / np.sqrt(len(y))
+    assert excess.mean() < 0.15 * truth.mean() + z_crit(checks) * se
     for factor in (0.25, 4.0):
         bad = calibration_summary(y, ScaledVariance(model, factor).predict_dist(X))
         _show(f"{expert} variance x{factor}", bad, capsys)
-        assert not _passes(bad)
-        assert not any(coverage_ok(bad).values())
+        assert not _passes(bad, len(y), n_train)
+        assert not any(coverage_within(bad, len(y), n_train, checks).values())
         # Overconfident: every interval covers too little; underconfident: too much.
         sign = -1 if factor < 1 else 1
         for k, v in bad["coverage"].items():
-            assert sign * (v - float(k)) > coverage_tolerance(bad["n"], float(k))
+            tol = z_crit(checks) * fitted_coverage_sd(float(k), len(y), n_train)
+            assert sign * (v - float(k)) > tol
 
 
 def test_mixture_is_calibrated_and_negative_controls_fail(
     step_mixture, step_data, capsys
 ) -> None:  # type: ignore[no-untyped-def]
     X, y = step_data["test"]
+    n_train = len(step_data["train"][1])
     d = step_mixture.predict_dist(X)
     assert d.n_components == 2
     s = calibration_summary(y, d)
     _show("mixture (xgboost gate, 2 GP experts)", s, capsys)
-    assert _passes(s)
+    assert _passes(s, len(y), n_train)
     for factor in (0.25, 4.0):
         bad = calibration_summary(
             y, ScaledVariance(step_mixture, factor).predict_dist(X)
         )
         _show(f"mixture variance x{factor}", bad, capsys)
-        assert not _passes(bad)
-        assert not any(coverage_ok(bad).values())
+        assert not _passes(bad, len(y), n_train)
+        assert not any(coverage_within(bad, len(y), n_train).values())
 
 
 def test_summary_keys_and_interval_score_ordering(step_mixture, step_data) -> None:  # type: ignore[no-untyped-def]
@@ -139,7 +173,9 @@ def emulator_split():  # type: ignore[no-untyped-def]
     from bayes_ccr.data.weather import load_weather
     from bayes_ccr.plant.generator import generate_dataset
 
-    data = generate_dataset(load_weather("greensboro"), days=8, start="01-10", seed=3)
+    data = generate_dataset(
+        load_weather("greensboro"), days=8, start="01-10", seed=seeded(3)
+    )
     spec = default_spec()
     X, y, _ = make_lagged(data, spec)
     n_tr = int(0.6 * len(y))
@@ -155,7 +191,7 @@ def _dynamic_summary(expert: str, emulator_split):  # type: ignore[no-untyped-de
         gate="softmax",
         expert=expert,
         n_clusters=2,
-        random_state=0,
+        random_state=seeded(0),
         expert_params={"degree": 2} if expert == "poly" else None,
     )
     with warnings.catch_warnings():
@@ -165,7 +201,11 @@ def _dynamic_summary(expert: str, emulator_split):  # type: ignore[no-untyped-de
     d = model.predict_dist(Xte)
     resid = (yte - d.mean) / d.std
     rho = float(np.corrcoef(resid[1:], resid[:-1])[0, 1])
-    return calibration_summary(yte, d), rho
+    s = calibration_summary(yte, d)
+    r = abs(rho)
+    s["n_eff"] = max(1, int(s["n"] * (1 - r) / (1 + r)))  # AR(1) inflation
+    s["n_train"] = len(ytr)
+    return s, rho
 
 
 def test_emulator_poly_dynamic_model_is_calibrated(emulator_split, capsys) -> None:  # type: ignore[no-untyped-def]
@@ -179,8 +219,7 @@ def test_emulator_poly_dynamic_model_is_calibrated(emulator_split, capsys) -> No
     s, rho = _dynamic_summary("poly", emulator_split)
     _show(f"emulator, poly dynamic model (lag-1 r = {rho:.2f})", s, capsys)
     assert abs(rho) < 0.3
-    assert all(coverage_ok(s).values())
-    assert s["pit_pvalue"] > PIT_ALPHA
+    assert _passes(s, s["n_eff"], s["n_train"])
 
 
 def test_emulator_gp_dynamic_model_is_calibrated(emulator_split, capsys) -> None:  # type: ignore[no-untyped-def]
@@ -189,8 +228,7 @@ def test_emulator_gp_dynamic_model_is_calibrated(emulator_split, capsys) -> None
     s, rho = _dynamic_summary("gp", emulator_split)
     _show(f"emulator, exact-GP dynamic model (lag-1 r = {rho:.2f})", s, capsys)
     assert abs(rho) < 0.3
-    assert all(coverage_ok(s).values())
-    assert s["pit_pvalue"] > PIT_ALPHA
+    assert _passes(s, s["n_eff"], s["n_train"])
 
 
 @pytest.mark.slow
@@ -203,10 +241,10 @@ def test_emulator_bnn_dynamic_model_is_not_overconfident(
     Asserted: no level covers less than nominal beyond that tolerance."""
     s, rho = _dynamic_summary("bnn", emulator_split)
     _show(f"emulator, BNN dynamic model (lag-1 r = {rho:.2f})", s, capsys)
-    r = max(rho, 0.0)
-    n_eff = int(s["n"] * (1 - r) / (1 + r))
+    z = z_crit(len(s["coverage"]))
     for k, v in s["coverage"].items():
-        assert v >= float(k) - coverage_tolerance(n_eff, float(k)), k
+        sd = fitted_coverage_sd(float(k), s["n_eff"], s["n_train"])
+        assert v >= float(k) - z * sd, k
 
 
 @pytest.mark.slow
@@ -217,7 +255,7 @@ def test_emulator_sparse_gp_dynamic_model_coverage(emulator_split, capsys) -> No
     s, rho = _dynamic_summary("sparse_gp", emulator_split)
     _show(f"emulator, sparse-GP dynamic model (lag-1 r = {rho:.2f})", s, capsys)
     assert abs(rho) < 0.3
-    assert all(coverage_ok(s).values())
+    assert all(coverage_within(s, s["n_eff"], s["n_train"]).values())
 
 
 # ----------------------------------------------------------------- GSHP.csv
@@ -250,7 +288,7 @@ def test_gshp_blocked_split_coverage_is_reported(gshp_path, capsys) -> None:  # 
                 gate="xgboost",
                 expert="poly",
                 n_clusters=2,
-                random_state=0,
+                random_state=seeded(0),
                 expert_params={"degree": 2},
                 calibration=None if calib == "none" else calib,
             )
@@ -290,7 +328,8 @@ def test_gshp_blocked_split_coverage_is_reported(gshp_path, capsys) -> None:  # 
         print("\n".join(lines))
     for calib, s in summaries.items():
         _show(f"GSHP pooled ({calib})", s, capsys)
-        assert all(0.0 <= v <= 1.0 for v in s["coverage"].values())
+        cov = list(s["coverage"].values())
+        assert cov == sorted(cov)  # nested intervals cover more at higher levels
     # Every fold's blocked-CV factor is >= 1 (out-of-fold errors exceed the
     # in-sample ones): the variances only grow, every Gaussian component's
     # interval widens, so the pooled coverage cannot fall.

@@ -30,7 +30,9 @@ Three sizes:
 
 Tolerances: the pooled 90 % coverage over 2 parameters is a mean of 2·n_sims
 indicators, correlated at most fully within a simulation, so n_eff >= n_sims:
-``coverage_tolerance(n_sims, 0.9)``.
+``coverage_tolerance(n_sims, 0.9, z)``, with z (and the rank tests' p-value
+threshold) the Bonferroni threshold of all of a test's checks at a
+family-wise false-alarm rate of 1e-3 (``tests.tolerance``).
 """
 
 from __future__ import annotations
@@ -42,6 +44,8 @@ import pytest
 
 from bayes_ccr.calibration import coverage_tolerance
 from inference import Posterior, esmda, lm_ies, nuts, random_walk, sbc
+from tests.seeds import seeded
+from tests.tolerance import p_crit, z_crit
 
 N_SIMS = 100
 
@@ -53,13 +57,15 @@ def ccr_dynamic():  # type: ignore[no-untyped-def]
     from bayes_ccr.data.weather import load_weather
     from bayes_ccr.plant.generator import generate_dataset
 
-    data = generate_dataset(load_weather("greensboro"), days=4, start="01-10", seed=3)
+    data = generate_dataset(
+        load_weather("greensboro"), days=4, start="01-10", seed=seeded(3)
+    )
     spec = default_spec()
     est = BayesianCCR(
         gate="softmax",
         expert="poly",
         n_clusters=1,
-        random_state=0,
+        random_state=seeded(0),
         expert_params={"degree": 1},
     )
     with warnings.catch_warnings():
@@ -93,7 +99,7 @@ def _run(problem, n_members: int):  # type: ignore[no-untyped-def]
         "lm_ies": lambda p, rng: lm_ies(p, n_members=n_members, seed=rng),
     }
     return {
-        name: sbc(problem, fn, n_sims=N_SIMS, n_rank_draws=19, n_bins=5, seed=7)
+        name: sbc(problem, fn, n_sims=N_SIMS, n_rank_draws=19, n_bins=5, seed=seeded(7))
         for name, fn in methods.items()
     }
 
@@ -119,17 +125,18 @@ def test_sbc_ensembles_on_a_two_block_control_problem(ccr_dynamic, capsys) -> No
 
     The pooled 90 % coverage over 2 parameters is a mean of 200 indicators (two
     per simulation, correlated at most fully, so n_eff >= 100): tolerance
-    3·sqrt(0.09/100) = 0.09.
+    z·sqrt(0.09/100) with z for 2 methods x (coverage + 2 rank tests).
     """
     problem = _problem(ccr_dynamic, horizon=8, blocking=4)
     assert problem.n_params == 2
     results = _run(problem, n_members=100)
     pooled = _report("2 parameters, 100 members", results, capsys)
-    tol = coverage_tolerance(N_SIMS, 0.9)
+    n_checks = 3 * len(results)
+    tol = coverage_tolerance(N_SIMS, 0.9, z_crit(n_checks))
     for name, res in results.items():
         assert res.ranks.shape == (N_SIMS, 2)
         assert abs(pooled[name] - 0.9) <= tol, name
-        assert res.min_p_value > 0.001
+        assert res.min_p_value > p_crit(n_checks)
 
 
 @pytest.mark.slow
@@ -145,8 +152,9 @@ def test_sbc_ensemble_under_dispersion_is_measured(ccr_dynamic, capsys) -> None:
     results = _run(problem, n_members=50)
     pooled = _report("8 parameters, 50 members", results, capsys)
     for name, res in results.items():
-        assert np.all((res.coverage[0.9] >= 0) & (res.coverage[0.9] <= 1))
-        assert pooled[name] <= 0.9 + coverage_tolerance(N_SIMS, 0.9), name
+        assert res.ranks.shape == (N_SIMS, 8)
+        tol = coverage_tolerance(N_SIMS, 0.9, z_crit(len(results)))
+        assert pooled[name] <= 0.9 + tol, name
 
 
 # ------------------------------------------ all four methods, 2 parameters
@@ -165,12 +173,32 @@ def _recording(fn, sds):  # type: ignore[no-untyped-def]
     return run
 
 
-def _shrunk_lm_ies(p, rng):  # type: ignore[no-untyped-def]
-    post = lm_ies(p, n_members=100, seed=rng)
-    m = post.draws.mean(axis=(0, 1))
-    return Posterior(
-        draws=m + 0.5 * (post.draws - m), method="overconfident", kind="ensemble"
-    )
+def _kept(fn, kept):  # type: ignore[no-untyped-def]
+    """Wrap a method so that each posterior is kept, in simulation order."""
+
+    def run(p, rng):  # type: ignore[no-untyped-def]
+        post = fn(p, rng)
+        kept.append(post)
+        return post
+
+    return run
+
+
+def _shrunk(kept):  # type: ignore[no-untyped-def]
+    """The negative control: the kept LM-IES posteriors of the same simulations
+    (same seed, so the same truths and data) shrunk to half their spread, at
+    no second LM-IES run."""
+    posts = iter(kept)
+
+    def run(p, rng):  # type: ignore[no-untyped-def]
+        post = next(posts)
+        np.testing.assert_array_equal(post.observations, p.d)  # the same data
+        m = post.draws.mean(axis=(0, 1))
+        return Posterior(
+            draws=m + 0.5 * (post.draws - m), method="overconfident", kind="ensemble"
+        )
+
+    return run
 
 
 @pytest.mark.slow
@@ -179,9 +207,13 @@ def test_sbc_all_four_methods_on_a_tiny_control_problem(ccr_dynamic, capsys) -> 
     assert problem.n_params == 2
     assert problem.torch_forward is not None
     prior_sd = 1.5 / np.sqrt(12.0)
+    lm_posts: list = []
     methods = {
         "esmda": (lambda p, rng: esmda(p, n_members=100, seed=rng), False),
-        "lm_ies": (lambda p, rng: lm_ies(p, n_members=100, seed=rng), False),
+        "lm_ies": (
+            _kept(lambda p, rng: lm_ies(p, n_members=100, seed=rng), lm_posts),
+            False,
+        ),
         "random_walk": (
             lambda p, rng: random_walk(
                 p, n_chains=16, n_draws=50, n_warmup=400, seed=rng
@@ -192,7 +224,7 @@ def test_sbc_all_four_methods_on_a_tiny_control_problem(ccr_dynamic, capsys) -> 
             lambda p, rng: nuts(p, n_chains=1, n_draws=50, n_warmup=100, seed=rng),
             True,
         ),
-        "shrunk lm_ies (negative control)": (_shrunk_lm_ies, False),
+        "shrunk lm_ies (negative control)": (_shrunk(lm_posts), False),
     }
     rows = {}
     for name, (fn, stacked) in methods.items():
@@ -204,17 +236,20 @@ def test_sbc_all_four_methods_on_a_tiny_control_problem(ccr_dynamic, capsys) -> 
             n_sims=n_sims,
             n_rank_draws=19,
             n_bins=5,
-            seed=11,
+            seed=seeded(11),
             stacked=stacked,
         )
         sd = np.concatenate([np.ravel(v) for v in sds])
         rows[name] = (n_sims, res, float(np.mean(sd)) / prior_sd)
+    # Four methods, each a coverage and two rank tests (the control reuses them).
+    n_checks = 3 * 4
+    z, p_min = z_crit(n_checks), p_crit(n_checks)
     lines = []
     for name, (n_sims, res, contraction) in rows.items():
         pooled = {lv: float(np.mean(res.coverage[lv])) for lv in (0.5, 0.9)}
         lines.append(
             f"| {name} | {n_sims} | {pooled[0.5]:.3f} | {pooled[0.9]:.3f} | "
-            f"±{coverage_tolerance(n_sims, 0.9):.3f} | {res.min_p_value:.3g} | "
+            f"±{coverage_tolerance(n_sims, 0.9, z):.3f} | {res.min_p_value:.3g} | "
             f"{contraction:.3f} |"
         )
     with capsys.disabled():
@@ -227,8 +262,8 @@ def test_sbc_all_four_methods_on_a_tiny_control_problem(ccr_dynamic, capsys) -> 
     for name, (n_sims, res, contraction) in rows.items():
         pooled = float(np.mean(res.coverage[0.9]))
         ok = (
-            abs(pooled - 0.9) <= coverage_tolerance(n_sims, 0.9)
-            and res.min_p_value > 0.001
+            abs(pooled - 0.9) <= coverage_tolerance(n_sims, 0.9, z)
+            and res.min_p_value > p_min
         )
         assert contraction < 0.5, name  # the data inform the controls
         if name.startswith("shrunk"):

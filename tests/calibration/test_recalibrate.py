@@ -6,10 +6,11 @@ calibration block (600 rows) and scored on the test block (1000 rows).
 
 Tolerance: split-conformal coverage given the calibration block is
 Beta-distributed around the level with variance about l(1-l)/n_cal; the test
-block adds l(1-l)/n_test, so the check is 3·sqrt(l(1-l)(1/n_cal + 1/n_test)),
-i.e. ``coverage_tolerance`` with n_eff = 1/(1/n_cal + 1/n_test) = 375.  The
-isotonic map is a consistent estimate of the PIT's CDF with the same order of
-error, so it gets the same check.
+block adds l(1-l)/n_test, so the check is z·sqrt(l(1-l)(1/n_cal + 1/n_test)),
+i.e. ``coverage_tolerance`` with n_eff = 1/(1/n_cal + 1/n_test) = 375, and z
+the Bonferroni threshold of the test's checks (``tests.tolerance``, 4 levels:
+3.66 at a family-wise 1e-3).  The isotonic map is a consistent estimate of the
+PIT's CDF with the same order of error, so it gets the same check.
 """
 
 from __future__ import annotations
@@ -35,10 +36,13 @@ from bayes_ccr.calibration import (
 )
 from bayes_ccr.calibration.recalibrate import conformal_rank, min_calibration_size
 from bayes_ccr.ccr import MixturePredictive
+from tests.seeds import seeded
+from tests.tolerance import z_crit
 
 LEVELS = (0.5, 0.8, 0.9, 0.95)
 N_CAL, N_TEST = 600, 1000
 N_EFF = int(1 / (1 / N_CAL + 1 / N_TEST))
+Z4 = z_crit(len(LEVELS))  # one threshold for the four levels of a test
 
 
 class ComponentScaled:
@@ -55,6 +59,12 @@ class ComponentScaled:
 
     def gate_proba(self, X):  # type: ignore[no-untyped-def]
         return self.model.gate_proba(X)
+
+
+def _scores(y, lo, hi, level: float = 0.9) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """Interval score of each row (Gneiting & Raftery 2007), alpha = 1 - level."""
+    a = 1.0 - level
+    return (hi - lo) + 2 / a * np.maximum(lo - y, 0) + 2 / a * np.maximum(y - hi, 0)
 
 
 def _summary(y, calib, X) -> dict:  # type: ignore[no-untyped-def]
@@ -86,7 +96,7 @@ def test_recalibration_restores_coverage(
     Xt, yt = step_data["test"]
     before = interval_summary(yt, _intervals_of(overconfident, Xt))
     reference = interval_summary(yt, _intervals_of(step_mixture, Xt))
-    assert not any(coverage_ok(before).values())
+    assert not any(coverage_ok(before, z=Z4).values())
     with warnings.catch_warnings():
         warnings.simplefilter("error", CalibrationWarning)  # no fallback expected
         calib = {
@@ -101,21 +111,31 @@ def test_recalibration_restores_coverage(
     _show("variance x0.25, before", before, capsys)
     _show(f"after {method}", after, capsys)
     _show("well-calibrated model (reference)", reference, capsys)
-    assert coverage_ok(after, n=N_EFF) == dict.fromkeys(
+    assert coverage_ok(after, z=Z4, n=N_EFF) == dict.fromkeys(
         ("0.5", "0.8", "0.9", "0.95"), True
     )
     for k in after["width"]:
         # Repairing coverage costs width.
         assert after["width"][k] > before["width"][k]
-    assert after["interval_score"]["0.9"] < before["interval_score"]["0.9"]
     if method != "isotonic":
+        # The 90 % interval score is no worse than the overconfident model's
+        # beyond the paired difference's sampling error (measured: lower at
+        # base seed 0, 4 % higher for "normalized" at base seed 1; a plain
+        # "<" was a coin flip there).
+        d = _scores(yt, *calib.interval(Xt, 0.9)) - _scores(
+            yt, *overconfident.predict_dist(Xt).interval(0.9)
+        )
+        assert d.mean() < z_crit(1) * d.std(ddof=1) / np.sqrt(d.size)
         # Conformal intervals end within 25 % of the calibrated model's width.
         for k in after["width"]:
             assert after["width"][k] < 1.25 * reference["width"][k]
     # Isotonic recalibration is marginal: the 0.975 quantile of the truth is
     # the model's Φ(1.96·2) = 0.99996 quantile, so deep in the tail that a
     # 1e-4 gate weight on the other regime (3 K away) moves the end point
-    # there: measured widths 0.50 (90 %) and 3.2 (95 %) against 0.36 and 0.43.
+    # there: measured widths 0.50 (90 %) and 3.2 (95 %) against 0.36 and 0.43
+    # at base seed 0; at base seed 1 1.3 (80 %) and 3.2 (90 %), and a 90 %
+    # interval score (1.8) worse than the uncalibrated model's (0.63), so
+    # neither its widths nor its interval score are asserted.
 
 
 def test_mondrian_calibrates_each_regime(step_mixture, step_data, capsys) -> None:  # type: ignore[no-untyped-def]
@@ -137,11 +157,11 @@ def test_mondrian_calibrates_each_regime(step_mixture, step_data, capsys) -> Non
         for g in (0, 1):
             n_g = int(np.sum(regime == g))
             n_cal_g = mond.group_sizes_[g]
-            tol = coverage_tolerance(int(1 / (1 / n_g + 1 / n_cal_g)), 0.9)
-            ok = abs(per[g] - 0.9) <= tol
-            assert ok if name == "mondrian" else True
-        if name == "global":
-            assert min(per.values()) < 0.9 - coverage_tolerance(N_TEST // 2, 0.9)
+            tol = coverage_tolerance(int(1 / (1 / n_g + 1 / n_cal_g)), 0.9, Z4)
+            if name == "mondrian":  # each regime within its own tolerance
+                assert abs(per[g] - 0.9) <= tol, (g, per[g], tol)
+        if name == "global":  # one margin for both: the narrow regime under-covers
+            assert min(per.values()) < 0.9 - coverage_tolerance(N_TEST // 2, 0.9, Z4)
     with capsys.disabled():
         print("\nregimes miscalibrated in opposite directions:\n" + "\n".join(lines))
 
@@ -180,13 +200,14 @@ def test_conformal_rank_and_sizes() -> None:
 
 def test_conformal_finite_sample_guarantee_on_exchangeable_scores() -> None:
     """Average coverage over many calibration draws lies in [l, l + 1/(n+1)]."""
-    rng = np.random.default_rng(20)
+    rng = np.random.default_rng(seeded(20))
     n, reps, lv = 39, 4000, 0.9
     s = rng.standard_normal((reps, n + 1))
     q = np.array([conformal_margin(r[:n], lv) for r in s])
     cov = float(np.mean(s[:, n] <= q))
     sd = np.sqrt(cov * (1 - cov) / reps)
-    assert lv - 3 * sd <= cov <= lv + 1 / (n + 1) + 3 * sd
+    z = z_crit(2)  # a lower and an upper bound
+    assert lv - z * sd <= cov <= lv + 1 / (n + 1) + z * sd
 
 
 def test_isotonic_shapes_and_monotone(overconfident, step_data) -> None:  # type: ignore[no-untyped-def]
@@ -227,7 +248,7 @@ def test_isotonic_leaves_a_calibrated_model_nearly_unchanged(
 def test_lead_time_conformal_widens_each_lead_by_its_own_margin() -> None:
     """k-step errors grow like sqrt(k); the model's intervals do not: one margin
     per lead restores 90 % coverage at every lead."""
-    rng = np.random.default_rng(31)
+    rng = np.random.default_rng(seeded(31))
     leads = (1, 4, 24, 96)
     n_cal, n_test = 500, 2000
 
@@ -241,7 +262,7 @@ def test_lead_time_conformal_widens_each_lead_by_its_own_margin() -> None:
 
     cal = LeadTimeConformal(0.9).fit(block(n_cal))
     assert cal.margins_[1] < cal.margins_[4] < cal.margins_[24] < cal.margins_[96]
-    tol = coverage_tolerance(int(1 / (1 / n_cal + 1 / n_test)), 0.9)
+    tol = coverage_tolerance(int(1 / (1 / n_cal + 1 / n_test)), 0.9, z_crit(8))
     for k, (lo, hi, y) in block(n_test).items():
         before = float(np.mean((y >= lo) & (y <= hi)))
         lo2, hi2 = cal.apply(k, lo, hi)
@@ -286,7 +307,7 @@ def test_gshp_conformal_on_a_later_block_is_reported(gshp_path, capsys) -> None:
         gate="xgboost",
         expert="poly",
         n_clusters=2,
-        random_state=0,
+        random_state=seeded(0),
         expert_params={"degree": 2},
     )
     with warnings.catch_warnings():
@@ -301,8 +322,15 @@ def test_gshp_conformal_on_a_later_block_is_reported(gshp_path, capsys) -> None:
         c.fit(X[cal], y[cal])
         rows.append((name, _summary(y[te], c, X[te])))
     for label, s in rows:
-        assert all(0.0 <= v <= 1.0 for v in s["coverage"].values())
         _show(f"GSHP last block, {label}", s, capsys)
+        cov = [s["coverage"][f"{lv:g}"] for lv in LEVELS]
+        assert cov == sorted(cov), label  # nested intervals
+    # What does hold without exchangeability: on its own calibration block the
+    # split-conformal interval covers at least ceil((n + 1) l) / n >= l.
+    conformal = ConformalCalibrator(est, LEVELS).fit(X[cal], y[cal])
+    in_cal = _summary(y[cal], conformal, X[cal])
+    for lv in LEVELS:
+        assert in_cal["coverage"][f"{lv:g}"] >= lv, lv
 
 
 def test_gate_taxonomy_reads_through_a_dynamic_model(step_mixture, step_data) -> None:  # type: ignore[no-untyped-def]

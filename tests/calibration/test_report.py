@@ -18,11 +18,13 @@ from bayes_ccr.calibration import (
     write_calibration_report,
 )
 from bayes_ccr.ccr import GaussianPredictive, MixturePredictive
+from tests.seeds import seeded
+from tests.tolerance import p_crit, z_crit
 
 
 def _exact(n: int, seed: int) -> tuple[np.ndarray, GaussianPredictive]:
     """Observations drawn from exactly the predictive: calibrated by construction."""
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(seeded(seed))
     mu = rng.normal(0.0, 2.0, n)
     sd = rng.uniform(0.5, 1.5, n)
     return mu + sd * rng.standard_normal(n), GaussianPredictive(mu, sd**2)
@@ -39,8 +41,8 @@ def test_tolerance_is_three_binomial_sigmas() -> None:
 def test_exact_predictive_passes_and_scaled_one_fails() -> None:
     y, d = _exact(2000, 5)
     s = calibration_summary(y, d)
-    assert all(coverage_ok(s).values())
-    assert s["pit_pvalue"] > 0.001
+    assert all(coverage_ok(s, z=z_crit(5)).values())  # 4 levels and the PIT
+    assert s["pit_pvalue"] > p_crit(5)
     # Width of a central Gaussian interval: 2 z σ, averaged.
     z = stats.norm.ppf(0.95)
     assert s["width"]["0.9"] == pytest.approx(np.mean(2 * z * d.std))
@@ -52,7 +54,7 @@ def test_exact_predictive_passes_and_scaled_one_fails() -> None:
 
     for f in (0.25, 4.0):
         bad = calibration_summary(y, ScaledVariance(Wrap(), f).predict_dist(None))
-        assert not any(coverage_ok(bad).values())
+        assert not any(coverage_ok(bad, z=z_crit(5)).values())
         assert bad["pit_pvalue"] < 1e-6
 
 

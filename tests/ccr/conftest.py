@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from tests.seeds import seeded
+
 
 def make_step(n: int, seed: int, noise: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
     """y = 3·1[x0 > 0.5] + sin(2π x1) + N(0, noise²), x ~ U[0, 1]²."""
@@ -16,9 +18,9 @@ def make_step(n: int, seed: int, noise: float = 0.1) -> tuple[np.ndarray, np.nda
 
 @pytest.fixture(scope="session")
 def step_train() -> tuple[np.ndarray, np.ndarray]:
-    return make_step(400, seed=11)
+    return make_step(400, seed=seeded(11))
 
 
 @pytest.fixture(scope="session")
 def step_test() -> tuple[np.ndarray, np.ndarray]:
-    return make_step(1000, seed=12)
+    return make_step(1000, seed=seeded(12))

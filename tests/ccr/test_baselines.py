@@ -15,6 +15,8 @@ from bayes_ccr.ccr.baselines import (
 )
 from bayes_ccr.ccr.experts import EXPERTS
 from bayes_ccr.metrics import coverage
+from tests.seeds import seeded
+from tests.tolerance import fitted_coverage_sd, z_crit
 
 
 def _available(name: str) -> bool:
@@ -38,18 +40,20 @@ def test_every_baseline_gives_a_predictive(name, step_train, step_test):
 
 def test_residual_variance_is_out_of_fold_and_calibrated():
     """Linear data with noise 0.5: the OOF residual variance is close to 0.25."""
-    rng = np.random.default_rng(0)
+    rng = np.random.default_rng(seeded(0))
     X = rng.uniform(size=(2000, 3))
     y = X @ np.array([1.0, -2.0, 0.5]) + 0.5 * rng.standard_normal(2000)
     model = ResidualGaussianRegressor(LinearRegression(), n_folds=5).fit(X, y)
     # sd of a variance estimate from 2000 normal residuals: 0.25·sqrt(2/2000).
-    assert abs(model.residual_var_ - 0.25) < 4 * 0.25 * np.sqrt(2 / 2000)
+    z = z_crit(2)  # this and the coverage below
+    assert abs(model.residual_var_ - 0.25) < z * 0.25 * np.sqrt(2 / 2000)
     Xt = rng.uniform(size=(1000, 3))
     yt = Xt @ np.array([1.0, -2.0, 0.5]) + 0.5 * rng.standard_normal(1000)
     d = model.predict_dist(Xt)
     assert isinstance(d, GaussianPredictive)
-    sd = np.sqrt(0.09 / 1000)
-    assert abs(coverage(yt, *d.interval(0.9)) - 0.9) < 3.5 * sd
+    # Binomial over 1000 test rows, and the variance estimated from 2000.
+    sd = fitted_coverage_sd(0.9, 1000, 2000)
+    assert abs(coverage(yt, *d.interval(0.9)) - 0.9) < z * sd
 
 
 def test_baseline_errors():

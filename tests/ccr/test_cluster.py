@@ -7,6 +7,7 @@ import pytest
 
 from bayes_ccr.ccr.cluster import fit_clusters, merge_small_clusters
 from bayes_ccr.data.scaling import MinMaxScaler, cluster_features
+from tests.seeds import seeded
 
 
 def _scaled(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -27,7 +28,7 @@ def test_silhouette_finds_two_regimes_of_a_step(step_train):
 
 
 def test_three_regimes_give_three_clusters():
-    rng = np.random.default_rng(3)
+    rng = np.random.default_rng(seeded(3))
     X = rng.uniform(size=(600, 2))
     y = np.select([X[:, 0] < 1 / 3, X[:, 0] < 2 / 3], [0.0, 4.0], 8.0)
     y = y + 0.1 * rng.standard_normal(600)
@@ -36,7 +37,7 @@ def test_three_regimes_give_three_clusters():
 
 def test_no_structure_gives_one_cluster():
     """Negative control: Gaussian noise in (x, y) has no regimes."""
-    rng = np.random.default_rng(4)
+    rng = np.random.default_rng(seeded(4))
     X = rng.standard_normal((300, 2))
     y = rng.standard_normal(300)
     res = fit_clusters(*_scaled(X, y), random_state=0, weight=1.0)

@@ -13,19 +13,25 @@ from bayes_ccr.ccr import BayesianCCR, MixturePredictive, SmallClusterWarning
 from bayes_ccr.ccr.experts import EXPERTS, PolyExpert, make_expert
 from bayes_ccr.ccr.structure import tempered
 from bayes_ccr.metrics import coverage
+from tests.seeds import seeded
+from tests.tolerance import fitted_coverage_sd, z_crit
 
 POLY5 = {"expert": "poly", "expert_params": {"degree": 5}}
 
 
-def _coverage_band(n: int, level: float = 0.9, z: float = 3.5) -> tuple[float, float]:
-    """Binomial tolerance of an empirical coverage on n independent points."""
-    sd = np.sqrt(level * (1 - level) / n)
-    return level - z * sd, level + z * sd
+def _coverage_band(
+    n: int, level: float = 0.9, n_train: int = 400
+) -> tuple[float, float]:
+    """Where a fitted model's coverage of n independent points lies: binomial
+    scatter and that of its noise estimate from ``n_train`` rows (the step
+    data's 400), at a false-alarm rate of 1e-3 (``tests.tolerance``)."""
+    tol = z_crit(1) * fitted_coverage_sd(level, n, n_train)
+    return level - tol, level + tol
 
 
 @pytest.fixture(scope="module")
 def ccr_poly(step_train):
-    return BayesianCCR(gate="xgboost", random_state=0, **POLY5).fit(*step_train)
+    return BayesianCCR(gate="xgboost", random_state=seeded(0), **POLY5).fit(*step_train)
 
 
 def test_predict_dist_is_a_mixture_with_gate_weights(ccr_poly, step_test):
@@ -88,7 +94,7 @@ def test_step_intervals_are_calibrated_and_overconfident_ones_fail(ccr_poly, ste
 
 def test_ccr_beats_one_polynomial_on_crps(ccr_poly, step_train, step_test):
     """A single smooth expert cannot follow the jump; CCR's mixture can."""
-    single = BayesianCCR(n_clusters=1, random_state=0, **POLY5).fit(*step_train)
+    single = BayesianCCR(n_clusters=1, random_state=seeded(0), **POLY5).fit(*step_train)
     X, y = step_test
     ccr = ccr_poly.predict_dist(X).crps(y).mean()
     one = single.predict_dist(X).crps(y).mean()
@@ -99,8 +105,8 @@ def test_ccr_beats_one_polynomial_on_crps(ccr_poly, step_train, step_test):
 @pytest.mark.skipif("gp" not in EXPERTS, reason="GP expert not available")
 def test_gp_ccr_calibrated_and_beats_single_gp_on_crps(step_train, step_test):
     X, y = step_train
-    ccr = BayesianCCR(gate="xgboost", expert="gp", random_state=0).fit(X, y)
-    one = BayesianCCR(expert="gp", n_clusters=1, random_state=0).fit(X, y)
+    ccr = BayesianCCR(gate="xgboost", expert="gp", random_state=seeded(0)).fit(X, y)
+    one = BayesianCCR(expert="gp", n_clusters=1, random_state=seeded(0)).fit(X, y)
     Xt, yt = step_test
     d = ccr.predict_dist(Xt)
     lo_band, hi_band = _coverage_band(len(yt))
@@ -113,14 +119,21 @@ def test_gp_ccr_calibrated_and_beats_single_gp_on_crps(step_train, step_test):
 
 
 def test_soft_gating_widens_between_regimes_hard_gating_is_argmax(ccr_poly, step_train):
-    """Across the step the soft mixture is wider than away from it; hard is one-hot."""
+    """Across the step a smooth gate's mixture is wider than away from it; hard
+    gating is one-hot.
+
+    The smooth gate is the softmax one. The xgboost gate learns the labels'
+    sharp boundary at x0 = 0.5 (K-means splits at the jump): over 10 base seeds
+    its largest probability stayed >= 0.997 everywhere in x0 in [0.4, 0.6] for
+    8 of them, so "unsure at the step" held for it only by the seed's luck.
+    """
     near = np.column_stack([np.full(200, 0.5), np.linspace(0, 1, 200)])
     far = np.column_stack([np.full(200, 0.1), np.linspace(0, 1, 200)])
-    assert ccr_poly.gate_proba(near).max(axis=1).min() < 0.9  # unsure at the step
-    assert (
-        ccr_poly.predict_dist(far).std.mean() < ccr_poly.predict_dist(near).std.mean()
-    )
-    hard = BayesianCCR(gating="hard", gate="xgboost", random_state=0, **POLY5)
+    smooth = BayesianCCR(gate="softmax", random_state=seeded(0), **POLY5)
+    smooth.fit(*step_train)
+    assert smooth.gate_proba(near).max(axis=1).min() < 0.9  # unsure at the step
+    assert smooth.predict_dist(far).std.mean() < smooth.predict_dist(near).std.mean()
+    hard = BayesianCCR(gating="hard", gate="xgboost", random_state=seeded(0), **POLY5)
     dh = hard.fit(*step_train).predict_dist(near)
     assert set(np.unique(dh.weights)) <= {0.0, 1.0}
     # The same mixture before calibration (each model has its own factor).
@@ -252,7 +265,7 @@ def test_blocked_cv_calibration_widens_overconfident_experts(step_train, step_te
             return m, v / 10.0
 
     X, y = step_train
-    kw = {"expert": _Overconfident, "n_clusters": 2, "random_state": 0}
+    kw = {"expert": _Overconfident, "n_clusters": 2, "random_state": seeded(0)}
     raw = BayesianCCR(calibration=None, **kw).fit(X, y)
     cal = BayesianCCR(calibration="blocked_cv", **kw).fit(X, y)
     assert raw.variance_scale_ == 1.0

@@ -17,6 +17,7 @@ from bayes_ccr.ccr.gates import (
     gate_from_state,
     make_gate,
 )
+from tests.seeds import seeded
 
 NAMES = ["xgboost", "forest", "softmax"]
 
@@ -30,7 +31,7 @@ def _separable(n: int = 400, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.fixture(scope="module", params=NAMES)
 def fitted(request):
-    X, lab = _separable()
+    X, lab = _separable(seed=seeded(0))
     gate = make_gate(request.param, random_state=1, **_fast(request.param))
     return gate.fit(X, lab, n_classes=3), X, lab
 
@@ -51,7 +52,7 @@ def test_rows_sum_to_one_anywhere(fitted, X):
 
 def test_accuracy_on_separable_data(fitted):
     gate, _, _ = fitted
-    X, lab = _separable(1000, seed=9)  # held out
+    X, lab = _separable(1000, seed=seeded(9))  # held out
     acc = np.mean(gate.predict_proba(X).argmax(axis=1) == lab)
     # Only rows within a few percent of the two boundaries can be misclassified.
     assert acc > 0.95
@@ -63,7 +64,7 @@ def test_soft_labels_match_hard_labels_argmax(name):
     R = np.full((X.shape[0], 3), 0.15)
     R[np.arange(X.shape[0]), lab] = 0.7
     gate = make_gate(name, random_state=2, **_fast(name)).fit(X, R)
-    Xt, lt = _separable(500, seed=3)
+    Xt, lt = _separable(500, seed=seeded(3))
     P = gate.predict_proba(Xt)
     assert np.mean(P.argmax(axis=1) == lt) > 0.9
     # Soft targets of 0.7 are not pushed to certainty (negative control: hard labels).

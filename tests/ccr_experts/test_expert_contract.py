@@ -16,6 +16,8 @@ from sklearn.exceptions import NotFittedError
 
 from bayes_ccr.ccr.experts import expert_from_state, make_expert
 from bayes_ccr.ccr.predictive import GaussianPredictive, MixturePredictive
+from tests.seeds import seeded
+from tests.tolerance import fitted_coverage_sd, z_crit
 
 NOISE_SD = 0.2
 
@@ -32,6 +34,8 @@ N_TRAIN: dict[str, int] = {"bnn": 1000}
 # Fewer steps where a check only compares two fits with each other.
 QUICK: dict[str, dict] = {"sparse_gp": {"n_steps": 40}, "bnn": {"n_steps": 40}}
 SLOW = {"bnn", "sparse_gp"}
+# Disjoint 40-row blocks whose small fits are averaged (default 10).
+SMALL_BLOCKS: dict[str, int] = {"bnn": 1}
 
 
 def _params(name: str) -> list:
@@ -48,11 +52,14 @@ def make_data(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     return X, smooth(X) + NOISE_SD * rng.standard_normal(n)
 
 
-def coverage_ok(y: np.ndarray, mean: np.ndarray, var: np.ndarray) -> bool:
-    """90% Gaussian intervals cover within the binomial 3-sigma band."""
+def coverage_ok(y: np.ndarray, mean: np.ndarray, var: np.ndarray, n_train: int) -> bool:
+    """90% Gaussian intervals cover within the tolerance of a fitted model:
+    binomial over the test rows and the noise estimate from ``n_train`` rows,
+    at a false-alarm rate of 1e-3 for the test's two checks (the fit and its
+    negative control)."""
     half = 1.6448536269514722 * np.sqrt(var)
     cov = np.mean(np.abs(y - mean) <= half)
-    return bool(abs(cov - 0.9) <= 3 * np.sqrt(0.9 * 0.1 / y.size))
+    return bool(abs(cov - 0.9) <= z_crit(2) * fitted_coverage_sd(0.9, y.size, n_train))
 
 
 _FITTED: dict[str, object] = {}
@@ -61,8 +68,10 @@ _FITTED: dict[str, object] = {}
 def fitted(name: str):
     """One fit per expert, shared by the checks that only predict."""
     if name not in _FITTED:
-        X, y = make_data(N_TRAIN.get(name, 400), seed=1)
-        _FITTED[name] = make_expert(name, random_state=0, **CASES[name]).fit(X, y)
+        X, y = make_data(N_TRAIN.get(name, 400), seed=seeded(1))
+        _FITTED[name] = make_expert(name, random_state=seeded(0), **CASES[name]).fit(
+            X, y
+        )
     return _FITTED[name]
 
 
@@ -73,14 +82,15 @@ def name(request: pytest.FixtureRequest) -> str:
 
 def test_calibrated_on_held_out_data_and_negative_control(name: str) -> None:
     expert = fitted(name)
-    Xt, yt = make_data(1500, seed=2)
+    Xt, yt = make_data(1500, seed=seeded(2))
     mean, var = expert.predict_moments(Xt)
     assert mean.shape == var.shape == (1500,)
     assert mean.dtype == var.dtype == np.float64
     assert np.sqrt(np.mean((mean - smooth(Xt)) ** 2)) < 0.5 * NOISE_SD
-    assert coverage_ok(yt, mean, var)
+    n_train = N_TRAIN.get(name, 400)
+    assert coverage_ok(yt, mean, var, n_train)
     # Negative control: intervals half as wide must fail the same check.
-    assert not coverage_ok(yt, mean, var / 4.0)
+    assert not coverage_ok(yt, mean, var / 4.0, n_train)
     # predict_dist: Gaussian, or (BNN) the mixture over draws, same moments.
     dist = expert.predict_dist(Xt)
     assert isinstance(dist, (GaussianPredictive, MixturePredictive))
@@ -89,12 +99,26 @@ def test_calibrated_on_held_out_data_and_negative_control(name: str) -> None:
 
 
 def test_predictive_variance_shrinks_with_more_data(name: str) -> None:
-    X, y = make_data(N_TRAIN.get(name, 400), seed=1)
-    Xt, _ = make_data(300, seed=4)
-    small = make_expert(name, random_state=0, **CASES[name]).fit(X[:40], y[:40])
-    v_small = small.predict_moments(Xt)[1]
+    """In expectation over the data: the mean predictive variance of fits on
+    40 rows (averaged over disjoint 40-row blocks) exceeds that of the fit on
+    all rows. One 40-row fit is not enough: its noise estimate scatters so
+    much that GP-type experts came out narrower than the large fit for 27 %
+    (gp) and 13 % (sparse_gp) of 30 and 15 base seeds, poly 17 %; the mean
+    over 10 blocks held for all of them. The BNN's small-data variance is
+    prior-dominated (wide) and one block is used (its fits are slow)."""
+    X, y = make_data(N_TRAIN.get(name, 400), seed=seeded(1))
+    Xt, _ = make_data(300, seed=seeded(4))
+    v_small = np.mean(
+        [
+            make_expert(name, random_state=seeded(0), **CASES[name])
+            .fit(X[40 * i : 40 * (i + 1)], y[40 * i : 40 * (i + 1)])
+            .predict_moments(Xt)[1]
+            .mean()
+            for i in range(SMALL_BLOCKS.get(name, 10))
+        ]
+    )
     v_large = fitted(name).predict_moments(Xt)[1]
-    assert np.mean(v_large) < np.mean(v_small)
+    assert np.mean(v_large) < v_small
     # With hundreds of rows the predictive variance is close to the noise.
     assert np.mean(v_large) < 1.5 * NOISE_SD**2
 

@@ -13,6 +13,8 @@ from bayes_ccr.ccr.experts import (
     SparseGPExpert,
     expert_from_state,
 )
+from tests.seeds import seeded
+from tests.tolerance import fitted_coverage_sd, z_crit
 
 
 def _data(n: int, seed: int, noise: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
@@ -22,8 +24,10 @@ def _data(n: int, seed: int, noise: float = 0.2) -> tuple[np.ndarray, np.ndarray
 
 
 def _covers(y: np.ndarray, mean: np.ndarray, var: np.ndarray) -> bool:
+    """90 % coverage within the tolerance of a GP fitted on 300 rows (binomial
+    and noise-estimate scatter, two checks at a false-alarm rate of 1e-3)."""
     cov = np.mean(np.abs(y - mean) <= 1.6448536269514722 * np.sqrt(var))
-    return bool(abs(cov - 0.9) <= 3 * np.sqrt(0.09 / y.size))
+    return bool(abs(cov - 0.9) <= z_crit(2) * fitted_coverage_sd(0.9, y.size, 300))
 
 
 @pytest.mark.parametrize("kernel", ["matern52", "rbf"])
@@ -87,9 +91,9 @@ def test_gradient_finite_at_training_points(kernel: str) -> None:
 
 
 def test_negative_control_noise_forced_too_small_fails_coverage() -> None:
-    X, y = _data(300, seed=3)
+    X, y = _data(300, seed=seeded(3))
     e = GPExpert().fit(X, y)
-    Xt, yt = _data(1500, seed=4)
+    Xt, yt = _data(1500, seed=seeded(4))
     assert _covers(yt, *e.predict_moments(Xt))
     meta, arrays = e.get_state()
     key = "param:likelihood.noise_covar.raw_noise"

@@ -13,6 +13,8 @@ from scipy import stats
 
 from bayes_ccr.ccr.experts import PolyExpert, make_expert
 from bayes_ccr.ccr.experts.poly import polynomial_powers
+from tests.seeds import seeded
+from tests.tolerance import z_crit
 
 
 def _data(n: int, seed: int, d: int = 2) -> tuple[np.ndarray, np.ndarray]:
@@ -78,7 +80,7 @@ def test_integer_weight_equals_duplicated_rows() -> None:
 
 
 def test_evidence_picks_a_sensible_precision() -> None:
-    X, y = _data(200, seed=6)
+    X, y = _data(200, seed=seeded(6))
     e = PolyExpert(degree=3).fit(X, y)
     assert 1e-8 <= e.alpha_ <= 1e8
     # The evidence at the chosen alpha beats fixed alphas far off on both sides.
@@ -86,8 +88,10 @@ def test_evidence_picks_a_sensible_precision() -> None:
         assert (
             e.log_evidence_ > PolyExpert(degree=3, alpha=alpha).fit(X, y).log_evidence_
         )
-    # Noise estimate close to the true sd 0.1.
-    assert np.sqrt(e.b_n_ / e.a_n_) * e.y_scale_ == pytest.approx(0.1, rel=0.15)
+    # Noise estimate close to the true sd 0.1: an sd from 200 residuals less
+    # 10 coefficients has a relative standard error 1/sqrt(2 (200 - 10)).
+    rel = z_crit(1) / np.sqrt(2 * (200 - 10))
+    assert np.sqrt(e.b_n_ / e.a_n_) * e.y_scale_ == pytest.approx(0.1, rel=rel)
 
 
 def test_feature_sets_and_cap() -> None:

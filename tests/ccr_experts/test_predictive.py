@@ -15,6 +15,8 @@ from bayes_ccr.ccr.predictive import (
     mixture_moments,
 )
 from bayes_ccr.metrics import crps_gaussian, crps_mixture
+from tests.seeds import seeded
+from tests.tolerance import p_crit, z_crit
 
 
 def _random_mixture(seed: int, n: int = 7, n_components: int = 3) -> MixturePredictive:
@@ -76,9 +78,10 @@ def test_mixture_of_identical_components_equals_the_component() -> None:
     np.testing.assert_allclose(mix.hard().var, g.var)
     np.testing.assert_allclose(mix.to_gaussian().var, g.var, rtol=1e-12)
     # Same draws too: the component choice cannot matter.
-    s_mix = mix.sample(2000, seed=5)
+    s_mix = mix.sample(2000, seed=seeded(5))
     assert s_mix.shape == (2000, n)
-    np.testing.assert_array_less(np.abs(s_mix.mean(0) - mu), 4 * np.sqrt(var / 2000))
+    z = z_crit(n)  # one check per row
+    np.testing.assert_array_less(np.abs(s_mix.mean(0) - mu), z * np.sqrt(var / 2000))
 
 
 mixture_params = st.integers(min_value=0, max_value=10_000)
@@ -140,18 +143,23 @@ def test_interval_is_central() -> None:
 def test_sample_moments_and_distribution_match() -> None:
     d = _random_mixture(21, n=4)
     n_draws = 40_000
-    s = d.sample(n_draws, seed=np.random.default_rng(8))
-    # 4-sigma Monte Carlo tolerances from the draws themselves.
+    s = d.sample(n_draws, seed=np.random.default_rng(seeded(8)))
+    # Monte Carlo tolerances from the draws themselves; 3 checks per row
+    # (mean, variance, KS) share a family-wise false-alarm rate of 1e-3.
+    n_checks = 3 * len(d)
+    z = z_crit(n_checks)
     np.testing.assert_array_less(
-        np.abs(s.mean(0) - d.mean), 4 * d.std / np.sqrt(n_draws)
+        np.abs(s.mean(0) - d.mean), z * d.std / np.sqrt(n_draws)
     )
     dev2 = (s - d.mean) ** 2
     se_var = dev2.std(0) / np.sqrt(n_draws)
-    np.testing.assert_array_less(np.abs(dev2.mean(0) - d.var), 4 * se_var)
+    np.testing.assert_array_less(np.abs(dev2.mean(0) - d.var), z * se_var)
     for i in range(len(d)):
         p = stats.kstest(s[:, i], lambda y, i=i: d[i].cdf(np.asarray(y)[:, None])[:, 0])
-        assert p.pvalue > 1e-3
-    np.testing.assert_array_equal(s, d.sample(n_draws, seed=np.random.default_rng(8)))
+        assert p.pvalue > p_crit(n_checks)
+    np.testing.assert_array_equal(
+        s, d.sample(n_draws, seed=np.random.default_rng(seeded(8)))
+    )
 
 
 def test_sample_negative_control_fails_ks() -> None:

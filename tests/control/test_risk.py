@@ -174,6 +174,7 @@ def test_risk_forward_vjp_equals_autograd(objective, tracking, price):
         alpha=0.7,
         lead_steps=20,
         seed=seeded(4),
+        sensor_noise_std=0.05,
     )
     cp = _risk_problem(spec, risk, price=prices if price == "negative" else 0.2)
     rng = np.random.default_rng(seeded(5))

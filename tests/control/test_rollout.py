@@ -8,21 +8,27 @@ import torch
 
 from bayes_ccr.control import History, rollout, rollout_torch
 from bayes_ccr.control.lags import LagSpec, make_lagged
+from tests.seeds import seeded
+from tests.tolerance import z_crit
 
 
 def test_sampled_spread_grows_with_lead_time(room, history, forecast):
     U = np.full((2000, 96), 0.5)
-    res = rollout(room, room.spec, history, forecast, U, sample=True, seed=1)
+    res = rollout(room, room.spec, history, forecast, U, sample=True, seed=seeded(1))
     sd = res.y.std(axis=0)
     # Random-walk-like accumulation: sd at lead k ~ s·sqrt(Σ (1-a)^(2j)).
     assert sd[0] == pytest.approx(0.1, rel=0.1)
     assert sd[95] > 3 * sd[0]
-    assert np.all(np.diff(sd[::12]) > 0)
+    # (No check that the sample sds rise step by step: towards 24 h the AR(1)
+    # sd saturates, rising 0.5 % per 3 h, less than its 1.6 % sampling error.
+    # The comparison with theory at every lead below is the growth check.)
     # Theory for the AR(1) error: var_k = s² Σ_{j<k} (1-a)^{2j}
     k = np.arange(1, 97)
     theory = 0.1 * np.sqrt((1 - (1 - 0.02) ** (2 * k)) / (1 - (1 - 0.02) ** 2))
-    # sd estimate from 2000 draws has relative standard error 1/sqrt(2·2000) ≈ 1.6 %.
-    np.testing.assert_allclose(sd, theory, rtol=0.06)
+    # sd estimate from 2000 draws has relative standard error 1/sqrt(2·1999) ≈ 1.6 %;
+    # 96 leads (and the first check) share a false-alarm rate of 1e-3.
+    rtol = z_crit(97) / np.sqrt(2 * (U.shape[0] - 1))
+    np.testing.assert_allclose(sd, theory, rtol=rtol)
 
 
 def test_zero_noise_sample_equals_mean_rollout(make_room, history, forecast):

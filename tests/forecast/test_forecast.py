@@ -17,6 +17,8 @@ from bayes_ccr.forecast import (
     XGBoostForecaster,
     forecast_skill,
 )
+from tests.seeds import seeded
+from tests.tolerance import p_crit, z_crit
 
 # Held-out block of the Greensboro TMY year, with 2-day gaps either side so
 # no training target lies next to a test origin.
@@ -85,7 +87,9 @@ def _coverage(fc_list, truth, shrink=1.0):
 def _stationary_coverage(seed: int = 0):
     w = synthetic(seed=seed)
     split = 24 * 270
-    f = XGBoostForecaster(max_horizon=24, n_estimators=60, seed=1).fit(w.iloc[:split])
+    f = XGBoostForecaster(max_horizon=24, n_estimators=60, seed=seed + 1).fit(
+        w.iloc[:split]
+    )
     origins = np.arange(split + 24, len(w) - 25, 24)
     leads = np.array([6, 12, 24]) - 1
     fcs, truth = [], []
@@ -113,10 +117,11 @@ def test_interval_coverage_on_stationary_data_and_shrunk_control():
     0.08) and leads 6, 12, 24 h. The tolerance is 3 standard errors of two
     binomial sources: the test sample (n = number of origins; leads of one
     origin correlate, so not 3x that) and the error quantiles themselves,
-    estimated from about one independent error per training day (270).
+    estimated from about one independent error per training day (270); z is
+    the threshold of the test's two checks at a false-alarm rate of 1e-3.
     """
-    fcs, truth, n_origins = _stationary_coverage()
-    tol = 3 * np.sqrt(0.9 * 0.1 / n_origins + 0.9 * 0.1 / 270)
+    fcs, truth, n_origins = _stationary_coverage(seed=seeded(0))
+    tol = z_crit(2) * np.sqrt(0.9 * 0.1 / n_origins + 0.9 * 0.1 / 270)
     cov = _coverage(fcs, truth)
     assert abs(cov - 0.9) < tol, (cov, tol)
     assert abs(_coverage(fcs, truth, shrink=4.0) - 0.9) > tol
@@ -206,18 +211,19 @@ def test_quantiles_interpolate_gaussian_exactly_and_samples_follow_copula():
     np.testing.assert_allclose(lo, q[0])
     np.testing.assert_allclose(hi, q[-1])
     n = 4000
-    s = fc.sample(n, seed=0)
+    s = fc.sample(n, seed=seeded(0))
     assert s.shape == (n, 30, 2)
     z = (s - mu) / sd
     se = 1 / np.sqrt(n)
-    assert np.all(np.abs(z.mean(axis=0)) < 4 * se)
+    n_checks = z[0].size + 3  # every mean, two correlations and the KS test
+    assert np.all(np.abs(z.mean(axis=0)) < z_crit(n_checks) * se)
     # Lag-one correlation along lead matches the copula's rho (SE about (1-r²)/√n).
     r_a = np.corrcoef(z[:, :-1, 0].ravel(), z[:, 1:, 0].ravel())[0, 1]
     r_b = np.corrcoef(z[:, :-1, 1].ravel(), z[:, 1:, 1].ravel())[0, 1]
     assert abs(r_a - 0.8) < 0.02
     assert abs(r_b) < 0.02
     ks = stats.kstest(z[:, 10, 0], "norm")
-    assert ks.pvalue > 1e-3
+    assert ks.pvalue > p_crit(n_checks)
     with pytest.raises(ValueError, match="level"):
         fc.interval(1.5)
     with pytest.raises(ValueError, match="quantiles must be"):

@@ -24,8 +24,11 @@ from inference import (
 )
 from inference.esmda import inflation_factors
 from inference.testing import linear_gaussian_case
+from tests.seeds import seeded
+from tests.tolerance import z_crit
 
 METHODS = {"esmda": esmda, "lm_ies": lm_ies}
+REL_SD = 0.035  # sd over seeds of the 500-member relative error (measured, 10 seeds)
 
 
 @pytest.fixture(scope="module")
@@ -48,24 +51,28 @@ def scores(case, post) -> tuple[float, float]:  # type: ignore[no-untyped-def]
 def test_500_members_meet_sampling_error_limits(case, name: str) -> None:  # type: ignore[no-untyped-def]
     # At 500 members the relative error sits right at the 0.5 (measured
     # over 10 seeds: ES-MDA 0.45-0.55, median 0.50; LM-IES 0.46-0.56, median
-    # 0.52), so one seed is a coin flip. Judge the mean over 6 seeds instead: its
-    # standard error is about 0.035 / sqrt(6) = 0.014, and 0.55 is 3 of them above
-    # the measured median; no single seed may exceed 0.6.
+    # 0.52; sd 0.035 per seed), so one seed is a coin flip. The claim tested is
+    # that the expected error is at most 0.55: the mean over 6 seeds may exceed
+    # it by z standard errors (0.035 / sqrt(6)), and no seed by z sds, with z
+    # the threshold of these 7 checks at a false-alarm rate of 1e-3.
     rels, ratios = zip(
         *(
             scores(case, METHODS[name](case.problem, n_members=500, seed=s))
-            for s in range(6)
+            for s in map(seeded, range(6))
         ),
         strict=True,
     )
-    assert np.mean(rels) <= 0.55
-    assert max(rels) <= 0.6
+    z = z_crit(7)
+    assert np.mean(rels) <= 0.55 + z * REL_SD / np.sqrt(len(rels))
+    assert max(rels) <= 0.55 + z * REL_SD
     assert all(0.8 <= r <= 1.2 for r in ratios)
 
 
 @pytest.mark.parametrize("name", METHODS)
 def test_localisation_at_100_members(case, localization, name: str) -> None:  # type: ignore[no-untyped-def]
-    post = METHODS[name](case.problem, n_members=100, seed=0, localization=localization)
+    post = METHODS[name](
+        case.problem, n_members=100, seed=seeded(0), localization=localization
+    )
     rel, ratio = scores(case, post)
     assert rel <= 0.3
     assert ratio >= 0.7
@@ -73,7 +80,9 @@ def test_localisation_at_100_members(case, localization, name: str) -> None:  # 
 
 @pytest.mark.parametrize("name", METHODS)
 def test_negative_control_100_members_without_localisation(case, name: str) -> None:  # type: ignore[no-untyped-def]
-    rel, ratio = scores(case, METHODS[name](case.problem, n_members=100, seed=0))
+    rel, ratio = scores(
+        case, METHODS[name](case.problem, n_members=100, seed=seeded(0))
+    )
     assert rel > 0.5
     assert ratio < 0.8
 

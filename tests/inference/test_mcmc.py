@@ -13,7 +13,7 @@ from tests.seeds import seeded
 
 def small_gaussian() -> tuple[InverseProblem, np.ndarray, np.ndarray]:
     """3 correlated parameters, 4 observations; exact posterior returned too."""
-    rng = np.random.default_rng(21)
+    rng = np.random.default_rng(seeded(21))
     g = rng.normal(size=(4, 3))
     d = rng.normal(size=4)
     sd = 0.5
@@ -33,20 +33,26 @@ def small_gaussian() -> tuple[InverseProblem, np.ndarray, np.ndarray]:
 
 def test_random_walk_recovers_small_gaussian_posterior() -> None:
     pb, mean, cov = small_gaussian()
-    post = random_walk(pb, n_chains=4, n_draws=2000, n_warmup=1000, seed=0)
+    post = random_walk(pb, n_chains=4, n_draws=2000, n_warmup=1000, seed=seeded(0))
     diag = post.diagnostics()
     ess = diag["ess_bulk"]
     sd = np.sqrt(np.diag(cov))
-    # Mean within 4 Monte Carlo standard errors; std within 4 of its own.
+    # Mean within 4 Monte Carlo standard errors; std within 4 of its own (6
+    # checks: 4 is above their Bonferroni threshold at 1e-3, 3.76).
     assert np.all(np.abs(post.mean() - mean) < 4 * sd / np.sqrt(ess))
     assert np.all(np.abs(post.std() / sd - 1) < 4 / np.sqrt(2 * ess))
     assert np.all(diag["r_hat"] < 1.05)
     assert 0.1 < post.sample_stats["acceptance_rate"].mean() < 0.5
+    # Negative control: the same draws shrunk by 20 % about their mean fail.
+    centre = post.draws.mean(axis=(0, 1))
+    shrunk = centre + 0.8 * (post.draws - centre)
+    std = shrunk.reshape(-1, 3).std(axis=0)
+    assert not np.all(np.abs(std / sd - 1) < 4 / np.sqrt(2 * ess))
 
 
 def test_nuts_small_gaussian_and_stats_names() -> None:
     pb, mean, cov = small_gaussian()
-    post = nuts(pb, n_chains=2, n_draws=100, n_warmup=60, seed=0)
+    post = nuts(pb, n_chains=2, n_draws=100, n_warmup=60, seed=seeded(0))
     ess = post.diagnostics()["ess_bulk"]
     sd = np.sqrt(np.diag(cov))
     assert np.all(np.abs(post.mean() - mean) < 4 * sd / np.sqrt(ess))

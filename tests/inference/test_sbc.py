@@ -3,8 +3,12 @@
 Positive control: sampling-importance-resampling from many prior draws, a consistent
 sampler, must pass. Negative control: the same posterior shrunk to half its spread
 around its mean (overconfident) must fail. Then the MCMC samplers, whose SBC p-values
-must exceed 0.01 and whose 90% bands must cover the truth 85-95% of the time.
-Ensemble coverage on this problem is measured and reported (printed), not asserted.
+must exceed the Bonferroni threshold and whose 90% bands must cover the truth within
+the binomial tolerance of the number of simulations. Ensemble coverage on this
+problem is measured and reported (printed), not asserted.
+
+Thresholds (``tests.tolerance``): a family-wise false-alarm rate of 1e-3 per test,
+shared by its checks (two parameters' rank tests, their coverages).
 """
 
 from __future__ import annotations
@@ -14,6 +18,10 @@ import pytest
 
 from inference import InverseProblem, Posterior, esmda, lm_ies, nuts, random_walk, sbc
 from inference.testing import banana_problem
+from tests.seeds import seeded
+from tests.tolerance import fitted_coverage_sd, p_crit, z_crit
+
+P_RANKS = p_crit(2)  # both parameters' rank tests
 
 
 def sir(
@@ -44,16 +52,16 @@ def problem() -> InverseProblem:
 
 
 def test_sbc_positive_control_passes(problem) -> None:  # type: ignore[no-untyped-def]
-    res = sbc(problem, sir, n_sims=200, n_rank_draws=19, n_bins=10, seed=2)
-    assert res.min_p_value > 0.01
+    res = sbc(problem, sir, n_sims=200, n_rank_draws=19, n_bins=10, seed=seeded(2))
+    assert res.min_p_value > P_RANKS
     assert res.ranks.shape == (200, 2)
     assert res.histogram.sum(0).tolist() == [200, 200]
 
 
 def test_sbc_negative_control_fails(problem) -> None:  # type: ignore[no-untyped-def]
-    res = sbc(problem, shrunk, n_sims=200, n_rank_draws=19, n_bins=10, seed=2)
-    assert res.min_p_value < 0.01
-    assert np.all(res.coverage[0.9] < 0.85)
+    res = sbc(problem, shrunk, n_sims=200, n_rank_draws=19, n_bins=10, seed=seeded(2))
+    assert res.min_p_value < P_RANKS  # fails the positive control's check
+    assert np.all(res.coverage[0.9] < 0.9 - z_crit(2) * fitted_coverage_sd(0.9, 200))
 
 
 def test_sbc_stacked_equals_per_simulation_for_a_blockwise_method(problem) -> None:  # type: ignore[no-untyped-def]
@@ -71,11 +79,11 @@ def test_sbc_stacked_equals_per_simulation_for_a_blockwise_method(problem) -> No
         n_sims=200,
         n_rank_draws=19,
         n_bins=5,
-        seed=3,
+        seed=seeded(3),
         stacked=True,
     )
     assert res.ranks.shape == (200, 2)
-    assert res.min_p_value > 0.01
+    assert res.min_p_value > P_RANKS
 
 
 @pytest.mark.slow
@@ -86,10 +94,12 @@ def test_random_walk_sbc(problem) -> None:  # type: ignore[no-untyped-def]
         n_sims=200,
         n_rank_draws=19,
         n_bins=10,
-        seed=1,
+        seed=seeded(1),
     )
-    assert res.min_p_value > 0.01
-    assert np.all((res.coverage[0.9] >= 0.85) & (res.coverage[0.9] <= 0.95))
+    # Two rank tests and two coverages (200 simulations each).
+    assert res.min_p_value > p_crit(4)
+    tol = z_crit(4) * fitted_coverage_sd(0.9, 200)
+    assert np.all(np.abs(res.coverage[0.9] - 0.9) <= tol), res.coverage[0.9]
 
 
 @pytest.mark.slow
@@ -102,12 +112,14 @@ def test_nuts_sbc_stacked(problem) -> None:  # type: ignore[no-untyped-def]
         n_sims=60,
         n_rank_draws=19,
         n_bins=5,
-        seed=1,
+        seed=seeded(1),
         stacked=True,
     )
-    assert res.min_p_value > 0.01
-    # 90% coverage pooled over both parameters (120 indicators).
-    assert 0.85 <= float(np.mean(res.coverage[0.9])) <= 0.95
+    assert res.min_p_value > p_crit(3)  # two rank tests and the coverage
+    # 90% coverage pooled over both parameters: 120 indicators, two per
+    # simulation (correlated at most fully), so n_eff >= 60 simulations.
+    tol = z_crit(3) * fitted_coverage_sd(0.9, 60)
+    assert abs(float(np.mean(res.coverage[0.9])) - 0.9) <= tol
 
 
 def test_ensemble_coverage_is_measured(problem, capsys) -> None:  # type: ignore[no-untyped-def]
@@ -119,10 +131,13 @@ def test_ensemble_coverage_is_measured(problem, capsys) -> None:  # type: ignore
             n_sims=40,
             n_rank_draws=19,
             n_bins=5,
-            seed=4,
+            seed=seeded(4),
         )
         out[name] = res.coverage[0.9]
-        assert np.all((res.coverage[0.9] >= 0) & (res.coverage[0.9] <= 1))
+        # What is asserted is that SBC ran on every simulation (the coverage
+        # itself is reported: 40 simulations give a tolerance of about 0.17).
+        assert res.ranks.shape == (40, 2)
+        assert res.histogram.sum(0).tolist() == [40, 40]
     with capsys.disabled():
         print(
             "\nensemble 90% coverage on the banana problem:",

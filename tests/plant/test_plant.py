@@ -13,6 +13,7 @@ from bayes_ccr.plant.heat_pump import HeatPump
 from bayes_ccr.plant.plant import Plant, run_closed_loop
 from bayes_ccr.plant.scenario import Scenario
 from bayes_ccr.plant.windows import heating_windows
+from tests.seeds import seeded
 
 
 def _cold_week(weather: pd.DataFrame, warmup_days: int = 2) -> pd.DataFrame:
@@ -64,7 +65,7 @@ def test_energy_balance_through_the_plant(greensboro):
 def test_noise_and_seed(greensboro):
     w = greensboro.iloc[:2001]
     runs = []
-    for seed in (7, 7, 8):
+    for seed in map(seeded, (7, 7, 8)):
         p = _plant(w, seed=seed)
         run_closed_loop(p, Thermostat.for_plant(p), 2000)
         runs.append(p.history())
