@@ -69,7 +69,14 @@ def check_risk_options(
         fail(f"--energy-weight must be finite and >= 0, got {energy_weight:g}")
     risk = None
     if epsilon is not None:
-        risk = RiskSpec(objective="chance", epsilon=epsilon, n_scenarios=scenarios)
+        from bayes_ccr.plant import Scenario
+
+        risk = RiskSpec(
+            objective="chance",
+            epsilon=epsilon,
+            n_scenarios=scenarios,
+            sensor_noise_std=Scenario().noise_std,  # the room has no sensor noise
+        )
     elif cvar_alpha is not None:
         risk = RiskSpec(objective="cvar", alpha=cvar_alpha, n_scenarios=scenarios)
     if decision == "risk" and risk is None:

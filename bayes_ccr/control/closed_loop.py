@@ -223,13 +223,16 @@ class ClosedLoopConfig:
     def risk_spec(self) -> Any:
         """The :class:`~bayes_ccr.control.risk.RiskSpec` of this run, or None."""
         from bayes_ccr.control.risk import RiskSpec
+        from bayes_ccr.plant import Scenario
 
         if self.epsilon is not None:
+            # The room is judged without the sensor's noise (Scenario's 0.1 K).
             return RiskSpec(
                 objective="chance",
                 epsilon=self.epsilon,
                 n_scenarios=self.n_scenarios,
                 tracking=self.risk_tracking,
+                sensor_noise_std=Scenario().noise_std,
             )
         if self.cvar_alpha is not None:
             return RiskSpec(

@@ -41,6 +41,12 @@ bounded by the Student-t prediction bound
 which holds with probability exactly ε for Gaussian scenarios, whatever S
 (the estimation error of μ_t and s_t from S draws is in the t quantile and the
 sqrt(1 + 1/S) factor; a plain Gaussian quantile would overshoot ε at S = 16).
+The model was fitted to *measured* temperatures, so its noise includes the
+sensor's, which the room temperature (what comfort is judged on) does not
+have: s_t² is taken less the sensor's variance (``sensor_noise_std``, the
+plant's 0.1 K), at least 0. Without that the constraint promised ε on the
+measurement and the room left the band far less often (measured: 0 and 2 % of
+steps at ε = 0.05 and 0.2 on the default house).
 The constraint enters as the hinge residuals relu(lower_t - q^lo_t) and
 relu(q^hi_t - upper_t) with noise σ_c (``softness``), so the posterior is
 
@@ -139,6 +145,11 @@ class RiskSpec:
     lead_steps : int >= 1 or None
         L, the steps from the origin the risk term covers (module docstring);
         None: the whole horizon. Cut to the horizon when longer.
+    sensor_noise_std : float >= 0
+        The sensor's noise (K), which the model's predictive (fitted to
+        measurements) includes but the room temperature does not: its
+        variance comes off the scenario spread of the chance constraint
+        (module docstring). The plant's ``Scenario.noise_std``.
     softness : float > 0
         Noise (K) of the chance hinge rows: how soft the constraint's wall is.
         The mode overshoots it by about softness² × the energy gradient, so it
@@ -157,6 +168,7 @@ class RiskSpec:
     cvar_weight: float = 1.0
     tracking: bool = False
     lead_steps: int | None = 8
+    sensor_noise_std: float = 0.0
     softness: float = 0.02
     seed: int = 0
     max_candidates: int = 100
@@ -178,6 +190,9 @@ class RiskSpec:
             w = getattr(self, name)
             if not (isinstance(w, int | float) and math.isfinite(w) and w > 0):
                 raise ValueError(f"{name} must be positive and finite, got {w!r}")
+        n = self.sensor_noise_std
+        if not (isinstance(n, int | float) and math.isfinite(n) and n >= 0):
+            raise ValueError(f"sensor_noise_std must be finite and >= 0, got {n!r}")
         m = self.max_candidates
         if isinstance(m, bool) or not isinstance(m, int | np.integer) or m < 1:
             raise ValueError(f"max_candidates must be an integer >= 1, got {m!r}")
@@ -320,14 +335,20 @@ def _cvar_weights(alpha: float, n: int) -> np.ndarray:
     return w
 
 
-def _moments(T: Any) -> tuple[Any, Any]:
-    """Scenario mean and std (ddof 1, floored) over axis 1 of (n, S, h)."""
+def _moments(T: Any, noise_var: float = 0.0) -> tuple[Any, Any]:
+    """Scenario mean and std (ddof 1, floored) over axis 1 of (n, S, h).
+
+    ``noise_var`` (the sensor's) comes off the variance first, at least to 0.
+    """
     S = T.shape[1]
     mu = T.mean(1)
     d = T - mu[:, None]
-    var = (d * d).sum(1) / (S - 1)
-    sd = np.sqrt(var + 1e-12) if _is_numpy(T) else (var + 1e-12).sqrt()
-    return mu, sd
+    var = (d * d).sum(1) / (S - 1) - noise_var
+    if _is_numpy(T):
+        return mu, np.sqrt(np.maximum(var, 0.0) + 1e-12)
+    import torch
+
+    return mu, (torch.clamp(var, min=0.0) + 1e-12).sqrt()
 
 
 def _band(problem: ControlProblem) -> tuple[np.ndarray, np.ndarray]:
@@ -361,7 +382,7 @@ def risk_residuals(problem: ControlProblem, T: Any) -> Any:
     S = T.shape[1]
     if risk.objective == "chance":
         k = prediction_factor(risk.epsilon, S)
-        mu, sd = _moments(T[..., : len(lo)])
+        mu, sd = _moments(T[..., : len(lo)], risk.sensor_noise_std**2)
         if _is_numpy(T):
             r_lo = np.maximum(lo - (mu - k * sd), 0.0)
             r_hi = np.maximum(mu + k * sd - hi, 0.0)
@@ -398,11 +419,14 @@ def risk_vjp(problem: ControlProblem, T: np.ndarray, G: np.ndarray) -> np.ndarra
     TL = T[..., :L]
     if risk.objective == "chance":
         k = prediction_factor(risk.epsilon, S)
-        mu, sd = _moments(TL)
-        # relu'(0) = 0, as torch's.
+        nv = risk.sensor_noise_std**2
+        mu, sd = _moments(TL, nv)
+        # relu'(0) = 0, as torch's; clamp passes var = noise_var, as torch's.
         a_lo = -G[:, :L] * ((lo - (mu - k * sd)) > 0)  # dL/dq_lo
         a_hi = G[:, L:] * ((mu + k * sd - hi) > 0)  # dL/dq_hi
-        z = (TL - mu[:, None]) / ((S - 1) * sd[:, None])  # ds/dT_s
+        d = TL - mu[:, None]
+        live = ((d * d).sum(1) / (S - 1) - nv) >= 0
+        z = d * live[:, None] / ((S - 1) * sd[:, None])  # ds/dT_s
         out[..., :L] = (a_lo + a_hi)[:, None] / S + (a_hi - a_lo)[:, None] * k * z
         return out
     D = _discomfort(problem, T)

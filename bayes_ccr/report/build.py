@@ -32,6 +32,7 @@ __all__ = ["FIGURE_FILES", "SECTION_TITLES", "build_report", "jsonable"]
 #: configuration and the KPI table).
 SECTION_TITLES: dict[str, str] = {
     "control_bands": "Posterior control bands over the horizon",
+    "scenario_fan": "Scenario fan: weather paths and the temperatures they give",
     "temperature_intervals": "Predicted temperature intervals over the horizon",
     "closed_loop": "Closed loop: room temperature and power per controller",
     "one_step": "CCR-MPC one-step-ahead intervals in closed loop",
@@ -49,6 +50,7 @@ SECTION_TITLES: dict[str, str] = {
 #: Section key -> PNG file name.
 FIGURE_FILES: dict[str, str] = {
     "control_bands": "control_bands.png",
+    "scenario_fan": "scenario_fan.png",
     "temperature_intervals": "temperature_intervals.png",
     "closed_loop": "closed_loop.png",
     "one_step": "one_step_intervals.png",
@@ -109,6 +111,26 @@ def _mcmc_table(post: Any) -> list[dict[str, Any]] | None:
     return rows
 
 
+def _draw_fan(fan: Mapping[str, Any], prob: Any, figure: Any) -> None:
+    """The plan's scenarios under its applied controls, beside its bands."""
+    from bayes_ccr.report.risk_figures import plot_scenario_fan
+
+    own = getattr(prob, "risk", None) is not None
+    plot_scenario_fan(
+        fan,
+        figure(
+            "scenario_fan",
+            f"{len(fan['temperature'])} scenarios "
+            + ("of the plan's risk term" if own else "drawn for this figure")
+            + ": forecast weather paths (ambient temperature, top), the room "
+            "temperature each gives under the applied controls with the model's "
+            "noise (middle, mean path in black) against the comfort band, and "
+            "the share of scenarios outside the band at each step (bottom).",
+        ),
+        step_hours=float(prob.step_hours),
+    )
+
+
 def build_report(
     out_dir: str | Path,
     *,
@@ -116,6 +138,7 @@ def build_report(
     kpis: Mapping[str, Mapping[str, Any]],
     trajectories: Mapping[str, pd.DataFrame] | None,
     plan: Any = None,
+    scenario_fan: Mapping[str, Any] | None = None,
     applied: Any = None,
     realised: Any = None,
     ies_posterior: Any = None,
@@ -144,6 +167,11 @@ def build_report(
         Anything with ``control_quantiles()``, ``temperature_quantiles()`` and a
         ``problem`` with ``step_hours``, ``setpoint_path``, ``band_path`` and
         ``control_bounds`` will do.
+    scenario_fan : dict, optional
+        The plan's scenario fan (:func:`bayes_ccr.control.risk.scenario_fan`:
+        weather paths and the temperature paths they give under the applied
+        controls); computed here from ``plan`` when it is a
+        :class:`~bayes_ccr.control.Plan`.
     applied : array of shape (n_applied,) or (n_applied, n_controls), optional
         The control applied over the first ``n_applied`` steps of that horizon
         (``plan.first_control()`` in a receding-horizon loop).
@@ -220,6 +248,15 @@ def build_report(
             bounds=prob.control_bounds,
             xlabel="time ahead [h]",
         )
+        fan = scenario_fan
+        if fan is None and hasattr(plan, "control_at") and hasattr(prob, "model"):
+            from bayes_ccr.control.risk import scenario_fan as make_fan
+
+            fan = make_fan(plan)
+        if fan is not None:
+            _draw_fan(fan, prob, figure)
+        else:
+            skip("scenario_fan", "the plan has no model to roll its scenarios")
         lower, upper = prob.band_path
         fig.plot_temperature_intervals(
             times,
@@ -243,6 +280,7 @@ def build_report(
         )
     else:
         skip("control_bands", "no planning step was given")
+        skip("scenario_fan", "no planning step was given")
         skip("temperature_intervals", "no planning step was given")
 
     # --- closed loop

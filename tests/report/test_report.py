@@ -52,6 +52,19 @@ def _plan(rng: np.random.Generator) -> SimpleNamespace:
     )
 
 
+def _fan(rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """A scenario fan (bayes_ccr.control.risk.scenario_fan's keys)."""
+    temps = 20.0 + np.cumsum(rng.normal(0.0, 0.1, size=(8, H)), axis=1)
+    return {
+        "weather": rng.normal(2.0, 1.0, size=(8, H, 2)),
+        "temperature": temps,
+        "mean_temperature": temps.mean(axis=0),
+        "lower": np.full(H, 19.5),
+        "upper": np.full(H, 23.0),
+        "violation": (temps < 19.5).mean(axis=0),
+    }
+
+
 def _trajectories(rng: np.random.Generator) -> dict[str, pd.DataFrame]:
     idx = pd.date_range("2026-01-10", periods=96, freq="15min", name="time")
     sp = np.where((idx.hour >= 7) & (idx.hour < 22), 21.0, 17.5)
@@ -132,6 +145,7 @@ def full_report(tmp_path_factory):
         kpis=KPIS,
         trajectories=_trajectories(rng),
         plan=plan,
+        scenario_fan=_fan(rng),
         agreement=agreement({"nuts": nuts, "lm_ies": ies}),
         applied=np.median(plan.control_quantiles()["0.5"], axis=1) + 0.1,
         realised=plan.temperature_quantiles()["0.5"] + 0.1,
@@ -328,7 +342,12 @@ def test_report_from_a_real_plan(tmp_path):
         applied=p.first_control(),
         ies_posterior=p.posterior,
     )
-    for key in ("control_bands", "temperature_intervals", "ies_objective"):
+    for key in (
+        "control_bands",
+        "scenario_fan",
+        "temperature_intervals",
+        "ies_objective",
+    ):
         png = tmp_path / FIGURE_FILES[key]
         assert png.read_bytes()[:8] == PNG_MAGIC, key
     page = index.read_text(encoding="utf-8")

@@ -1,0 +1,654 @@
+"""Scenario campaign: decisions that use the uncertainty, judged in the room (issue 16).
+
+Run: ``OMP_NUM_THREADS=1 python -m experiments.risk_campaign`` (``--quick`` for
+a one-house-window smoke run; ``--scheduler local --workers 2`` spreads the
+house-windows over a dask cluster, default ``none``: one after the other here;
+``--houses N --slices K`` size it; ``--out DIR``).
+
+House-windows. Both TMY sites (Greensboro, Sandpoint), each site's BOPTEST-style
+peak- and typical-heating windows (:func:`bayes_ccr.plant.heating_windows`),
+``--slices`` 2-day slices of each 14-day window (spread evenly over it), and
+``--houses`` houses drawn from the fleet's documented ranges
+(:data:`bayes_ccr.fleet.HOUSE_RANGES`): 2 × 2 × slices × houses house-windows.
+House i is controlled by a model fitted on house i+1's emulator data (the
+houses in a ring: a *mismatched* model: another envelope, mass, window area,
+heat pump), 28 days before the slice. Prices: BOPTEST's highly dynamic profile
+(the Belpex spot price plus fees) unless ``--prices`` says otherwise.
+
+Controllers, on the same plant, noise and prices per house-window:
+
+``thermostat``, ``pi``
+    The baselines of :mod:`bayes_ccr.plant.controllers`.
+``oracle``
+    The plant's own equations, state and weather (:mod:`bayes_ccr.control.oracle`).
+``ccr-paper``
+    The paper's deterministic recipe: hard CCR, Nelder-Mead, the forecast mean.
+``ccr-mean``
+    Today's CCR-MPC: LM-IES on the mean rollout, setpoint tracking, median rule.
+``ccr-risk-<ε>``
+    The risk-aware CCR-MPC: S = 12 scenario rollouts, a chance constraint
+    P(outside the band) <= ε at each of the first 2 h, energy weight 30,
+    planned by Laplace (L-BFGS mode on the numpy adjoint, IMH-corrected draws)
+    and the MAP applied; ε in 0.01, 0.05, 0.2 (0.05 is the one the targets
+    name). LM-IES with the ``risk`` rule is the cheaper option
+    (``--risk-method lm_ies``); on the default house its ensemble stayed
+    warmer than the constraint asks (no step outside the band at ε = 0.05,
+    3-5 % more energy than the MAP), the RML perturbation of the energy
+    residual keeping members off the cheap side.
+
+Every CCR controller plans ``--horizon`` steps ahead (default 48 = 12 h),
+blocks of 4 steps, and replans every ``--replan-every`` steps (default 4 =
+1 h), so that the campaign stays within its budget.
+
+Writes ``OUT/tasks/<i>.json`` (each house-window as it finishes; a rerun with
+the same options skips those), ``OUT/campaign.json`` (every run's KPIs),
+``OUT/summary.json`` and ``OUT/summary.md`` (per controller: median, 90th
+percentile and mean of discomfort_kh, energy_kwh, energy_cost and total_cost
+over the house-windows; the pooled realised violation frequency against ε
+with its tolerance; the issue's targets, met or not, with their numbers),
+``OUT/kpi_distributions.png`` and ``OUT/calibration.png``. The exit status is
+the number of failed house-windows (at most 125).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+KPIS = ("discomfort_kh", "energy_kwh", "energy_cost", "total_cost")
+EPSILONS = (0.01, 0.05, 0.2)
+PRIMARY_EPSILON = 0.05
+SITES = ("greensboro", "sandpoint")
+WINDOWS = ("peak_heating", "typical_heating")
+BASELINES = ("thermostat", "pi", "oracle", "ccr-paper", "ccr-mean")
+
+
+@dataclass(frozen=True)
+class CampaignSettings:
+    """What every house-window of a campaign shares (see the module docstring)."""
+
+    days: float = 2.0
+    horizon: int = 48
+    blocking: int = 4
+    replan_every: int = 4
+    members: int = 32
+    max_iter: int = 10
+    n_scenarios: int = 12
+    lead_steps: int = 8
+    risk_energy_weight: float = 30.0
+    risk_controller: str = "ccr-laplace"
+    risk_draws: int = 32
+    risk_decision: str = "map"
+    nm_evals: int = 400
+    train_days: float = 28.0
+    expert: str = "gp"
+    n_clusters: int = 2
+    forecast: str = "xgboost"
+    prices: str = "highly_dynamic"
+    epsilons: tuple[float, ...] = EPSILONS
+
+    def labels(self) -> list[str]:
+        """Controller labels in table order."""
+        return [*BASELINES, *(risk_label(e) for e in self.epsilons)]
+
+
+#: ``--quick``: one short house-window with small settings (tests, smoke runs).
+QUICK = CampaignSettings(
+    days=0.25,
+    horizon=16,
+    replan_every=2,
+    members=12,
+    max_iter=3,
+    n_scenarios=6,
+    nm_evals=100,
+    risk_draws=8,
+    train_days=7.0,
+    expert="poly",
+    forecast="persistence",
+)
+
+
+def risk_label(epsilon: float) -> str:
+    """``ccr-risk-0.05``."""
+    return f"ccr-risk-{epsilon:g}"
+
+
+@dataclass(frozen=True)
+class CampaignTask:
+    """One house-window: the plant's house, the house its model was fitted on."""
+
+    index: int
+    site: str
+    window: str
+    start: str
+    house: Any
+    model_house: Any
+    seed: int
+    settings: CampaignSettings = field(default_factory=CampaignSettings)
+
+    def identity(self) -> dict[str, Any]:
+        """Plain JSON of the task (what resume compares)."""
+        from bayes_ccr.jsonsafe import jsonable
+
+        return jsonable(
+            {
+                "index": self.index,
+                "site": self.site,
+                "window": self.window,
+                "start": self.start,
+                "house": self.house.to_dict(),
+                "model_house": self.model_house.to_dict(),
+                "seed": self.seed,
+                "settings": asdict(self.settings),
+            }
+        )
+
+
+def make_tasks(
+    *,
+    n_houses: int,
+    n_slices: int,
+    seed: int,
+    settings: CampaignSettings,
+    sites: tuple[str, ...] = SITES,
+    windows: tuple[str, ...] = WINDOWS,
+) -> list[CampaignTask]:
+    """Every house × site × window × slice, each with its mismatched model house."""
+    import pandas as pd
+
+    from bayes_ccr.data.weather import load_weather
+    from bayes_ccr.fleet import draw_houses, spawn_seeds
+    from bayes_ccr.plant import heating_windows
+
+    if n_houses < 2:
+        raise ValueError("a mismatched model needs at least 2 houses")
+    houses = draw_houses(n_houses, seed)
+    starts = []
+    for site in sites:
+        wins = heating_windows(load_weather(site))
+        for w in windows:
+            win = wins[w]
+            span = (win.end - win.start).days - settings.days
+            offsets = np.linspace(0, max(span, 0), n_slices)
+            for off in offsets:
+                day = win.start + pd.Timedelta(days=round(float(off)))
+                starts.append((site, w, f"{day:%m-%d}"))
+    n = len(starts) * n_houses
+    seeds = spawn_seeds(seed, n)
+    tasks = []
+    for i, (site, w, start) in enumerate(starts):
+        for j, h in enumerate(houses):
+            k = i * n_houses + j
+            tasks.append(
+                CampaignTask(
+                    index=k,
+                    site=site,
+                    window=w,
+                    start=start,
+                    house=h,
+                    model_house=houses[(j + 1) % n_houses],
+                    seed=seeds[k],
+                    settings=settings,
+                )
+            )
+    return tasks
+
+
+def _configs(task: CampaignTask) -> dict[str, Any]:
+    """Controller label -> ClosedLoopConfig of one house-window."""
+    from bayes_ccr.control.closed_loop import ClosedLoopConfig
+    from bayes_ccr.control.problem import ControlWeights
+
+    s = task.settings
+    h = task.house
+    common = {
+        "weather": task.site,
+        "start": task.start,
+        "days": s.days,
+        "heat_pump": h.heat_pump,
+        "building": dict(h.building) or None,
+        "heat_pump_size": h.heat_pump_size,
+        "train_days": s.train_days,
+        "horizon": s.horizon,
+        "blocking": s.blocking,
+        "forecast": s.forecast,
+        "replan_every": s.replan_every,
+        "seed": task.seed,
+        "prices": s.prices,
+        "expert": s.expert,
+        "n_clusters": s.n_clusters,
+    }
+    ies = {"n_members": s.members, "max_iter": s.max_iter}
+    out: dict[str, Any] = {
+        "thermostat": ClosedLoopConfig(controller="thermostat", **common),
+        "pi": ClosedLoopConfig(controller="pi", **common),
+        "oracle": ClosedLoopConfig(controller="oracle", **common),
+        "ccr-paper": ClosedLoopConfig(
+            controller="ccr-paper", method_settings={"max_evals": s.nm_evals}, **common
+        ),
+        "ccr-mean": ClosedLoopConfig(
+            controller="ccr-ies", method_settings=dict(ies), **common
+        ),
+    }
+    risk_settings = (
+        dict(ies)
+        if s.risk_controller == "ccr-ies"
+        else {"n_draws": s.risk_draws, "n_chains": 4}
+    )
+    for eps in s.epsilons:
+        out[risk_label(eps)] = ClosedLoopConfig(
+            controller=s.risk_controller,
+            method_settings=dict(risk_settings),
+            weights=ControlWeights(energy=s.risk_energy_weight),
+            epsilon=eps,
+            n_scenarios=s.n_scenarios,
+            decision=s.risk_decision,
+            **common,
+        )
+    return out
+
+
+def run_task(task: CampaignTask) -> dict[str, Any]:
+    """Fit the mismatched model, run every controller, return plain results."""
+    import warnings
+
+    from bayes_ccr.control.closed_loop import (
+        fit_default_model,
+        run_closed_loop_experiment,
+        start_time,
+    )
+    from bayes_ccr.data.weather import load_weather
+
+    s = task.settings
+    wx = load_weather(task.site)
+    t0 = start_time(task.start, wx)
+    configs = _configs(task)
+    mh = task.model_house
+    model_cfg = replace(
+        configs["ccr-mean"],
+        building=dict(mh.building) or None,
+        heat_pump=mh.heat_pump,
+        heat_pump_size=mh.heat_pump_size,
+    )
+    tic = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model, _ = fit_default_model(
+            wx,
+            t0,
+            s.train_days,
+            heat_pump=model_cfg.make_heat_pump(),
+            building=model_cfg.make_building(),
+            expert=s.expert,
+            n_clusters=s.n_clusters,
+            seed=task.seed,
+        )
+    runs: dict[str, Any] = {}
+    timing = {"fit_s": time.perf_counter() - tic}
+    for label, cfg in configs.items():
+        tic = time.perf_counter()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            res = run_closed_loop_experiment(
+                cfg, model=model if cfg.controller.startswith("ccr") else None
+            )
+        runs[label] = {k: res[k] for k in (*KPIS, "n_plan_failures", "n_steps")} | {
+            "violation": res["violation"],
+            "epsilon": cfg.epsilon,
+            "step_time_median_s": res["step_time_median_s"],
+            "wall_s": time.perf_counter() - tic,
+        }
+        timing[label] = runs[label]["wall_s"]
+    return {"task": task.identity(), "runs": runs, "timing_s": timing}
+
+
+# ------------------------------------------------------------------ summary
+def _dist(x: list[float]) -> dict[str, float | None]:
+    a = np.asarray([v for v in x if v is not None], dtype=float)
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return {"median": None, "q90": None, "mean": None, "n": 0}
+    return {
+        "median": float(np.median(a)),
+        "q90": float(np.quantile(a, 0.9)),
+        "mean": float(a.mean()),
+        "n": int(a.size),
+    }
+
+
+def pooled_violation(
+    runs: list[dict[str, Any]], epsilon: float | None
+) -> dict[str, float | None]:
+    """Pooled frequency of steps outside the band and its tolerance at ε.
+
+    The runs are independent house-windows, so their effective numbers of
+    independent steps add up.
+    """
+    n = sum(r["violation"]["n_steps"] for r in runs)
+    k = sum(r["violation"]["n_violations"] for r in runs)
+    n_eff = sum(r["violation"]["n_eff"] for r in runs)
+    freq = k / n if n else math.nan
+    out: dict[str, float | None] = {
+        "frequency": freq,
+        "n_steps": float(n),
+        "n_eff": float(n_eff),
+        "epsilon": epsilon,
+    }
+    if epsilon is not None:
+        tol = max(0.02, 2 * math.sqrt(epsilon * (1 - epsilon) / max(n_eff, 1.0)))
+        out["tolerance"] = tol
+        out["calibrated"] = float(abs(freq - epsilon) <= tol)
+    return out
+
+
+def summarize(results: list[dict[str, Any]], labels: list[str]) -> dict[str, Any]:
+    """Per-controller KPI distributions, pooled violation, and the targets."""
+    per: dict[str, Any] = {}
+    values: dict[str, dict[str, list[float]]] = {}
+    for lab in labels:
+        runs = [r["runs"][lab] for r in results if lab in r["runs"]]
+        values[lab] = {k: [r[k] for r in runs] for k in KPIS}
+        eps = runs[0]["epsilon"] if runs else None
+        per[lab] = {k: _dist(values[lab][k]) for k in KPIS} | {
+            "violation": pooled_violation(runs, eps) if runs else None,
+            "n_house_windows": len(runs),
+            "n_plan_failures": int(sum(r["n_plan_failures"] for r in runs)),
+        }
+    return {
+        "controllers": per,
+        "targets": targets(per),
+        "n_house_windows": len(results),
+        "values": values,
+    }
+
+
+def _get(per: dict[str, Any], lab: str, kpi: str, stat: str) -> float:
+    v = per.get(lab, {}).get(kpi, {}).get(stat)
+    return math.nan if v is None else float(v)
+
+
+def targets(per: dict[str, Any]) -> list[dict[str, Any]]:
+    """The issue's targets, each with its numbers and whether it is met."""
+    out: list[dict[str, Any]] = []
+    risk = risk_label(PRIMARY_EPSILON)
+    for lab, row in per.items():
+        v = row.get("violation") or {}
+        if v.get("epsilon") is not None:
+            out.append(
+                {
+                    "target": f"{lab}: realised violation within tolerance of ε",
+                    "value": v["frequency"],
+                    "bound": f"{v['epsilon']:g} ± {v['tolerance']:.3f}",
+                    "met": bool(v["calibrated"]),
+                }
+            )
+    if risk in per and "ccr-mean" in per:
+        a = _get(per, risk, "discomfort_kh", "q90")
+        b = _get(per, "ccr-mean", "discomfort_kh", "q90")
+        out.append(
+            {
+                "target": f"{risk} 90th-pct K·h <= 0.5 x ccr-mean's",
+                "value": a,
+                "bound": 0.5 * b,
+                "met": bool(a <= 0.5 * b),
+            }
+        )
+        ea = _get(per, risk, "energy_kwh", "mean")
+        eb = _get(per, "ccr-mean", "energy_kwh", "mean")
+        out.append(
+            {
+                "target": f"{risk} mean energy <= 1.03 x ccr-mean's",
+                "value": ea,
+                "bound": 1.03 * eb,
+                "met": bool(ea <= 1.03 * eb),
+            }
+        )
+    if risk in per and "oracle" in per:
+        a = _get(per, risk, "total_cost", "median")
+        b = _get(per, "oracle", "total_cost", "median")
+        out.append(
+            {
+                "target": f"{risk} median total cost within 5 % of the oracle's",
+                "value": a,
+                "bound": f"{0.95 * b:.3f} .. {1.05 * b:.3f}",
+                "met": bool(abs(a - b) <= 0.05 * abs(b)),
+            }
+        )
+    if risk in per and "ccr-paper" in per:
+        worse = [
+            k
+            for k in KPIS
+            if not _get(per, risk, k, "median") < _get(per, "ccr-paper", k, "median")
+        ]
+        out.append(
+            {
+                "target": f"{risk} beats ccr-paper on every KPI's median",
+                "value": "worse or equal on " + (", ".join(worse) or "none"),
+                "bound": "all four lower",
+                "met": not worse,
+            }
+        )
+    if risk in per and "thermostat" in per:
+        ca = _get(per, risk, "energy_cost", "mean")
+        cb = _get(per, "thermostat", "energy_cost", "mean")
+        ka = _get(per, risk, "discomfort_kh", "mean")
+        kb = _get(per, "thermostat", "discomfort_kh", "mean")
+        out.append(
+            {
+                "target": f"{risk} mean energy cost >= 10 % below the thermostat's "
+                "at no more mean K·h",
+                "value": f"cost {ca:.3f}, K·h {ka:.3f}",
+                "bound": f"cost <= {0.9 * cb:.3f}, K·h <= {kb:.3f}",
+                "met": bool(ca <= 0.9 * cb and ka <= kb),
+            }
+        )
+    return out
+
+
+def markdown(summary: dict[str, Any], labels: list[str]) -> str:
+    """The summary table and the targets, as Markdown."""
+    per = summary["controllers"]
+    lines = [
+        "| controller | K·h median / p90 / mean | kWh median / p90 / mean | "
+        "energy cost median / p90 / mean | total cost median / p90 / mean | "
+        "outside band (ε) |",
+        "|---|---|---|---|---|---|",
+    ]
+
+    def cell(d: dict[str, Any], fmt: str) -> str:
+        if d["median"] is None:
+            return "-"
+        return " / ".join(format(d[s], fmt) for s in ("median", "q90", "mean"))
+
+    for lab in labels:
+        row = per[lab]
+        v = row["violation"]
+        viol = "-"
+        if v is not None:
+            viol = f"{v['frequency']:.3f}"
+            if v.get("epsilon") is not None:
+                viol += f" ({v['epsilon']:g} ± {v['tolerance']:.3f})"
+        lines.append(
+            f"| {lab} | {cell(row['discomfort_kh'], '.2f')} | "
+            f"{cell(row['energy_kwh'], '.1f')} | {cell(row['energy_cost'], '.2f')} | "
+            f"{cell(row['total_cost'], '.2f')} | {viol} |"
+        )
+    lines += ["", "| target | value | bound | met |", "|---|---|---|---|"]
+    for t in summary["targets"]:
+        val = t["value"]
+        val = f"{val:.3f}" if isinstance(val, float) else str(val)
+        bound = t["bound"]
+        bound = f"{bound:.3f}" if isinstance(bound, float) else str(bound)
+        lines.append(
+            f"| {t['target']} | {val} | {bound} | {'yes' if t['met'] else 'no'} |"
+        )
+    lines.append("")
+    lines.append(f"{summary['n_house_windows']} house-windows.")
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------- main
+def main(argv: list[str] | None = None) -> int:
+    from bayes_ccr.fleet import make_engine
+    from bayes_ccr.jsonsafe import jsonable
+    from bayes_ccr.report.risk_figures import plot_calibration, plot_kpi_distributions
+
+    ap = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="one short house-window")
+    ap.add_argument("--houses", type=int, default=5)
+    ap.add_argument("--slices", type=int, default=2, help="2-day slices per window")
+    ap.add_argument("--sites", nargs="+", default=list(SITES))
+    ap.add_argument("--windows", nargs="+", default=list(WINDOWS))
+    ap.add_argument("--prices", default=None, help="default: highly_dynamic")
+    ap.add_argument("--horizon", type=int, default=None)
+    ap.add_argument("--replan-every", type=int, default=None)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--scheduler", default="none")
+    ap.add_argument("--workers", type=int, default=None)
+    ap.add_argument("--limit", type=int, default=None, help="run the first N only")
+    ap.add_argument(
+        "--summarize-only",
+        action="store_true",
+        help="summarise the house-windows already in OUT/tasks, run nothing",
+    )
+    ap.add_argument(
+        "--risk-method",
+        choices=("laplace", "lm_ies"),
+        default=None,
+        help="planner of the risk-aware controller (default laplace)",
+    )
+    ap.add_argument("--out", type=Path, default=Path("reports/risk_campaign"))
+    args = ap.parse_args(argv)
+    settings = QUICK if args.quick else CampaignSettings()
+    if args.prices is not None:
+        settings = replace(settings, prices=args.prices)
+    if args.horizon is not None:
+        settings = replace(settings, horizon=args.horizon)
+    if args.replan_every is not None:
+        settings = replace(settings, replan_every=args.replan_every)
+    if args.risk_method == "lm_ies":
+        settings = replace(settings, risk_controller="ccr-ies", risk_decision="risk")
+    for name in ("houses", "slices"):
+        if getattr(args, name) < 1:
+            ap.error(f"--{name} must be >= 1")
+    bad = [w for w in args.windows if w not in WINDOWS]
+    if bad:
+        ap.error(f"--windows must be among {', '.join(WINDOWS)}, got {bad}")
+    try:
+        from bayes_ccr.plant.prices import load_prices
+
+        load_prices(settings.prices)
+        if args.quick:
+            tasks = make_tasks(
+                n_houses=2,
+                n_slices=1,
+                seed=args.seed,
+                settings=settings,
+                sites=(args.sites[0],),
+                windows=(args.windows[0],),
+            )[:1]
+        else:
+            tasks = make_tasks(
+                n_houses=max(args.houses, 2),
+                n_slices=args.slices,
+                seed=args.seed,
+                settings=settings,
+                sites=tuple(args.sites),
+                windows=tuple(args.windows),
+            )
+            if args.houses == 1:
+                tasks = [t for t in tasks if t.house.house_id == "h0000"]
+        if args.limit is not None:
+            tasks = tasks[: args.limit]
+        engine = make_engine(args.scheduler, args.workers)
+    except ValueError as exc:
+        ap.error(str(exc))
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    out = args.out
+    (out / "tasks").mkdir(parents=True, exist_ok=True)
+    results: list[dict[str, Any]] = []
+    todo: list[CampaignTask] = []
+    for t in tasks:
+        path = out / "tasks" / f"{t.index:04d}.json"
+        try:
+            done = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError):
+            done = None
+        if done is not None and done.get("task") == t.identity():
+            results.append(done)
+        elif not args.summarize_only:
+            todo.append(t)
+    print(
+        f"{len(tasks)} house-windows ({len(results)} done before), "
+        f"{len(settings.labels())} controllers each, engine {engine.scheduler}",
+        flush=True,
+    )
+    failures = []
+    tic = time.perf_counter()
+    with engine:
+        for o in engine.run(run_task, todo, keys=[f"hw-{t.index}" for t in todo]):
+            t = todo[o.index]
+            if not o.ok:
+                failures.append({"index": t.index, "error": o.error})
+                print(f"house-window {t.index} FAILED: {o.error}", flush=True)
+                continue
+            value = o.value | {"compute_s": o.compute_s, "cpu_s": o.cpu_s}
+            path = out / "tasks" / f"{t.index:04d}.json"
+            tmp = path.with_suffix(".tmp")
+            tmp.write_text(json.dumps(jsonable(value), indent=1))
+            os.replace(tmp, path)
+            results.append(value)
+            r = value["runs"]
+            print(
+                f"[{len(results)}/{len(tasks)}] {t.site} {t.window} {t.start} "
+                f"{t.house.house_id}<-{t.model_house.house_id} "
+                + " ".join(
+                    f"{lab}={r[lab]['discomfort_kh']:.2f}Kh/{r[lab]['energy_kwh']:.1f}kWh"
+                    for lab in ("thermostat", "ccr-mean", risk_label(PRIMARY_EPSILON))
+                    if lab in r
+                )
+                + f" ({o.compute_s:.0f} s)",
+                flush=True,
+            )
+    wall = time.perf_counter() - tic
+    results.sort(key=lambda r: r["task"]["index"])
+    labels = settings.labels()
+    summary = summarize(results, labels)
+    summary["wall_s"] = wall
+    summary["cpu_s_per_house_window"] = (
+        float(np.mean([r.get("cpu_s", np.nan) for r in results])) if results else None
+    )
+    summary["settings"] = asdict(settings)
+    summary["failures"] = failures
+    summary["command"] = (
+        "OMP_NUM_THREADS=1 python -m experiments.risk_campaign "
+        + " ".join(argv if argv is not None else sys.argv[1:])
+    )
+    (out / "campaign.json").write_text(json.dumps(jsonable(results), indent=1))
+    (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=2))
+    md = markdown(summary, labels)
+    (out / "summary.md").write_text(md)
+    if results:
+        plot_kpi_distributions(summary["values"], out / "kpi_distributions.png")
+        rows = [
+            summary["controllers"][risk_label(e)]["violation"]
+            for e in settings.epsilons
+            if summary["controllers"][risk_label(e)]["violation"] is not None
+        ]
+        plot_calibration(rows, out / "calibration.png")
+    print(md)
+    print(f"{len(results)} house-windows in {wall:.0f} s; wrote {out}")
+    return min(len(failures), 125)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,118 @@
+"""The scenario campaign: task layout, summary statistics, and a --quick run."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from experiments import risk_campaign as rc
+
+
+def test_tasks_cover_sites_windows_slices_houses_with_mismatched_models():
+    tasks = rc.make_tasks(n_houses=3, n_slices=2, seed=0, settings=rc.QUICK)
+    assert len(tasks) == 2 * 2 * 2 * 3
+    assert {t.site for t in tasks} == set(rc.SITES)
+    assert {t.window for t in tasks} == set(rc.WINDOWS)
+    for t in tasks:
+        assert t.model_house.house_id != t.house.house_id  # another house's model
+    assert len({t.seed for t in tasks}) == len(tasks)
+    ids = [t.identity() for t in tasks]
+    assert ids == [
+        t.identity()
+        for t in rc.make_tasks(n_houses=3, n_slices=2, seed=0, settings=rc.QUICK)
+    ]
+    with pytest.raises(ValueError, match="at least 2 houses"):
+        rc.make_tasks(n_houses=1, n_slices=1, seed=0, settings=rc.QUICK)
+
+
+def _run(kh, kwh, cost, viol, n=192, n_eff=100.0, eps=None):
+    return {
+        "discomfort_kh": kh,
+        "energy_kwh": kwh,
+        "energy_cost": cost,
+        "total_cost": cost + kh,
+        "n_plan_failures": 0,
+        "n_steps": n,
+        "epsilon": eps,
+        "violation": {"n_steps": n, "n_violations": viol, "n_eff": n_eff},
+    }
+
+
+def test_summary_distributions_pooled_violation_and_targets():
+    labels = ["thermostat", "ccr-mean", "ccr-risk-0.05"]
+    results = [
+        {
+            "runs": {
+                "thermostat": _run(1.0 + i, 20.0, 5.0, 20),
+                "ccr-mean": _run(0.5 * i, 19.0, 4.8, 10),
+                "ccr-risk-0.05": _run(0.1 * i, 19.2, 4.2, 10, eps=0.05),
+            }
+        }
+        for i in range(10)
+    ]
+    s = rc.summarize(results, labels)
+    kh = s["controllers"]["ccr-mean"]["discomfort_kh"]
+    a = 0.5 * np.arange(10)
+    assert kh["median"] == pytest.approx(np.median(a))
+    assert kh["q90"] == pytest.approx(np.quantile(a, 0.9))
+    assert kh["mean"] == pytest.approx(a.mean())
+    v = s["controllers"]["ccr-risk-0.05"]["violation"]
+    assert v["frequency"] == pytest.approx(100 / 1920)
+    assert v["n_eff"] == pytest.approx(1000.0)  # independent house-windows add up
+    assert v["tolerance"] == pytest.approx(max(0.02, 2 * math.sqrt(0.05 * 0.95 / 1000)))
+    assert v["calibrated"] == 1.0
+    met = {t["target"]: t["met"] for t in s["targets"]}
+    assert met["ccr-risk-0.05 90th-pct K·h <= 0.5 x ccr-mean's"] is True
+    assert met["ccr-risk-0.05 mean energy <= 1.03 x ccr-mean's"] is True
+    name = (
+        "ccr-risk-0.05 mean energy cost >= 10 % below the thermostat's "
+        "at no more mean K·h"
+    )
+    assert met[name] is True
+    md = rc.markdown(s, labels)
+    assert "| ccr-risk-0.05 |" in md
+    assert md.count("| yes |") == sum(met.values())
+    # negative control: a controller leaving the band 3 times too often
+    bad = [{"runs": {"ccr-risk-0.05": _run(0, 1, 1, 30, eps=0.05)}} for _ in range(10)]
+    vb = rc.summarize(bad, ["ccr-risk-0.05"])["controllers"]["ccr-risk-0.05"]
+    assert vb["violation"]["calibrated"] == 0.0
+
+
+@pytest.mark.slow
+def test_quick_campaign_writes_its_outputs(tmp_path):
+    from bayes_ccr.data.errors import DataError
+    from bayes_ccr.plant.prices import boptest_prices_path
+
+    try:
+        boptest_prices_path()
+        prices = []
+    except DataError:
+        csv = tmp_path / "flat.csv"  # a year of hourly prices instead
+        hours = range(365 * 24)
+        csv.write_text("time,price\n" + "\n".join(f"{3600 * h},0.25" for h in hours))
+        prices = ["--prices", str(csv)]
+    out = tmp_path / "rc"
+    status = rc.main(["--quick", "--out", str(out), *prices])
+    assert status == 0
+    summary = json.loads((out / "summary.json").read_text())
+    labels = rc.QUICK.labels()
+    assert list(summary["controllers"]) == labels
+    for lab in labels:
+        row = summary["controllers"][lab]
+        assert row["n_house_windows"] == 1
+        # the quick model (poly experts, a week of data) may diverge in a plan;
+        # the fallback then acts and the run goes on
+        assert isinstance(row["n_plan_failures"], int)
+        assert row["discomfort_kh"]["median"] is not None
+    for e in rc.EPSILONS:
+        assert summary["controllers"][rc.risk_label(e)]["violation"]["epsilon"] == e
+    for name in ("kpi_distributions.png", "calibration.png", "summary.md"):
+        assert (out / name).stat().st_size > 0
+    assert len(list((out / "tasks").glob("*.json"))) == 1
+    # a rerun resumes: nothing is run again
+    before = (out / "tasks" / "0000.json").stat().st_mtime_ns
+    assert rc.main(["--quick", "--out", str(out), *prices]) == 0
+    assert (out / "tasks" / "0000.json").stat().st_mtime_ns == before
