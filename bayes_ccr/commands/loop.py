@@ -36,8 +36,8 @@ from bayes_ccr.commands.risk_options import check_risk_options
 __all__ = ["closed_loop", "control"]
 
 _CONTROLLER_HELP = (
-    "thermostat | pi | oracle | ccr-nm | ccr-ies | ccr-esmda | ccr-chees | "
-    "ccr-laplace | ccr-nuts"
+    "thermostat | pi | oracle | ccr-nm | ccr-paper | ccr-ies | ccr-esmda | "
+    "ccr-chees | ccr-laplace | ccr-nuts"
 )
 
 
