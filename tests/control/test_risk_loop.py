@@ -27,9 +27,9 @@ def poly_model():  # type: ignore[no-untyped-def]
 
 @pytest.fixture(scope="module")
 def spot_csv(tmp_path_factory):  # type: ignore[no-untyped-def]
-    """Hourly prices for January, negative from 10:00 to 16:00 every day."""
+    """Hourly prices for January, negative from 02:00 to 04:00 every day."""
     hours = np.arange(31 * 24)
-    price = np.where((hours % 24 >= 10) & (hours % 24 < 16), -0.25, 0.3)
+    price = np.where((hours % 24 >= 2) & (hours % 24 < 4), -0.25, 0.3)
     p = tmp_path_factory.mktemp("prices") / "spot.csv"
     p.write_text(
         "time,price\n"
