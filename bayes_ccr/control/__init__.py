@@ -14,6 +14,7 @@ from bayes_ccr.control.mpc import CCRMPC, LEAD_STEPS, MPCSettings, PerfectForeca
 from bayes_ccr.control.oracle import OracleMPC
 from bayes_ccr.control.planning import METHODS, Plan, plan
 from bayes_ccr.control.problem import ControlProblem, ControlWeights
+from bayes_ccr.control.risk import RiskSpec, scenario_fan, violation_frequency
 from bayes_ccr.control.rollout import History, RolloutResult, rollout, rollout_torch
 
 __all__ = [
@@ -32,6 +33,7 @@ __all__ = [
     "OracleMPC",
     "PerfectForecast",
     "Plan",
+    "RiskSpec",
     "RolloutResult",
     "default_spec",
     "fit_default_model",
@@ -40,4 +42,6 @@ __all__ = [
     "rollout",
     "rollout_torch",
     "run_closed_loop_experiment",
+    "scenario_fan",
+    "violation_frequency",
 ]
