@@ -9,7 +9,10 @@
   controller's planned intervals per lead time, with an honest effective
   sample size.
 - :mod:`bayes_ccr.calibration.predictive` — :class:`RecalibratedPredictive`,
-  what ``BayesianCCR(recalibration=...)`` returns from ``predict_dist``.
+  a predictive whose intervals come from one of these calibrators, for any
+  model.  ``BayesianCCR(calibration=...)`` itself calibrates inside its
+  mixture (variance factors, gate temperature: :mod:`bayes_ccr.ccr.structure`),
+  so its ``predict_dist`` stays a mixture that samples.
 """
 
 from bayes_ccr.calibration.closed_loop import (

@@ -1,4 +1,9 @@
-"""The predictive ``BayesianCCR(recalibration=...)`` returns from ``predict_dist``.
+"""A model's predictive with intervals from a fitted calibrator, for any model.
+
+(``BayesianCCR`` no longer returns it: its ``calibration`` acts inside the
+mixture, which keeps a density and a sampler; this wrapper is for other
+models and for comparing the calibrators of
+:mod:`bayes_ccr.calibration.recalibrate` on one predictive.)
 
 :class:`RecalibratedPredictive` keeps the model's own (uncalibrated) mixture as
 ``base`` and a fitted calibrator from :mod:`bayes_ccr.calibration.recalibrate`,
@@ -39,7 +44,7 @@ from scipy import special
 
 __all__ = ["RECALIBRATIONS", "RecalibratedPredictive", "crps_from_quantiles"]
 
-#: Recalibration methods of ``BayesianCCR(recalibration=...)``.
+#: Methods :class:`RecalibratedPredictive` wraps.
 RECALIBRATIONS = ("conformal", "mondrian", "isotonic")
 
 _CRPS_QUANTILES = 400
@@ -251,5 +256,5 @@ class RecalibratedPredictive:
                 f"{what} is not defined under {self.method} recalibration, which "
                 "calibrates central intervals only; use .base."
                 f"{what}(...) for the uncalibrated mixture, or "
-                "recalibration='isotonic' for a recalibrated CDF"
+                "the isotonic method for a recalibrated CDF"
             )

@@ -42,7 +42,10 @@ y (observation noise included), as ``predict_dist`` does.
 The three calibrators also work on predictive objects directly
 (``fit_predictive(dist, y, groups)``, ``interval_of(dist, level, groups)``;
 isotonic also ``cdf_of`` and ``quantile_of``), which is how
-``BayesianCCR(recalibration=...)`` uses them without predicting twice.
+:class:`~bayes_ccr.calibration.RecalibratedPredictive` uses them without
+predicting twice.  (``BayesianCCR(calibration="conformal" | "mondrian")``
+fits a conformal *variance factor* instead, :mod:`bayes_ccr.ccr.structure`,
+so that its predictive stays a mixture that samples.)
 """
 
 from __future__ import annotations
@@ -255,7 +258,7 @@ class ConformalCalibrator:
         """Compute the margins from the model's predictive of the calibration rows.
 
         What :meth:`fit` does after predicting; for a caller that already has
-        the predictive (``BayesianCCR(recalibration="conformal")``).
+        the predictive (:class:`~bayes_ccr.calibration.RecalibratedPredictive`).
 
         Parameters
         ----------

@@ -7,7 +7,12 @@ regimes CCR is meant for) dominate the cluster geometry.
 
 Choosing L automatically
 ------------------------
-With ``n_clusters=None`` the number of clusters is chosen by the **mean
+:class:`~bayes_ccr.ccr.estimator.BayesianCCR` does not use this rule: it
+chooses L (1 included) by out-of-fold predictive skill
+(:mod:`bayes_ccr.ccr.structure`) and calls :func:`fit_clusters` with L given.
+A clustering criterion is blind to predictive skill (on smooth data without
+regimes it still splits, tested).  For callers of :func:`fit_clusters` with
+``n_clusters=None`` the number of clusters is chosen by the **mean
 silhouette** of the K-means partition over L = 2 .. ``max_clusters``.  Why the
 silhouette and not the elbow or a BIC:
 

@@ -97,6 +97,7 @@ sum to 1), ``supports_torch``/``predict_proba_torch`` and the same
 
 from __future__ import annotations
 
+import functools
 import inspect
 import warnings
 from collections.abc import Callable
@@ -1043,8 +1044,7 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
                 f"held-out rows, got {Xa.shape[0]}"
             )
         Xs = self.scaler_.transform(Xa)
-        G = self.gate_.predict_proba(Xs)
-        W = tempered(self._weights(G), self.gate_temperature_)
+        G, W = self._gate_weights(Xs, calibrated=True)
         M, V = self._moments(Xs)
         level = float(self.calibration_level)
         tau = self.gate_temperature_
@@ -1089,13 +1089,24 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         mv = [e.predict_moments(Xs) for e in self.experts_]
         return np.column_stack([m for m, _ in mv]), np.column_stack([v for _, v in mv])
 
-    def _calibrated_weights(self, G: np.ndarray) -> np.ndarray:
+    def _gate_weights(
+        self, Xs: np.ndarray, *, calibrated: bool
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Gate probabilities G and the mixture weights W (τ applied if asked).
+
+        The softmax gate tempers its logits, softmax(z/τ), as the lean form
+        does (the same numbers, not just the same mathematics); a tree gate's
+        probabilities are raised to 1/τ and renormalised.
+        """
+        G = self.gate_.predict_proba(Xs)
         tau = float(getattr(self, "gate_temperature_", 1.0))
-        return (
-            tempered(self._weights(G), tau)
-            if self.gating == "soft"
-            else self._weights(G)
-        )
+        if self.gating == "hard" or not calibrated or tau == 1.0:
+            return G, self._weights(G)
+        from bayes_ccr.ccr.gates import SoftmaxGate
+
+        if isinstance(self.gate_, SoftmaxGate):
+            return G, self.gate_.predict_proba(Xs, temperature=tau)
+        return G, tempered(G, tau)
 
     def gate_proba(self, X: npt.ArrayLike) -> np.ndarray:
         """Gate probabilities g_l(x), shape (n_samples, n_clusters_) (τ not applied)."""
@@ -1112,13 +1123,11 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         before calibration (for a before/after report).
         """
         Xs = self._scaled(X)
-        G = self.gate_.predict_proba(Xs)
+        _, W = self._gate_weights(Xs, calibrated=calibrated)
         M, V = self._moments(Xs)
         if not calibrated:
-            return MixturePredictive(self._weights(G), M, V)
-        return MixturePredictive(
-            self._calibrated_weights(G), M, V * self.variance_scales_
-        )
+            return MixturePredictive(W, M, V)
+        return MixturePredictive(W, M, V * self.variance_scales_)
 
     def predict(self, X: npt.ArrayLike) -> np.ndarray:
         """Predictive mean, shape (n_samples,).
@@ -1127,7 +1136,7 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         (the GPs: no variance solve) skip their variances.
         """
         Xs = self._scaled(X)
-        W = self._calibrated_weights(self.gate_.predict_proba(Xs))
+        _, W = self._gate_weights(Xs, calibrated=True)
         cols = []
         for e in self.experts_:
             mean_only = getattr(e, "predict_mean", None)
@@ -1169,16 +1178,11 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         tau = float(self.gate_temperature_)
         if self.gating == "hard" or not self.gate_.supports_torch:
             with torch.no_grad():
-                G = self.gate_.predict_proba(Xs.detach().cpu().numpy())
-            W = torch.as_tensor(
-                self._calibrated_weights(G), dtype=torch.float64, device=X.device
-            )
-        elif tau == 1.0:
-            W = self.gate_.predict_proba_torch(Xs)
+                _, Wn = self._gate_weights(Xs.detach().cpu().numpy(), calibrated=True)
+            W = torch.as_tensor(Wn, dtype=torch.float64, device=X.device)
         else:
-            # softmax(z)^{1/τ} normalised is softmax(z/τ) = softmax(log g / τ).
-            logp = torch.log(self.gate_.predict_proba_torch(Xs).clamp_min(1e-300))
-            W = torch.softmax(logp / tau, dim=1)
+            # softmax(z/τ): the logits divided by the gate temperature.
+            W = self.gate_.predict_proba_torch(Xs, temperature=tau)
         mv = [e.predict_moments_torch(Xs) for e in self.experts_]
         M = torch.stack([m for m, _ in mv], dim=1)
         scales = torch.as_tensor(self.variance_scales_, dtype=torch.float64)
@@ -1219,8 +1223,10 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         return tags
 
 
+@functools.lru_cache(maxsize=64)
 def _accepts(name: str, param: str) -> bool:
-    """Whether expert ``name``'s class takes keyword ``param``."""
+    """Whether expert ``name``'s class takes keyword ``param`` (cached: the
+    structure search builds hundreds of experts)."""
     try:
         from bayes_ccr.ccr.experts import EXPERTS
     except ImportError:  # pragma: no cover - experts package without a registry

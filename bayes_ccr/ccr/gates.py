@@ -510,8 +510,15 @@ class SoftmaxGate(_Gate):
         self._params_t = [p.detach().clone() for p in params]
         return self
 
-    def predict_proba_torch(self, X: torch.Tensor) -> torch.Tensor:
-        """Gate probabilities as a float64 tensor, differentiable in ``X``."""
+    def predict_proba_torch(
+        self, X: torch.Tensor, temperature: float = 1.0
+    ) -> torch.Tensor:
+        """Gate probabilities as a float64 tensor, differentiable in ``X``.
+
+        ``temperature`` τ: softmax(z/τ) of the logits z (the estimator's
+        calibrated gate; equal to the probabilities to the power 1/τ,
+        renormalised).
+        """
         self._check_fitted()
         if X.ndim != 2 or X.shape[1] != self.n_features_:
             raise ValueError(
@@ -522,16 +529,24 @@ class SoftmaxGate(_Gate):
             return P + 0.0 * X.sum()
         assert self.n_classes_ is not None
         logits = self._logits(self._params_t, X.to(torch.float64))
+        if temperature != 1.0:
+            logits = logits / float(temperature)
         return torch.softmax(logits, dim=1)
 
-    def predict_proba(self, X: np.ndarray) -> np.ndarray:
-        """Gate probabilities g_l(x), shape (n_samples, n_classes), rows sum to 1."""
+    def predict_proba(self, X: np.ndarray, temperature: float = 1.0) -> np.ndarray:
+        """Gate probabilities g_l(x), shape (n_samples, n_classes), rows sum to 1.
+
+        ``temperature`` τ: softmax(z/τ) of the logits (see
+        :meth:`predict_proba_torch`).
+        """
         self._check_fitted()
         x = _check_X(X, self.n_features_)
         if self._params_t is None:
             return self._constant(x.shape[0])
         with torch.no_grad():
-            P = self.predict_proba_torch(torch.as_tensor(x, dtype=torch.float64))
+            P = self.predict_proba_torch(
+                torch.as_tensor(x, dtype=torch.float64), temperature
+            )
         return P.numpy().astype(np.float64)
 
     def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:

@@ -18,7 +18,7 @@ of arrays:
 
 * :func:`tempered` — the weights w(τ) from gate probabilities.
 * :func:`fit_blocked_cv` — (c, τ) minimising the mean OOF CRPS (τ on a grid
-  in [1/2, 8], log c by bounded Brent in [1, 256] around the best of a
+  in [1/2, 4], log c by bounded Brent in [1, 256] around the best of a
   coarse grid: it widens, never narrows, see :data:`C_GRID`); the score of a
   candidate is that minimum (or the CRPS at c = τ = 1 when the model is not
   calibrated).
@@ -66,11 +66,9 @@ __all__ = [
 #: folds asked for c ~ 0.5 where the next season needed c > 1.
 C_GRID = np.geomspace(1.0, 256.0, 41)
 #: Gate temperatures tried (1: the gate as fitted).
-TAU_GRID = (0.5, 0.71, 1.0, 1.41, 2.0, 2.83, 4.0, 8.0)
+TAU_GRID = (0.5, 1.0, 2.0, 4.0)
 # Scores of the conformal scale: a fine log grid of variance factors.
 _CONFORMAL_GRID = np.geomspace(1e-3, 1e4, 281)
-# Gate probabilities are floored here before tempering (log 0 is -inf).
-_P_FLOOR = 1e-300
 
 
 @dataclass(frozen=True)
@@ -133,7 +131,7 @@ def tempered(G: np.ndarray, tau: float) -> np.ndarray:
     """
     if tau == 1.0:
         return G
-    logp = np.log(np.maximum(G, _P_FLOOR)) / float(tau)
+    logp = np.log(np.maximum(G, np.finfo(G.dtype).tiny)) / float(tau)
     logp -= logp.max(axis=-1, keepdims=True)
     W = np.exp(logp)
     return W / W.sum(axis=-1, keepdims=True)
@@ -185,7 +183,7 @@ def fit_blocked_cv(
 
         # Bounded Brent on log c, started from the best of a coarse grid so a
         # second, shallower minimum of a mixture's CRPS cannot trap it.
-        coarse = np.linspace(lo, hi, 9)
+        coarse = np.linspace(lo, hi, 7)
         vals = [score(v) for v in coarse]
         i = int(np.argmin(vals))
         a, b = coarse[max(i - 1, 0)], coarse[min(i + 1, coarse.size - 1)]

@@ -387,10 +387,13 @@ def test_lean_rollouts_equal_the_object_path(dynamic):
     ):
         new = rollout(dynamic, SPEC, hist, exog, U, **kw)
         old = rollout(dynamic, SPEC, hist, exog, U, lean=False, **kw)
-        np.testing.assert_allclose(new.y, old.y, atol=1e-10, rtol=0)
+        # Rounding only: one step differs by ~3e-11 K (exact GPs of ~200 rows,
+        # the lean form's one augmented product against kernel-then-matvec),
+        # and 24 fed-back steps carry it to ~1e-10 K; a wrong formula is >1e-3.
+        np.testing.assert_allclose(new.y, old.y, atol=1e-9, rtol=0)
         if old.var is not None:
-            np.testing.assert_allclose(new.var, old.var, atol=1e-10, rtol=0)
-        np.testing.assert_allclose(new.features, old.features, atol=1e-10, rtol=0)
+            np.testing.assert_allclose(new.var, old.var, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(new.features, old.features, atol=1e-9, rtol=0)
     # The sampled rollout did sample: another seed gives other paths.
     other = rollout(dynamic, SPEC, hist, exog, U, sample=True, seed=seeded(6))
     assert np.abs(other.y - new.y).max() > 1e-3
