@@ -649,7 +649,6 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
             tau = chosen.temperature
         if chosen is not None and self.calibration == "blocked_cv":
             c = chosen.variance_scale
-        self._cv_chosen = chosen  # diagnostics for benchmarks; not saved
         self._set_calibration(
             c,
             np.full(L, c),

@@ -111,9 +111,6 @@ class CVResult:
         Mean OOF CRPS at c = τ = 1.
     crps_rows : ndarray
         Per-row OOF CRPS at the chosen (c, τ) (for paired comparisons).
-    coverage_scale : float
-        The split-conformal factor at level 0.9 of the OOF predictive at the
-        chosen τ (a diagnostic: the c that would cover 90 % of the OOF rows).
     """
 
     score: float
@@ -121,7 +118,6 @@ class CVResult:
     temperature: float
     uncalibrated: float
     crps_rows: np.ndarray = field(repr=False)
-    coverage_scale: float = math.nan
 
 
 def tempered(G: np.ndarray, tau: float) -> np.ndarray:
@@ -196,10 +192,8 @@ def fit_blocked_cv(
         if s_t < best[0]:
             best = (s_t, c_t, float(tau))
     s, c, tau = best
-    W = tempered(G, tau)
-    rows = crps_mixture(y, W, M, V * c)
-    cov = conformal_scale(W, M, V, y, 0.9) if y.size >= 10 else math.nan
-    return CVResult(s, c, tau, base, rows, cov)
+    rows = crps_mixture(y, tempered(G, tau), M, V * c)
+    return CVResult(s, c, tau, base, rows)
 
 
 def select(
