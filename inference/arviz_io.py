@@ -35,6 +35,16 @@ Array = npt.NDArray[np.floating[Any]]
 ITER_GROUP = "smoother_iterations"
 
 
+def _per_param(draws: Array, stats: dict[str, Any]) -> dict[str, Array]:
+    """Each arviz statistic ``name -> f(dataset)`` per parameter of ``draws``."""
+    ds = az.convert_to_dataset({"theta": np.asarray(draws)}, dims={"theta": ["param"]})
+    with warnings.catch_warnings():
+        # One chain: arviz warns that R-hat needs several; the value is still returned.
+        warnings.simplefilter("ignore", UserWarning)
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return {name: f(ds)["theta"].values for name, f in stats.items()}
+
+
 def mcmc_diagnostics(draws: Array) -> dict[str, Array]:
     """Rank-normalised split R-hat and bulk / tail ESS per parameter (arviz).
 
@@ -42,15 +52,14 @@ def mcmc_diagnostics(draws: Array) -> dict[str, Array]:
     ----------
     draws : array, shape (n_chains, n_draws, n_params)
     """
-    ds = az.convert_to_dataset({"theta": np.asarray(draws)}, dims={"theta": ["param"]})
-    with warnings.catch_warnings():
-        # One chain: arviz warns that R-hat needs several; the value is still returned.
-        warnings.simplefilter("ignore", UserWarning)
-        warnings.simplefilter("ignore", RuntimeWarning)
-        rhat = az.rhat(ds)["theta"].values
-        bulk = az.ess(ds, method="bulk")["theta"].values
-        tail = az.ess(ds, method="tail")["theta"].values
-    return {"r_hat": rhat, "ess_bulk": bulk, "ess_tail": tail}
+    return _per_param(
+        draws,
+        {
+            "r_hat": az.rhat,
+            "ess_bulk": lambda ds: az.ess(ds, method="bulk"),
+            "ess_tail": lambda ds: az.ess(ds, method="tail"),
+        },
+    )
 
 
 def mcse_mean_sd(draws: Array) -> dict[str, Array]:
@@ -60,13 +69,13 @@ def mcse_mean_sd(draws: Array) -> dict[str, Array]:
     ----------
     draws : array, shape (n_chains, n_draws, n_params)
     """
-    ds = az.convert_to_dataset({"theta": np.asarray(draws)}, dims={"theta": ["param"]})
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
-        warnings.simplefilter("ignore", RuntimeWarning)
-        mean = az.mcse(ds, method="mean")["theta"].values
-        sd = az.mcse(ds, method="sd")["theta"].values
-    return {"mcse_mean": mean, "mcse_sd": sd}
+    return _per_param(
+        draws,
+        {
+            "mcse_mean": lambda ds: az.mcse(ds, method="mean"),
+            "mcse_sd": lambda ds: az.mcse(ds, method="sd"),
+        },
+    )
 
 
 def to_inference_data(post: Posterior) -> az.InferenceData:
