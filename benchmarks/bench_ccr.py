@@ -16,7 +16,10 @@ k-means, cluster GPs warm-started at the global GP's hyper-parameters).  The
 same run times one sparse expert on 10,000 rows both ways: ``method="sgpr"``
 against gpytorch's stochastic ``VariationalELBO`` with minibatches and early
 stopping (``method="svgp"``, the previous default), so the ratio carries over
-to another machine.  Torch and BLAS are limited to 2 threads.
+to another machine.  Torch and BLAS use ``OMP_NUM_THREADS`` threads (2 when
+unset, the target machine; on a machine shared with other jobs run it with
+``OMP_NUM_THREADS=1``: two threads on busy cores spin and slow the fit down
+several times, measured).
 """
 
 from __future__ import annotations
@@ -101,11 +104,13 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--large", action="store_true", help="also 100,000 rows")
     args = parser.parse_args(argv)
-    torch.set_num_threads(2)
+    torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
     X, y = _data(N_ROWS, 0)
     Xt, yt = _data(N_ROWS, 1)
     print(
-        f"{N_INPUTS} inputs; targets: GP fit <= {FIT_TARGET_S:.0f} s at {N_ROWS} rows"
+        f"{torch.get_num_threads()} thread(s), load average "
+        f"{os.getloadavg()[0]:.1f}; {N_INPUTS} inputs; targets: GP fit <= "
+        f"{FIT_TARGET_S:.0f} s at {N_ROWS} rows"
         f" (<= {FIT_LARGE_TARGET_S:.0f} s at {N_LARGE}), predict_dist >= "
         f"{PREDICT_TARGET_ROWS_S:.0f} rows/s"
     )

@@ -622,7 +622,12 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
             "expert": best.expert,
             "gate": best.gate,
             "how": (
-                f"lowest mean out-of-fold CRPS on {self._folds_used(cv_rows)} "
+                (
+                    "fewest experts within one standard error of the lowest"
+                    if self.selection == "one_se"
+                    else "lowest"
+                )
+                + f" mean out-of-fold CRPS on {self._folds_used(cv_rows)} "
                 f"contiguous folds ({cv_rows} rows)"
                 + (", each candidate calibrated" if calibrate else "")
                 if results
