@@ -3,27 +3,29 @@
 A receding-horizon run on the plant emulator: CCR-MPC with a 96-step (24 h)
 horizon, ES-MDA (16 members, 2 assimilations, 12 control blocks of 2 h),
 degree-1 polynomial experts with a softmax gate fitted on 7 days of emulator
-data before the window, perfect weather, over 3 days (288 steps).  Every step
-records 50 % and 90 % intervals of its planned temperature 1 step, 1 h, 6 h
-and 24 h ahead (``LEAD_STEPS``); each is scored against what the plant's
-sensor read that many steps later.  At 24 h about 180 intervals mature.
+data before the window, perfect weather, over 2 days (192 steps; 3 days cost
+half as much again and only narrowed the lead-1 tolerance from 0.09 to 0.07).
+Every step records 50 % and 90 % intervals of its planned temperature 1 step,
+1 h, 6 h and 24 h ahead (``LEAD_STEPS``); each is scored against what the
+plant's sensor read that many steps later.  At 24 h 89 intervals mature.
 
 What is asserted, and why only that: the effective sample size of the hit
 series is n_eff = min(n / k, ESS) (see :mod:`bayes_ccr.calibration.closed_loop`),
-measured 230 at lead 1 but 69 at 1 h, 11 at 6 h and 2 at 24 h.  The lead-1
+measured 157 at lead 1 but 45 at 1 h, 7 at 6 h and 1 at 24 h.  The lead-1
 coverage is tested against the binomial tolerance at its n_eff at both
 levels, widened by the scatter of the model's noise estimate from its
 training rows and at a family-wise false-alarm rate of 1e-3 for the two
-levels (``tests.tolerance``), with a negative control (the same intervals shrunk to a quarter of
-their width must fail); every lead is reported with its n_eff.  Measured
-(seed 0), 90 % intervals: coverage 0.907 at 1 step, then 0.43 at 1 h, 0.39 at
-6 h, 0.35 at 24 h.  The 1-h shortfall is far outside its tolerance (±0.11) and
+levels (``tests.tolerance``), with a negative control (the same intervals
+shrunk to a quarter of their width must fail); every lead is reported with its
+n_eff.  Measured (base seed 0), 90 % intervals: coverage 0.913 at 1 step, then
+0.44 at 1 h, 0.37 at 6 h, 0.39 at 24 h (3 days: 0.907, 0.43, 0.39, 0.35).  The
+1-h shortfall is far outside its tolerance (±0.16) and
 is reported, not asserted: it is a finding about the planned trajectories, not
 a property to keep (candidate causes, not yet separated: the re-planned
 controls differ from the plan's, and a degree-1 model's multi-step error is
 not in its one-step variance).  A per-lead conformal
 margin fitted on the first half of the run is applied to the second half and
-reported (0.42 -> 0.94 at 1 h, at 3.4x the width); blocks of a closed loop are
+reported (0.42 -> 0.91 at 1 h, at 3.1x the width); blocks of a closed loop are
 not exchangeable, so nothing is asserted about it.
 """
 
@@ -128,7 +130,8 @@ def test_closed_loop_coverage_at_every_lead(closed_loop_run, capsys) -> None:  #
     # (steps 9 .. DAYS * 96 - 96: planned after the fallback's max_lag steps)
     assert by[(96, 0.9)]["n"] >= DAYS * 96 - 96 - 9
     for r in rows:
-        assert r["n_eff"] <= r["n"] / r["lead"] + 1e-9
+        # At most n / lead (n_eff is floored at 1 where fewer intervals matured).
+        assert r["n_eff"] <= max(1.0, r["n"] / r["lead"]) + 1e-9
     for k in LEADS:  # the 50 % interval lies inside the 90 % one
         assert by[(k, 0.5)]["coverage"] <= by[(k, 0.9)]["coverage"], k
     # The loop's own coverage_90 counts the same lead-1 hits.
@@ -162,7 +165,7 @@ def test_closed_loop_coverage_at_every_lead(closed_loop_run, capsys) -> None:  #
     with capsys.disabled():
         print(
             f"\nclosed-loop interval coverage, ccr-esmda, {DAYS:g} days, "
-            "poly experts (tolerance 3 sigma at n_eff):\n" + lead_table(rows)
+            f"poly experts (tolerance {z:.2f} sigma at n_eff):\n" + lead_table(rows)
         )
         print("negative control (lead 1, intervals x0.25):\n" + lead_table(bad))
         print(
