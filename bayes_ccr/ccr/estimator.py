@@ -7,7 +7,8 @@ Fit, in the order of the paper, with the structure chosen by predictive skill:
    clustering only (experts see y raw and standardise it themselves).
 2. **Structure by skill** — the candidates are every L in 1..``max_clusters``
    (L = 1: one expert on all rows), every expert family (``expert="auto"``:
-   exact/sparse GP and the Bayesian-ridge quadratic) and every gate
+   exact/sparse GP experts, and one Bayesian-ridge quadratic on all rows) and
+   every gate
    (``gate="auto"``: softmax network, random forest, XGBoost).  Each is fitted
    on ``cv_folds`` − 1 contiguous blocks of the training rows (time order as
    given; at most ``cv_max_rows`` evenly spaced rows) and predicts the block
@@ -139,6 +140,7 @@ if TYPE_CHECKING:
 __all__ = [
     "AUTO_EXPERTS",
     "AUTO_GATES",
+    "AUTO_SINGLE",
     "CALIBRATIONS",
     "EXPERT_NAMES",
     "MIN_RECALIBRATION_ROWS",
@@ -165,6 +167,11 @@ AUTO_EXPERTS: dict[str, tuple[str, dict[str, Any]]] = {
     "gp": ("gp", {}),
     "poly2": ("poly", {"degree": 2}),
 }
+#: Families ``expert="auto"`` tries as one expert on all rows only.  A
+#: quadratic fitted on one cluster extrapolates its parabola wherever the gate
+#: still gives it weight: on Box.csv (blocked CV, issue 15) a 3-quadratic
+#: mixture chosen in one fold scored CRPS 2.2 where one quadratic scored 1.1.
+AUTO_SINGLE = frozenset({"poly2"})
 #: Gates ``gate="auto"`` chooses among.
 AUTO_GATES = ("softmax", "forest", "xgboost")
 _FALLBACK = ("poly", {"degree": 1})
@@ -242,11 +249,11 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
         Classifier giving g_l(x); ``"auto"`` chooses among the three by
         out-of-fold skill (the paper used XGBoost).
     expert : {"auto", "gp", "sparse_gp", "bnn", "poly"} or callable
-        Expert per cluster; ``"auto"`` chooses between the GP (exact, sparse
-        above 500 rows) and the Bayesian-ridge quadratic by out-of-fold
-        skill (``AUTO_EXPERTS``).  A callable ``f(**expert_params) -> expert``
-        following the contract in the module docstring is accepted too (not
-        saveable).
+        Expert per cluster; ``"auto"`` chooses between GP experts (exact,
+        sparse above 500 rows; any L) and one Bayesian-ridge quadratic on all
+        rows by out-of-fold skill (``AUTO_EXPERTS``, ``AUTO_SINGLE``).  A
+        callable ``f(**expert_params) -> expert`` following the contract in
+        the module docstring is accepted too (not saveable).
     n_clusters : int or None
         L; ``None`` chooses it in 1..``max_clusters`` by out-of-fold skill.
     gating : {"soft", "hard"}
@@ -539,6 +546,8 @@ class BayesianCCR(RegressorMixin, BaseEstimator):
             else:
                 top = max(1, min(int(self.max_clusters), n // max(2 * m, 1)))
                 Ls = list(range(1, top + 1))
+            if self.expert == "auto" and key in AUTO_SINGLE:
+                Ls = [1]
             for L in Ls:
                 gates = self._gate_names() if L > 1 else ("-",)
                 out.extend(Candidate(L, key, g) for g in gates)
