@@ -181,14 +181,9 @@ def tune_malloc() -> bool:
     return ok
 
 
-def _pinned_blob(blob: bytes) -> _Timed:
-    """:func:`_pinned_call` on a cloudpickled ``(fn, item)`` in a dask worker."""
-    import cloudpickle
-
+def _pinned_task(fn: Callable[[Any], Any], item: Any) -> _Timed:
+    """:func:`_pinned_call` in a dask worker, with glibc's thresholds tuned."""
     tune_malloc()
-    # Transport, not a saved file: the blob is the client's own task, made by
-    # cloudpickle.dumps in Engine.run moments before (dask pickles every task).
-    fn, item = cloudpickle.loads(blob)
     return _pinned_call(fn, item)
 
 
@@ -417,7 +412,6 @@ class DaskEngine(Engine):
         keys: Sequence[str] | None = None,
     ) -> Iterator[Outcome]:
         """See :meth:`Engine.run`; outcomes come as tasks finish."""
-        import cloudpickle
         from dask.distributed import as_completed
 
         items = list(items)
@@ -425,10 +419,10 @@ class DaskEngine(Engine):
         names = [f"task-{i}" for i in range(len(items))] if keys is None else keys
         if len(names) != len(items):
             raise ValueError(f"{len(names)} keys for {len(items)} tasks")
-        # cloudpickle, not dask's pickle-first: functions of modules the workers
-        # cannot import (scripts, tests) travel by value when registered so.
-        blobs = [cloudpickle.dumps((fn, x)) for x in items]
-        sent = [len(b) for b in blobs]
+        # dask serialises each task itself (cloudpickle where plain pickle cannot,
+        # by value for modules registered with cloudpickle.register_pickle_by_value);
+        # nothing here unpickles bytes of its own.
+        sent = [_size((fn, x)) for x in items]
 
         # Keys share one prefix (dask's task group: the function's name, then the
         # hex stamp), so the scheduler sees one group of like tasks, learns their
@@ -442,8 +436,9 @@ class DaskEngine(Engine):
             return f"{group or 'task'}-{stamp}-{i}-a{attempt}-{names[i]}"
 
         futures = self.client.map(
-            _pinned_blob,
-            blobs,
+            _pinned_task,
+            [fn] * len(items),
+            items,
             key=[key(i, 1) for i in range(len(items))],
             pure=False,
         )
@@ -480,7 +475,7 @@ class DaskEngine(Engine):
             fut.release()
             if attempt <= retries:
                 again = self.client.submit(
-                    _pinned_blob, blobs[i], key=key(i, attempt + 1), pure=False
+                    _pinned_task, fn, items[i], key=key(i, attempt + 1), pure=False
                 )
                 index[again.key] = (i, attempt + 1)
                 pending.add(again)
