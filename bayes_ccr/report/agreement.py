@@ -15,9 +15,10 @@ import numpy as np
 
 from bayes_ccr.report.figures import _figure, _outside_legend, _save
 
-__all__ = ["agreement_table", "plot_agreement"]
+__all__ = ["METHOD_LABELS", "agreement_table", "method_label", "plot_agreement"]
 
-_LABELS = {
+#: How an inverse method is named on a report page.
+METHOD_LABELS = {
     "nuts": "NUTS (pyro)",
     "chees": "ChEES-HMC",
     "laplace": "Laplace",
@@ -27,8 +28,9 @@ _LABELS = {
 }
 
 
-def _label(name: str) -> str:
-    return _LABELS.get(name, name)
+def method_label(name: str) -> str:
+    """The report's name of inverse method ``name`` (the name itself if unknown)."""
+    return METHOD_LABELS.get(name, name)
 
 
 def agreement_table(agr: Any) -> list[dict[str, Any]]:
@@ -39,7 +41,7 @@ def agreement_table(agr: Any) -> list[dict[str, Any]]:
     rows = []
     for r in agr.rows:
         row: dict[str, Any] = {
-            "method": _label(r["method"]),
+            "method": method_label(r["method"]),
             "wall time [s]": r["wall_time_s"],
             "forward evals": r["n_forward_evals"],
             "max |SMD|": r["max_abs_smd"],
@@ -48,7 +50,7 @@ def agreement_table(agr: Any) -> list[dict[str, Any]]:
             "min bulk ESS": r.get("min_ess_bulk"),
             "max R-hat": r.get("max_r_hat"),
             "ESS / s": r.get("ess_per_s"),
-            f"speed vs {_label(agr.reference)}": r.get("speed_vs_reference"),
+            f"speed vs {method_label(agr.reference)}": r.get("speed_vs_reference"),
         }
         rows.append(row)
     if noise is not None:
@@ -85,10 +87,12 @@ def plot_agreement(
             lw=1,
             capsize=0,
             color=colors[i],
-            label=_label(name),
+            label=method_label(name),
         )
         if name != agr.reference:
-            bottom.plot(off, d["smd"], "o", ms=3, color=colors[i], label=_label(name))
+            bottom.plot(
+                off, d["smd"], "o", ms=3, color=colors[i], label=method_label(name)
+            )
     noise = agr.smd_noise
     if np.isfinite(noise).any():
         # One grey box per block, as wide as the block's group of points.
@@ -99,7 +103,7 @@ def plot_agreement(
             baseline=-2 * noise,
             fill=True,
             color="0.85",
-            label=f"±2 MCSE of {_label(agr.reference)}",
+            label=f"±2 MCSE of {method_label(agr.reference)}",
         )
     bottom.axhline(0.0, color="k", lw=0.8)
     top.set_ylabel(f"posterior mean, 5-95 % [{unit}]")

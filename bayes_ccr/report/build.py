@@ -62,7 +62,6 @@ FIGURE_FILES: dict[str, str] = {
 }
 
 RHAT_OK = 1.01
-_METHOD_NAMES = {"chees": "ChEES-HMC", "nuts": "NUTS", "random_walk": "random walk"}
 
 
 def _lead1_frame(
@@ -390,7 +389,9 @@ def build_report(
         skip("ies_objective", "no LM-IES posterior was given")
 
     if mcmc_posterior is not None:
-        sampler = _METHOD_NAMES.get(mcmc_posterior.method, mcmc_posterior.method)
+        from bayes_ccr.report.agreement import method_label
+
+        sampler = method_label(mcmc_posterior.method)
         mcmc_posterior.to_netcdf(out / "posterior_mcmc.nc")
         written.append("posterior_mcmc.nc")
         table = _mcmc_table(mcmc_posterior)
