@@ -34,7 +34,9 @@ def test_sklearn_compatible(estimator, check):
 def test_clone_keeps_every_hyperparameter():
     from sklearn.base import clone
 
-    est = BayesianCCR(gate="softmax", expert="gp", n_clusters=3, em_iter=2, random_state=7)
+    est = BayesianCCR(
+        gate="softmax", expert="gp", n_clusters=3, em_iter=2, random_state=7
+    )
     twin = clone(est)
     assert twin is not est
     assert twin.get_params() == est.get_params()
