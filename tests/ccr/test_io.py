@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -106,3 +107,22 @@ def test_unfitted_or_custom_model_cannot_be_saved(step_train, tmp_path):
     custom.fit(*step_train)
     with pytest.raises(ValueError, match="custom"):
         custom.save(tmp_path / "b")
+
+
+FORMAT3 = Path(__file__).parent / "data" / "format3"
+
+
+@pytest.mark.parametrize(
+    "name",
+    ["softmax_gp_mondrian", "xgboost_poly_conformal", "forest_sparse_gp_blocked_cv"],
+)
+def test_format_3_models_load_with_the_same_mixture(name) -> None:  # type: ignore[no-untyped-def]
+    """Models written by the code before ``state()`` (data/format3/make_format3.py)
+    give bit for bit the mixture they gave when saved."""
+    path = FORMAT3 / f"v3_{name}"
+    est = BayesianCCR.load(path)
+    ref = np.load(path / "expected.npz")
+    d = est.predict_dist(ref["X"])
+    np.testing.assert_array_equal(d.weights, ref["weights"])
+    np.testing.assert_array_equal(d.means, ref["means"])
+    np.testing.assert_array_equal(d.variances, ref["variances"])
