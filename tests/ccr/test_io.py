@@ -126,3 +126,31 @@ def test_format_3_models_load_with_the_same_mixture(name) -> None:  # type: igno
     np.testing.assert_array_equal(d.weights, ref["weights"])
     np.testing.assert_array_equal(d.means, ref["means"])
     np.testing.assert_array_equal(d.variances, ref["variances"])
+
+
+def test_format_1_model_loads_like_its_format_2_twin(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """Format 1 is format 2 without the ``recalibration`` block (io.READ_VERSIONS):
+    the format-2 fixture rewritten as version 1 loads with the same mixture."""
+    import hashlib
+    import shutil
+
+    src = Path(__file__).parent / "data" / "format2" / "v2_plain"
+    dst = tmp_path / "v1"
+    shutil.copytree(src, dst)
+    doc = json.loads((dst / "model.json").read_text())
+    meta = doc["meta"]
+    del meta["recalibration"]
+    for k in ("recalibration", "recalibration_fraction"):
+        meta["params"].pop(k, None)
+    doc["format_version"] = 1
+    text = json.dumps(meta, sort_keys=True, allow_nan=False)
+    doc["meta_sha256"] = hashlib.sha256(text.encode()).hexdigest()
+    (dst / "model.json").write_text(json.dumps(doc))
+    X = np.load(src / "expected.npz")["X"]
+    a = BayesianCCR.load(src).predict_dist(X)
+    old = BayesianCCR.load(dst)
+    b = old.predict_dist(X)
+    np.testing.assert_array_equal(a.weights, b.weights)
+    np.testing.assert_array_equal(a.means, b.means)
+    np.testing.assert_array_equal(a.variances, b.variances)
+    assert old.calibration_["method"] is None
