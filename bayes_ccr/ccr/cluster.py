@@ -24,9 +24,20 @@ silhouette and not the elbow or a BIC:
 * the silhouette measures exactly what CCR wants — points closer to their own
   regime than to the next — and is scale-free once Eqn 28 fixed the scales.
 
-The silhouette cannot score L = 1; if even the best silhouette is below
-``min_silhouette`` (default 0.25, Kaufman & Rousseeuw's "no substantial
-structure" threshold) one cluster is used, and CCR reduces to its single expert.
+The silhouette cannot score L = 1, and K-means finds a silhouette of about
+0.25 in structureless data too (Gaussian noise in three dimensions gives
+0.22-0.27 across seeds), so an absolute threshold alone cannot tell regimes
+from noise.  Each candidate L is therefore also scored on a **null reference**:
+Gaussian data with the same mean and covariance as the clustering features,
+the same number of rows, ``n_reference`` seeded draws (in the spirit of the gap
+statistic, Tibshirani, Walther & Hastie 2001, with a Gaussian rather than a
+uniform reference because the weighted y stretches the features along one
+axis).  An L qualifies when its silhouette is at least ``min_silhouette``
+(default 0.25, Kaufman & Rousseeuw's "no substantial structure" threshold) and
+exceeds the reference's by ``min_excess`` (default 0.1: structureless data
+stays within about 0.04 of its reference, a step in y exceeds it by about
+0.4).  The qualified L with the best silhouette is used; with none, one
+cluster is used and CCR reduces to its single expert.
 Silhouettes are computed on a seeded subsample of at most 2,000 rows (the exact
 score is O(n²)).  Candidate L are limited so that an average cluster still has
 ``min_cluster_size`` rows.
@@ -70,12 +81,15 @@ class ClusterResult:
     n_clusters : int
     scores : dict
         Mean silhouette per candidate L when L was chosen automatically.
+    reference_scores : dict
+        Mean silhouette of the same L on the Gaussian null reference.
     """
 
     labels: np.ndarray
     centers: np.ndarray
     n_clusters: int
     scores: dict[int, float] = field(default_factory=dict)
+    reference_scores: dict[int, float] = field(default_factory=dict)
 
 
 def _kmeans(Z: np.ndarray, n_clusters: int, seed: int, n_init: int) -> KMeans:
@@ -91,6 +105,8 @@ def fit_clusters(
     max_clusters: int = 8,
     min_cluster_size: int = 10,
     min_silhouette: float = 0.25,
+    min_excess: float = 0.1,
+    n_reference: int = 2,
     weight: float | None = None,
     n_init: int = 10,
     random_state: int | np.random.Generator | None = None,
@@ -110,7 +126,12 @@ def fit_clusters(
     min_cluster_size : int
         Candidate L are capped at ``n_samples // min_cluster_size``.
     min_silhouette : float
-        Below this best silhouette, one cluster is used.
+        An L qualifies only with at least this silhouette.
+    min_excess : float
+        An L qualifies only when its silhouette exceeds the null reference's
+        by this much (see the module docstring).
+    n_reference : int
+        Null-reference draws averaged per L.
     weight : float or None
         C of Eqn 28; ``None`` is the paper's 10·d.
     n_init : int
@@ -141,27 +162,48 @@ def fit_clusters(
     top = min(max_clusters, n // max(min_cluster_size, 1))
     if top < 2:
         return _one_cluster(Z)
+    if n_reference < 1:
+        raise ValueError(f"n_reference must be >= 1, got {n_reference}")
     rng = np.random.default_rng(seed)
     sub = rng.choice(n, size=_SILHOUETTE_SAMPLE, replace=False) if n > 2000 else None
+    refs = [
+        rng.multivariate_normal(Z.mean(axis=0), np.cov(Z.T), size=n)
+        for _ in range(n_reference)
+    ]
     scores: dict[int, float] = {}
+    ref_scores: dict[int, float] = {}
     fits: dict[int, KMeans] = {}
     for L in range(2, top + 1):
         km = _kmeans(Z, L, seed, n_init)
-        labels = km.labels_
-        if np.unique(labels).size < 2:
+        s = _silhouette(Z, km.labels_, sub)
+        if s is None:
             continue
-        zs, ls = (Z, labels) if sub is None else (Z[sub], labels[sub])
-        if np.unique(ls).size < 2:
-            continue
-        scores[L] = float(silhouette_score(zs, ls))
+        ref = [_silhouette(R, _kmeans(R, L, seed, n_init).labels_, sub) for R in refs]
+        scores[L] = s
+        ref_scores[L] = float(np.mean([r for r in ref if r is not None] or [-1.0]))
         fits[L] = km
-    if not scores or max(scores.values()) < min_silhouette:
+    ok = [
+        L
+        for L in scores
+        if scores[L] >= min_silhouette and scores[L] - ref_scores[L] >= min_excess
+    ]
+    if not ok:
         res = _one_cluster(Z)
-        res.scores = scores
-        return res
-    best = max(scores, key=lambda k: (scores[k], -k))
-    km = fits[best]
-    return _relabel(km.labels_, km.cluster_centers_, scores)
+    else:
+        best = max(ok, key=lambda k: (scores[k], -k))
+        res = _relabel(fits[best].labels_, fits[best].cluster_centers_, scores)
+    res.scores, res.reference_scores = scores, ref_scores
+    return res
+
+
+def _silhouette(
+    Z: np.ndarray, labels: np.ndarray, sub: np.ndarray | None
+) -> float | None:
+    """Mean silhouette on the subsample, or None where it is undefined (one label)."""
+    zs, ls = (Z, labels) if sub is None else (Z[sub], labels[sub])
+    if np.unique(ls).size < 2:
+        return None
+    return float(silhouette_score(zs, ls))
 
 
 def merge_small_clusters(

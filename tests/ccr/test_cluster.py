@@ -40,9 +40,21 @@ def test_no_structure_gives_one_cluster():
     rng = np.random.default_rng(seeded(4))
     X = rng.standard_normal((300, 2))
     y = rng.standard_normal(300)
-    res = fit_clusters(*_scaled(X, y), random_state=0, weight=1.0)
-    assert max(res.scores.values()) < 0.25
+    res = fit_clusters(*_scaled(X, y), random_state=seeded(5), weight=1.0)
     assert res.n_clusters == 1
+    # Noise scores like its own null reference; a threshold on the silhouette
+    # alone (the rule before the reference) would split it on some seeds.
+    excess = [res.scores[L] - res.reference_scores[L] for L in res.scores]
+    assert max(excess) < 0.1
+
+
+def test_step_exceeds_its_null_reference(step_train):
+    """A real regime beats the Gaussian reference by more than the margin."""
+    res = fit_clusters(*_scaled(*step_train), random_state=seeded(6))
+    assert res.scores[2] - res.reference_scores[2] > 0.1
+    # The rule has teeth: with a margin no structure can pass, a step is one cluster.
+    strict = fit_clusters(*_scaled(*step_train), random_state=seeded(6), min_excess=1.0)
+    assert strict.n_clusters == 1
 
 
 def test_given_n_clusters_and_seed_reproducible(step_train):
