@@ -1,8 +1,9 @@
 """The ``bayes-ccr`` command.
 
-Subcommands live beside the code they drive and are registered here, so this
-module stays an index. Every command exits with status 2 and one line,
-``error: <reason>``, on bad input: its own checks call :func:`fail`, and the
+Subcommands live in :mod:`bayes_ccr.commands` (one module per command, or per
+pair of like commands) and are registered here, so this module stays an index.
+Every command exits with status 2 and one line, ``error: <reason>``, on bad
+input: its own checks call :func:`bayes_ccr.commands.common.fail`, and the
 parser's usage errors (an unknown option, a value of the wrong type) are
 printed the same way by :class:`OneLineErrors`.
 """
@@ -16,9 +17,17 @@ from typing import Any
 import typer
 from typer.core import TyperGroup
 
-from bayes_ccr.commands.common import fail
+from bayes_ccr.commands.calibrate import calibrate
+from bayes_ccr.commands.data import inspect
+from bayes_ccr.commands.demo import demo
+from bayes_ccr.commands.fit import fit
+from bayes_ccr.commands.fleet import fleet
+from bayes_ccr.commands.forecast import forecast
+from bayes_ccr.commands.loop import closed_loop, control
+from bayes_ccr.commands.plant import simulate
+from bayes_ccr.commands.report import report
 
-__all__ = ["OneLineErrors", "app", "fail", "main"]
+__all__ = ["OneLineErrors", "app", "main"]
 
 
 class OneLineErrors(TyperGroup):
@@ -75,35 +84,18 @@ app = typer.Typer(
 )
 data_app = typer.Typer(help="Inspect and validate datasets.", no_args_is_help=True)
 app.add_typer(data_app, name="data")
+data_app.command("inspect")(inspect)
 
-
-from bayes_ccr.data.cli import inspect as _data_inspect  # noqa: E402
-
-data_app.command("inspect")(_data_inspect)
-
-
-from bayes_ccr.plant.cli import simulate  # noqa: E402
-
+# The order here is the order of `bayes-ccr --help`.
 app.command("simulate")(simulate)
-
-
-from bayes_ccr.commands.calibrate import calibrate as _calibrate  # noqa: E402
-from bayes_ccr.commands.demo import demo as _demo  # noqa: E402
-from bayes_ccr.commands.fit import fit as _fit  # noqa: E402
-from bayes_ccr.commands.fleet import fleet as _fleet  # noqa: E402
-from bayes_ccr.commands.forecast import forecast as _forecast  # noqa: E402
-from bayes_ccr.commands.loop import closed_loop as _closed_loop  # noqa: E402
-from bayes_ccr.commands.loop import control as _control  # noqa: E402
-from bayes_ccr.commands.report import report as _report  # noqa: E402
-
-app.command("demo")(_demo)
-app.command("fit")(_fit)
-app.command("forecast")(_forecast)
-app.command("control")(_control)
-app.command("closed-loop")(_closed_loop)
-app.command("report")(_report)
-app.command("calibrate")(_calibrate)
-app.command("fleet")(_fleet)
+app.command("demo")(demo)
+app.command("fit")(fit)
+app.command("forecast")(forecast)
+app.command("control")(control)
+app.command("closed-loop")(closed_loop)
+app.command("report")(report)
+app.command("calibrate")(calibrate)
+app.command("fleet")(fleet)
 
 
 def main() -> None:

@@ -14,7 +14,12 @@ from bayes_ccr.commands.common import (
     limit_threads,
     staged_dir,
 )
-from bayes_ccr.data.cli import DATE_FORMAT_HELP, DROP_HELP, TIME_COLUMN_HELP
+from bayes_ccr.commands.data import (
+    DATE_FORMAT_HELP,
+    DROP_HELP,
+    TIME_COLUMN_HELP,
+    read,
+)
 
 __all__ = ["calibrate"]
 
@@ -103,7 +108,6 @@ def calibrate(
     if not model.is_dir():
         fail(f"--model {model}: not a model directory")
     from bayes_ccr.commands.planning import check_model_step
-    from bayes_ccr.data.cli import read
 
     try:
         dyn = DynamicModel.load(model)

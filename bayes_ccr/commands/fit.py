@@ -15,7 +15,12 @@ from bayes_ccr.commands.common import (
     limit_threads,
     staged_dir,
 )
-from bayes_ccr.data.cli import DATE_FORMAT_HELP, DROP_HELP, TIME_COLUMN_HELP
+from bayes_ccr.commands.data import (
+    DATE_FORMAT_HELP,
+    DROP_HELP,
+    TIME_COLUMN_HELP,
+    read,
+)
 
 __all__ = ["EXPERT_NAMES", "GATE_NAMES", "fit"]
 
@@ -92,7 +97,6 @@ def fit(
     check_out_dir(out)
 
     from bayes_ccr.data import DataError
-    from bayes_ccr.data.cli import read
 
     try:
         ds, notes = read(

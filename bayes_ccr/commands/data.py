@@ -9,6 +9,7 @@ from typing import Annotated
 
 import typer
 
+from bayes_ccr.commands.common import fail
 from bayes_ccr.data.dataset import Dataset
 from bayes_ccr.data.errors import DataError, DataWarning
 from bayes_ccr.data.loaders import load_csv
@@ -95,8 +96,6 @@ def inspect(
     Exits with status 2 and a one-line reason when the file is not usable: bad
     cells, unordered, duplicated, ambiguous or unevenly spaced times among them.
     """
-    from bayes_ccr.commands.common import fail
-
     try:
         ds, dropped = read(
             path,

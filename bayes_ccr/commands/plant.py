@@ -7,15 +7,17 @@ from typing import Annotated
 
 import typer
 
+from bayes_ccr.commands.common import (
+    check_count,
+    check_out_file,
+    check_span,
+    check_start,
+    fail,
+    staged_file,
+)
 from bayes_ccr.data.errors import DataError
 
 __all__ = ["simulate"]
-
-
-def _fail(message: str) -> None:
-    from bayes_ccr.commands.common import fail
-
-    fail(message)
 
 
 def simulate(
@@ -41,13 +43,6 @@ def simulate(
     Exits with status 2 and a one-line reason on bad input, before simulating;
     the file is written under a temporary name and renamed at the end.
     """
-    from bayes_ccr.commands.common import (
-        check_count,
-        check_out_file,
-        check_span,
-        check_start,
-        staged_file,
-    )
     from bayes_ccr.data.weather import load_weather, parse_step
     from bayes_ccr.plant.generator import generate_dataset, write_dataset
     from bayes_ccr.plant.heat_pump import HeatPump
@@ -58,7 +53,7 @@ def simulate(
     if start is not None:
         start = check_start(start)
     if heat_pump not in ("gshp", "ashp"):
-        _fail(f"--heat-pump must be 'gshp' or 'ashp', got {heat_pump!r}")
+        fail(f"--heat-pump must be 'gshp' or 'ashp', got {heat_pump!r}")
     try:
         parse_step(step)
         wx = load_weather(weather, step=step)
@@ -68,5 +63,5 @@ def simulate(
         with staged_file(out) as tmp:
             write_dataset(data, tmp)
     except (DataError, ValueError, OSError) as exc:
-        _fail(str(exc))
+        fail(str(exc))
     typer.echo(f"wrote {len(data)} rows to {out}")
