@@ -1,5 +1,10 @@
 """All conversion between :class:`~inference.posterior.Posterior` and arviz lives here.
 
+The import points one way: :mod:`inference.posterior` calls this module (lazily, so
+``import inference`` does not load arviz), and this module knows a posterior only by
+the fields it reads (:class:`PosteriorFields`) and hands back the keyword arguments
+that rebuild one.
+
 arviz 0.23 (the newest for Python 3.11) keeps groups in an ``InferenceData``; arviz 1.x
 moves to ``xarray.DataTree``. Keeping every arviz call in this module means such a move
 touches one file.
@@ -22,17 +27,32 @@ from __future__ import annotations
 import json
 import warnings
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import arviz as az
 import numpy as np
 import numpy.typing as npt
 import xarray as xr
 
-from inference.posterior import Posterior
-
 Array = npt.NDArray[np.floating[Any]]
 ITER_GROUP = "smoother_iterations"
+
+
+class PosteriorFields(Protocol):
+    """The fields of :class:`~inference.posterior.Posterior` that arviz output holds."""
+
+    draws: Array
+    method: str
+    kind: str
+    seed: int | None
+    n_forward_evals: int
+    wall_time_s: float
+    map: Array | None
+    sample_stats: dict[str, npt.NDArray[Any]]
+    iterations: dict[str, Array]
+    observations: Array | None
+    predictive: Array | None
+    info: dict[str, Any]
 
 
 def _per_param(draws: Array, stats: dict[str, Any]) -> dict[str, Array]:
@@ -78,7 +98,7 @@ def mcse_mean_sd(draws: Array) -> dict[str, Array]:
     )
 
 
-def to_inference_data(post: Posterior) -> az.InferenceData:
+def to_inference_data(post: PosteriorFields) -> az.InferenceData:
     """Build the arviz ``InferenceData`` of a posterior (layout in the module doc)."""
     attrs: dict[str, Any] = {
         "method": post.method,
@@ -112,8 +132,15 @@ def to_inference_data(post: Posterior) -> az.InferenceData:
     return idata
 
 
-def from_inference_data(idata: az.InferenceData) -> Posterior:
-    """Rebuild a :class:`Posterior` from :func:`to_inference_data` output."""
+def from_inference_data(idata: az.InferenceData) -> dict[str, Any]:
+    """Read :func:`to_inference_data` output back.
+
+    Returns
+    -------
+    dict
+        The keyword arguments of :class:`~inference.posterior.Posterior` that rebuild
+        the posterior (all but ``problem``).
+    """
     groups: Any = idata  # arviz attaches groups as dynamic attributes
     attrs = dict(idata.attrs)
     draws = groups.posterior["theta"].transpose("chain", "draw", "param").values
@@ -130,24 +157,30 @@ def from_inference_data(idata: az.InferenceData) -> Posterior:
         groups.observed_data["y"].values if "observed_data" in idata.groups() else None
     )
     seed = attrs.get("seed", "none")
-    return Posterior(
-        draws=draws,
-        method=str(attrs["method"]),
-        kind=str(attrs.get("kind", "mcmc")),
-        seed=None if isinstance(seed, str) else int(seed),
-        n_forward_evals=int(attrs.get("n_forward_evals", 0)),
-        wall_time_s=float(attrs.get("wall_time_s", 0.0)),
-        map=np.asarray(attrs["map"], dtype=float) if "map" in attrs else None,
-        sample_stats=stats,
-        iterations=iterations,
-        observations=obs,
-        predictive=pred,
-        info=json.loads(attrs.get("info", "{}")),
-    )
+    return {
+        "draws": draws,
+        "method": str(attrs["method"]),
+        "kind": str(attrs.get("kind", "mcmc")),
+        "seed": None if isinstance(seed, str) else int(seed),
+        "n_forward_evals": int(attrs.get("n_forward_evals", 0)),
+        "wall_time_s": float(attrs.get("wall_time_s", 0.0)),
+        "map": np.asarray(attrs["map"], dtype=float) if "map" in attrs else None,
+        "sample_stats": stats,
+        "iterations": iterations,
+        "observations": obs,
+        "predictive": pred,
+        "info": json.loads(attrs.get("info", "{}")),
+    }
 
 
-def from_netcdf(path: str | Path) -> Posterior:
-    """Read a NetCDF file written by :meth:`Posterior.to_netcdf`."""
+def from_netcdf(path: str | Path) -> dict[str, Any]:
+    """Read a NetCDF file written by :meth:`Posterior.to_netcdf`.
+
+    Returns
+    -------
+    dict
+        As :func:`from_inference_data`: the keyword arguments of ``Posterior``.
+    """
     idata = az.from_netcdf(str(path), engine="h5netcdf")
     return from_inference_data(idata)
 

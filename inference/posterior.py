@@ -10,6 +10,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import numpy.typing as npt
 
+from inference.diagnostics import nested_rhat
+
 if TYPE_CHECKING:
     import arviz
 
@@ -178,6 +180,7 @@ class Posterior:
             "wall_time_s": self.wall_time_s,
         }
         if self.kind == "mcmc" and self.n_draws >= 4:
+            # arviz loads on first use, so that `import inference` stays light.
             from inference.arviz_io import mcmc_diagnostics
 
             out.update(mcmc_diagnostics(self.draws))
@@ -185,8 +188,6 @@ class Posterior:
                 out["divergences"] = int(np.sum(self.sample_stats["diverging"]))
             n_super = int(self.info.get("n_superchains", 0))
             if n_super >= 2 and self.n_chains % n_super == 0:
-                from inference.diagnostics import nested_rhat
-
                 out["nested_r_hat"] = nested_rhat(self.draws, n_super)
         return out
 
@@ -208,4 +209,4 @@ class Posterior:
         """Read a file written by :meth:`to_netcdf`."""
         from inference.arviz_io import from_netcdf
 
-        return from_netcdf(path)
+        return cls(**from_netcdf(path))
