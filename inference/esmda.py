@@ -35,6 +35,12 @@ import numpy as np
 import numpy.typing as npt
 
 from inference._common import SeedLike, as_rng, blas_limit, evaluate_and_drop
+from inference.ensemble import (
+    check_penalty,
+    data_mismatch,
+    perturbations,
+    prior_ensemble,
+)
 from inference.linalg import (
     Localization,
     anomalies,
@@ -69,31 +75,6 @@ def inflation_factors(
             f"the inverses of alphas must sum to 1; they sum to {np.sum(1 / a)}"
         )
     return a
-
-
-def prior_ensemble(
-    problem: InverseProblem, n_members: int, rng: np.random.Generator, center: bool
-) -> Array:
-    """Free-space prior ensemble (n_members, n_params).
-
-    With ``center`` and a Gaussian prior without bounds, the draws are shifted so that
-    their mean is exactly the prior mean (removes the sampling error of the mean, which
-    otherwise dominates the error in directions the data do not inform).
-    """
-    z = problem.to_free(problem.sample_prior(n_members, rng))
-    if center and problem.has_gaussian_prior and not problem.has_bounds:
-        z = z - z.mean(0) + np.asarray(problem.prior_mean, dtype=float)
-    return z
-
-
-def perturbations(
-    problem: InverseProblem, n_members: int, rng: np.random.Generator, center: bool
-) -> Array:
-    """Whitened perturbations ``N(0, I)`` (n_members, n_obs), centred if asked."""
-    e = rng.standard_normal((n_members, problem.n_obs))
-    if center:
-        e = e - e.mean(0)
-    return e
 
 
 def esmda(
@@ -145,7 +126,7 @@ def esmda(
         each assimilation and after the last, and ``alpha``.
     """
     t0 = time.perf_counter()
-    _check_penalty(problem, ignore_log_penalty, "esmda")
+    check_penalty(problem, ignore_log_penalty, "esmda")
     if int(n_members) != n_members or n_members < 2:
         raise ValueError(f"n_members must be an int >= 2; got {n_members}")
     alpha = inflation_factors(n_assimilations, alphas)
@@ -163,7 +144,7 @@ def esmda(
         n_evals += z.shape[0]
         z, y, ids = z[keep], y[keep], ids[keep]
         y_white = problem.whiten(y)
-        mismatch.append(_mismatch(y_white, d_white))
+        mismatch.append(data_mismatch(y_white, d_white))
         # Emerick & Reynolds (2013) Eqn 3, d_j = d + sqrt(alpha) e_j, e_j ~ N(0, C_D),
         # written in whitened data space where C_D = I.
         perturbed = d_white + np.sqrt(a) * perturbations(
@@ -180,7 +161,7 @@ def esmda(
     y, keep = evaluate_and_drop(problem, "esmda", problem.to_bounded(z), ids)
     n_evals += z.shape[0]
     z, y, ids = z[keep], y[keep], ids[keep]
-    mismatch.append(_mismatch(problem.whiten(y), d_white))
+    mismatch.append(data_mismatch(problem.whiten(y), d_white))
     x = problem.to_bounded(z)
     return Posterior(
         draws=x[None],
@@ -202,16 +183,3 @@ def esmda(
         },
         problem=problem,
     )
-
-
-def _mismatch(y_white: Array, d_white: Array) -> float:
-    return float(np.mean(np.sum((y_white - d_white) ** 2, axis=1)) / d_white.size)
-
-
-def _check_penalty(problem: InverseProblem, ignore: bool, method: str) -> None:
-    if problem.log_penalty is not None and not ignore:
-        raise ValueError(
-            f"{method} is a Gaussian ensemble update and cannot use log_penalty; "
-            "express the penalty as extra observations of the forward, use nuts / "
-            "random_walk / nelder_mead, or pass ignore_log_penalty=True"
-        )

@@ -67,7 +67,12 @@ from inference._common import (
     nonfinite_rows,
     warn_rejected,
 )
-from inference.esmda import _check_penalty, perturbations, prior_ensemble
+from inference.ensemble import (
+    check_penalty,
+    data_mismatch,
+    perturbations,
+    prior_ensemble,
+)
 from inference.linalg import (
     Localization,
     anomalies,
@@ -151,7 +156,7 @@ def lm_ies(
         ``info["n_iterations"]`` the trial iterations used.
     """
     t0 = time.perf_counter()
-    _check_penalty(problem, ignore_log_penalty, "lm_ies")
+    check_penalty(problem, ignore_log_penalty, "lm_ies")
     if int(n_members) != n_members or n_members < 2:
         raise ValueError(f"n_members must be an int >= 2; got {n_members}")
     if int(max_iter) != max_iter or max_iter < 1:
@@ -223,7 +228,7 @@ def lm_ies(
     )
     rec: dict[str, list[float]] = {
         "objective": [float(obj.mean())],
-        "data_mismatch": [_mismatch(y_white, d_white)],
+        "data_mismatch": [data_mismatch(y_white, d_white)],
         "lam": [np.nan],
         "accepted": [True],
     }
@@ -277,7 +282,7 @@ def lm_ies(
         else:
             lam = lam * lambda_factor
         rec["objective"].append(float(obj.mean()))
-        rec["data_mismatch"].append(_mismatch(y_white, d_white))
+        rec["data_mismatch"].append(data_mismatch(y_white, d_white))
         if accepted:
             if rel_change < objective_tol:
                 stop_reason = "objective"
@@ -345,7 +350,3 @@ def _prior_whitener(
     sd = np.sqrt(np.sum(a**2, axis=0))
     sd = np.where(sd > 0, sd, 1.0)
     return lambda dev: dev / sd
-
-
-def _mismatch(y_white: Array, d_white: Array) -> float:
-    return float(np.mean(np.sum((y_white - d_white) ** 2, axis=1)) / d_white.size)
