@@ -4,7 +4,10 @@ At every control step the receding-horizon controller records central
 intervals of its planned room temperature ``k`` steps ahead (``lead{k}_lo90``
 ...; :data:`bayes_ccr.control.mpc.LEAD_STEPS` = 1 step, 1 h, 6 h, 24 h at
 15 min).  :func:`lead_coverage` scores them against what the plant's sensor
-then read, per lead and level.
+then read, per lead and level.  :class:`LeadTimeConformal` recalibrates them
+with one conformal margin per lead, because the error of a k-step rollout grows
+with k and one margin for all leads would be too wide at short leads and too
+narrow at long ones.
 
 Effective sample size.  The coverage indicators of successive steps are not
 independent: the lead-k intervals made at successive origins forecast
@@ -30,10 +33,122 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from bayes_ccr.calibration.recalibrate import LeadTimeConformal
+from bayes_ccr.calibration.conformal import check_y, conformal_margin
 from bayes_ccr.calibration.report import coverage_tolerance
+from bayes_ccr.ccr.predictive import _check_level
 
-__all__ = ["effective_sample_size", "lead_coverage", "lead_table"]
+__all__ = [
+    "LeadTimeConformal",
+    "effective_sample_size",
+    "lead_coverage",
+    "lead_table",
+]
+
+
+class LeadTimeConformal:
+    """One split-conformal margin per lead time, on precomputed intervals.
+
+    For multi-step rollouts: a k-step-ahead interval's error grows with k, so
+    each lead is calibrated on its own residuals (CQR score
+    s = max(lo - y, y - hi) of the interval at that lead).
+
+    Parameters
+    ----------
+    level : float
+        Nominal level of the intervals given (e.g. 0.9 for ``lead4_lo90``).
+
+    Attributes
+    ----------
+    margins_ : dict of int to float
+        q̂ per lead time (in the target's units).
+    """
+
+    def __init__(self, level: float = 0.9) -> None:
+        self.level = level
+
+    def fit(
+        self,
+        intervals: Mapping[int, tuple[npt.ArrayLike, npt.ArrayLike, npt.ArrayLike]],
+    ) -> LeadTimeConformal:
+        """Fit one margin per lead.
+
+        Parameters
+        ----------
+        intervals : mapping lead -> (lower (n,), upper (n,), realised y (n,))
+            Calibration intervals at each lead time with what happened.
+
+        Returns
+        -------
+        self
+        """
+        lv = _check_level(self.level)
+        self.margins_: dict[int, float] = {}
+        for lead, (lo, hi, y) in intervals.items():
+            lo_a, hi_a = np.asarray(lo, float), np.asarray(hi, float)
+            ya = check_y(y, lo_a.size)
+            ok = np.isfinite(lo_a) & np.isfinite(hi_a)
+            s = np.maximum(lo_a[ok] - ya[ok], ya[ok] - hi_a[ok])
+            self.margins_[int(lead)] = conformal_margin(s, lv)
+        return self
+
+    def apply(
+        self, lead: int, lower: npt.ArrayLike, upper: npt.ArrayLike
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Calibrated (lower, upper) of intervals at ``lead``."""
+        if not hasattr(self, "margins_"):
+            raise RuntimeError("call fit(intervals) first")
+        if int(lead) not in self.margins_:
+            raise KeyError(
+                f"lead {lead} was not calibrated; have {sorted(self.margins_)}"
+            )
+        lo, hi = np.asarray(lower, float), np.asarray(upper, float)
+        q = np.maximum(self.margins_[int(lead)], -0.5 * (hi - lo))
+        return lo - q, hi + q
+
+    @staticmethod
+    def from_records(
+        records: Sequence[Mapping[str, Any]],
+        realised: npt.ArrayLike,
+        leads: Sequence[int] = (1, 4, 24, 96),
+        level: float = 0.9,
+    ) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Intervals per lead from receding-horizon records (``CCRMPC.records``).
+
+        Parameters
+        ----------
+        records : sequence of dict
+            One per control step, with ``lead{k}_lo{L}`` / ``lead{k}_hi{L}``
+            (L = 100·level) predicted at that step for k steps ahead, and the
+            step index ``k`` (default: the record's position).
+        realised : array (n_steps + 1,)
+            Measured target at each step: the interval for lead k made at step
+            s is scored against ``realised[s + k]`` (as the closed loop's
+            ``coverage_90``).
+        leads : sequence of int
+        level : float
+
+        Returns
+        -------
+        dict lead -> (lower, upper, y)
+            Only the steps whose target k steps ahead was measured, and whose
+            record holds that lead.
+        """
+        y = np.asarray(realised, dtype=float)
+        tag = round(100 * _check_level(level))
+        out = {}
+        for k in leads:
+            lo, hi, yy = [], [], []
+            for i, rec in enumerate(records):
+                key_lo, key_hi = f"lead{k}_lo{tag}", f"lead{k}_hi{tag}"
+                step = int(rec.get("k", i))
+                if key_lo not in rec or step + k >= y.size:
+                    continue
+                lo.append(rec[key_lo])
+                hi.append(rec[key_hi])
+                yy.append(y[step + k])
+            if lo:
+                out[int(k)] = (np.array(lo), np.array(hi), np.array(yy))
+        return out
 
 
 def effective_sample_size(indicators: npt.ArrayLike, lead: int) -> float:

@@ -3,12 +3,12 @@
 (``BayesianCCR`` no longer returns it: its ``calibration`` acts inside the
 mixture, which keeps a density and a sampler; this wrapper is for other
 models and for comparing the calibrators of
-:mod:`bayes_ccr.calibration.recalibrate` on one predictive.)
+:mod:`bayes_ccr.calibration.conformal` and :mod:`bayes_ccr.calibration.isotonic`
+on one predictive.)
 
 :class:`RecalibratedPredictive` keeps the model's own (uncalibrated) mixture as
-``base`` and a fitted calibrator from :mod:`bayes_ccr.calibration.recalibrate`,
-and answers the predictive interface through the calibrator where the method
-defines an answer.  What each method gives:
+``base`` and a fitted calibrator, and answers the predictive interface through
+the calibrator where the method defines an answer.  What each method gives:
 
 ============  =====================================  ==================================
 member        conformal / mondrian                   isotonic (Kuleshov et al. 2018)
@@ -41,6 +41,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 from scipy import special
+
+from bayes_ccr.ccr.predictive import _check_q, _row_index
 
 __all__ = ["RECALIBRATIONS", "RecalibratedPredictive", "crps_from_quantiles"]
 
@@ -114,7 +116,7 @@ class RecalibratedPredictive:
         The model's own predictive of the n rows.
     method : {"conformal", "mondrian", "isotonic"}
     calibrator : fitted ConformalCalibrator, MondrianCalibrator or
-        IsotonicCalibrator (fitted through ``fit_predictive``).
+        IsotonicCalibrator.
     groups : int array (n,), optional
         Regime of each row (required for ``"mondrian"``).
     """
@@ -177,9 +179,7 @@ class RecalibratedPredictive:
         return len(self.base)
 
     def __getitem__(self, key: Any) -> RecalibratedPredictive:
-        if isinstance(key, int | np.integer):
-            k = int(key)
-            key = slice(k, k + 1 if k != -1 else None)
+        key = _row_index(key)
         g = None if self.groups is None else self.groups[key]
         return RecalibratedPredictive(self.base[key], self.method, self.calibrator, g)
 
@@ -189,7 +189,7 @@ class RecalibratedPredictive:
     # --------------------------------------------------------- recalibrated
     def interval(self, level: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
         """Recalibrated central interval of ``level``: (lower (n,), upper (n,))."""
-        return self.calibrator.interval_of(self.base, level, self.groups)
+        return self.calibrator.interval(self.base, level, self.groups)
 
     def quantile(self, q: npt.ArrayLike) -> np.ndarray:
         """Recalibrated quantiles: q float -> (n,); q 1-D of length k -> (k, n).
@@ -198,13 +198,9 @@ class RecalibratedPredictive:
         upper end of the level-(2q - 1) interval for q > 0.5, the base median
         at 0.5 (each level needs enough calibration rows for its margin).
         """
-        qa = np.asarray(q, dtype=float)
-        if qa.ndim > 1:
-            raise ValueError(f"q must be a float or a 1-D array, got shape {qa.shape}")
-        if not np.all((qa > 0.0) & (qa < 1.0)):
-            raise ValueError(f"q must lie strictly inside (0, 1), got {qa.tolist()!r}")
+        qa, scalar = _check_q(q)
         if self.method == "isotonic":
-            return np.asarray(self.calibrator.quantile_of(self.base, qa))
+            return np.asarray(self.calibrator.quantile(self.base, qa))
         rows = []
         for v in np.atleast_1d(qa):
             if np.isclose(v, 0.5, rtol=0.0, atol=1e-12):
@@ -213,12 +209,12 @@ class RecalibratedPredictive:
             lo, hi = self.interval(abs(2.0 * float(v) - 1.0))
             rows.append(lo if v < 0.5 else hi)
         out = np.stack(rows)
-        return out[0] if qa.ndim == 0 else out
+        return out[0] if scalar else out
 
     def cdf(self, y: npt.ArrayLike) -> np.ndarray:
         """Isotonic: R(F(y)) for y shaped (..., n)."""
         self._needs_isotonic("cdf")
-        return np.asarray(self.calibrator.cdf_of(self.base, y))
+        return np.asarray(self.calibrator.cdf(self.base, y))
 
     def sample(
         self, n_draws: int, seed: int | np.random.Generator | None = None

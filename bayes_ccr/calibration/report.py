@@ -31,7 +31,7 @@ import numpy.typing as npt
 from bayes_ccr.metrics import coverage, interval_score, mean_width, pit_uniformity
 
 __all__ = [
-    "DEFAULT_LEVELS",
+    "INTERVAL_LEVELS",
     "calibration_summary",
     "coverage_ok",
     "coverage_tolerance",
@@ -40,7 +40,8 @@ __all__ = [
     "write_calibration_report",
 ]
 
-DEFAULT_LEVELS: tuple[float, ...] = (0.5, 0.8, 0.9, 0.95)
+#: Central-interval levels summarised and calibrated by default.
+INTERVAL_LEVELS: tuple[float, ...] = (0.5, 0.8, 0.9, 0.95)
 
 
 def _key(level: float) -> str:
@@ -128,7 +129,7 @@ def _score_dist(dist: Any) -> tuple[Any, str | None]:
 
 
 def calibration_summary(
-    y: npt.ArrayLike, dist: Any, levels: Sequence[float] = DEFAULT_LEVELS
+    y: npt.ArrayLike, dist: Any, levels: Sequence[float] = INTERVAL_LEVELS
 ) -> dict[str, Any]:
     """Forward-calibration measures of a predictive distribution on held-out data.
 
@@ -221,7 +222,7 @@ def write_calibration_report(
     y: npt.ArrayLike,
     dist: Any,
     out: str | Path,
-    levels: Sequence[float] = DEFAULT_LEVELS,
+    levels: Sequence[float] = INTERVAL_LEVELS,
     extra: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Write ``calibration.json``, ``reliability.png``, ``pit.png``, ``calibration.md``.

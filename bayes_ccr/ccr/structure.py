@@ -284,7 +284,7 @@ def conformal_scale(
     ValueError
         If n is too small for ``level`` (⌈(n + 1)·level⌉ > n).
     """
-    from bayes_ccr.calibration.recalibrate import conformal_margin
+    from bayes_ccr.calibration.conformal import conformal_margin
 
     return conformal_margin(_scores(W, M, V, y, level), level)
 
@@ -318,7 +318,7 @@ def mondrian_scales(
     fallbacks : list of int
         Components that got the global factor.
     """
-    from bayes_ccr.calibration.recalibrate import (
+    from bayes_ccr.calibration.conformal import (
         conformal_margin,
         min_calibration_size,
     )

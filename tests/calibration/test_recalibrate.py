@@ -32,9 +32,10 @@ from bayes_ccr.calibration import (
     conformal_margin,
     coverage_ok,
     coverage_tolerance,
+    gate_taxonomy,
     interval_summary,
 )
-from bayes_ccr.calibration.recalibrate import conformal_rank, min_calibration_size
+from bayes_ccr.calibration.conformal import conformal_rank, min_calibration_size
 from bayes_ccr.ccr import MixturePredictive
 from tests.seeds import seeded
 from tests.tolerance import z_crit
@@ -67,8 +68,21 @@ def _scores(y, lo, hi, level: float = 0.9) -> np.ndarray:  # type: ignore[no-unt
     return (hi - lo) + 2 / a * np.maximum(lo - y, 0) + 2 / a * np.maximum(y - hi, 0)
 
 
-def _summary(y, calib, X) -> dict:  # type: ignore[no-untyped-def]
-    return interval_summary(y, {lv: calib.interval(X, lv) for lv in LEVELS})
+def _groups(calib, model, X):  # type: ignore[no-untyped-def]
+    """The gate-argmax regimes for a Mondrian calibrator, else None."""
+    return gate_taxonomy(model)(X) if isinstance(calib, MondrianCalibrator) else None
+
+
+def _fit(calib, model, X, y):  # type: ignore[no-untyped-def]
+    return calib.fit(model.predict_dist(X), y, _groups(calib, model, X))
+
+
+def _interval(calib, model, X, level):  # type: ignore[no-untyped-def]
+    return calib.interval(model.predict_dist(X), level, _groups(calib, model, X))
+
+
+def _summary(y, calib, model, X) -> dict:  # type: ignore[no-untyped-def]
+    return interval_summary(y, {lv: _interval(calib, model, X, lv) for lv in LEVELS})
 
 
 def _show(label, s, capsys) -> None:  # type: ignore[no-untyped-def]
@@ -100,14 +114,13 @@ def test_recalibration_restores_coverage(
     with warnings.catch_warnings():
         warnings.simplefilter("error", CalibrationWarning)  # no fallback expected
         calib = {
-            "conformal": lambda: ConformalCalibrator(overconfident, LEVELS),
-            "normalized": lambda: ConformalCalibrator(
-                overconfident, LEVELS, score="normalized"
-            ),
-            "mondrian": lambda: MondrianCalibrator(overconfident, LEVELS),
-            "isotonic": lambda: IsotonicCalibrator(overconfident),
-        }[method]().fit(Xc, yc)
-        after = _summary(yt, calib, Xt)
+            "conformal": lambda: ConformalCalibrator(LEVELS),
+            "normalized": lambda: ConformalCalibrator(LEVELS, score="normalized"),
+            "mondrian": lambda: MondrianCalibrator(LEVELS),
+            "isotonic": lambda: IsotonicCalibrator(),
+        }[method]()
+        _fit(calib, overconfident, Xc, yc)
+        after = _summary(yt, calib, overconfident, Xt)
     _show("variance x0.25, before", before, capsys)
     _show(f"after {method}", after, capsys)
     _show("well-calibrated model (reference)", reference, capsys)
@@ -122,7 +135,7 @@ def test_recalibration_restores_coverage(
         # beyond the paired difference's sampling error (measured: lower at
         # base seed 0, 4 % higher for "normalized" at base seed 1; a plain
         # "<" was a coin flip there).
-        d = _scores(yt, *calib.interval(Xt, 0.9)) - _scores(
+        d = _scores(yt, *_interval(calib, overconfident, Xt, 0.9)) - _scores(
             yt, *overconfident.predict_dist(Xt).interval(0.9)
         )
         assert d.mean() < z_crit(1) * d.std(ddof=1) / np.sqrt(d.size)
@@ -145,12 +158,12 @@ def test_mondrian_calibrates_each_regime(step_mixture, step_data, capsys) -> Non
     Xc, yc = step_data["cal"]
     Xt, yt = step_data["test"]
     regime = np.argmax(step_mixture.gate_proba(Xt), axis=1)
-    glob = ConformalCalibrator(model, 0.9).fit(Xc, yc)
-    mond = MondrianCalibrator(model, 0.9).fit(Xc, yc)
+    glob = _fit(ConformalCalibrator(0.9), model, Xc, yc)
+    mond = _fit(MondrianCalibrator(0.9), model, Xc, yc)
     assert mond.fallbacks_ == {0.9: []}
     lines = []
     for name, c in {"global": glob, "mondrian": mond}.items():
-        lo, hi = c.interval(Xt, 0.9)
+        lo, hi = _interval(c, model, Xt, 0.9)
         inside = (yt >= lo) & (yt <= hi)
         per = {g: float(inside[regime == g].mean()) for g in (0, 1)}
         lines.append(f"  {name:8s} 90% coverage per regime {per}")
@@ -175,12 +188,14 @@ def test_mondrian_falls_back_to_global_margin_and_says_so(
     sizes = np.bincount(g)
     min_n = int(sizes.min()) + 1  # the smaller regime is below it, the larger not
     with pytest.warns(CalibrationWarning, match="global margin"):
-        m = MondrianCalibrator(step_mixture, 0.9, min_samples=min_n).fit(Xc, yc)
+        m = _fit(MondrianCalibrator(0.9, min_samples=min_n), step_mixture, Xc, yc)
     small = int(np.argmin(sizes))
     assert m.fallbacks_[0.9] == [small]
     Xt = step_data["test"][0][:50]
-    lo, hi = m.interval(Xt, 0.9)
-    glo, ghi = ConformalCalibrator(step_mixture, 0.9).fit(Xc, yc).interval(Xt, 0.9)
+    lo, hi = _interval(m, step_mixture, Xt, 0.9)
+    glo, ghi = _interval(
+        _fit(ConformalCalibrator(0.9), step_mixture, Xc, yc), step_mixture, Xt, 0.9
+    )
     rows = np.argmax(step_mixture.gate_proba(Xt), axis=1) == small
     np.testing.assert_allclose(lo[rows], glo[rows])
     np.testing.assert_allclose(hi[rows], ghi[rows])
@@ -213,12 +228,13 @@ def test_conformal_finite_sample_guarantee_on_exchangeable_scores() -> None:
 def test_isotonic_shapes_and_monotone(overconfident, step_data) -> None:  # type: ignore[no-untyped-def]
     Xc, yc = step_data["cal"]
     Xt = step_data["test"][0][:30]
-    iso = IsotonicCalibrator(overconfident).fit(Xc, yc)
-    assert iso.quantile(Xt, 0.3).shape == (30,)
-    qs = iso.quantile(Xt, np.array([0.05, 0.5, 0.95]))
+    iso = _fit(IsotonicCalibrator(), overconfident, Xc, yc)
+    dt = overconfident.predict_dist(Xt)
+    assert iso.quantile(dt, 0.3).shape == (30,)
+    qs = iso.quantile(dt, np.array([0.05, 0.5, 0.95]))
     assert qs.shape == (3, 30)
     assert np.all(np.diff(qs, axis=0) >= 0)
-    lo, hi = iso.interval(Xt, 0.9)
+    lo, hi = iso.interval(dt, 0.9)
     np.testing.assert_allclose(lo, qs[0])
     np.testing.assert_allclose(hi, qs[2])
     p = iso.recalibrate_probability(np.linspace(0, 1, 11))
@@ -228,7 +244,7 @@ def test_isotonic_shapes_and_monotone(overconfident, step_data) -> None:  # type
     # An overconfident model's central PIT mass is too small: R stretches it out.
     assert iso.recalibrate_probability(0.05) > 0.05
     assert iso.recalibrate_probability(0.95) < 0.95
-    c = iso.cdf(Xt, step_data["test"][1][:30])
+    c = iso.cdf(dt, step_data["test"][1][:30])
     assert c.shape == (30,)
     assert np.all((c >= 0) & (c <= 1))
 
@@ -237,7 +253,7 @@ def test_isotonic_leaves_a_calibrated_model_nearly_unchanged(
     step_mixture, step_data
 ) -> None:  # type: ignore[no-untyped-def]
     Xc, yc = step_data["cal"]
-    iso = IsotonicCalibrator(step_mixture).fit(Xc, yc)
+    iso = _fit(IsotonicCalibrator(), step_mixture, Xc, yc)
     grid = np.linspace(0.05, 0.95, 19)
     # Kolmogorov-Smirnov 99.9 % band of an empirical CDF of 600 values: 1.95/√600.
     assert np.max(np.abs(iso.recalibrate_probability(grid) - grid)) < 1.95 / np.sqrt(
@@ -316,25 +332,24 @@ def test_gshp_conformal_on_a_later_block_is_reported(gshp_path, capsys) -> None:
     before = interval_summary(y[te], _intervals_of(est, X[te]))
     rows = [("model", before)]
     for name, c in {
-        "conformal": ConformalCalibrator(est, LEVELS),
-        "isotonic": IsotonicCalibrator(est),
+        "conformal": ConformalCalibrator(LEVELS),
+        "isotonic": IsotonicCalibrator(),
     }.items():
-        c.fit(X[cal], y[cal])
-        rows.append((name, _summary(y[te], c, X[te])))
+        _fit(c, est, X[cal], y[cal])
+        rows.append((name, _summary(y[te], c, est, X[te])))
     for label, s in rows:
         _show(f"GSHP last block, {label}", s, capsys)
         cov = [s["coverage"][f"{lv:g}"] for lv in LEVELS]
         assert cov == sorted(cov), label  # nested intervals
     # What does hold without exchangeability: on its own calibration block the
     # split-conformal interval covers at least ceil((n + 1) l) / n >= l.
-    conformal = ConformalCalibrator(est, LEVELS).fit(X[cal], y[cal])
-    in_cal = _summary(y[cal], conformal, X[cal])
+    conformal = _fit(ConformalCalibrator(LEVELS), est, X[cal], y[cal])
+    in_cal = _summary(y[cal], conformal, est, X[cal])
     for lv in LEVELS:
         assert in_cal["coverage"][f"{lv:g}"] >= lv, lv
 
 
 def test_gate_taxonomy_reads_through_a_dynamic_model(step_mixture, step_data) -> None:  # type: ignore[no-untyped-def]
-    from bayes_ccr.calibration import gate_taxonomy
     from bayes_ccr.control import DynamicModel, LagSpec
 
     spec = LagSpec(

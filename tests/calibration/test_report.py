@@ -112,7 +112,7 @@ def test_summary_of_a_conformal_predictive_says_whose_pit_and_crps() -> None:
     y_cal, d_cal = _exact(400, 8)
     y, d = _exact(500, 9)
     narrow = GaussianPredictive(d.mean, d.var / 4)
-    cal = ConformalCalibrator(None).fit_predictive(
+    cal = ConformalCalibrator().fit(
         GaussianPredictive(d_cal.mean, d_cal.var / 4), y_cal
     )
     r = RecalibratedPredictive(narrow, "conformal", cal)
