@@ -133,12 +133,16 @@ def test_soft_gating_widens_between_regimes_hard_gating_is_argmax(ccr_poly, step
     smooth.fit(*step_train)
     assert smooth.gate_proba(near).max(axis=1).min() < 0.9  # unsure at the step
     assert smooth.predict_dist(far).std.mean() < smooth.predict_dist(near).std.mean()
-    hard = BayesianCCR(gating="hard", gate="xgboost", random_state=seeded(0), **POLY5)
+    # L is given: chosen by CV, hard and soft gating may pick different L, and
+    # then there is no "same mixture" to compare.
+    kw = {"gate": "xgboost", "n_clusters": ccr_poly.n_clusters_, **POLY5}
+    hard = BayesianCCR(gating="hard", random_state=seeded(0), **kw)
     dh = hard.fit(*step_train).predict_dist(near)
     assert set(np.unique(dh.weights)) <= {0.0, 1.0}
     # The same mixture before calibration (each model has its own factor).
     dh = hard.predict_dist(near, calibrated=False)
-    ds = ccr_poly.predict_dist(near, calibrated=False)
+    soft = BayesianCCR(random_state=seeded(0), **kw).fit(*step_train)
+    ds = soft.predict_dist(near, calibrated=False)
     np.testing.assert_allclose(dh.mean, ds.hard().mean)
     np.testing.assert_allclose(dh.var, ds.hard().var)
 
@@ -265,7 +269,13 @@ def test_blocked_cv_calibration_widens_overconfident_experts(step_train, step_te
             return m, v / 10.0
 
     X, y = step_train
-    kw = {"expert": _Overconfident, "n_clusters": 2, "random_state": seeded(0)}
+    # The gate is given: with "auto" each calibration may choose another gate.
+    kw = {
+        "expert": _Overconfident,
+        "n_clusters": 2,
+        "gate": "xgboost",
+        "random_state": seeded(0),
+    }
     raw = BayesianCCR(calibration=None, **kw).fit(X, y)
     cal = BayesianCCR(calibration="blocked_cv", **kw).fit(X, y)
     assert raw.variance_scale_ == 1.0
