@@ -8,7 +8,7 @@ scores a forecaster against persistence and climatology per lead time.
 
 from bayes_ccr.forecast.base import (
     BOUNDS,
-    DEFAULT_LEVELS,
+    QUANTILE_LEVELS,
     Forecaster,
     NotFittedError,
     WeatherForecast,
@@ -21,7 +21,7 @@ from bayes_ccr.forecast.xgb import XGBoostForecaster
 
 __all__ = [
     "BOUNDS",
-    "DEFAULT_LEVELS",
+    "QUANTILE_LEVELS",
     "ClimatologyForecaster",
     "Forecaster",
     "KernelClimatology",

@@ -34,15 +34,16 @@ from scipy import special
 
 __all__ = [
     "BOUNDS",
-    "DEFAULT_LEVELS",
     "NIGHT_ZERO",
+    "QUANTILE_LEVELS",
     "Forecaster",
     "NotFittedError",
     "WeatherForecast",
     "as_rng",
 ]
 
-DEFAULT_LEVELS = (0.025, 0.05, 0.1, 0.25, 0.5, 0.75, 0.9, 0.95, 0.975)
+#: Quantile levels a forecast stores by default (not interval levels).
+QUANTILE_LEVELS = (0.025, 0.05, 0.1, 0.25, 0.5, 0.75, 0.9, 0.95, 0.975)
 # Physical range of each weather column (missing: unbounded).
 BOUNDS: dict[str, tuple[float, float]] = {
     "ghi": (0.0, np.inf),
@@ -232,6 +233,14 @@ class Forecaster:
         If True, ``forecast`` first calls :meth:`update` with the history, so
         the model is refitted on every observation seen so far (the paper's
         sequential re-learning).
+    levels : sequence of float
+        Stored quantile levels (default :data:`QUANTILE_LEVELS`).
+    bandwidth_days : float
+        Day-of-year kernel width (days) of the climatology a forecaster
+        standardises with (:class:`~bayes_ccr.forecast.climatology.KernelClimatology`).
+
+    The parameters are each subclass's own (``__init__`` stores them, as in
+    scikit-learn); they mean the same wherever a subclass takes them.
     """
 
     sequential: bool = False

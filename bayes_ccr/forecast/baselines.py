@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from bayes_ccr.forecast.base import DEFAULT_LEVELS, Forecaster, NotFittedError
+from bayes_ccr.forecast.base import QUANTILE_LEVELS, Forecaster, NotFittedError
 from bayes_ccr.forecast.climatology import KernelClimatology
 from bayes_ccr.forecast.residuals import (
     copula_correlation,
@@ -64,7 +64,7 @@ class PerfectForecast(Forecaster):
                 f"truth does not cover the forecast {index[0]} .. {index[-1]}"
             )
         y = future.to_numpy(float)
-        levels = np.asarray(DEFAULT_LEVELS)
+        levels = np.asarray(QUANTILE_LEVELS)
         return (
             y,
             levels,
@@ -81,10 +81,8 @@ class PersistenceForecaster(Forecaster):
     mode : {"daily", "last"}
     max_horizon : int
         Longest horizon (steps) the error quantiles are estimated for.
-    bandwidth_days : float
-        Kernel width of the climatology used to standardise errors.
-    levels : sequence of float
-        Stored quantile levels.
+    bandwidth_days, levels :
+        As in :class:`~bayes_ccr.forecast.base.Forecaster`.
     """
 
     def __init__(
@@ -92,7 +90,7 @@ class PersistenceForecaster(Forecaster):
         mode: str = "daily",
         max_horizon: int = 96,
         bandwidth_days: float = 10.0,
-        levels=DEFAULT_LEVELS,
+        levels=QUANTILE_LEVELS,
     ):
         self.mode = mode
         self.max_horizon = max_horizon

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-from bayes_ccr.forecast.base import DEFAULT_LEVELS, Forecaster, slot_of_day
+from bayes_ccr.forecast.base import QUANTILE_LEVELS, Forecaster, slot_of_day
 
 __all__ = ["ClimatologyForecaster", "KernelClimatology", "lag_one_correlation"]
 
@@ -138,13 +138,11 @@ class ClimatologyForecaster(Forecaster):
 
     Parameters
     ----------
-    bandwidth_days : float
-        Gaussian day-of-year kernel width (days).
-    levels : sequence of float
-        Stored quantile levels.
+    bandwidth_days, levels :
+        As in :class:`~bayes_ccr.forecast.base.Forecaster`.
     """
 
-    def __init__(self, bandwidth_days: float = 10.0, levels=DEFAULT_LEVELS):
+    def __init__(self, bandwidth_days: float = 10.0, levels=QUANTILE_LEVELS):
         self.bandwidth_days = bandwidth_days
         self.levels = levels
 

@@ -32,7 +32,7 @@ import numpy as np
 import pandas as pd
 from scipy import special
 
-from bayes_ccr.forecast.base import DEFAULT_LEVELS, Forecaster, as_rng
+from bayes_ccr.forecast.base import QUANTILE_LEVELS, Forecaster, as_rng
 from bayes_ccr.forecast.climatology import KernelClimatology
 from bayes_ccr.forecast.residuals import copula_correlation
 
@@ -72,12 +72,8 @@ class LSTMForecaster(Forecaster):
         Adam training settings.
     validation_fraction : float
         Trailing fraction of origins for early stopping and variance calibration.
-    bandwidth_days : float
-        Kernel width of the climatology.
-    sequential : bool
-        Refit with the history's new observations before each forecast.
-    levels : sequence of float
-        Stored quantile levels.
+    bandwidth_days, sequential, levels :
+        As in :class:`~bayes_ccr.forecast.base.Forecaster`.
     seed : int or None
         Seed of the weights and the batch order.
     """
@@ -93,7 +89,7 @@ class LSTMForecaster(Forecaster):
         validation_fraction: float = 0.15,
         bandwidth_days: float = 10.0,
         sequential: bool = False,
-        levels=DEFAULT_LEVELS,
+        levels=QUANTILE_LEVELS,
         seed: int | None = 0,
     ):
         self.max_horizon = max_horizon

@@ -48,7 +48,7 @@ import pandas as pd
 
 from bayes_ccr.data.calendar import CALENDAR_FEATURES, calendar_features
 from bayes_ccr.data.splits import blocked_splits
-from bayes_ccr.forecast.base import DEFAULT_LEVELS, Forecaster, as_rng
+from bayes_ccr.forecast.base import QUANTILE_LEVELS, Forecaster, as_rng
 from bayes_ccr.forecast.climatology import KernelClimatology
 from bayes_ccr.forecast.residuals import (
     copula_correlation,
@@ -105,12 +105,8 @@ class XGBoostForecaster(Forecaster):
         Random leads per training origin (rows = n_origins · leads_per_origin).
     n_folds : int
         Blocked folds (in time) for the cross-fitted error quantiles.
-    bandwidth_days : float
-        Kernel width of the climatology.
-    sequential : bool
-        Refit with the history's new observations before each forecast.
-    levels : sequence of float
-        Stored quantile levels.
+    bandwidth_days, sequential, levels :
+        As in :class:`~bayes_ccr.forecast.base.Forecaster`.
     calendar : tuple of str
         Calendar inputs (names from ``bayes_ccr.data.CALENDAR_FEATURES``).
     seed : int or None
@@ -129,7 +125,7 @@ class XGBoostForecaster(Forecaster):
         n_folds: int = 3,
         bandwidth_days: float = 10.0,
         sequential: bool = False,
-        levels=DEFAULT_LEVELS,
+        levels=QUANTILE_LEVELS,
         calendar: tuple[str, ...] = CALENDAR_FEATURES,
         seed: int | None = 0,
     ):

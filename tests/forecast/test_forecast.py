@@ -7,7 +7,6 @@ import pandas as pd
 import pytest
 from scipy import special, stats
 
-from bayes_ccr.data.weather import load_weather
 from bayes_ccr.forecast import (
     ClimatologyForecaster,
     NotFittedError,
@@ -19,22 +18,6 @@ from bayes_ccr.forecast import (
 )
 from tests.seeds import seeded
 from tests.tolerance import p_crit, z_crit
-
-# Held-out block of the Greensboro TMY year, with 2-day gaps either side so
-# no training target lies next to a test origin.
-TEST_START, TEST_END = "2021-10-15", "2021-11-15"
-GAP_START, GAP_END = "2021-10-13", "2021-11-18"
-
-
-@pytest.fixture(scope="module")
-def greensboro() -> pd.DataFrame:
-    return load_weather("greensboro", step="1h")
-
-
-@pytest.fixture(scope="module")
-def train(greensboro) -> pd.DataFrame:
-    w = greensboro
-    return w[(w.index < GAP_START) | (w.index >= GAP_END)]
 
 
 @pytest.fixture(scope="module")
@@ -55,16 +38,9 @@ def synthetic(n_days: int = 365, seed: int = 0) -> pd.DataFrame:
 
 
 @pytest.mark.slow
-def test_xgboost_beats_persistence_at_6h_and_24h(greensboro, xgb):
+def test_xgboost_beats_persistence_at_6h_and_24h(xgb, beats_persistence):
     """The issue's 'Done when': RMSE of air temperature on held-out TMY days."""
-    origins = greensboro.loc[TEST_START:TEST_END].index[::12]
-    skill = forecast_skill(xgb, greensboro, origins, 24, ["temp_air"], leads=[6, 24])
-    r = skill.set_index(["forecaster", "lead"])["rmse"]
-    for lead in (6, 24):
-        best_persistence = min(
-            r["persistence_daily", lead], r["persistence_last", lead]
-        )
-        assert r["XGBoostForecaster", lead] < best_persistence, skill
+    skill = beats_persistence(xgb)
     assert set(skill["forecaster"]) == {
         "XGBoostForecaster",
         "persistence_daily",

@@ -6,35 +6,19 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bayes_ccr.data.weather import load_weather
-from bayes_ccr.forecast import LSTMForecaster, forecast_skill
-
-TEST_START, TEST_END = "2021-10-15", "2021-11-15"
-GAP_START, GAP_END = "2021-10-13", "2021-11-18"
+from bayes_ccr.forecast import LSTMForecaster
 
 
 @pytest.fixture(scope="module")
-def greensboro() -> pd.DataFrame:
-    return load_weather("greensboro", step="1h")
-
-
-@pytest.fixture(scope="module")
-def lstm(greensboro) -> LSTMForecaster:
-    w = greensboro
-    train = w[(w.index < GAP_START) | (w.index >= GAP_END)]
+def lstm(train) -> LSTMForecaster:
     return LSTMForecaster(max_horizon=24, n_epochs=10, seed=0).fit(
         train, ["temp_air", "ghi"]
     )
 
 
 @pytest.mark.slow
-def test_lstm_beats_persistence_at_6h_and_24h(greensboro, lstm):
-    origins = greensboro.loc[TEST_START:TEST_END].index[::12]
-    skill = forecast_skill(lstm, greensboro, origins, 24, ["temp_air"], leads=[6, 24])
-    r = skill.set_index(["forecaster", "lead"])["rmse"]
-    for lead in (6, 24):
-        best = min(r["persistence_daily", lead], r["persistence_last", lead])
-        assert r["LSTMForecaster", lead] < best, skill
+def test_lstm_beats_persistence_at_6h_and_24h(lstm, beats_persistence):
+    beats_persistence(lstm)
 
 
 def test_lstm_irradiance_bounds_and_errors(greensboro, lstm):
