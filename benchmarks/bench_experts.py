@@ -93,7 +93,7 @@ def _variance_options(expert, X):
     import numpy as np
     from scipy.linalg import cho_solve, solve_triangular
 
-    from bayes_ccr.ccr.experts.gp import kernel_numpy
+    from bayes_ccr.ccr.experts.kernels import kernel_numpy
 
     c = expert._np
     L = c["chol"]

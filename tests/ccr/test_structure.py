@@ -20,8 +20,9 @@ from bayes_ccr.ccr import BayesianCCR, MixturePredictive, SmallClusterWarning
 from bayes_ccr.ccr.cluster import fit_clusters
 from bayes_ccr.ccr.estimator import ExpertFitWarning, upgrade_params
 from bayes_ccr.ccr.experts import PolyExpert, make_expert
-from bayes_ccr.ccr.experts.gp import kernel_numpy, weighted_likelihood
-from bayes_ccr.ccr.experts.sparse_gp import _set_optimal_q, _svgp_model
+from bayes_ccr.ccr.experts.gp_prior import weighted_likelihood
+from bayes_ccr.ccr.experts.kernels import kernel_numpy
+from bayes_ccr.ccr.experts.sparse_fit import set_optimal_q, svgp_model
 from bayes_ccr.ccr.structure import conformal_scale, select, tempered
 from tests.seeds import seeded
 from tests.tolerance import z_crit
@@ -193,8 +194,8 @@ def test_sgpr_optimal_q_is_the_exact_posterior_when_z_is_every_row() -> None:
 
     def sparse_mean(Z: np.ndarray) -> np.ndarray:
         lik = weighted_likelihood(1e-4)
-        model = _svgp_model(torch.as_tensor(Z), "matern52")
-        _set_optimal_q(model, lik, tx, tz, tw)
+        model = svgp_model(torch.as_tensor(Z), "matern52")
+        set_optimal_q(model, lik, tx, tz, tw)
         strat = model.variational_strategy
         ls = model.covar_module.base_kernel.lengthscale.detach().numpy().ravel()
         os_ = float(model.covar_module.outputscale.detach())
@@ -206,7 +207,7 @@ def test_sgpr_optimal_q_is_the_exact_posterior_when_z_is_every_row() -> None:
         )
 
     lik = weighted_likelihood(1e-4)
-    model = _svgp_model(tx, "matern52")
+    model = svgp_model(tx, "matern52")
     ls = model.covar_module.base_kernel.lengthscale.detach().numpy().ravel()
     os_ = float(model.covar_module.outputscale.detach())
     noise = float(lik.noise.detach())

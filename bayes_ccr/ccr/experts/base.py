@@ -4,7 +4,8 @@ An expert is a single-output probabilistic regressor fitted on one cluster.
 The estimator relies on this interface (bayes_ccr/ccr/CONTRACT.md):
 
 - ``fit(X, y, sample_weight=None) -> self``; ``sample_weight`` are EM
-  responsibilities (each expert documents how it uses them);
+  responsibilities (each expert documents how it uses them). The base class
+  validates the data and calls the expert's ``_fit``;
 - ``predict_moments(X) -> (mean, var)``: *predictive* moments, observation
   noise included, numpy float64 arrays (n,);
 - ``supports_torch`` and ``predict_moments_torch(X)``: the same numbers as
@@ -12,10 +13,15 @@ The estimator relies on this interface (bayes_ccr/ccr/CONTRACT.md):
 - ``min_samples``: the fewest rows the expert can be fitted on;
 - ``get_state() -> (meta, arrays)`` and ``from_state(meta, arrays)``: the save
   format (JSON-safe dict + dict of numpy arrays, no pickle).
+
+The built-in experts are dataclasses of their hyper-parameters (``__init__``
+stores them and nothing else, as scikit-learn asks), so :meth:`Expert.get_params`
+reads them from the fields.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from abc import ABC, abstractmethod
 from typing import TYPE_CHECKING, Any, ClassVar, Self
 
@@ -29,16 +35,28 @@ if TYPE_CHECKING:
     import torch
 
 __all__ = [
+    "MIN_WEIGHT",
     "STATE_VERSION",
     "Expert",
     "check_X",
     "check_X_torch",
+    "check_at_least",
+    "check_positive",
     "check_state",
     "check_training_data",
     "weighted_standardisation",
 ]
 
 STATE_VERSION = 1
+#: Rows with a smaller weight are dropped by the GP and BNN experts: their
+#: noise σ²/w would be huge and only cost time.
+MIN_WEIGHT = 1e-3
+# How get_params turns a field into JSON, by its declared type.
+_JSON_BY_TYPE: dict[str, Any] = {
+    "int": int,
+    "float": float,
+    "float | None": lambda v: None if v is None else float(v),
+}
 
 
 def check_training_data(
@@ -110,6 +128,18 @@ def check_X_torch(X: torch.Tensor, n_features: int) -> torch.Tensor:
     return X
 
 
+def check_at_least(name: str, value: Any, low: int) -> None:
+    """Raise a ValueError unless ``int(value) >= low`` (a count setting)."""
+    if int(value) < low:
+        raise ValueError(f"{name} must be >= {low}, got {value!r}")
+
+
+def check_positive(name: str, value: Any) -> None:
+    """Raise a ValueError unless ``value > 0``."""
+    if not value > 0:
+        raise ValueError(f"{name} must be positive, got {value!r}")
+
+
 def weighted_standardisation(y: np.ndarray, w: np.ndarray) -> tuple[float, float]:
     """Weighted mean and standard deviation of y (scale 1.0 if y is constant).
 
@@ -146,14 +176,30 @@ class Expert(ABC):
     def min_samples(self) -> int:
         """Fewest training rows (with positive weight) the expert accepts."""
 
-    @abstractmethod
     def fit(
         self,
         X: npt.ArrayLike,
         y: npt.ArrayLike,
         sample_weight: npt.ArrayLike | None = None,
     ) -> Self:
-        """Fit on X (n, d) and y (n,); returns self."""
+        """Fit on X (n, d) and y (n,); returns self.
+
+        ``sample_weight`` (n,), finite and non-negative (default ones), are EM
+        responsibilities; the class docstring says how the expert uses them.
+        """
+        self._check_params()
+        Xa, ya, w = check_training_data(X, y, sample_weight)
+        self._fit(Xa, ya, w)
+        self.n_features_in_ = Xa.shape[1]
+        return self
+
+    @abstractmethod
+    def _check_params(self) -> None:
+        """Raise a ValueError on an invalid hyper-parameter."""
+
+    @abstractmethod
+    def _fit(self, X: np.ndarray, y: np.ndarray, w: np.ndarray) -> None:
+        """Fit on validated float64 data: X (n, d), y (n,), weights w (n,)."""
 
     @abstractmethod
     def predict_moments(self, X: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
@@ -174,6 +220,44 @@ class Expert(ABC):
     def from_state(cls, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> Self:
         """Rebuild a fitted expert from :meth:`get_state`'s output."""
 
+    def get_params(self) -> dict[str, Any]:
+        """Constructor arguments, JSON-safe (``random_state`` is not kept).
+
+        Read from the dataclass fields: ints and floats converted by their
+        declared type, a field's ``metadata["json"]`` function where it has one.
+        """
+        out = {}
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            if f.name == "random_state":
+                continue
+            to_json = f.metadata.get("json", _JSON_BY_TYPE.get(str(f.type)))
+            value = getattr(self, f.name)
+            out[f.name] = value if to_json is None else to_json(value)
+        return out
+
+    def _state_meta(self, **rest: Any) -> dict[str, Any]:
+        """The head of ``get_state``'s meta (expert, version, params), then ``rest``."""
+        return {
+            "expert": self.name,
+            "state_version": STATE_VERSION,
+            "params": self.get_params(),
+            **rest,
+        }
+
+    def _scaling_meta(self, **rest: Any) -> dict[str, Any]:
+        """``y_mean_`` and ``y_scale_`` for a saved state, then ``rest``."""
+        return {"y_mean": self.y_mean_, "y_scale": self.y_scale_, **rest}
+
+    def _set_scaling(self, fitted: dict[str, Any]) -> None:
+        """Inverse of :meth:`_scaling_meta` (the y standardisation only)."""
+        self.y_mean_, self.y_scale_ = float(fitted["y_mean"]), float(fitted["y_scale"])
+
+    @classmethod
+    def _unfitted_from(cls, meta: dict[str, Any]) -> Self:
+        """A new expert with the params of a checked ``get_state`` meta."""
+        check_state(meta, cls.name)
+        return cls(**meta["params"])
+
     @property
     def is_fitted(self) -> bool:
         """Whether :meth:`fit` (or :meth:`from_state`) has run."""
@@ -192,6 +276,14 @@ class Expert(ABC):
                 f"{type(self).__name__} needs at least {self.min_samples} rows with "
                 f"positive sample_weight, got {n_pos}"
             )
+
+    def _kept_rows(
+        self, X: np.ndarray, y: np.ndarray, w: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The rows of weight >= :data:`MIN_WEIGHT`, checked against min_samples."""
+        keep = w >= MIN_WEIGHT
+        self._check_min_samples(np.where(keep, w, 0.0))
+        return X[keep], y[keep], w[keep]
 
     def predict(self, X: npt.ArrayLike) -> np.ndarray:
         """Predictive mean, shape (n,)."""

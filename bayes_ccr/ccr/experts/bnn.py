@@ -39,15 +39,14 @@ differentiable in x; they agree to rounding (tested).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar, Self
 
 import numpy as np
 
 from bayes_ccr.ccr.experts.base import (
-    STATE_VERSION,
     Expert,
-    check_state,
-    check_training_data,
+    check_positive,
     check_X,
     check_X_torch,
     weighted_standardisation,
@@ -61,7 +60,6 @@ if TYPE_CHECKING:
 
 __all__ = ["BNNExpert"]
 
-MIN_WEIGHT = 1e-3
 _SITES = ("W1", "b1", "W2", "b2", "sigma")
 _NOISE_LOC = math.log(0.3)
 
@@ -136,6 +134,7 @@ def _forward(x: torch.Tensor, draws: dict[str, torch.Tensor]) -> torch.Tensor:
     return torch.einsum("snh,sh->sn", hidden, draws["W2"]) + draws["b2"][:, None]
 
 
+@dataclass(eq=False, kw_only=True)
 class BNNExpert(Expert):
     """Bayesian neural-network expert; predictive includes observation noise.
 
@@ -171,24 +170,13 @@ class BNNExpert(Expert):
 
     name: ClassVar[str] = "bnn"
 
-    def __init__(
-        self,
-        *,
-        n_hidden: int = 16,
-        prior_scale: float = 3.0,
-        n_steps: int = 2000,
-        lr: float = 0.03,
-        batch_size: int = 1024,
-        n_draws: int = 100,
-        random_state: int | np.random.Generator | None = None,
-    ) -> None:
-        self.n_hidden = n_hidden
-        self.prior_scale = prior_scale
-        self.n_steps = n_steps
-        self.lr = lr
-        self.batch_size = batch_size
-        self.n_draws = n_draws
-        self.random_state = random_state
+    n_hidden: int = 16
+    prior_scale: float = 3.0
+    n_steps: int = 2000
+    lr: float = 0.03
+    batch_size: int = 1024
+    n_draws: int = 100
+    random_state: int | np.random.Generator | None = None
 
     @property
     def min_samples(self) -> int:
@@ -206,28 +194,17 @@ class BNNExpert(Expert):
                 raise ValueError(f"{key} must be a positive integer, got {val!r}")
         if self.n_draws < 2:
             raise ValueError(f"n_draws must be >= 2, got {self.n_draws!r}")
-        if not self.prior_scale > 0:
-            raise ValueError(f"prior_scale must be positive, got {self.prior_scale!r}")
-        if not self.lr > 0:
-            raise ValueError(f"lr must be positive, got {self.lr!r}")
+        check_positive("prior_scale", self.prior_scale)
+        check_positive("lr", self.lr)
 
-    def fit(
-        self,
-        X: npt.ArrayLike,
-        y: npt.ArrayLike,
-        sample_weight: npt.ArrayLike | None = None,
-    ) -> Self:
+    def _fit(self, Xa: np.ndarray, ya: np.ndarray, w: np.ndarray) -> None:
         """SVI fit, then ``n_draws`` posterior draws stored for prediction."""
         import pyro
         import torch
         from pyro.infer import SVI, Trace_ELBO
         from pyro.infer.autoguide import AutoNormal, init_to_sample, init_to_value
 
-        self._check_params()
-        Xa, ya, w = check_training_data(X, y, sample_weight)
-        keep = w >= MIN_WEIGHT
-        self._check_min_samples(np.where(keep, w, 0.0))
-        Xk, yk, wk = Xa[keep], ya[keep], w[keep]
+        Xk, yk, wk = self._kept_rows(Xa, ya, w)
         self.y_mean_, self.y_scale_ = weighted_standardisation(yk, wk)
         x = torch.as_tensor(Xk)
         z = torch.as_tensor((yk - self.y_mean_) / self.y_scale_)
@@ -266,8 +243,6 @@ class BNNExpert(Expert):
         self.draws_ = {k: draws[k].numpy().astype(np.float64) for k in _SITES}
         self.elbo_ = trace
         self._set_draws()
-        self.n_features_in_ = Xa.shape[1]
-        return self
 
     def _set_draws(self) -> None:
         import torch
@@ -331,38 +306,17 @@ class BNNExpert(Expert):
             means, np.broadcast_to(noise, means.shape).copy()
         )
 
-    def get_params(self) -> dict[str, Any]:
-        """Constructor arguments, JSON-safe (random_state is not kept)."""
-        return {
-            "n_hidden": int(self.n_hidden),
-            "prior_scale": float(self.prior_scale),
-            "n_steps": int(self.n_steps),
-            "lr": float(self.lr),
-            "batch_size": int(self.batch_size),
-            "n_draws": int(self.n_draws),
-        }
-
     def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """(meta, arrays): the stored posterior draws and the y scaling."""
         self._check_fitted()
-        meta = {
-            "expert": self.name,
-            "state_version": STATE_VERSION,
-            "params": self.get_params(),
-            "n_features_in": int(self.n_features_in_),
-            "fitted": {
-                "y_mean": self.y_mean_,
-                "y_scale": self.y_scale_,
-                "elbo": list(self.elbo_),
-            },
-        }
+        fitted = self._scaling_meta(elbo=list(self.elbo_))
+        meta = self._state_meta(n_features_in=int(self.n_features_in_), fitted=fitted)
         return meta, {f"draw:{k}": v.copy() for k, v in self.draws_.items()}
 
     @classmethod
     def from_state(cls, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> Self:
         """Rebuild the fitted BNN from its stored draws."""
-        check_state(meta, cls.name)
-        self = cls(**meta["params"])
+        self = cls._unfitted_from(meta)
         d = int(meta["n_features_in"])
         f = meta["fitted"]
         draws = {}
@@ -374,7 +328,7 @@ class BNNExpert(Expert):
         if draws["W1"].shape != (s, d, h) or draws["sigma"].shape != (s,):
             raise ValueError("bnn expert state arrays have inconsistent shapes")
         self.draws_ = draws
-        self.y_mean_, self.y_scale_ = float(f["y_mean"]), float(f["y_scale"])
+        self._set_scaling(f)
         self.elbo_ = [float(v) for v in f["elbo"]]
         self._set_draws()
         self.n_features_in_ = d

@@ -34,8 +34,9 @@ hyper-parameters (the GP of all rows), started there, with at most
 Predictions are computed exactly from a Cholesky factor of the training
 covariance (no CG / Lanczos, no fast_pred_var), in float64, and equal
 gpytorch's ``likelihood(model(x))`` (tested). ``predict_moments`` is a numpy
-path (:func:`kernel_numpy` with the fitted hyper-parameters, α = K⁻¹(z − m)
-and the Cholesky factor L cached at fit / ``from_state``, one
+path (:func:`~bayes_ccr.ccr.experts.kernels.kernel_scaled` with the fitted
+hyper-parameters, α = K⁻¹(z − m) and the Cholesky factor L cached at fit /
+``from_state``, one
 ``scipy.linalg.solve_triangular`` per call); ``predict_moments_torch`` is the
 differentiable torch path; the two agree to about 1e-10 (tested). The
 variance costs O(n · n_train²) per call whatever the implementation (the
@@ -54,22 +55,31 @@ to it.
 
 from __future__ import annotations
 
-import math
 import warnings
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar, Self
 
 import numpy as np
 from scipy.linalg import solve_triangular
 
 from bayes_ccr.ccr.experts.base import (
-    STATE_VERSION,
     Expert,
-    check_state,
-    check_training_data,
+    check_at_least,
     check_X,
     check_X_torch,
     weighted_standardisation,
 )
+from bayes_ccr.ccr.experts.gp_prior import (
+    center_json,
+    check_gp_params,
+    hyperparameter_dict,
+    prior_iterations,
+    standardised_center,
+    training_tensors,
+    weighted_likelihood,
+)
+from bayes_ccr.ccr.experts.kernels import build_kernel, kernel_scaled
+from bayes_ccr.ccr.experts.sparse_gp import SparseGPExpert
 from bayes_ccr.ccr.experts.torch_utils import (
     arrays_to_state_dict,
     state_dict_to_arrays,
@@ -79,208 +89,11 @@ if TYPE_CHECKING:
     import numpy.typing as npt
     import torch
 
-    from bayes_ccr.ccr.experts.sparse_gp import SparseGPExpert
-
-__all__ = [
-    "GPExpert",
-    "LargeClusterWarning",
-    "build_kernel",
-    "check_prior_center",
-    "kernel_numpy",
-    "standardised_center",
-    "weighted_likelihood",
-]
-
-# Rows with a weight below this are dropped: σ²/w would be huge and only cost time.
-MIN_WEIGHT = 1e-3
-_KERNELS = ("matern52", "rbf")
+__all__ = ["GPExpert", "LargeClusterWarning"]
 
 
 class LargeClusterWarning(UserWarning):
     """An exact GP was asked to fit more rows than ``max_exact_samples``."""
-
-
-def build_kernel(
-    kernel: str,
-    n_inputs: int,
-    center: dict[str, Any] | None = None,
-    width: float = 0.5,
-) -> Any:
-    """``ScaleKernel(Matern 5/2 or RBF, ARD)`` with the priors of the module doc.
-
-    ``center`` (``"lengthscale"`` (d,), ``"outputscale"`` in the units the
-    kernel sees) replaces them by log-normal priors of log-sd ``width``
-    centred there, and starts the hyper-parameters at the centre: the shared
-    (hierarchical) prior of a cluster's GP around the GP of all rows.
-    """
-    import gpytorch
-    import torch
-
-    if center is not None:
-        ls_c = np.broadcast_to(
-            np.asarray(center["lengthscale"], dtype=np.float64), (n_inputs,)
-        )
-        prior = gpytorch.priors.LogNormalPrior(
-            torch.as_tensor(np.log(ls_c)), torch.full((n_inputs,), float(width))
-        )
-    else:
-        prior = gpytorch.priors.LogNormalPrior(
-            math.sqrt(2.0) + 0.5 * math.log(n_inputs), math.sqrt(3.0)
-        )
-    if kernel == "matern52":
-        base = gpytorch.kernels.MaternKernel(
-            nu=2.5, ard_num_dims=n_inputs, lengthscale_prior=prior
-        )
-    elif kernel == "rbf":
-        base = gpytorch.kernels.RBFKernel(
-            ard_num_dims=n_inputs, lengthscale_prior=prior
-        )
-    else:
-        raise ValueError(f"kernel must be one of {_KERNELS}, got {kernel!r}")
-    if center is not None:
-        base.lengthscale = torch.as_tensor(ls_c.copy()).reshape(1, n_inputs)
-        os_c = float(center["outputscale"])
-        os_prior: Any = gpytorch.priors.LogNormalPrior(math.log(os_c), float(width))
-    else:
-        base.lengthscale = torch.full(
-            (1, n_inputs), float(np.clip(0.5 * math.sqrt(n_inputs), 0.2, 2.0))
-        )
-        os_c, os_prior = 1.0, gpytorch.priors.GammaPrior(2.0, 0.15)
-    scaled = gpytorch.kernels.ScaleKernel(base, outputscale_prior=os_prior)
-    scaled.outputscale = os_c
-    return scaled.double()
-
-
-def kernel_numpy(
-    kernel: str,
-    X1: np.ndarray,
-    X2: np.ndarray,
-    lengthscale: np.ndarray,
-    outputscale: float,
-    center: np.ndarray | None = None,
-) -> np.ndarray:
-    """The kernel of :func:`build_kernel` in numpy: K(X1, X2), shape (n1, n2).
-
-    ``lengthscale`` (d,) and ``outputscale`` are the fitted values; inputs are
-    shifted by ``center`` (default the mean of X1, as gpytorch's Matérn does)
-    before the squared distances |a|² + |b|² − 2a·b, which keeps their
-    rounding error small. Matches gpytorch to rounding (about 1e-15).
-    """
-    c = X1.mean(axis=0) if center is None else center
-    A = (X1 - c) / lengthscale
-    B = (X2 - c) / lengthscale
-    return _kernel_scaled(kernel, A, B, np.einsum("ij,ij->i", B, B), outputscale)
-
-
-def _kernel_scaled(
-    kernel: str, A: np.ndarray, B: np.ndarray, b_sq: np.ndarray, outputscale: float
-) -> np.ndarray:
-    """Kernel on inputs already centred and divided by the lengthscales."""
-    d2 = A @ B.T
-    d2 *= -2.0
-    d2 += np.einsum("ij,ij->i", A, A)[:, None]
-    d2 += b_sq[None, :]
-    np.maximum(d2, 0.0, out=d2)
-    if kernel == "rbf":
-        d2 *= -0.5
-        np.exp(d2, out=d2)
-        d2 *= outputscale
-        return d2
-    # Matérn 5/2: (1 + √5 r + 5/3 r²) exp(−√5 r).
-    r = np.sqrt(d2)
-    r *= math.sqrt(5.0)
-    out = np.exp(-r)
-    d2 *= 5.0 / 3.0
-    d2 += r
-    d2 += 1.0
-    out *= d2
-    out *= outputscale
-    return out
-
-
-def weighted_likelihood(
-    noise_floor: float, center: float | None = None, width: float = 0.5
-) -> Any:
-    """Gaussian likelihood with noise σ²/w on rows given ``weights=`` (else σ²).
-
-    ``center``: a log-normal prior of log-sd ``width`` on σ² centred there (and
-    the start value), instead of the default Gamma(1.1, 0.05).
-    """
-    import gpytorch
-    from linear_operator.operators import DiagLinearOperator
-
-    class WeightedGaussianLikelihood(gpytorch.likelihoods.GaussianLikelihood):
-        def _shaped_noise_covar(
-            self, base_shape: Any, *params: Any, weights: Any = None, **kwargs: Any
-        ) -> Any:
-            noise = super()._shaped_noise_covar(base_shape, *params, **kwargs)
-            if weights is None:
-                return noise
-            return DiagLinearOperator(noise.diagonal(dim1=-1, dim2=-2) / weights)
-
-    if center is not None:
-        start = max(float(center), 2.0 * noise_floor)
-        prior: Any = gpytorch.priors.LogNormalPrior(math.log(start), float(width))
-    else:
-        start, prior = (
-            max(0.1, 2.0 * noise_floor),
-            gpytorch.priors.GammaPrior(1.1, 0.05),
-        )
-    lik = WeightedGaussianLikelihood(
-        noise_prior=prior,
-        noise_constraint=gpytorch.constraints.GreaterThan(noise_floor),
-    )
-    lik.noise = start
-    return lik.double()
-
-
-def check_prior_center(center: Any, width: float) -> None:
-    """Validate a GP's ``prior_center`` / ``prior_width`` (None is fine)."""
-    if not (np.isfinite(width) and width > 0):
-        raise ValueError(f"prior_width must be positive, got {width!r}")
-    if center is None:
-        return
-    if not isinstance(center, dict) or set(center) != {
-        "lengthscale",
-        "outputscale",
-        "noise",
-    }:
-        raise ValueError(
-            "prior_center must be None or a dict with keys 'lengthscale', "
-            f"'outputscale' and 'noise', got {center!r}"
-        )
-    vals = [*np.ravel(center["lengthscale"]), center["outputscale"], center["noise"]]
-    if not all(np.isfinite(v) and v > 0 for v in vals):
-        raise ValueError(f"prior_center values must be positive, got {center!r}")
-
-
-def standardised_center(
-    center: dict[str, Any] | None, y_scale: float
-) -> tuple[dict[str, Any] | None, float | None]:
-    """``prior_center`` in the units of the standardised y the GP is fitted on."""
-    if center is None:
-        return None, None
-    s2 = float(y_scale) ** 2
-    kc = {
-        "lengthscale": np.asarray(center["lengthscale"], dtype=np.float64),
-        "outputscale": float(center["outputscale"]) / s2,
-    }
-    return kc, float(center["noise"]) / s2
-
-
-def _iterations(max_iter: int, warm: int, center: Any) -> int:
-    """L-BFGS iterations: fewer when warm-started at a prior centre."""
-    return int(max_iter) if center is None else min(int(max_iter), int(warm))
-
-
-def _center_json(center: dict[str, Any] | None) -> dict[str, Any] | None:
-    if center is None:
-        return None
-    return {
-        "lengthscale": [float(v) for v in np.ravel(center["lengthscale"])],
-        "outputscale": float(center["outputscale"]),
-        "noise": float(center["noise"]),
-    }
 
 
 def _exact_model(
@@ -307,6 +120,7 @@ def _exact_model(
     return ExactGPModel().double()
 
 
+@dataclass(eq=False, kw_only=True)
 class GPExpert(Expert):
     """Exact GP expert; predictive moments include the observation noise.
 
@@ -358,31 +172,18 @@ class GPExpert(Expert):
 
     name: ClassVar[str] = "gp"
 
-    def __init__(
-        self,
-        *,
-        kernel: str = "matern52",
-        noise_floor: float = 1e-4,
-        max_iter: int = 50,
-        hyper_subset: int = 300,
-        max_exact_samples: int = 500,
-        random_state: int | np.random.Generator | None = None,
-        sparse_params: dict[str, Any] | None = None,
-        prior_center: dict[str, Any] | None = None,
-        prior_width: float = 0.5,
-        warm_max_iter: int = 20,
-    ) -> None:
-        self.kernel = kernel
-        self.noise_floor = noise_floor
-        self.max_iter = max_iter
-        self.hyper_subset = hyper_subset
-        self.max_exact_samples = max_exact_samples
-        self.random_state = random_state
-        self.sparse_params = sparse_params
-        self.prior_center = prior_center
-        self.prior_width = prior_width
-        self.warm_max_iter = warm_max_iter
-        self.delegate_: SparseGPExpert | None
+    kernel: str = "matern52"
+    noise_floor: float = 1e-4
+    max_iter: int = 50
+    hyper_subset: int = 300
+    max_exact_samples: int = 500
+    random_state: int | np.random.Generator | None = None
+    sparse_params: dict[str, Any] | None = None
+    prior_center: dict[str, Any] | None = field(
+        default=None, metadata={"json": center_json}
+    )
+    prior_width: float = 0.5
+    warm_max_iter: int = 20
 
     @property
     def min_samples(self) -> int:
@@ -390,24 +191,8 @@ class GPExpert(Expert):
         return 3
 
     def _check_params(self) -> None:
-        if self.kernel not in _KERNELS:
-            raise ValueError(f"kernel must be one of {_KERNELS}, got {self.kernel!r}")
-        if not self.noise_floor > 0:
-            raise ValueError(f"noise_floor must be positive, got {self.noise_floor!r}")
-        if int(self.max_iter) < 1:
-            raise ValueError(f"max_iter must be >= 1, got {self.max_iter!r}")
-        if int(self.hyper_subset) < self.min_samples:
-            raise ValueError(
-                f"hyper_subset must be >= {self.min_samples}, got {self.hyper_subset!r}"
-            )
-        if int(self.max_exact_samples) < self.min_samples:
-            raise ValueError(
-                f"max_exact_samples must be >= {self.min_samples}, "
-                f"got {self.max_exact_samples!r}"
-            )
-        check_prior_center(self.prior_center, self.prior_width)
-        if int(self.warm_max_iter) < 1:
-            raise ValueError(f"warm_max_iter must be >= 1, got {self.warm_max_iter!r}")
+        check_gp_params(self)
+        check_at_least("max_exact_samples", self.max_exact_samples, self.min_samples)
 
     def hyperparameters(self) -> dict[str, Any]:
         """Fitted lengthscales (d,), outputscale and noise, in the units of y.
@@ -417,18 +202,11 @@ class GPExpert(Expert):
         self._check_fitted()
         if self.delegate_ is not None:
             return self.delegate_.hyperparameters()
-        return {
-            "lengthscale": [float(v) for v in self.lengthscale_],
-            "outputscale": self._np["outputscale"] * self.y_scale_**2,
-            "noise": float(self.noise_),
-        }
+        return hyperparameter_dict(
+            self.lengthscale_, self._np["outputscale"], self.y_scale_, self.noise_
+        )
 
-    def fit(
-        self,
-        X: npt.ArrayLike,
-        y: npt.ArrayLike,
-        sample_weight: npt.ArrayLike | None = None,
-    ) -> Self:
+    def _fit(self, Xa: np.ndarray, ya: np.ndarray, w: np.ndarray) -> None:
         """Fit the hyper-parameters by MAP type-II and cache the Cholesky factor.
 
         ``sample_weight`` w_i sets the noise of row i to σ²·w̄/w_i; rows with
@@ -437,15 +215,11 @@ class GPExpert(Expert):
         import gpytorch
         import torch
 
-        self._check_params()
-        Xa, ya, w = check_training_data(X, y, sample_weight)
-        keep = w >= MIN_WEIGHT
-        self._check_min_samples(np.where(keep, w, 0.0))
-        if int(np.count_nonzero(keep)) > int(self.max_exact_samples):
-            from bayes_ccr.ccr.experts.sparse_gp import SparseGPExpert
-
+        Xk, yk, wk = self._kept_rows(Xa, ya, w)
+        self.delegate_: SparseGPExpert | None = None
+        if yk.size > int(self.max_exact_samples):
             warnings.warn(
-                f"{np.count_nonzero(keep)} rows exceed max_exact_samples="
+                f"{yk.size} rows exceed max_exact_samples="
                 f"{self.max_exact_samples} of the exact GP; fitting the sparse "
                 "variational GP ('sparse_gp') instead",
                 LargeClusterWarning,
@@ -461,14 +235,11 @@ class GPExpert(Expert):
             params.update(self.sparse_params or {})
             self.delegate_ = SparseGPExpert(random_state=self.random_state, **params)
             self.delegate_.fit(Xa, ya, w)
-            self.n_features_in_ = Xa.shape[1]
-            return self
-        self.delegate_ = None
-        Xk, yk, wk = Xa[keep], ya[keep], w[keep]
+            return
         self.y_mean_, self.y_scale_ = weighted_standardisation(yk, wk)
-        train_x = torch.as_tensor(Xk)
-        train_z = torch.as_tensor((yk - self.y_mean_) / self.y_scale_)
-        train_w = torch.as_tensor(wk / wk.mean())
+        train_x, train_z, train_w = training_tensors(
+            Xk, yk, wk, self.y_mean_, self.y_scale_
+        )
         sub = np.arange(train_x.shape[0])
         if sub.size > int(self.hyper_subset):
             rng = np.random.default_rng(self.random_state)
@@ -483,7 +254,9 @@ class GPExpert(Expert):
         opt = torch.optim.LBFGS(
             model.parameters(),
             lr=1.0,
-            max_iter=_iterations(self.max_iter, self.warm_max_iter, self.prior_center),
+            max_iter=prior_iterations(
+                self.max_iter, self.warm_max_iter, self.prior_center
+            ),
             line_search_fn="strong_wolfe",
         )
 
@@ -499,8 +272,6 @@ class GPExpert(Expert):
         self.neg_mll_ = float(final.detach())
         model.set_train_data(inputs=train_x, targets=train_z, strict=False)
         self._set_fitted(model, train_x, train_z, train_w)
-        self.n_features_in_ = Xa.shape[1]
-        return self
 
     def _set_fitted(
         self,
@@ -580,7 +351,7 @@ class GPExpert(Expert):
         # Chunks keep the (n, n_train) cross-covariance small.
         for start in range(0, max(Xa.shape[0], 1), 4096):
             A = (Xa[start : start + 4096] - c["center"]) / self.lengthscale_
-            k_star = _kernel_scaled(
+            k_star = kernel_scaled(
                 self.kernel, A, c["scaled"], c["scaled_sq"], c["outputscale"]
             )  # (n, n_train)
             mean_z = c["const"] + k_star @ c["alpha"]
@@ -604,7 +375,7 @@ class GPExpert(Expert):
         out = []
         for start in range(0, max(Xa.shape[0], 1), 4096):
             A = (Xa[start : start + 4096] - c["center"]) / self.lengthscale_
-            k_star = _kernel_scaled(
+            k_star = kernel_scaled(
                 self.kernel, A, c["scaled"], c["scaled_sq"], c["outputscale"]
             )
             out.append(
@@ -612,38 +383,15 @@ class GPExpert(Expert):
             )
         return np.concatenate(out)
 
-    def get_params(self) -> dict[str, Any]:
-        """Constructor arguments, JSON-safe (random_state is not kept)."""
-        return {
-            "kernel": self.kernel,
-            "noise_floor": float(self.noise_floor),
-            "max_iter": int(self.max_iter),
-            "hyper_subset": int(self.hyper_subset),
-            "max_exact_samples": int(self.max_exact_samples),
-            "sparse_params": self.sparse_params,
-            "prior_center": _center_json(self.prior_center),
-            "prior_width": float(self.prior_width),
-            "warm_max_iter": int(self.warm_max_iter),
-        }
-
     def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """(meta, arrays): training rows, weights and hyper-parameters."""
         self._check_fitted()
-        meta: dict[str, Any] = {
-            "expert": self.name,
-            "state_version": STATE_VERSION,
-            "params": self.get_params(),
-            "n_features_in": int(self.n_features_in_),
-        }
+        meta = self._state_meta(n_features_in=int(self.n_features_in_))
         if self.delegate_ is not None:
             sub_meta, sub_arrays = self.delegate_.get_state()
             meta["delegate"] = sub_meta
             return meta, sub_arrays
-        meta["fitted"] = {
-            "y_mean": self.y_mean_,
-            "y_scale": self.y_scale_,
-            "neg_mll": self.neg_mll_,
-        }
+        meta["fitted"] = self._scaling_meta(neg_mll=self.neg_mll_)
         arrays = {
             "train_x": self._train_x.numpy().copy(),
             "train_z": self._train_z.numpy().copy(),
@@ -657,17 +405,14 @@ class GPExpert(Expert):
         """Rebuild the fitted GP; the Cholesky factor is recomputed identically."""
         import torch
 
-        check_state(meta, cls.name)
-        self = cls(**meta["params"])
+        self = cls._unfitted_from(meta)
         self.n_features_in_ = int(meta["n_features_in"])
         if "delegate" in meta:
-            from bayes_ccr.ccr.experts.sparse_gp import SparseGPExpert
-
             self.delegate_ = SparseGPExpert.from_state(meta["delegate"], arrays)
             return self
         self.delegate_ = None
         f = meta["fitted"]
-        self.y_mean_, self.y_scale_ = float(f["y_mean"]), float(f["y_scale"])
+        self._set_scaling(f)
         self.neg_mll_ = float(f["neg_mll"])
         train_x = torch.as_tensor(np.array(arrays["train_x"], dtype=np.float64))
         train_z = torch.as_tensor(np.array(arrays["train_z"], dtype=np.float64))

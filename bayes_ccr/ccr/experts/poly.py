@@ -41,16 +41,15 @@ from __future__ import annotations
 
 import itertools
 import math
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar, Self
 
 import numpy as np
 from scipy import optimize, special
 
 from bayes_ccr.ccr.experts.base import (
-    STATE_VERSION,
     Expert,
-    check_state,
-    check_training_data,
+    check_at_least,
     check_X,
     check_X_torch,
     weighted_standardisation,
@@ -136,8 +135,12 @@ def _design_torch(X: torch.Tensor, powers: np.ndarray) -> torch.Tensor:
     return phi
 
 
+@dataclass(eq=False, kw_only=True)
 class PolyExpert(Expert):
     """Bayesian polynomial expert (conjugate NIG prior, Student-t predictive).
+
+    ``sample_weight`` multiplies each row's log-likelihood (precision
+    w_i/σ²); rows of weight 0 are ignored exactly.
 
     Parameters
     ----------
@@ -172,24 +175,13 @@ class PolyExpert(Expert):
 
     name: ClassVar[str] = "poly"
 
-    def __init__(
-        self,
-        degree: int = 3,
-        *,
-        features: str = "auto",
-        max_features: int = 1000,
-        noise_shape: float = 1.0,
-        noise_rate: float = 0.1,
-        alpha: float | None = None,
-        random_state: int | np.random.Generator | None = None,
-    ) -> None:
-        self.degree = degree
-        self.features = features
-        self.max_features = max_features
-        self.noise_shape = noise_shape
-        self.noise_rate = noise_rate
-        self.alpha = alpha
-        self.random_state = random_state
+    degree: int = field(default=3, kw_only=False)
+    features: str = "auto"
+    max_features: int = 1000
+    noise_shape: float = 1.0
+    noise_rate: float = 0.1
+    alpha: float | None = None
+    random_state: int | np.random.Generator | None = None
 
     @property
     def min_samples(self) -> int:
@@ -207,8 +199,7 @@ class PolyExpert(Expert):
             raise ValueError(
                 f"features must be one of {_FEATURE_SETS}, got {self.features!r}"
             )
-        if int(self.max_features) < 1:
-            raise ValueError(f"max_features must be >= 1, got {self.max_features!r}")
+        check_at_least("max_features", self.max_features, 1)
         if not self.noise_shape >= 1.0:
             raise ValueError(f"noise_shape must be >= 1, got {self.noise_shape!r}")
         if not self.noise_rate > 0.0:
@@ -229,19 +220,8 @@ class PolyExpert(Expert):
             )
         return str(self.features)
 
-    def fit(
-        self,
-        X: npt.ArrayLike,
-        y: npt.ArrayLike,
-        sample_weight: npt.ArrayLike | None = None,
-    ) -> Self:
-        """Posterior of the coefficients and noise given (X, y, sample_weight).
-
-        ``sample_weight`` multiplies each row's log-likelihood (precision
-        w_i/σ²); rows of weight 0 are ignored exactly.
-        """
-        self._check_params()
-        Xa, ya, w = check_training_data(X, y, sample_weight)
+    def _fit(self, Xa: np.ndarray, ya: np.ndarray, w: np.ndarray) -> None:
+        """Posterior of the coefficients and noise (module docstring)."""
         self._check_min_samples(w)
         feats = self._choose_features(Xa.shape[1])
         powers = polynomial_powers(Xa.shape[1], int(self.degree), feats)
@@ -306,8 +286,6 @@ class PolyExpert(Expert):
         self.features_ = feats
         self.y_mean_ = y_mean
         self.y_scale_ = y_scale
-        self.n_features_in_ = Xa.shape[1]
-        return self
 
     def _scale2(self) -> float:
         return self.b_n_ / self.a_n_
@@ -351,25 +329,11 @@ class PolyExpert(Expert):
         var = self._scale2() * (1.0 + lev) * df / (df - 2.0)
         return self.y_mean_ + self.y_scale_ * loc, self.y_scale_**2 * var
 
-    def get_params(self) -> dict[str, Any]:
-        """Constructor arguments (JSON-safe except a Generator random_state)."""
-        return {
-            "degree": int(self.degree),
-            "features": self.features,
-            "max_features": int(self.max_features),
-            "noise_shape": float(self.noise_shape),
-            "noise_rate": float(self.noise_rate),
-            "alpha": None if self.alpha is None else float(self.alpha),
-        }
-
     def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """(meta, arrays) for saving; see :class:`Expert`."""
         self._check_fitted()
-        meta = {
-            "expert": self.name,
-            "state_version": STATE_VERSION,
-            "params": self.get_params(),
-            "fitted": {
+        meta = self._state_meta(
+            fitted={
                 "a_n": self.a_n_,
                 "b_n": self.b_n_,
                 "alpha": self.alpha_,
@@ -378,8 +342,8 @@ class PolyExpert(Expert):
                 "y_mean": self.y_mean_,
                 "y_scale": self.y_scale_,
                 "n_features_in": int(self.n_features_in_),
-            },
-        }
+            }
+        )
         arrays = {
             "coef": self.coef_.copy(),
             "coef_cov": self.coef_cov_.copy(),
@@ -390,8 +354,7 @@ class PolyExpert(Expert):
     @classmethod
     def from_state(cls, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> Self:
         """Rebuild a fitted expert from :meth:`get_state`'s output."""
-        check_state(meta, cls.name)
-        self = cls(**meta["params"])
+        self = cls._unfitted_from(meta)
         f = meta["fitted"]
         d = int(f["n_features_in"])
         powers = np.asarray(arrays["powers"], dtype=np.int64)

@@ -8,7 +8,7 @@ parts:
   ``learn_inducing_locations=True``), the inducing inputs initialised at the
   k-means centres of the training inputs (seeded; weighted by sample_weight);
   ``ConstantMean`` and the same ARD kernel and priors as the exact GP
-  (:func:`~bayes_ccr.ccr.experts.gp.build_kernel`).
+  (:func:`~bayes_ccr.ccr.experts.kernels.build_kernel`).
 - likelihood: Gaussian, noise σ² >= ``noise_floor``, σ²·w̄/w_i on training
   row i (as the exact GP: weights are relative noise precisions; rows with
   w < 1e-3 dropped).
@@ -46,29 +46,36 @@ two paths agree to about 1e-10 (tested).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar, Self
 
 import numpy as np
 from scipy.linalg import solve_triangular
 
 from bayes_ccr.ccr.experts.base import (
-    STATE_VERSION,
     Expert,
-    check_state,
-    check_training_data,
+    check_at_least,
+    check_positive,
     check_X,
     check_X_torch,
     weighted_standardisation,
 )
-from bayes_ccr.ccr.experts.gp import (
-    MIN_WEIGHT,
-    _center_json,
-    _iterations,
-    build_kernel,
-    check_prior_center,
-    kernel_numpy,
+from bayes_ccr.ccr.experts.gp_prior import (
+    center_json,
+    check_gp_params,
+    hyperparameter_dict,
+    prior_iterations,
     standardised_center,
+    training_tensors,
     weighted_likelihood,
+)
+from bayes_ccr.ccr.experts.kernels import kernel_numpy
+from bayes_ccr.ccr.experts.sparse_fit import (
+    fit_sgpr,
+    fit_svgp,
+    set_optimal_q,
+    svgp_model,
+    variational_jitter,
 )
 from bayes_ccr.ccr.experts.torch_utils import (
     arrays_to_state_dict,
@@ -82,208 +89,10 @@ if TYPE_CHECKING:
 
 __all__ = ["SparseGPExpert"]
 
-_KERNELS = ("matern52", "rbf")
 _METHODS = ("sgpr", "svgp")
-#: Rows per chunk of the closed-form q(u) (bounds the (M, chunk) cross-covariance).
-_CHUNK = 8192
 
 
-def _svgp_model(
-    inducing: torch.Tensor,
-    kernel: str,
-    center: dict[str, Any] | None = None,
-    width: float = 0.5,
-) -> Any:
-    import gpytorch
-
-    class SVGPModel(gpytorch.models.ApproximateGP):
-        def __init__(self) -> None:
-            dist = gpytorch.variational.CholeskyVariationalDistribution(
-                inducing.shape[0]
-            )
-            strategy = gpytorch.variational.VariationalStrategy(
-                self, inducing, dist, learn_inducing_locations=True
-            )
-            super().__init__(strategy)
-            self.mean_module = gpytorch.means.ConstantMean()
-            self.covar_module = build_kernel(kernel, inducing.shape[1], center, width)
-
-        def forward(self, x: torch.Tensor) -> Any:
-            return gpytorch.distributions.MultivariateNormal(
-                self.mean_module(x), self.covar_module(x)
-            )
-
-    return SVGPModel().double()
-
-
-def _log_prior(*modules: Any) -> torch.Tensor:
-    """Sum of the log-priors registered on gpytorch modules (MAP type-II)."""
-    total = 0.0
-    for mod in modules:
-        for _, sub, prior, closure, _ in mod.named_priors():
-            total = total + prior.log_prob(closure(sub)).sum()
-    return total  # type: ignore[return-value]
-
-
-def _whitened_terms(
-    model: Any, lik: Any, x: torch.Tensor, z: torch.Tensor, w: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """A = L⁻¹K_uf Λ^{-1/2}, Λ^{-1/2}(z − c), Λ and k(x, x) for rows x."""
-    import torch
-
-    strategy = model.variational_strategy
-    kern = model.covar_module
-    Z = strategy.inducing_points
-    jitter = _jitter(strategy)
-    K_uu = kern(Z).to_dense()
-    K_uu = K_uu + jitter * torch.eye(K_uu.shape[0], dtype=K_uu.dtype)
-    L = torch.linalg.cholesky(K_uu)
-    lam = lik.noise.reshape(()) / w
-    r = lam.rsqrt()
-    A = torch.linalg.solve_triangular(L, kern(Z, x).to_dense(), upper=False) * r
-    zr = (z - model.mean_module.constant.reshape(())) * r
-    kdiag = kern(x, diag=True)
-    return A, zr, lam, kdiag
-
-
-def _jitter(strategy: Any) -> float:
-    import gpytorch
-    import torch
-
-    j = strategy.jitter_val
-    return float(
-        gpytorch.settings.variational_cholesky_jitter.value(torch.float64)
-        if j is None
-        else j
-    )
-
-
-def _collapsed_bound(
-    model: Any, lik: Any, x: torch.Tensor, z: torch.Tensor, w: torch.Tensor
-) -> torch.Tensor:
-    """Titsias' collapsed bound (module docstring), summed over the rows."""
-    import torch
-
-    A, zr, lam, kdiag = _whitened_terms(model, lik, x, z, w)
-    m, n = A.shape
-    B = torch.eye(m, dtype=A.dtype) + A @ A.T
-    LB = torch.linalg.cholesky(B)
-    c = torch.linalg.solve_triangular(LB, (A @ zr).unsqueeze(-1), upper=False)
-    logdet = 2.0 * torch.log(torch.diagonal(LB)).sum() + torch.log(lam).sum()
-    quad = (zr * zr).sum() - (c * c).sum()
-    trace = (kdiag / lam).sum() - (A * A).sum()
-    return -0.5 * (n * math.log(2.0 * math.pi) + logdet + quad + trace)
-
-
-def _fit_sgpr(
-    model: Any,
-    lik: Any,
-    x: torch.Tensor,
-    z: torch.Tensor,
-    w: torch.Tensor,
-    max_iter: int,
-) -> list[float]:
-    """Hyper-parameters and inducing inputs by L-BFGS on the collapsed bound."""
-    import torch
-
-    n = x.shape[0]
-    params = [
-        p
-        for name, p in [*model.named_parameters(), *lik.named_parameters()]
-        if "variational_distribution" not in name and "inducing_points" not in name
-    ]
-    opt = torch.optim.LBFGS(
-        params, lr=1.0, max_iter=int(max_iter), line_search_fn="strong_wolfe"
-    )
-
-    def objective() -> torch.Tensor:
-        return -(_collapsed_bound(model, lik, x, z, w) + _log_prior(model, lik)) / n
-
-    def closure() -> torch.Tensor:
-        opt.zero_grad()
-        loss = objective()
-        loss.backward()
-        return loss
-
-    with torch.no_grad():
-        start = -float(objective())
-    opt.step(closure)
-    with torch.no_grad():
-        end = -float(objective())
-    return [start, end]
-
-
-def _set_optimal_q(
-    model: Any, lik: Any, x: torch.Tensor, z: torch.Tensor, w: torch.Tensor
-) -> None:
-    """The bound's optimal whitened q(v) = N(B⁻¹A Λ^{-1/2} z, B⁻¹), all rows."""
-    import torch
-
-    with torch.no_grad():
-        m = model.variational_strategy.inducing_points.shape[0]
-        B = torch.eye(m, dtype=torch.float64)
-        b = torch.zeros(m, dtype=torch.float64)
-        for start in range(0, x.shape[0], _CHUNK):
-            sl = slice(start, start + _CHUNK)
-            A, zr, _, _ = _whitened_terms(model, lik, x[sl], z[sl], w[sl])
-            B += A @ A.T
-            b += A @ zr
-        LB = torch.linalg.cholesky(B)
-        mean = torch.cholesky_solve(b.unsqueeze(-1), LB).squeeze(-1)
-        eye = torch.eye(m, dtype=torch.float64)
-        S = torch.cholesky_solve(eye, LB)
-        S = 0.5 * (S + S.T)
-        dist = model.variational_strategy._variational_distribution
-        dist.variational_mean.copy_(mean)
-        dist.chol_variational_covar.copy_(torch.linalg.cholesky(S))
-        model.variational_strategy.variational_params_initialized.fill_(1)
-
-
-def _fit_svgp(
-    est: SparseGPExpert,
-    model: Any,
-    lik: Any,
-    train_x: torch.Tensor,
-    train_z: torch.Tensor,
-    train_w: torch.Tensor,
-    seed: int,
-) -> list[float]:
-    """Adam on minibatches of the ELBO, with early stopping (module docstring)."""
-    import gpytorch
-    import torch
-
-    n = train_x.shape[0]
-    elbo = gpytorch.mlls.VariationalELBO(lik, model, num_data=n)
-    opt = torch.optim.Adam([*model.parameters(), *lik.parameters()], lr=est.lr)
-    gen = torch.Generator().manual_seed(seed)
-    bs = min(int(est.batch_size), n)
-    perm = torch.randperm(n, generator=gen)
-    pos = 0
-    trace: list[float] = []
-    window: list[float] = []
-    last_mean: float | None = None
-    for step in range(int(est.n_steps)):
-        if pos + bs > n:
-            perm = torch.randperm(n, generator=gen)
-            pos = 0
-        idx = perm[pos : pos + bs]
-        pos += bs
-        opt.zero_grad()
-        loss = -elbo(model(train_x[idx]), train_z[idx], weights=train_w[idx])
-        loss.backward()
-        opt.step()
-        window.append(-float(loss.detach()))
-        if step % 100 == 0 or step == int(est.n_steps) - 1:
-            trace.append(window[-1])
-        if len(window) == 100:
-            mean = float(np.mean(window))
-            window = []
-            if last_mean is not None and mean - last_mean < float(est.tol):
-                break
-            last_mean = mean
-    return trace
-
-
+@dataclass(eq=False, kw_only=True)
 class SparseGPExpert(Expert):
     """Sparse variational GP expert; predictive moments include observation noise.
 
@@ -330,38 +139,22 @@ class SparseGPExpert(Expert):
 
     name: ClassVar[str] = "sparse_gp"
 
-    def __init__(
-        self,
-        *,
-        n_inducing: int = 128,
-        kernel: str = "matern52",
-        noise_floor: float = 1e-4,
-        method: str = "sgpr",
-        max_iter: int = 30,
-        hyper_subset: int = 500,
-        n_steps: int = 600,
-        batch_size: int = 256,
-        lr: float = 0.03,
-        tol: float = 1e-4,
-        prior_center: dict[str, Any] | None = None,
-        prior_width: float = 0.5,
-        warm_max_iter: int = 20,
-        random_state: int | np.random.Generator | None = None,
-    ) -> None:
-        self.n_inducing = n_inducing
-        self.kernel = kernel
-        self.noise_floor = noise_floor
-        self.method = method
-        self.max_iter = max_iter
-        self.hyper_subset = hyper_subset
-        self.n_steps = n_steps
-        self.batch_size = batch_size
-        self.lr = lr
-        self.tol = tol
-        self.prior_center = prior_center
-        self.prior_width = prior_width
-        self.warm_max_iter = warm_max_iter
-        self.random_state = random_state
+    n_inducing: int = 128
+    kernel: str = "matern52"
+    noise_floor: float = 1e-4
+    method: str = "sgpr"
+    max_iter: int = 30
+    hyper_subset: int = 500
+    n_steps: int = 600
+    batch_size: int = 256
+    lr: float = 0.03
+    tol: float = 1e-4
+    prior_center: dict[str, Any] | None = field(
+        default=None, metadata={"json": center_json}
+    )
+    prior_width: float = 0.5
+    warm_max_iter: int = 20
+    random_state: int | np.random.Generator | None = None
 
     @property
     def min_samples(self) -> int:
@@ -369,48 +162,25 @@ class SparseGPExpert(Expert):
         return 10
 
     def _check_params(self) -> None:
-        if self.kernel not in _KERNELS:
-            raise ValueError(f"kernel must be one of {_KERNELS}, got {self.kernel!r}")
-        if int(self.n_inducing) < 1:
-            raise ValueError(f"n_inducing must be >= 1, got {self.n_inducing!r}")
-        if not self.noise_floor > 0:
-            raise ValueError(f"noise_floor must be positive, got {self.noise_floor!r}")
-        if int(self.n_steps) < 1:
-            raise ValueError(f"n_steps must be >= 1, got {self.n_steps!r}")
-        if int(self.batch_size) < 1:
-            raise ValueError(f"batch_size must be >= 1, got {self.batch_size!r}")
-        if not self.lr > 0:
-            raise ValueError(f"lr must be positive, got {self.lr!r}")
+        check_gp_params(self)
+        check_at_least("n_inducing", self.n_inducing, 1)
+        check_at_least("n_steps", self.n_steps, 1)
+        check_at_least("batch_size", self.batch_size, 1)
+        check_positive("lr", self.lr)
         if self.method not in _METHODS:
             raise ValueError(f"method must be one of {_METHODS}, got {self.method!r}")
-        if int(self.max_iter) < 1:
-            raise ValueError(f"max_iter must be >= 1, got {self.max_iter!r}")
-        if int(self.hyper_subset) < self.min_samples:
-            raise ValueError(
-                f"hyper_subset must be >= {self.min_samples}, got {self.hyper_subset!r}"
-            )
         if not self.tol >= 0:
             raise ValueError(f"tol must be >= 0, got {self.tol!r}")
-        check_prior_center(self.prior_center, self.prior_width)
-        if int(self.warm_max_iter) < 1:
-            raise ValueError(f"warm_max_iter must be >= 1, got {self.warm_max_iter!r}")
 
     def hyperparameters(self) -> dict[str, Any]:
         """Fitted lengthscales (d,), outputscale and noise, in the units of y."""
         self._check_fitted()
         c = self._np
-        return {
-            "lengthscale": [float(v) for v in c["lengthscale"]],
-            "outputscale": c["outputscale"] * self.y_scale_**2,
-            "noise": float(self.noise_),
-        }
+        return hyperparameter_dict(
+            c["lengthscale"], c["outputscale"], self.y_scale_, self.noise_
+        )
 
-    def fit(
-        self,
-        X: npt.ArrayLike,
-        y: npt.ArrayLike,
-        sample_weight: npt.ArrayLike | None = None,
-    ) -> Self:
+    def _fit(self, Xa: np.ndarray, ya: np.ndarray, w: np.ndarray) -> None:
         """Fit by the collapsed bound (``"sgpr"``) or the stochastic ELBO.
 
         ``sample_weight`` w_i sets the noise of row i to σ²·w̄/w_i; rows with
@@ -419,11 +189,7 @@ class SparseGPExpert(Expert):
         import torch
         from sklearn.cluster import KMeans
 
-        self._check_params()
-        Xa, ya, w = check_training_data(X, y, sample_weight)
-        keep = w >= MIN_WEIGHT
-        self._check_min_samples(np.where(keep, w, 0.0))
-        Xk, yk, wk = Xa[keep], ya[keep], w[keep]
+        Xk, yk, wk = self._kept_rows(Xa, ya, w)
         n = Xk.shape[0]
         self.y_mean_, self.y_scale_ = weighted_standardisation(yk, wk)
         seed = torch_seed(self.random_state)
@@ -438,32 +204,41 @@ class SparseGPExpert(Expert):
         km.fit(Xk[sub], sample_weight=wk[sub])
         inducing = torch.as_tensor(km.cluster_centers_, dtype=torch.float64)
         kc, nc = standardised_center(self.prior_center, self.y_scale_)
-        train_x = torch.as_tensor(Xk)
-        train_z = torch.as_tensor((yk - self.y_mean_) / self.y_scale_)
-        train_w = torch.as_tensor(wk / wk.mean())
+        train_x, train_z, train_w = training_tensors(
+            Xk, yk, wk, self.y_mean_, self.y_scale_
+        )
         # gpytorch jitters the initial variational mean with the global torch
         # RNG: seed it, inside fork_rng so the caller's stream is untouched.
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             lik = weighted_likelihood(float(self.noise_floor), nc, self.prior_width)
-            model = _svgp_model(inducing, self.kernel, kc, self.prior_width)
+            model = svgp_model(inducing, self.kernel, kc, self.prior_width)
             model.train()
             lik.train()
             if self.method == "sgpr":
                 s_ = torch.as_tensor(sub)
-                iters = _iterations(
+                iters = prior_iterations(
                     self.max_iter, self.warm_max_iter, self.prior_center
                 )
-                trace = _fit_sgpr(
+                trace = fit_sgpr(
                     model, lik, train_x[s_], train_z[s_], train_w[s_], iters
                 )
-                _set_optimal_q(model, lik, train_x, train_z, train_w)
+                set_optimal_q(model, lik, train_x, train_z, train_w)
             else:
-                trace = _fit_svgp(self, model, lik, train_x, train_z, train_w, seed)
+                trace = fit_svgp(
+                    model,
+                    lik,
+                    train_x,
+                    train_z,
+                    train_w,
+                    seed=seed,
+                    lr=self.lr,
+                    batch_size=self.batch_size,
+                    n_steps=self.n_steps,
+                    tol=self.tol,
+                )
         self.elbo_ = trace
         self._set_fitted(model, lik)
-        self.n_features_in_ = Xa.shape[1]
-        return self
 
     def _set_fitted(self, model: Any, lik: Any) -> None:
         model.eval()
@@ -480,15 +255,12 @@ class SparseGPExpert(Expert):
 
     def _set_numpy_cache(self) -> None:
         """Cache what the numpy predictive needs (see the module docstring)."""
-        import gpytorch
         import torch
         from linear_operator.utils.cholesky import psd_safe_cholesky
 
         model, strategy = self.model_, self.model_.variational_strategy
         kern = model.covar_module
-        jitter = strategy.jitter_val
-        if jitter is None:
-            jitter = gpytorch.settings.variational_cholesky_jitter.value(torch.float64)
+        jitter = variational_jitter(strategy)
         Z = self.inducing_points_
         lengthscale = kern.base_kernel.lengthscale.detach().numpy().ravel().copy()
         outputscale = float(kern.outputscale.reshape(()))
@@ -507,7 +279,7 @@ class SparseGPExpert(Expert):
             "inducing": Z,
             "lengthscale": lengthscale,
             "outputscale": outputscale,
-            "jitter": float(jitter),
+            "jitter": jitter,
             "L_inv_T": L_inv_T,
             "m": m,
             "S": S,
@@ -578,38 +350,11 @@ class SparseGPExpert(Expert):
             variances.append(self.y_scale_**2 * var_z)
         return np.concatenate(means), np.concatenate(variances)
 
-    def get_params(self) -> dict[str, Any]:
-        """Constructor arguments, JSON-safe (random_state is not kept)."""
-        return {
-            "n_inducing": int(self.n_inducing),
-            "kernel": self.kernel,
-            "noise_floor": float(self.noise_floor),
-            "method": self.method,
-            "max_iter": int(self.max_iter),
-            "hyper_subset": int(self.hyper_subset),
-            "n_steps": int(self.n_steps),
-            "batch_size": int(self.batch_size),
-            "lr": float(self.lr),
-            "tol": float(self.tol),
-            "prior_center": _center_json(self.prior_center),
-            "prior_width": float(self.prior_width),
-            "warm_max_iter": int(self.warm_max_iter),
-        }
-
     def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """(meta, arrays): model and likelihood parameters."""
         self._check_fitted()
-        meta = {
-            "expert": self.name,
-            "state_version": STATE_VERSION,
-            "params": self.get_params(),
-            "n_features_in": int(self.n_features_in_),
-            "fitted": {
-                "y_mean": self.y_mean_,
-                "y_scale": self.y_scale_,
-                "elbo": list(self.elbo_),
-            },
-        }
+        fitted = self._scaling_meta(elbo=list(self.elbo_))
+        meta = self._state_meta(n_features_in=int(self.n_features_in_), fitted=fitted)
         arrays = state_dict_to_arrays(self.model_.state_dict(), "model:")
         arrays.update(state_dict_to_arrays(self.likelihood_.state_dict(), "lik:"))
         return meta, arrays
@@ -619,17 +364,16 @@ class SparseGPExpert(Expert):
         """Rebuild the fitted sparse GP from :meth:`get_state`'s output."""
         import torch
 
-        check_state(meta, cls.name)
-        self = cls(**meta["params"])
+        self = cls._unfitted_from(meta)
         d = int(meta["n_features_in"])
         f = meta["fitted"]
-        self.y_mean_, self.y_scale_ = float(f["y_mean"]), float(f["y_scale"])
+        self._set_scaling(f)
         self.elbo_ = [float(v) for v in f["elbo"]]
         key = "model:variational_strategy.inducing_points"
         if key not in arrays or np.ndim(arrays[key]) != 2 or arrays[key].shape[1] != d:
             raise ValueError("sparse_gp expert state: inducing points missing or wrong")
         kc, nc = standardised_center(self.prior_center, self.y_scale_)
-        model = _svgp_model(
+        model = svgp_model(
             torch.as_tensor(np.array(arrays[key])), self.kernel, kc, self.prior_width
         )
         model.load_state_dict(arrays_to_state_dict(arrays, "model:"), strict=True)
