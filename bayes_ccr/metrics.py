@@ -33,6 +33,7 @@ __all__ = [
     "mean_width",
     "n_switches",
     "peak_power",
+    "pit_bins",
     "pit_gaussian",
     "pit_mixture",
     "pit_uniformity",
@@ -286,13 +287,21 @@ def pit_mixture(
     return np.sum(w * special.ndtr((y[:, None] - m) / np.sqrt(v)), axis=1)
 
 
+def pit_bins(n: int) -> int:
+    """Bins of a PIT histogram of n values: about n/20, at least 5, at most 20.
+
+    So that every bin expects 20 or more values (the chi-square rule of thumb).
+    """
+    return int(np.clip(int(n) // 20, 5, 20))
+
+
 def pit_uniformity(
     pit: npt.ArrayLike, n_bins: int | None = None
 ) -> tuple[float, float]:
     """Chi-square test of PIT values against U(0, 1).
 
-    Returns ``(statistic, p_value)``. The number of bins defaults to about
-    n/20 (at least 5, at most 20) so every bin expects 20 or more values.
+    Returns ``(statistic, p_value)``. The number of bins defaults to
+    :func:`pit_bins`.
     """
     p = np.asarray(pit, dtype=float).ravel()
     if p.size < 25:
@@ -302,7 +311,7 @@ def pit_uniformity(
     if np.any((p < 0) | (p > 1)) or not np.all(np.isfinite(p)):
         raise ValueError("PIT values must lie in [0, 1]")
     if n_bins is None:
-        n_bins = int(np.clip(p.size // 20, 5, 20))
+        n_bins = pit_bins(p.size)
     counts, _ = np.histogram(p, bins=n_bins, range=(0.0, 1.0))
     res = stats.chisquare(counts)
     return float(res.statistic), float(res.pvalue)
@@ -343,18 +352,8 @@ def _integrate(values: np.ndarray, step_hours: float, rule: str) -> float:
     raise ValueError(f"rule must be 'hold' or 'trapezoid', got {rule!r}")
 
 
-def tdis_tot(
-    temperature: npt.ArrayLike,
-    lower: npt.ArrayLike,
-    upper: npt.ArrayLike,
-    step_hours: float,
-) -> float:
-    """Thermal discomfort in K·h, BOPTEST's ``tdis_tot`` for one zone.
-
-    The trapezoidal integral of the deviation below ``lower`` and above
-    ``upper`` (the same as :func:`kelvin_hours`).
-    """
-    return kelvin_hours(temperature, lower, upper, step_hours)
+#: Thermal discomfort in K·h for one zone: BOPTEST's name for :func:`kelvin_hours`.
+tdis_tot = kelvin_hours
 
 
 def ener_tot(

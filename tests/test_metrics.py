@@ -115,6 +115,9 @@ def test_pit_and_uniformity_with_negative_control():
     np.testing.assert_allclose(pm, good[:5])
     with pytest.raises(ValueError, match="at least 25"):
         m.pit_uniformity(good[:10])
+    # Bins: n/20, clipped to [5, 20]; the default of the test is that rule.
+    assert [m.pit_bins(n) for n in (25, 100, 150, 400, 2000)] == [5, 5, 7, 20, 20]
+    assert m.pit_uniformity(good) == m.pit_uniformity(good, n_bins=m.pit_bins(2000))
 
 
 def test_mixture_input_validation():
