@@ -20,6 +20,7 @@ CRPS are those of its uncalibrated ``base``, and the summary says so under
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -28,6 +29,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from bayes_ccr.jsonsafe import jsonable
 from bayes_ccr.metrics import coverage, interval_score, mean_width, pit_uniformity
 
 __all__ = [
@@ -245,7 +247,6 @@ def write_calibration_report(
     dict
         The summary written to ``calibration.json`` (with ``files``).
     """
-    from bayes_ccr.commands.common import write_json
     from bayes_ccr.report.figures import plot_pit, plot_reliability
 
     out = Path(out)
@@ -267,5 +268,7 @@ def write_calibration_report(
         "files": ["calibration.json", "reliability.png", "pit.png", "calibration.md"],
         **dict(extra or {}),
     }
-    write_json(out / "calibration.json", summary)
+    # NaN/inf as null, as every results file the toolkit writes.
+    text = json.dumps(jsonable(summary), indent=2, allow_nan=False)
+    (out / "calibration.json").write_text(text, encoding="utf-8")
     return summary

@@ -59,3 +59,17 @@ def step_mixture(step_data):  # type: ignore[no-untyped-def]
     return BayesianCCR(
         gate="xgboost", expert="gp", n_clusters=2, random_state=seeded(0)
     ).fit(*step_data["train"])
+
+
+@pytest.fixture
+def gshp_year1(gshp_path):  # type: ignore[no-untyped-def]
+    """GSHP.csv's first year, (X, y) in time order: only the weather-distinct
+    rows (year 2 repeats year 1's weather, so it would leak into a test block),
+    at most 365 days."""
+    from bayes_ccr.data import distinct_prefix, load_csv
+
+    ds = load_csv(gshp_path, target="Zone Mean Air Temperature")
+    X_all, y_all = ds.to_numpy()
+    weather = ds.frame[[c for c in ds.inputs if not c.startswith("GSHP")]]
+    n1 = min(distinct_prefix(weather.to_numpy()), 365)
+    return X_all[:n1], y_all[:n1]

@@ -260,7 +260,7 @@ def test_emulator_sparse_gp_dynamic_model_coverage(emulator_split, capsys) -> No
 
 # ----------------------------------------------------------------- GSHP.csv
 @pytest.mark.slow
-def test_gshp_blocked_split_coverage_is_reported(gshp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+def test_gshp_blocked_split_coverage_is_reported(gshp_year1, capsys) -> None:  # type: ignore[no-untyped-def]
     """Static CCR (paper map) on GSHP.csv, 5 contiguous folds inside year 1.
 
     Only the weather-distinct first year is used (README: year 2 repeats year
@@ -271,13 +271,10 @@ def test_gshp_blocked_split_coverage_is_reported(gshp_path, capsys) -> None:  # 
     pooled 90 % coverage, which is checked.  Measured (poly degree 2, xgboost gate, 2 clusters):
     pooled 90 % coverage 0.74 without and 0.855 with blocked-CV calibration.
     """
-    from bayes_ccr.data import blocked_splits, distinct_prefix, load_csv
+    from bayes_ccr.data import blocked_splits
 
-    ds = load_csv(gshp_path, target="Zone Mean Air Temperature")
-    X_all, y_all = ds.to_numpy()
-    weather = ds.frame[[c for c in ds.inputs if not c.startswith("GSHP")]]
-    n1 = min(distinct_prefix(weather.to_numpy()), 365)
-    X, y = X_all[:n1], y_all[:n1]
+    X, y = gshp_year1
+    n1 = len(y)
     pooled: dict[str, list] = {"none": [], "blocked_cv": []}
     scales: dict[str, list[float]] = {"none": [], "blocked_cv": []}
     lines = []

@@ -303,22 +303,15 @@ def test_lead_time_intervals_from_records() -> None:
 
 
 @pytest.mark.slow
-def test_gshp_conformal_on_a_later_block_is_reported(gshp_path, capsys) -> None:  # type: ignore[no-untyped-def]
+def test_gshp_conformal_on_a_later_block_is_reported(gshp_year1, capsys) -> None:  # type: ignore[no-untyped-def]
     """GSHP.csv year 1 in time order: train on days 0-218, calibrate on 222-291,
     test on 295-364 (gaps of 3 days).  Blocks in time are not exchangeable
     (seasons), so the conformal guarantee does not apply and nothing about the
     level is asserted; the coverage and width before/after are printed."""
-    import warnings
-
     from bayes_ccr.ccr import BayesianCCR
-    from bayes_ccr.data import distinct_prefix, load_csv
 
-    ds = load_csv(gshp_path, target="Zone Mean Air Temperature")
-    X_all, y_all = ds.to_numpy()
-    weather = ds.frame[[c for c in ds.inputs if not c.startswith("GSHP")]]
-    n1 = min(distinct_prefix(weather.to_numpy()), 365)
-    X, y = X_all[:n1], y_all[:n1]
-    tr, cal, te = slice(0, 219), slice(222, 292), slice(295, n1)
+    X, y = gshp_year1
+    tr, cal, te = slice(0, 219), slice(222, 292), slice(295, len(y))
     est = BayesianCCR(
         gate="xgboost",
         expert="poly",
