@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import contextlib
 import warnings
-from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -12,6 +10,7 @@ import numpy.typing as npt
 
 from inference.errors import NonFiniteForwardError, NonFiniteForwardWarning
 from inference.problem import InverseProblem
+from inference.threads import blas_limit as blas_limit  # re-exported for the methods
 
 Array = npt.NDArray[np.floating[Any]]
 SeedLike = int | np.random.Generator | None
@@ -25,23 +24,6 @@ def as_rng(seed: SeedLike) -> tuple[np.random.Generator, int | None]:
         raise TypeError(f"seed must be an int, a numpy Generator or None; got {seed!r}")
     record = int(seed) if isinstance(seed, int | np.integer) else None
     return np.random.default_rng(seed), record
-
-
-@contextlib.contextmanager
-def blas_limit(threads: int | None) -> Iterator[None]:
-    """Limit BLAS threads (``None`` leaves them as they are).
-
-    Small dense ensemble algebra was measured tens of times slower with multithreaded
-    BLAS on a 2-core machine than single-threaded, hence the default of 1 in the
-    smoothers.
-    """
-    if threads is None:
-        yield
-        return
-    from threadpoolctl import threadpool_limits
-
-    with threadpool_limits(limits=int(threads), user_api="blas"):
-        yield
 
 
 def nonfinite_rows(y: Array) -> npt.NDArray[np.int_]:

@@ -29,6 +29,7 @@ import typer
 
 from bayes_ccr.commands.progress import Progress  # terminal vs log output
 from bayes_ccr.jsonsafe import jsonable
+from inference.threads import pin_threads
 
 __all__ = [
     "ConfigOption",
@@ -69,18 +70,13 @@ def fail(message: str) -> NoReturn:
     raise typer.Exit(code=2)
 
 
-def limit_threads(n: int | None = None) -> None:
-    """Pin torch and BLAS to ``n`` threads (default 1, or $BAYES_CCR_THREADS).
+def limit_threads() -> None:
+    """Pin torch and BLAS to $BAYES_CCR_THREADS threads (default 1).
 
-    Small dense algebra (ensemble updates, 100-row GP predictions) was measured
-    tens of times slower with several threads on 2 shared cores.
+    Small dense algebra was measured tens of times slower with several threads
+    on 2 shared cores (see :mod:`inference.threads`).
     """
-    n = int(os.environ.get("BAYES_CCR_THREADS", "1")) if n is None else n
-    import torch
-    from threadpoolctl import threadpool_limits
-
-    torch.set_num_threads(n)
-    threadpool_limits(n)
+    pin_threads(int(os.environ.get("BAYES_CCR_THREADS", "1")))
 
 
 # --- option checks (each fails with the option's name) -----------------------
