@@ -241,9 +241,8 @@ def _check_resumable(out: Path) -> None:
     edited into another shape would otherwise fail deep inside the run.
     """
     import json
-    import math
 
-    from bayes_ccr.fleet.run import FLEET_METRICS
+    from bayes_ccr.fleet.results import result_problem
 
     for path in sorted((out / "houses").glob("*/*/results.json")):
         try:
@@ -253,22 +252,7 @@ def _check_resumable(out: Path) -> None:
                 f"{path}: not valid JSON ({exc}); delete it or pass --no-resume "
                 "to run that house again"
             )
-        info = data.get("run_info") if isinstance(data, dict) else None
-        bad = None
-        if not isinstance(data, dict):
-            bad = f"holds a JSON {type(data).__name__}, not an object"
-        elif not isinstance(info, dict) or not isinstance(info.get("task"), dict):
-            bad = "has no run_info.task object"
-        else:
-            for key in FLEET_METRICS:
-                v = data.get(key)
-                if v is not None and (
-                    isinstance(v, bool)
-                    or not isinstance(v, int | float)
-                    or not math.isfinite(v)
-                ):
-                    bad = f"{key} is {v!r}, not a number"
-                    break
+        bad = result_problem(data)
         if bad:
             fail(
                 f"{path} is not a result a fleet run wrote ({bad}); delete it or "

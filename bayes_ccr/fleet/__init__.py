@@ -5,24 +5,26 @@
   per-house ``SeedSequence``.
 * :func:`make_engine`: the ``--scheduler`` switch (``none``, ``local``, an
   address) -> :class:`SerialEngine` or :class:`DaskEngine`, with thread
-  pinning and retry-once per task; :meth:`Engine.map` also drives SBC sweeps
-  (``inference.sbc(..., mapper=engine.map)``) and experiment repetitions.
+  pinning and retry-once per task (dask's own retries on a cluster);
+  :meth:`Engine.map` also drives SBC sweeps (``inference.sbc(...,
+  mapper=engine.map)``) and experiment repetitions.
 * :func:`run_fleet`: every house × controller in closed loop, resumable,
   writing per-task results, ``fleet.json`` (:func:`summarize`) and a report.
 """
 
-from bayes_ccr.fleet.engine import (
+from bayes_ccr.fleet.cluster import (
     DaskEngine,
+    make_engine,
+    parse_scheduler,
+    tune_malloc,
+)
+from bayes_ccr.fleet.engine import (
     Engine,
     Outcome,
     SerialEngine,
     TaskFailedError,
     available_cores,
-    make_engine,
-    parse_scheduler,
-    pin_threads,
     spawn_seeds,
-    tune_malloc,
 )
 from bayes_ccr.fleet.houses import (
     ASHP_SHARE,
@@ -33,18 +35,20 @@ from bayes_ccr.fleet.houses import (
     load_houses,
 )
 from bayes_ccr.fleet.report import write_fleet_report
-from bayes_ccr.fleet.run import (
+from bayes_ccr.fleet.results import (
     FLEET_METRICS,
     QUANTILES,
+    summarize,
+    write_task_result,
+)
+from bayes_ccr.fleet.run import run_fleet
+from bayes_ccr.fleet.tasks import (
     FleetConfig,
     HouseTask,
     fleet_tasks,
     run_closed_loop_task,
-    run_fleet,
     run_house,
-    summarize,
     task_seed,
-    write_task_result,
 )
 
 __all__ = [
@@ -67,7 +71,6 @@ __all__ = [
     "load_houses",
     "make_engine",
     "parse_scheduler",
-    "pin_threads",
     "run_closed_loop_task",
     "run_fleet",
     "run_house",

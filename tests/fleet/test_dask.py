@@ -215,6 +215,6 @@ def test_workers_reuse_heap_memory_for_temporaries(local2):
     (faults,) = local2.map(_faults_of_temporaries, [500])
     assert faults < 500 * 256 / 10
     flags = local2.client.run(
-        lambda: __import__("bayes_ccr.fleet.engine").fleet.engine._MALLOC_TUNED
+        lambda: __import__("bayes_ccr.fleet.cluster").fleet.cluster._MALLOC_TUNED
     )
     assert all(flags.values())

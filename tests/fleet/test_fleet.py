@@ -17,6 +17,7 @@ from bayes_ccr.fleet import (
     draw_houses,
     run_fleet,
 )
+from bayes_ccr.fleet.results import read_finished
 
 runner = CliRunner()
 
@@ -126,6 +127,27 @@ def test_resume_skips_finished_houses_and_reruns_the_rest(
     eng = counting_engine()
     run_fleet(houses, other, tmp_path, eng, resume=False, progress=False)
     assert len(eng.calls) == 3
+
+
+@pytest.mark.parametrize(
+    ("content", "says"),
+    [
+        ({"run_info": ["not", "an", "object"]}, "run_info is a JSON list"),
+        ({"run_info": {}, "energy_kwh": "12"}, "energy_kwh is '12', not a number"),
+        ([1, 2], "holds a JSON list, not an object"),
+    ],
+)
+def test_a_resume_from_python_names_the_file_and_key_it_cannot_read(
+    tmp_path, content, says
+):
+    path = tmp_path / "results.json"
+    path.write_text(json.dumps(content))
+    with pytest.raises(ValueError, match=rf"{path}.*\({says}"):
+        read_finished(path, {"house": "h0000"})
+    path.write_text("{not json")  # unreadable: the task is run again
+    assert read_finished(path, {"house": "h0000"}) is None
+    path.write_text(json.dumps({"run_info": {"task": {"house": "h0001"}}}))
+    assert read_finished(path, {"house": "h0000"}) is None  # another task
 
 
 def test_fleet_config_rejects_bad_options(fast_config):
