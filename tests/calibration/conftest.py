@@ -73,3 +73,23 @@ def gshp_year1(gshp_path):  # type: ignore[no-untyped-def]
     weather = ds.frame[[c for c in ds.inputs if not c.startswith("GSHP")]]
     n1 = min(distinct_prefix(weather.to_numpy()), 365)
     return X_all[:n1], y_all[:n1]
+
+
+def gshp_ccr(**params):  # type: ignore[no-untyped-def]
+    """The model the GSHP tests fit: xgboost gate, 2 clusters, quadratic experts."""
+    from bayes_ccr.ccr import BayesianCCR
+
+    return BayesianCCR(
+        gate="xgboost",
+        expert="poly",
+        n_clusters=2,
+        random_state=seeded(0),
+        expert_params={"degree": 2},
+        **params,
+    )
+
+
+@pytest.fixture
+def gshp_model():  # type: ignore[no-untyped-def]
+    """:func:`gshp_ccr`, as a factory of unfitted estimators."""
+    return gshp_ccr

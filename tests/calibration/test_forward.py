@@ -260,7 +260,9 @@ def test_emulator_sparse_gp_dynamic_model_coverage(emulator_split, capsys) -> No
 
 # ----------------------------------------------------------------- GSHP.csv
 @pytest.mark.slow
-def test_gshp_blocked_split_coverage_is_reported(gshp_year1, capsys) -> None:  # type: ignore[no-untyped-def]
+def test_gshp_blocked_split_coverage_is_reported(
+    gshp_year1, gshp_model, capsys
+) -> None:  # type: ignore[no-untyped-def]
     """Static CCR (paper map) on GSHP.csv, 5 contiguous folds inside year 1.
 
     Only the weather-distinct first year is used (README: year 2 repeats year
@@ -281,14 +283,7 @@ def test_gshp_blocked_split_coverage_is_reported(gshp_year1, capsys) -> None:  #
     for calib in pooled:
         cover = []
         for k, (tr, te) in enumerate(blocked_splits(n1, 5, gap=3)):
-            est = BayesianCCR(
-                gate="xgboost",
-                expert="poly",
-                n_clusters=2,
-                random_state=seeded(0),
-                expert_params={"degree": 2},
-                calibration=None if calib == "none" else calib,
-            )
+            est = gshp_model(calibration=None if calib == "none" else calib)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 est.fit(X[tr], y[tr])

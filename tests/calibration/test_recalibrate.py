@@ -303,22 +303,16 @@ def test_lead_time_intervals_from_records() -> None:
 
 
 @pytest.mark.slow
-def test_gshp_conformal_on_a_later_block_is_reported(gshp_year1, capsys) -> None:  # type: ignore[no-untyped-def]
+def test_gshp_conformal_on_a_later_block_is_reported(
+    gshp_year1, gshp_model, capsys
+) -> None:  # type: ignore[no-untyped-def]
     """GSHP.csv year 1 in time order: train on days 0-218, calibrate on 222-291,
     test on 295-364 (gaps of 3 days).  Blocks in time are not exchangeable
     (seasons), so the conformal guarantee does not apply and nothing about the
     level is asserted; the coverage and width before/after are printed."""
-    from bayes_ccr.ccr import BayesianCCR
-
     X, y = gshp_year1
     tr, cal, te = slice(0, 219), slice(222, 292), slice(295, len(y))
-    est = BayesianCCR(
-        gate="xgboost",
-        expert="poly",
-        n_clusters=2,
-        random_state=seeded(0),
-        expert_params={"degree": 2},
-    )
+    est = gshp_model()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         est.fit(X[tr], y[tr])
