@@ -36,7 +36,7 @@ from sklearn.utils.validation import check_is_fitted, validate_data
 
 from bayes_ccr.ccr.cluster import _seed_int
 from bayes_ccr.ccr.predictive import GaussianPredictive, MixturePredictive
-from bayes_ccr.data.scaling import MinMaxScaler
+from bayes_ccr.data.scaling import RangeScaler
 
 if TYPE_CHECKING:
     import numpy.typing as npt
@@ -78,7 +78,7 @@ class SingleExpertRegressor(RegressorMixin, BaseEstimator):
                 f"unknown expert {self.expert!r}; choose one of {sorted(EXPERTS)}"
             )
         Xa, ya = validate_data(self, X, y, y_numeric=True, dtype=np.float64)
-        self.scaler_ = MinMaxScaler().fit(Xa)
+        self.scaler_ = RangeScaler().fit(Xa)
         params = dict(self.expert_params or {})
         if self.random_state is not None:
             params.setdefault("random_state", _seed_int(self.random_state))

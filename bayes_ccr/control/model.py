@@ -127,7 +127,7 @@ class DynamicModel:
                 )
             return np.asarray(rng[0], dtype=float), np.asarray(rng[1], dtype=float)
         lo = np.asarray(scaler.min_, dtype=float)
-        return lo, lo + np.where(scaler.constant_, 0.0, scaler.scale_)
+        return lo, lo + np.where(scaler.constant_, 0.0, scaler.range_)
 
     def save(self, path: str | Path) -> Path:
         """Save into directory ``path``: the estimator's files plus ``dynamic.json``.

@@ -5,8 +5,12 @@ clustering, the target enters K-means scaled the same way and multiplied by a
 weight C, so the jumps in y dominate the cluster geometry: the paper uses
 C = 10·d (d = number of inputs) for clustering and C = 1 for regression.
 
-A constant column has no range; it is mapped to 0 (its scale is set to 1) so
+A constant column has no range; it is mapped to 0 (its range is set to 1) so
 nothing divides by zero, and ``inverse_transform`` still restores it exactly.
+
+:class:`RangeScaler` is not scikit-learn's ``MinMaxScaler``: its ``range_`` is
+max − min (scikit-learn's ``scale_`` is 1/range) and its ``min_`` the data
+minimum (scikit-learn's ``data_min_``).
 """
 
 from __future__ import annotations
@@ -17,27 +21,30 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["MinMaxScaler", "cluster_features", "cluster_weight"]
+__all__ = ["RangeScaler", "cluster_features", "cluster_weight"]
 
 
 @dataclass
-class MinMaxScaler:
-    """Per-column min-max scaling to [0, 1], invertible and serialisable.
+class RangeScaler:
+    """Per-column min-max scaling to [0, 1], z = (x - min_) / range_.
+
+    Invertible and serialisable.
 
     Attributes
     ----------
     min_ : ndarray of shape (n_features,)
-    scale_ : ndarray of shape (n_features,)
+        Training minimum of each column.
+    range_ : ndarray of shape (n_features,)
         max - min, or 1 where a column is constant.
     constant_ : ndarray of bool, shape (n_features,)
         Columns that had no range in the training data.
     """
 
     min_: np.ndarray | None = None
-    scale_: np.ndarray | None = None
+    range_: np.ndarray | None = None
     constant_: np.ndarray | None = None
 
-    def fit(self, X: npt.ArrayLike) -> MinMaxScaler:
+    def fit(self, X: npt.ArrayLike) -> RangeScaler:
         """Learn per-column minimum and range from ``X`` (n_samples, n_features)."""
         x = _as_2d(X)
         if x.shape[0] == 0:
@@ -48,21 +55,21 @@ class MinMaxScaler:
         rng = x.max(axis=0) - lo
         const = rng <= 1e-12 * np.maximum(1.0, np.abs(lo))
         self.min_ = lo
-        self.scale_ = np.where(const, 1.0, rng)
+        self.range_ = np.where(const, 1.0, rng)
         self.constant_ = const
         return self
 
     def _check(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        if self.min_ is None or self.scale_ is None:
+        if self.min_ is None or self.range_ is None:
             from sklearn.exceptions import NotFittedError
 
-            raise NotFittedError("MinMaxScaler is not fitted; call fit(X) first")
+            raise NotFittedError("RangeScaler is not fitted; call fit(X) first")
         if x.shape[1] != self.min_.shape[0]:
             raise ValueError(
                 f"X has {x.shape[1]} columns, the scaler was fitted on "
                 f"{self.min_.shape[0]}"
             )
-        return self.min_, self.scale_
+        return self.min_, self.range_
 
     def transform(self, X: npt.ArrayLike) -> np.ndarray:
         """Scale ``X``; values outside the training range map outside [0, 1]."""
@@ -81,19 +88,22 @@ class MinMaxScaler:
         return z * sc + lo
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain-data form for saving with a model (JSON-safe lists)."""
-        if self.min_ is None or self.scale_ is None or self.constant_ is None:
+        """Plain-data form for saving with a model (JSON-safe lists).
+
+        The range is stored under ``"scale"``, its name in saved models.
+        """
+        if self.min_ is None or self.range_ is None or self.constant_ is None:
             from sklearn.exceptions import NotFittedError
 
-            raise NotFittedError("MinMaxScaler is not fitted; call fit(X) first")
+            raise NotFittedError("RangeScaler is not fitted; call fit(X) first")
         return {
             "min": self.min_.tolist(),
-            "scale": self.scale_.tolist(),
+            "scale": self.range_.tolist(),
             "constant": self.constant_.tolist(),
         }
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> MinMaxScaler:
+    def from_dict(cls, data: dict[str, Any]) -> RangeScaler:
         """Rebuild a scaler saved by :meth:`to_dict`, validating its content."""
         try:
             lo = np.asarray(data["min"], dtype=float)
@@ -107,9 +117,9 @@ class MinMaxScaler:
             )
         if not np.all(np.isfinite(lo)) or not np.all(sc > 0):
             raise ValueError(
-                "invalid scaler data: non-finite min or non-positive scale"
+                "invalid scaler data: non-finite min or non-positive range"
             )
-        return cls(min_=lo, scale_=sc, constant_=const)
+        return cls(min_=lo, range_=sc, constant_=const)
 
 
 def cluster_weight(n_features: int) -> float:

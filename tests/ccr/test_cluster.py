@@ -6,13 +6,13 @@ import numpy as np
 import pytest
 
 from bayes_ccr.ccr.cluster import fit_clusters, merge_small_clusters
-from bayes_ccr.data.scaling import MinMaxScaler, cluster_features
+from bayes_ccr.data.scaling import RangeScaler, cluster_features
 from tests.seeds import seeded
 
 
 def _scaled(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     ys = (y - y.min()) / np.ptp(y)
-    return MinMaxScaler().fit_transform(X), ys
+    return RangeScaler().fit_transform(X), ys
 
 
 def test_silhouette_finds_two_regimes_of_a_step(step_train):

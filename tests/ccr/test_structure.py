@@ -18,11 +18,12 @@ import torch
 
 from bayes_ccr.ccr import BayesianCCR, MixturePredictive, SmallClusterWarning
 from bayes_ccr.ccr.cluster import fit_clusters
-from bayes_ccr.ccr.estimator import ExpertFitWarning, upgrade_params
+from bayes_ccr.ccr.estimator import ExpertFitWarning
 from bayes_ccr.ccr.experts import PolyExpert, make_expert
 from bayes_ccr.ccr.experts.gp_prior import weighted_likelihood
 from bayes_ccr.ccr.experts.kernels import kernel_numpy
 from bayes_ccr.ccr.experts.sparse_fit import set_optimal_q, svgp_model
+from bayes_ccr.ccr.legacy import upgrade_params
 from bayes_ccr.ccr.structure import conformal_scale, select, tempered
 from tests.seeds import seeded
 from tests.tolerance import z_crit

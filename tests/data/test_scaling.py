@@ -11,18 +11,18 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 from sklearn.exceptions import NotFittedError
 
-from bayes_ccr.data import MinMaxScaler, cluster_features, cluster_weight
+from bayes_ccr.data import RangeScaler, cluster_features, cluster_weight
 
 
 def test_known_values():
     X = np.array([[0.0, 10.0], [5.0, 20.0], [10.0, 30.0]])
-    z = MinMaxScaler().fit_transform(X)
+    z = RangeScaler().fit_transform(X)
     np.testing.assert_allclose(z, [[0, 0], [0.5, 0.5], [1, 1]])
 
 
 def test_constant_column_maps_to_zero_and_inverts():
     X = np.array([[3.0, 1.0], [3.0, 2.0], [3.0, 4.0]])
-    sc = MinMaxScaler().fit(X)
+    sc = RangeScaler().fit(X)
     z = sc.transform(X)
     assert np.all(z[:, 0] == 0.0)
     assert sc.constant_.tolist() == [True, False]
@@ -37,7 +37,7 @@ def test_constant_column_maps_to_zero_and_inverts():
     )
 )
 def test_round_trip_property(X):
-    sc = MinMaxScaler().fit(X)
+    sc = RangeScaler().fit(X)
     z = sc.transform(X)
     assert np.all(z >= -1e-9)
     assert np.all(z <= 1 + 1e-9)
@@ -47,23 +47,23 @@ def test_round_trip_property(X):
 def test_serialisation_round_trip():
     rng = np.random.default_rng(0)
     X = rng.normal(size=(30, 4))
-    sc = MinMaxScaler().fit(X)
-    again = MinMaxScaler.from_dict(json.loads(json.dumps(sc.to_dict())))
+    sc = RangeScaler().fit(X)
+    again = RangeScaler.from_dict(json.loads(json.dumps(sc.to_dict())))
     np.testing.assert_array_equal(again.transform(X), sc.transform(X))
 
 
 def test_bad_inputs():
     with pytest.raises(NotFittedError):
-        MinMaxScaler().transform(np.zeros((2, 2)))
+        RangeScaler().transform(np.zeros((2, 2)))
     with pytest.raises(ValueError, match="NaN"):
-        MinMaxScaler().fit(np.array([[1.0], [np.nan]]))
-    sc = MinMaxScaler().fit(np.zeros((3, 2)) + np.arange(3)[:, None])
+        RangeScaler().fit(np.array([[1.0], [np.nan]]))
+    sc = RangeScaler().fit(np.zeros((3, 2)) + np.arange(3)[:, None])
     with pytest.raises(ValueError, match="3 columns, the scaler was fitted on 2"):
         sc.transform(np.zeros((1, 3)))
     with pytest.raises(ValueError, match="invalid scaler data"):
-        MinMaxScaler.from_dict({"min": [0.0], "scale": [0.0], "constant": [False]})
+        RangeScaler.from_dict({"min": [0.0], "scale": [0.0], "constant": [False]})
     with pytest.raises(ValueError, match="invalid scaler data"):
-        MinMaxScaler.from_dict({"min": [0.0]})
+        RangeScaler.from_dict({"min": [0.0]})
 
 
 def test_cluster_features_weight():
