@@ -88,7 +88,58 @@ def _row_index(key: Any) -> Any:
     return key
 
 
-class GaussianPredictive:
+class _RowPredictive:
+    """What both predictive classes share: moments, row checks, intervals."""
+
+    _mean: np.ndarray
+    _var: np.ndarray
+
+    @property
+    def mean(self) -> np.ndarray:
+        """Predictive means, shape (n,)."""
+        return self._mean
+
+    @property
+    def var(self) -> np.ndarray:
+        """Predictive variances (with observation noise), shape (n,)."""
+        return self._var
+
+    @property
+    def std(self) -> np.ndarray:
+        """Predictive standard deviations, shape (n,)."""
+        return np.sqrt(self._var)
+
+    def __len__(self) -> int:
+        return int(self._mean.shape[0])
+
+    def _check_y(self, y: npt.ArrayLike, *, one_d: bool = False) -> np.ndarray:
+        ya = np.asarray(y, dtype=float)
+        if ya.ndim == 0 or ya.shape[-1] != len(self):
+            raise ValueError(
+                f"y must have a last axis of length {len(self)}, got {ya.shape}"
+            )
+        if one_d and ya.ndim != 1:
+            raise ValueError(f"y must be 1-D (n,), got shape {ya.shape}")
+        return ya
+
+    def quantile(self, q: npt.ArrayLike) -> np.ndarray:  # pragma: no cover
+        raise NotImplementedError
+
+    def interval(self, level: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
+        """Central interval of probability ``level``: (lower (n,), upper (n,))."""
+        lv = _check_level(level)
+        a = 0.5 * (1.0 - lv)
+        qs = self.quantile(np.array([a, 1.0 - a]))
+        return qs[0], qs[1]
+
+
+def _n_draws(n_draws: int) -> int:
+    if int(n_draws) != n_draws or n_draws < 1:
+        raise ValueError(f"n_draws must be a positive integer, got {n_draws}")
+    return int(n_draws)
+
+
+class GaussianPredictive(_RowPredictive):
     """Independent Gaussian predictive distributions N(mean_i, var_i), one a row.
 
     Predictive: ``var`` includes observation noise.
@@ -117,24 +168,6 @@ class GaussianPredictive:
         self._mean = m
         self._var = v
 
-    @property
-    def mean(self) -> np.ndarray:
-        """Predictive means, shape (n,)."""
-        return self._mean
-
-    @property
-    def var(self) -> np.ndarray:
-        """Predictive variances (with observation noise), shape (n,)."""
-        return self._var
-
-    @property
-    def std(self) -> np.ndarray:
-        """Predictive standard deviations, shape (n,)."""
-        return np.sqrt(self._var)
-
-    def __len__(self) -> int:
-        return int(self._mean.shape[0])
-
     def __getitem__(self, key: Any) -> GaussianPredictive:
         k = _row_index(key)
         return GaussianPredictive(self._mean[k], self._var[k])
@@ -142,26 +175,12 @@ class GaussianPredictive:
     def __repr__(self) -> str:
         return f"GaussianPredictive(n={len(self)})"
 
-    def _check_y(self, y: npt.ArrayLike) -> np.ndarray:
-        ya = np.asarray(y, dtype=float)
-        if ya.ndim == 0 or ya.shape[-1] != len(self):
-            raise ValueError(
-                f"y must have a last axis of length {len(self)}, got {ya.shape}"
-            )
-        return ya
-
     def quantile(self, q: npt.ArrayLike) -> np.ndarray:
         """Quantiles: q float -> (n,); q 1-D of length k -> (k, n)."""
         qa, scalar = _check_q(q)
         z = special.ndtri(np.atleast_1d(qa))[:, None]
         out = self._mean[None, :] + z * self.std[None, :]
         return out[0] if scalar else out
-
-    def interval(self, level: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
-        """Central interval of probability ``level``: (lower (n,), upper (n,))."""
-        lv = _check_level(level)
-        a = 0.5 * (1.0 - lv)
-        return self.quantile(a), self.quantile(1.0 - a)
 
     def cdf(self, y: npt.ArrayLike) -> np.ndarray:
         """P(Y <= y) for y of shape (..., n)."""
@@ -179,17 +198,13 @@ class GaussianPredictive:
         self, n_draws: int, seed: int | np.random.Generator | None = None
     ) -> np.ndarray:
         """Draws from the predictive, shape (n_draws, n)."""
-        if int(n_draws) != n_draws or n_draws < 1:
-            raise ValueError(f"n_draws must be a positive integer, got {n_draws}")
         rng = _as_rng(seed)
-        z = rng.standard_normal((int(n_draws), len(self)))
+        z = rng.standard_normal((_n_draws(n_draws), len(self)))
         return self._mean + z * self.std
 
     def crps(self, y: npt.ArrayLike) -> np.ndarray:
         """CRPS at y (n,), closed form (:func:`bayes_ccr.metrics.crps_gaussian`)."""
-        ya = self._check_y(y)
-        if ya.ndim != 1:
-            raise ValueError(f"y must be 1-D (n,), got shape {ya.shape}")
+        ya = self._check_y(y, one_d=True)
         return crps_gaussian(ya, self._mean, self.std)
 
     def to_gaussian(self) -> GaussianPredictive:
@@ -197,7 +212,7 @@ class GaussianPredictive:
         return self
 
 
-class MixturePredictive:
+class MixturePredictive(_RowPredictive):
     """Gaussian-mixture predictive distributions, one mixture a row.
 
     p(y_i) = Σ_l w_il N(y_i; μ_il, σ²_il). Predictive: the component
@@ -279,38 +294,12 @@ class MixturePredictive:
         """Number of mixture components."""
         return int(self._w.shape[1])
 
-    @property
-    def mean(self) -> np.ndarray:
-        """Mixture means, shape (n,)."""
-        return self._mean
-
-    @property
-    def var(self) -> np.ndarray:
-        """Mixture variances (law of total variance), shape (n,)."""
-        return self._var
-
-    @property
-    def std(self) -> np.ndarray:
-        """Mixture standard deviations, shape (n,)."""
-        return np.sqrt(self._var)
-
-    def __len__(self) -> int:
-        return int(self._w.shape[0])
-
     def __getitem__(self, key: Any) -> MixturePredictive:
         k = _row_index(key)
         return MixturePredictive(self._w[k], self._m[k], self._v[k])
 
     def __repr__(self) -> str:
         return f"MixturePredictive(n={len(self)}, n_components={self.n_components})"
-
-    def _check_y(self, y: npt.ArrayLike) -> np.ndarray:
-        ya = np.asarray(y, dtype=float)
-        if ya.ndim == 0 or ya.shape[-1] != len(self):
-            raise ValueError(
-                f"y must have a last axis of length {len(self)}, got {ya.shape}"
-            )
-        return ya
 
     def cdf(self, y: npt.ArrayLike) -> np.ndarray:
         """P(Y <= y) = Σ_l w_l Φ((y - μ_l)/σ_l) for y of shape (..., n)."""
@@ -368,21 +357,12 @@ class MixturePredictive:
                 break
         return x[0] if scalar else x
 
-    def interval(self, level: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
-        """Central interval of probability ``level``: (lower (n,), upper (n,))."""
-        lv = _check_level(level)
-        a = 0.5 * (1.0 - lv)
-        qs = self.quantile(np.array([a, 1.0 - a]))
-        return qs[0], qs[1]
-
     def sample(
         self, n_draws: int, seed: int | np.random.Generator | None = None
     ) -> np.ndarray:
         """Draws from the mixtures, shape (n_draws, n): component, then Gaussian."""
-        if int(n_draws) != n_draws or n_draws < 1:
-            raise ValueError(f"n_draws must be a positive integer, got {n_draws}")
+        nd = _n_draws(n_draws)
         rng = _as_rng(seed)
-        nd = int(n_draws)
         cum = np.cumsum(self._w, axis=1)
         u = rng.random((nd, len(self)))
         # Component index = number of cumulative weights below u (inverse CDF).
@@ -394,9 +374,7 @@ class MixturePredictive:
 
     def crps(self, y: npt.ArrayLike) -> np.ndarray:
         """CRPS at y (n,), closed form (:func:`bayes_ccr.metrics.crps_mixture`)."""
-        ya = self._check_y(y)
-        if ya.ndim != 1:
-            raise ValueError(f"y must be 1-D (n,), got shape {ya.shape}")
+        ya = self._check_y(y, one_d=True)
         return crps_mixture(ya, self._w, self._m, self._v)
 
     def to_gaussian(self) -> GaussianPredictive:
