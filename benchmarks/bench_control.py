@@ -22,11 +22,8 @@ import pandas as pd
 @functools.cache
 def _fitted():
     """One model and forecaster for every problem of the benchmark."""
-    from bayes_ccr.control.closed_loop import (
-        fit_default_model,
-        make_forecast_source,
-        with_previous_year,
-    )
+    from bayes_ccr.control.closed_loop import fit_default_model
+    from bayes_ccr.control.sources import make_forecast_source, with_previous_year
     from bayes_ccr.data.weather import load_weather
     from bayes_ccr.plant.generator import generate_dataset
 
@@ -39,33 +36,38 @@ def _fitted():
     return model, past.set_index("time"), src, origin
 
 
-def _problem(
-    horizon: int, blocking: int, setpoint_offset: float = 0.0, guard: float = 0.0
-):
-    from bayes_ccr.control.mpc import MPCSettings, problem_at
-    from bayes_ccr.control.problem import ControlWeights
-    from bayes_ccr.plant import Scenario
+def fitted_problem(settings, scenario):
+    """The problem at the benchmark's origin, from the fitted model's past."""
+    from bayes_ccr.control.mpc import problem_at
+    from bayes_ccr.control.records import CONTROL_STEP
 
     model, past, src, origin = _fitted()
     spec = model.spec
-    y = past[spec.target].to_numpy()[-spec.y_lags :]
-    u = past[list(spec.controls)].to_numpy()[-1 - spec.u_lags : -1]
+    return problem_at(
+        model,
+        src,
+        scenario,
+        origin=origin,
+        step=pd.Timedelta(CONTROL_STEP),
+        y_past=past[spec.target].to_numpy()[-spec.y_lags :],
+        u_past=past[list(spec.controls)].to_numpy()[-1 - spec.u_lags : -1],
+        bounds=(0.0, 1.5),
+        settings=settings,
+        rng=np.random.default_rng(0),
+    )
+
+
+def _problem(
+    horizon: int, blocking: int, setpoint_offset: float = 0.0, guard: float = 0.0
+):
+    from bayes_ccr.control import ControlWeights, MPCSettings
+    from bayes_ccr.plant import Scenario
+
     sc = Scenario(setpoint_day=21.0 + setpoint_offset, band_above=2.0)
     st = MPCSettings(
         horizon=horizon, blocking=blocking, weights=ControlWeights(guard=guard)
     )
-    return problem_at(
-        model,
-        src,
-        sc,
-        origin=origin,
-        step=pd.Timedelta("15min"),
-        y_past=y,
-        u_past=u,
-        bounds=(0.0, 1.5),
-        settings=st,
-        rng=np.random.default_rng(0),
-    ), model
+    return fitted_problem(st, sc), _fitted()[0]
 
 
 def main() -> None:

@@ -25,7 +25,6 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-import pandas as pd
 
 
 def _median_s(fn: Callable[[], Any], reps: int = 3) -> tuple[float, float]:
@@ -40,18 +39,11 @@ def _median_s(fn: Callable[[], Any], reps: int = 3) -> tuple[float, float]:
 
 
 def main() -> None:
-    from bayes_ccr.control.mpc import MPCSettings, problem_at
-    from bayes_ccr.control.planning import plan
-    from bayes_ccr.control.problem import ControlWeights
-    from bayes_ccr.control.risk import RiskSpec
+    from bayes_ccr.control import ControlWeights, MPCSettings, RiskSpec, plan
     from bayes_ccr.plant import Scenario
-    from benchmarks.bench_control import _fitted
+    from benchmarks.bench_control import fitted_problem
 
     warnings.simplefilter("ignore")
-    model, past, src, origin = _fitted()
-    spec = model.spec
-    y = past[spec.target].to_numpy()[-spec.y_lags :]
-    u = past[list(spec.controls)].to_numpy()[-1 - spec.u_lags : -1]
     risk = RiskSpec(epsilon=0.05, n_scenarios=12, sensor_noise_std=0.1)
     cases = {
         "mean rollout, LM-IES": (MPCSettings(), "lm_ies", {"n_members": 32}),
@@ -80,18 +72,7 @@ def main() -> None:
             )
 
             def one(st: MPCSettings = st, method: str = method, kw: dict = kw) -> Any:
-                prob = problem_at(
-                    model,
-                    src,
-                    Scenario(),
-                    origin=origin,
-                    step=pd.Timedelta("15min"),
-                    y_past=y,
-                    u_past=u,
-                    bounds=(0.0, 1.5),
-                    settings=st,
-                    rng=np.random.default_rng(0),
-                )
+                prob = fitted_problem(st, Scenario())
                 return plan(prob, method, seed=1, **kw)
 
             wall, cpu = _median_s(one)

@@ -205,8 +205,7 @@ def make_tasks(
 
 def _configs(task: CampaignTask) -> dict[str, Any]:
     """Controller label -> ClosedLoopConfig of one house-window."""
-    from bayes_ccr.control.closed_loop import ClosedLoopConfig
-    from bayes_ccr.control.problem import ControlWeights
+    from bayes_ccr.control import ClosedLoopConfig, ControlWeights
 
     s = task.settings
     h = task.house
@@ -333,6 +332,8 @@ def pooled_violation(
     The runs are independent house-windows, so their effective numbers of
     independent steps add up.
     """
+    from bayes_ccr.control.decisions import promise_check
+
     n = sum(r["violation"]["n_steps"] for r in runs)
     k = sum(r["violation"]["n_violations"] for r in runs)
     n_eff = sum(r["violation"]["n_eff"] for r in runs)
@@ -344,9 +345,7 @@ def pooled_violation(
         "epsilon": epsilon,
     }
     if epsilon is not None:
-        tol = max(0.02, 2 * math.sqrt(epsilon * (1 - epsilon) / max(n_eff, 1.0)))
-        out["tolerance"] = tol
-        out["calibrated"] = float(abs(freq - epsilon) <= tol)
+        out.update(promise_check(freq, epsilon, n_eff))
     return out
 
 
@@ -392,26 +391,20 @@ def targets(per: dict[str, Any]) -> list[dict[str, Any]]:
                 }
             )
     if risk in per and "ccr-mean" in per:
-        a = _get(per, risk, "discomfort_kh", "q90")
-        b = _get(per, "ccr-mean", "discomfort_kh", "q90")
-        out.append(
-            {
-                "target": f"{risk} 90th-pct K·h <= 0.5 x ccr-mean's",
-                "value": a,
-                "bound": 0.5 * b,
-                "met": bool(a <= 0.5 * b),
-            }
-        )
-        ea = _get(per, risk, "energy_kwh", "mean")
-        eb = _get(per, "ccr-mean", "energy_kwh", "mean")
-        out.append(
-            {
-                "target": f"{risk} mean energy <= 1.03 x ccr-mean's",
-                "value": ea,
-                "bound": 1.03 * eb,
-                "met": bool(ea <= 1.03 * eb),
-            }
-        )
+        for kpi, stat, what, factor in (
+            ("discomfort_kh", "q90", "90th-pct K·h", 0.5),
+            ("energy_kwh", "mean", "mean energy", 1.03),
+        ):
+            a = _get(per, risk, kpi, stat)
+            b = _get(per, "ccr-mean", kpi, stat)
+            out.append(
+                {
+                    "target": f"{risk} {what} <= {factor:g} x ccr-mean's",
+                    "value": a,
+                    "bound": factor * b,
+                    "met": bool(a <= factor * b),
+                }
+            )
     if risk in per and "oracle" in per:
         a = _get(per, risk, "total_cost", "median")
         b = _get(per, "oracle", "total_cost", "median")

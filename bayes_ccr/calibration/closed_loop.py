@@ -2,7 +2,7 @@
 
 At every control step the receding-horizon controller records central
 intervals of its planned room temperature ``k`` steps ahead (``lead{k}_lo90``
-...; :data:`bayes_ccr.control.mpc.LEAD_STEPS` = 1 step, 1 h, 6 h, 24 h at
+...; :data:`bayes_ccr.control.records.LEAD_STEPS` = 1 step, 1 h, 6 h, 24 h at
 15 min).  :func:`lead_coverage` scores them against what the plant's sensor
 then read, per lead and level.  :class:`LeadTimeConformal` recalibrates them
 with one conformal margin per lead, because the error of a k-step rollout grows
@@ -36,6 +36,12 @@ import numpy.typing as npt
 from bayes_ccr.calibration.conformal import check_y, conformal_margin
 from bayes_ccr.calibration.report import coverage_tolerance
 from bayes_ccr.ccr.predictive import _check_level
+from bayes_ccr.control.records import (
+    LEAD_LEVELS,
+    LEAD_STEPS,
+    interval_keys,
+    lead_minutes,
+)
 
 __all__ = [
     "LeadTimeConformal",
@@ -109,7 +115,7 @@ class LeadTimeConformal:
     def from_records(
         records: Sequence[Mapping[str, Any]],
         realised: npt.ArrayLike,
-        leads: Sequence[int] = (1, 4, 24, 96),
+        leads: Sequence[int] = LEAD_STEPS,
         level: float = 0.9,
     ) -> dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Intervals per lead from receding-horizon records (``CCRMPC.records``).
@@ -134,12 +140,12 @@ class LeadTimeConformal:
             record holds that lead.
         """
         y = np.asarray(realised, dtype=float)
-        tag = round(100 * _check_level(level))
+        _check_level(level)
         out = {}
         for k in leads:
             lo, hi, yy = [], [], []
             for i, rec in enumerate(records):
-                key_lo, key_hi = f"lead{k}_lo{tag}", f"lead{k}_hi{tag}"
+                key_lo, key_hi = interval_keys(k, level)
                 step = int(rec.get("k", i))
                 if key_lo not in rec or step + k >= y.size:
                     continue
@@ -185,8 +191,8 @@ def effective_sample_size(indicators: npt.ArrayLike, lead: int) -> float:
 def lead_coverage(
     records: Sequence[Mapping[str, Any]],
     realised: npt.ArrayLike,
-    leads: Sequence[int] = (1, 4, 24, 96),
-    levels: Sequence[float] = (0.5, 0.9),
+    leads: Sequence[int] = LEAD_STEPS,
+    levels: Sequence[float] = LEAD_LEVELS,
     z: float = 3.0,
 ) -> list[dict[str, Any]]:
     """Coverage of the controller's planned intervals per lead time and level.
@@ -226,7 +232,7 @@ def lead_coverage(
             rows.append(
                 {
                     "lead": int(lead),
-                    "minutes": 15 * int(lead),
+                    "minutes": lead_minutes(lead),
                     "level": float(level),
                     "n": int(hits.size),
                     "coverage": cov,

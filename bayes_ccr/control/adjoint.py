@@ -39,12 +39,14 @@ averages them into the others.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
 
 from bayes_ccr.control.lags import LagSpec
+from bayes_ccr.control.objective import NP, band_slope
+from bayes_ccr.control.risk import risk_vjp
 from bayes_ccr.control.rollout import (
     History,
     _check_innovations,
@@ -52,7 +54,10 @@ from bayes_ccr.control.rollout import (
     _plausible_range,
 )
 
-__all__ = ["MeanGradPredictor", "TorchMeanGrad", "rollout_mean_vjp"]
+if TYPE_CHECKING:
+    from bayes_ccr.control.problem import ControlProblem
+
+__all__ = ["MeanGradPredictor", "TorchMeanGrad", "problem_vjp", "rollout_mean_vjp"]
 
 
 class MeanGradPredictor(Protocol):
@@ -229,3 +234,98 @@ def rollout_mean_vjp(
         return gU
 
     return T, feats, vjp
+
+
+def problem_vjp(
+    problem: ControlProblem, theta: npt.ArrayLike, *, predictor: Any = None
+) -> tuple[np.ndarray, Callable[[npt.ArrayLike], np.ndarray]]:
+    """A control problem's residuals and their vector-Jacobian product.
+
+    What :meth:`~bayes_ccr.control.problem.ControlProblem.forward_vjp` returns
+    (see there). The slopes of the residual terms are those of
+    :mod:`bayes_ccr.control.objective` (relu'(0) = 0 and the energy term's
+    floor, as the torch path's); the risk rows' come from
+    :func:`bayes_ccr.control.risk.risk_vjp`.
+    """
+    pred = problem.lean_predictor() if predictor is None else predictor
+    if pred is None:
+        raise ValueError(
+            "forward_vjp needs a predictor with mean_and_grad: this model has "
+            "no lean form; use torch_forward (or pass predictor=)"
+        )
+    th = np.asarray(theta, dtype=float)
+    if th.ndim == 1:
+        th = th[None]
+    U = problem.expand(th)
+    spec, w = problem.spec, problem.weights
+    exog, innov, k = problem._rows(th.shape[0])
+    T_all, feats_all, roll_vjp = rollout_mean_vjp(
+        pred,
+        spec,
+        problem.hist,
+        exog,
+        np.repeat(U, k, axis=0) if k > 1 else U,
+        y_range=_plausible_range(problem.model, spec),
+        innovations=innov,
+    )
+    Y = np.asarray(problem._assemble(T_all, U, feats_all, th, NP))
+    # The plain terms act on the mean rows; the risk rows on the scenarios.
+    T, feats = T_all[0::k], feats_all[0::k]
+    layout = problem.plain_layout()
+    own = problem.residual_layout()
+    lo_t, hi_t = problem.band_path
+    # relu'(0) = 0 and clamp passes P = 0, as in torch.
+    band_dT = band_slope(T, lo_t, hi_t)
+    coef, sign, p_max = problem._energy_terms()
+    head = U.sum(-1) * sign + p_max * (sign < 0)
+    energy_slope = (
+        coef * sign * 0.5 / np.sqrt(np.maximum(head, 0.0) + 1e-12) * (head >= 0.0)
+    )
+    n, nb, C = th.shape[0], problem.n_blocks, spec.n_controls
+    E = spec.n_exogenous
+    if w.guard > 0:
+        glo, gspan = problem._guard_scale()
+        z = (feats[..., E:] - glo) / gspan
+        guard_slope = band_slope(z, 0.0, 1.0)
+        guard_slope *= np.sqrt(w.guard) / gspan
+
+    def vjp(G: npt.ArrayLike) -> np.ndarray:
+        g_own = np.asarray(G, dtype=float)
+        if g_own.shape != Y.shape:
+            raise ValueError(f"G must have shape {Y.shape}, got {g_own.shape}")
+        # The cotangent in the plain layout (zero where a term is dropped).
+        g = np.zeros((n, max(sl.stop for sl in layout.values())))
+        for name, sl in own.items():
+            if name in layout:
+                g[:, layout[name]] = g_own[:, sl]
+        gT = g[:, layout["temperature"]] + g[:, layout["band"]] * band_dT
+        gfeats = None
+        if w.guard > 0:
+            gfeats = np.zeros(feats.shape)
+            gfeats[..., E:] = g[:, layout["guard"], None] * guard_slope
+        if k == 1:
+            gU = roll_vjp(gT, gfeats)
+        else:
+            h = problem.horizon
+            T_sc = T_all.reshape(n, k, h)[:, 1:]
+            rows = [sl for name, sl in own.items() if name.startswith("risk")]
+            risk_cols = g_own[:, rows[0].start : rows[-1].stop]
+            gT_all = np.zeros((n, k, h))
+            gT_all[:, 0] = gT
+            gT_all[:, 1:] = risk_vjp(problem, T_sc, risk_cols)
+            gf_all = None
+            if gfeats is not None:
+                gf_all = np.zeros((n, k, *feats.shape[1:]))
+                gf_all[:, 0] = gfeats
+                gf_all = gf_all.reshape(n * k, *feats.shape[1:])
+            gU = roll_vjp(gT_all.reshape(n * k, h), gf_all)
+            gU = gU.reshape(n, k, h, C).sum(1)
+        gU += (g[:, layout["energy"]] * energy_slope)[..., None]
+        dth = gU.reshape(n, nb, -1, C).sum(2)
+        if w.smoothness > 0:
+            gm = np.sqrt(w.smoothness) * g[:, layout["smoothness"]].reshape(n, nb, C)
+            dth += gm
+            dth[:, :-1] -= gm[:, 1:]
+        return dth.reshape(n, nb * C)
+
+    return Y, vjp

@@ -26,125 +26,17 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from bayes_ccr.control.methods import METHODS, POINT_INIT_METHODS, method_parameters
+from bayes_ccr.control.objective import ControlWeights
 from bayes_ccr.control.planning import Plan, plan
-from bayes_ccr.control.problem import ControlProblem, ControlWeights
+from bayes_ccr.control.problem import ControlProblem
+from bayes_ccr.control.records import CONTROL_STEP, lead_intervals
+from bayes_ccr.control.risk import DECISIONS, RiskSpec, check_method
 from bayes_ccr.control.rollout import History
+from bayes_ccr.control.sources import ExogenousSource
 from inference.errors import NonFiniteForwardError
 
-__all__ = [
-    "CCRMPC",
-    "LEAD_STEPS",
-    "WEATHER_COLUMNS",
-    "ExogenousSource",
-    "ForecasterSource",
-    "MPCSettings",
-    "PerfectForecast",
-    "problem_at",
-]
-
-#: Lead times (steps at 15 min: 1 step, 1 h, 6 h, 24 h) whose intervals are kept.
-LEAD_STEPS = (1, 4, 24, 96)
-
-ExogenousSource = Callable[
-    [pd.Timestamp, pd.DatetimeIndex, np.random.Generator], np.ndarray
-]
-
-#: Plant dataset column -> weather column (the experiment-2 schema of bayes_ccr.plant).
-WEATHER_COLUMNS = {
-    "ambient_temperature [C]": "temp_air",
-    "ground_temperature [C]": "temp_ground",
-    "global_irradiance [W/m2]": "ghi",
-    "direct_irradiance [W/m2]": "dni",
-    "diffuse_irradiance [W/m2]": "dhi",
-}
-
-
-class PerfectForecast:
-    """The true future weather (for the oracle, and to isolate model error).
-
-    Parameters
-    ----------
-    weather : DataFrame with a DatetimeIndex covering every requested time
-    columns : the model's exogenous columns, in order
-    mapping : dataset column -> weather column (default :data:`WEATHER_COLUMNS`)
-    """
-
-    def __init__(
-        self,
-        weather: pd.DataFrame,
-        columns: tuple[str, ...],
-        mapping: dict[str, str] | None = None,
-    ) -> None:
-        mapping = WEATHER_COLUMNS if mapping is None else mapping
-        missing = [c for c in columns if mapping.get(c, c) not in weather]
-        if missing:
-            raise ValueError(f"no weather column for the model inputs {missing}")
-        self._frame = weather[[mapping.get(c, c) for c in columns]]
-
-    def __call__(
-        self, origin: pd.Timestamp, times: pd.DatetimeIndex, rng: np.random.Generator
-    ) -> np.ndarray:
-        try:
-            return self._frame.loc[times].to_numpy(dtype=float)
-        except KeyError as exc:
-            raise ValueError(
-                f"the weather does not cover {times[0]} .. {times[-1]}"
-            ) from exc
-
-
-class ForecasterSource:
-    """Exogenous inputs from a fitted weather forecaster (:mod:`bayes_ccr.forecast`).
-
-    At each origin the forecaster sees the observed weather up to and including
-    the origin, and nothing after it. With ``n_samples > 0`` the controller gets
-    forecast sample paths (the planning rollout uses their mean, the posterior
-    predictive one path per trajectory); otherwise the forecast mean.
-
-    Parameters
-    ----------
-    forecaster : fitted forecaster with ``forecast(history, horizon, n_samples, seed)``
-    observed : DataFrame of the weather as it is observed (truth up to each origin)
-    columns : the model's exogenous columns, in order
-    n_samples : forecast sample paths per origin (0 = mean only)
-    mapping : dataset column -> weather column (default :data:`WEATHER_COLUMNS`)
-    lookback : rows of observed weather handed to the forecaster
-    """
-
-    def __init__(
-        self,
-        forecaster: Any,
-        observed: pd.DataFrame,
-        columns: tuple[str, ...],
-        n_samples: int = 0,
-        mapping: dict[str, str] | None = None,
-        lookback: int = 2 * 96,
-    ) -> None:
-        mapping = WEATHER_COLUMNS if mapping is None else mapping
-        self._cols = [mapping.get(c, c) for c in columns]
-        fc_cols = list(getattr(forecaster, "columns_", self._cols))
-        missing = [c for c in self._cols if c not in fc_cols]
-        if missing:
-            raise ValueError(f"the forecaster does not forecast {missing}")
-        self.forecaster = forecaster
-        self.observed = observed
-        self.n_samples = n_samples
-        self.lookback = lookback
-
-    def __call__(
-        self, origin: pd.Timestamp, times: pd.DatetimeIndex, rng: np.random.Generator
-    ) -> np.ndarray:
-        past = self.observed.loc[:origin].iloc[-self.lookback :]
-        if past.index[-1] != origin:
-            raise ValueError(f"no observed weather at the origin {origin}")
-        step = past.index[1] - past.index[0]
-        lead0 = round((times[0] - origin) / step)
-        horizon = lead0 + len(times) - 1
-        fc = self.forecaster.forecast(past, horizon, n_samples=self.n_samples, seed=rng)
-        cols = [list(fc.columns).index(c) for c in self._cols]
-        sl = slice(lead0 - 1, lead0 - 1 + len(times))
-        if self.n_samples and fc.samples is not None:
-            return np.asarray(fc.samples[:, sl][:, :, cols], dtype=float)
-        return np.asarray(fc.mean[sl][:, cols], dtype=float)
+__all__ = ["CCRMPC", "MPCSettings", "problem_at"]
 
 
 @dataclass(frozen=True)
@@ -200,8 +92,6 @@ class MPCSettings:
     risk: Any = None
 
     def __post_init__(self) -> None:
-        from bayes_ccr.control.planning import METHODS
-
         keep = self.keep_plans
         if not isinstance(keep, bool) and not (isinstance(keep, int) and keep >= 0):
             raise ValueError(
@@ -216,8 +106,6 @@ class MPCSettings:
             raise ValueError(
                 f"unknown method {self.method!r}; choose one of {', '.join(METHODS)}"
             )
-        from bayes_ccr.control.risk import DECISIONS, RiskSpec, check_method
-
         if self.summary not in DECISIONS:
             raise ValueError(
                 f"summary must be one of {', '.join(DECISIONS)}, got {self.summary!r}"
@@ -320,7 +208,7 @@ class CCRMPC:
         bounds: tuple[float, float],
         settings: MPCSettings | None = None,
         fallback: Any = None,
-        step: str = "15min",
+        step: str = CONTROL_STEP,
         seed: int | np.random.Generator | None = None,
         admissible: Callable[[np.ndarray], Any] | None = None,
     ) -> None:
@@ -349,27 +237,14 @@ class CCRMPC:
         self._method_takes_init = self._takes_init()
 
     def _takes_init(self) -> bool:
-        import importlib
-
-        from bayes_ccr.control.planning import METHODS
-
-        module, name = METHODS[self.settings.method]
-        fn = getattr(importlib.import_module(module), name)
-        return "init" in inspect.signature(fn).parameters
+        return "init" in method_parameters(self.settings.method)
 
     def _n_starts(self) -> int | None:
         """Starting points the method takes: members, chains, or None for one point."""
-        import importlib
-
-        from bayes_ccr.control.planning import METHODS, POINT_INIT_METHODS
-
         if self.settings.method in POINT_INIT_METHODS:
             return None
         ms = self.settings.method_settings
-        module, name = METHODS[self.settings.method]
-        params = inspect.signature(
-            getattr(importlib.import_module(module), name)
-        ).parameters
+        params = method_parameters(self.settings.method)
         for key in ("n_members", "n_chains"):
             if key in params:
                 default = params[key].default
@@ -540,14 +415,5 @@ class CCRMPC:
         }
         for key, value in (p.decision_info or {}).items():
             rec[f"decision_{key}"] = value
-        temps = p.temperature
-        for lead in LEAD_STEPS:
-            if lead <= temps.shape[1]:
-                col = temps[:, lead - 1]
-                for level in (0.5, 0.9):
-                    a = 0.5 * (1 - level)
-                    lo, hi = np.quantile(col, [a, 1 - a])
-                    rec[f"lead{lead}_lo{int(level * 100)}"] = float(lo)
-                    rec[f"lead{lead}_hi{int(level * 100)}"] = float(hi)
-                rec[f"lead{lead}_median"] = float(np.median(col))
+        rec.update(lead_intervals(p.temperature))
         return rec

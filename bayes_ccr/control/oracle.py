@@ -1,7 +1,8 @@
 """The oracle MPC: the plant's own equations, its true state and the true weather.
 
 It solves the same control objective as CCR-MPC (tracking, comfort band,
-energy cost, smoothness; see :mod:`bayes_ccr.control.problem`) but on the exact
+energy cost, smoothness: the terms of :mod:`bayes_ccr.control.objective`,
+summed in closed form with their exact gradient) but on the exact
 discretised RC model with the heat pump's COP, from the plant's true state, with
 perfect weather. No model error: σ_track is ``weights.comfort_std`` alone.
 The plant is linear in the heat, and the heat is COP × power with the COP set
@@ -22,7 +23,13 @@ import numpy as np
 import pandas as pd
 from scipy import optimize
 
-from bayes_ccr.control.problem import ControlWeights
+from bayes_ccr.control.objective import (
+    ControlWeights,
+    band_excess,
+    band_slope,
+    control_moves,
+    energy_weight,
+)
 
 __all__ = ["OracleMPC"]
 
@@ -140,25 +147,26 @@ class OracleMPC:
             else np.r_[self._prev[1:], self._prev[-1]]
         )
         free, _ = self._simulate(inp, x0, np.zeros(h))
-        cost = w.energy * inp["price"] * dt
+        cost = energy_weight(w, inp["price"], dt)
         sp, lo, hi = inp["sp"], inp["lo"], inp["hi"]
         for _ in range(4):  # fixed point on the COP along the planned trajectory
             _, cops = self._simulate(inp, x0, expand @ theta)
             G = (impulse * cops[None, :]) @ expand  # Ts = free + G θ (frozen COP)
 
             def f(th: np.ndarray, G: np.ndarray = G) -> tuple[float, np.ndarray]:
+                # ½ Σ (residual / noise)² of objective's terms, energy linear.
                 T = free + G @ th
-                below = np.maximum(lo - T, 0.0)
-                above = np.maximum(T - hi, 0.0)
                 r_track = (T - sp) / w.comfort_std
+                r_band = band_excess(T, lo, hi)
                 J = 0.5 * r_track @ r_track
-                J += 0.5 * ((below**2 + above**2).sum()) / w.band_std**2
+                J += 0.5 * ((r_band**2).sum()) / w.band_std**2
                 u = expand @ th
                 J += cost @ u
-                dT = r_track / w.comfort_std + (above - below) / w.band_std**2
+                dT = r_track / w.comfort_std
+                dT = dT + r_band * band_slope(T, lo, hi) / w.band_std**2
                 grad = G.T @ dT + expand.T @ cost
                 if w.smoothness > 0:
-                    moves = np.r_[th[0] - self._u_last, np.diff(th)]
+                    moves = control_moves(th[None, :, None], self._u_last).ravel()
                     J += 0.5 * w.smoothness * moves @ moves
                     g = w.smoothness * moves
                     grad = grad + g - np.r_[g[1:], 0.0]

@@ -2,35 +2,23 @@
 
 from __future__ import annotations
 
-import importlib
 from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
 
+from bayes_ccr.control.methods import (
+    GRADIENT_METHODS,
+    METHODS,
+    TORCH_METHODS,
+    solver,
+)
 from bayes_ccr.control.problem import ControlProblem
 from bayes_ccr.control.rollout import rollout
 from bayes_ccr.jsonsafe import jsonable
 
 __all__ = ["METHODS", "Plan", "plan"]
 
-# method name -> (module, function) in the model-agnostic inference package
-METHODS = {
-    "lm_ies": ("inference.ies", "lm_ies"),
-    "esmda": ("inference.esmda", "esmda"),
-    "chees": ("inference.chees", "chees"),
-    "laplace": ("inference.laplace", "laplace"),
-    "nuts": ("inference.mcmc", "nuts"),
-    "random_walk": ("inference.mcmc", "random_walk"),
-    "nelder_mead": ("inference.optimize", "nelder_mead"),
-    "lbfgs": ("inference.optimize", "lbfgs"),
-}
-# Methods that need the torch forward, and those that take either gradient route
-# (a numpy adjoint, ``forward_vjp``, or torch autograd).
-TORCH_METHODS = {"lbfgs"}
-# Methods whose ``init`` is one point (n_params,), not members or chains.
-POINT_INIT_METHODS = {"laplace", "lbfgs", "nelder_mead"}
-GRADIENT_METHODS = TORCH_METHODS | {"chees", "laplace", "nuts"}
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
 
 
@@ -192,11 +180,10 @@ def plan(
     from bayes_ccr.control.risk import check_method
 
     check_method(method, settings, problem.risk)
-    module, name = METHODS[method]
-    solver = getattr(importlib.import_module(module), name)
+    run = solver(method)
     rng = np.random.default_rng(seed)
     method_seed = int(rng.integers(2**31))
-    posterior = solver(inverse, seed=method_seed, **settings)
+    posterior = run(inverse, seed=method_seed, **settings)
     flat = posterior.draws.reshape(-1, posterior.draws.shape[-1])
     controls = problem.expand(flat)
     pick = rng.choice(len(flat), size=n_predictive, replace=len(flat) < n_predictive)
@@ -214,7 +201,7 @@ def plan(
     ).y
     chosen, info = None, None
     if problem.decision == "risk":
-        from bayes_ccr.control.risk import choose_draw
+        from bayes_ccr.control.decisions import choose_draw
 
         chosen, info = choose_draw(problem, flat, rng)
     return Plan(

@@ -5,27 +5,9 @@ price and the weights; :meth:`ControlProblem.to_inverse_problem` turns it into
 an :class:`inference.InverseProblem` over the control trajectory, so any
 inverse method gives a posterior over controls.
 
-The posterior (bounded controls, uniform prior inside the bounds) is
-
-    p(u | setpoint) ∝ exp(-½ Σ_t (T_t(u) - s_t)² / (σ_track² + v_t)      tracking
-                           -½ Σ_t (band_t(T_t(u)) / σ_band)²             comfort band
-                           - w_E Σ_t price_t · P_t(u) · Δt               energy cost
-                           -½ w_S Σ_t (u_t - u_{t-1})²                   smoothness
-                           -½ w_G Σ_t out_t(u)²)                         guard
-
-with T(u) the mean rollout of the forward model, v_t the model's predictive
-variance along a nominal rollout (so far-ahead steps, where the model knows
-less, constrain the controls less), band_t the distance outside the comfort
-band, and out_t how far the inputs the controls move (controls and lagged
-temperatures; not the weather) leave the training range, in units of that
-range. Every term is written as a residual with a unit-noise
-pseudo-observation, so the Gaussian ensemble smoothers (which take no
-``log_penalty``) optimise exactly the same posterior as MCMC: the energy term,
-linear in P, is the residual sqrt(2 w_E price_t Δt P_t), which is real because
-P >= 0. A negative price (a spot market paying for consumption) uses
-0 <= P <= P_max: price·P = |price|·(P_max - P) - |price|·P_max, so its residual
-is sqrt(2 w_E |price_t| Δt (P_max - P_t)) and the rest is a constant
-(:meth:`ControlProblem.energy_offset`), which leaves the posterior unchanged.
+The posterior over the controls is the one of :mod:`bayes_ccr.control.objective`
+(tracking, comfort band, energy cost, smoothness, guard), every term a
+residual with a pseudo-observation and a noise.
 
 The controls are piecewise constant over ``blocking`` steps (move blocking), so
 the posterior's dimension, horizon / blocking × n_controls, stays within what an
@@ -50,49 +32,17 @@ import numpy.typing as npt
 import pandas as pd
 
 from bayes_ccr.control.lags import LagSpec
+from bayes_ccr.control.objective import (
+    NP,
+    ControlWeights,
+    TorchOps,
+    band_excess,
+    control_moves,
+    energy_residual,
+)
 from bayes_ccr.control.rollout import History, rollout, rollout_torch
 
 __all__ = ["ControlProblem", "ControlWeights"]
-
-
-@dataclass(frozen=True)
-class ControlWeights:
-    """Weights of the control objective (see the module docstring).
-
-    Parameters
-    ----------
-    comfort_std : float
-        σ_track in K: how far from the setpoint is "acceptable". Smaller is a
-        tighter comfort weight.
-    band_std : float
-        σ_band in K: softness of the comfort-band walls.
-    energy : float
-        w_E, weight on the energy cost (per unit of currency).
-    smoothness : float
-        w_S in 1/kW², weight on squared control moves between blocks.
-    guard : float
-        w_G, weight of the extrapolation guard (0 = off).
-    model_variance : bool
-        Add the model's predictive variance v_t to σ_track² per step.
-    """
-
-    comfort_std: float = 0.5
-    band_std: float = 0.2
-    energy: float = 1.0
-    smoothness: float = 0.0
-    guard: float = 0.0
-    model_variance: bool = True
-
-    def __post_init__(self) -> None:
-        for name in ("comfort_std", "band_std"):
-            if not getattr(self, name) > 0:
-                raise ValueError(
-                    f"weights.{name} must be positive, got {getattr(self, name)}"
-                )
-        for name in ("energy", "smoothness", "guard"):
-            v = getattr(self, name)
-            if not (v >= 0 and np.isfinite(v)):
-                raise ValueError(f"weights.{name} must be finite and >= 0, got {v}")
 
 
 def _step_hours(step: str | pd.Timedelta) -> float:
@@ -368,6 +318,10 @@ class ControlProblem:
             parts.append(("guard", h))
         return parts
 
+    def plain_layout(self) -> dict[str, slice]:
+        """Where each term would sit without a risk term (the mean path's rows)."""
+        return _slices(self._plain_parts())
+
     def residual_layout(self) -> dict[str, slice]:
         """Where each term sits in the forward output."""
         parts = self._plain_parts()
@@ -383,8 +337,7 @@ class ControlProblem:
         """Forward output rows from mean temperatures, controls and features."""
         w = self.weights
         lo_t, hi_t = (xp.asarray(a) for a in self.band_path)
-        relu = xp.relu
-        parts = [T, relu(lo_t - T) + relu(T - hi_t)]
+        parts = [T, band_excess(T, lo_t, hi_t, xp)]
         coef, sign, p_max = self._energy_terms()
         # P where the price is >= 0, P_max - P where it is negative (module doc).
         head = U.sum(-1) * xp.asarray(sign) + xp.asarray(p_max * (sign < 0))
@@ -394,21 +347,18 @@ class ControlProblem:
                 self.hist.u[-1] if self.spec.u_lags else self.control_bounds[0]
             )
             blocks = theta.reshape(theta.shape[0], self.n_blocks, self.spec.n_controls)
-            first = blocks[:, :1] - prev
-            moves = xp.cat([first, blocks[:, 1:] - blocks[:, :-1]], 1)
+            moves = control_moves(blocks, prev, xp)
             parts.append(np.sqrt(w.smoothness) * moves.reshape(theta.shape[0], -1))
         if w.guard > 0:
             glo, gspan = (xp.asarray(a) for a in self._guard_scale())
             z = (feats[..., self.spec.n_exogenous :] - glo) / gspan
-            out = (relu(-z) + relu(z - 1.0)).sum(-1)
-            parts.append(np.sqrt(w.guard) * out)
+            # Outside the training range [0, 1] in units of that range.
+            parts.append(np.sqrt(w.guard) * band_excess(z, 0.0, 1.0, xp).sum(-1))
         return xp.cat(parts, 1)
 
     def _energy_terms(self) -> tuple[np.ndarray, np.ndarray, float]:
         """Per-step residual coefficient sqrt(2 w |price| dt), price sign, P_max."""
-        price = self.price_path
-        coef = np.sqrt(2.0 * self.weights.energy * np.abs(price) * self.step_hours)
-        sign = np.where(price < 0, -1.0, 1.0)
+        coef, sign = energy_residual(self.weights, self.price_path, self.step_hours)
         return coef, sign, float(self.control_bounds[1].sum())
 
     def energy_offset(self) -> float:
@@ -437,7 +387,7 @@ class ControlProblem:
             with_var=False,
             innovations=innov,
         )
-        return np.asarray(self._assemble(res.y, U, res.features, th, _NP))
+        return np.asarray(self._assemble(res.y, U, res.features, th, NP))
 
     def _rows(self, n: int) -> tuple[np.ndarray, np.ndarray | None, int]:
         """Rollout rows per member: the mean path, then the S scenarios.
@@ -511,95 +461,9 @@ class ControlProblem:
             term's derivative uses the torch path's floor, d sqrt(P + 1e-12)
             (of P_max - P at a negative price).
         """
-        from bayes_ccr.control.adjoint import rollout_mean_vjp
-        from bayes_ccr.control.rollout import _plausible_range
+        from bayes_ccr.control.adjoint import problem_vjp
 
-        pred = self.lean_predictor() if predictor is None else predictor
-        if pred is None:
-            raise ValueError(
-                "forward_vjp needs a predictor with mean_and_grad: this model has "
-                "no lean form; use torch_forward (or pass predictor=)"
-            )
-        th = np.asarray(theta, dtype=float)
-        if th.ndim == 1:
-            th = th[None]
-        U = self.expand(th)
-        spec, w = self.spec, self.weights
-        exog, innov, k = self._rows(th.shape[0])
-        T_all, feats_all, roll_vjp = rollout_mean_vjp(
-            pred,
-            spec,
-            self.hist,
-            exog,
-            np.repeat(U, k, axis=0) if k > 1 else U,
-            y_range=_plausible_range(self.model, spec),
-            innovations=innov,
-        )
-        Y = np.asarray(self._assemble(T_all, U, feats_all, th, _NP))
-        # The plain terms act on the mean rows; the risk rows on the scenarios.
-        T, feats = T_all[0::k], feats_all[0::k]
-        layout = _slices(self._plain_parts())
-        own = self.residual_layout()
-        lo_t, hi_t = self.band_path
-        # relu'(0) = 0 and clamp passes P = 0, as in torch.
-        band_slope = ((T - hi_t) > 0).astype(float) - ((lo_t - T) > 0)
-        coef, sign, p_max = self._energy_terms()
-        head = U.sum(-1) * sign + p_max * (sign < 0)
-        energy_slope = (
-            coef * sign * 0.5 / np.sqrt(np.maximum(head, 0.0) + 1e-12) * (head >= 0.0)
-        )
-        n, nb, C = th.shape[0], self.n_blocks, spec.n_controls
-        E = spec.n_exogenous
-        if w.guard > 0:
-            glo, gspan = self._guard_scale()
-            z = (feats[..., E:] - glo) / gspan
-            guard_slope = ((z - 1.0) > 0).astype(float) - (-z > 0)
-            guard_slope *= np.sqrt(w.guard) / gspan
-
-        def vjp(G: npt.ArrayLike) -> np.ndarray:
-            g_own = np.asarray(G, dtype=float)
-            if g_own.shape != Y.shape:
-                raise ValueError(f"G must have shape {Y.shape}, got {g_own.shape}")
-            # The cotangent in the plain layout (zero where a term is dropped).
-            g = np.zeros((n, max(sl.stop for sl in layout.values())))
-            for name, sl in own.items():
-                if name in layout:
-                    g[:, layout[name]] = g_own[:, sl]
-            gT = g[:, layout["temperature"]] + g[:, layout["band"]] * band_slope
-            gfeats = None
-            if w.guard > 0:
-                gfeats = np.zeros(feats.shape)
-                gfeats[..., E:] = g[:, layout["guard"], None] * guard_slope
-            if k == 1:
-                gU = roll_vjp(gT, gfeats)
-            else:
-                from bayes_ccr.control.risk import risk_vjp
-
-                h = self.horizon
-                T_sc = T_all.reshape(n, k, h)[:, 1:]
-                rows = [sl for name, sl in own.items() if name.startswith("risk")]
-                risk_cols = g_own[:, rows[0].start : rows[-1].stop]
-                gT_all = np.zeros((n, k, h))
-                gT_all[:, 0] = gT
-                gT_all[:, 1:] = risk_vjp(self, T_sc, risk_cols)
-                gf_all = None
-                if gfeats is not None:
-                    gf_all = np.zeros((n, k, *feats.shape[1:]))
-                    gf_all[:, 0] = gfeats
-                    gf_all = gf_all.reshape(n * k, *feats.shape[1:])
-                gU = roll_vjp(gT_all.reshape(n * k, h), gf_all)
-                gU = gU.reshape(n, k, h, C).sum(1)
-            gU += (g[:, layout["energy"]] * energy_slope)[..., None]
-            dth = gU.reshape(n, nb, -1, C).sum(2)
-            if w.smoothness > 0:
-                gm = np.sqrt(w.smoothness) * g[:, layout["smoothness"]].reshape(
-                    n, nb, C
-                )
-                dth += gm
-                dth[:, :-1] -= gm[:, 1:]
-            return dth.reshape(n, nb * C)
-
-        return Y, vjp
+        return problem_vjp(self, theta, predictor=predictor)
 
     def torch_forward(self, theta: Any) -> Any:
         """The same forward in torch, differentiable in ``theta``."""
@@ -616,7 +480,7 @@ class ControlProblem:
             return_features=True,
             innovations=innov,
         )
-        return self._assemble(T, U, feats, theta, _Torch(torch))
+        return self._assemble(T, U, feats, theta, TorchOps(torch))
 
     def observations(self) -> np.ndarray:
         """Pseudo-observations: the setpoint, then zeros for every penalty term."""
@@ -678,53 +542,3 @@ def _slices(parts: list[tuple[str, int]]) -> dict[str, slice]:
         out[name] = slice(start, start + n)
         start += n
     return out
-
-
-class _NPOps:
-    """numpy spellings of the few array operations the residuals need."""
-
-    @staticmethod
-    def asarray(a: Any) -> Any:
-        return np.asarray(a, dtype=float)
-
-    @staticmethod
-    def relu(a: Any) -> Any:
-        return np.maximum(a, 0.0)
-
-    @staticmethod
-    def sqrt(a: Any) -> Any:
-        return np.sqrt(a)
-
-    @staticmethod
-    def clip(a: Any, lo: float) -> Any:
-        return np.maximum(a, lo)
-
-    @staticmethod
-    def cat(parts: list[Any], axis: int) -> Any:
-        return np.concatenate(parts, axis=axis)
-
-
-class _Torch:
-    """torch spellings of the same operations."""
-
-    def __init__(self, torch: Any) -> None:
-        self.t = torch
-
-    def asarray(self, a: Any) -> Any:
-        return self.t.as_tensor(np.asarray(a, dtype=float), dtype=self.t.float64)
-
-    def relu(self, a: Any) -> Any:
-        return self.t.relu(a)
-
-    def sqrt(self, a: Any) -> Any:
-        # sqrt'(0) is infinite; a tiny floor keeps gradients finite at P = 0.
-        return self.t.sqrt(a + 1e-12)
-
-    def clip(self, a: Any, lo: float) -> Any:
-        return self.t.clamp(a, min=lo)
-
-    def cat(self, parts: list[Any], axis: int) -> Any:
-        return self.t.cat(parts, dim=axis)
-
-
-_NP = _NPOps()

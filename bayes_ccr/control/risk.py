@@ -76,14 +76,7 @@ the same posterior. A Laplace approximation *without* a correction cannot
 honour an active one-sided constraint (its Gaussian at the mode puts about
 half its mass past it) and is refused (:data:`RISK_REFUSED`).
 
-**Decision rule** ``"risk"``: of the posterior draws (at most
-``max_candidates``), apply the most probable (the smallest misfit of the whole
-objective) among those that keep the constraint on a *fresh* set of
-scenarios (a validation draw, so the choice is not scored on the scenarios it
-was fitted to): every step's predicted violation probability at most ε
-(chance), or simply the most probable (CVaR, whose term is in the misfit).
-When no draw keeps it, the one that comes closest. A whole trajectory is
-applied, not a per-step summary that no draw planned.
+The decision rule that uses these terms is in :mod:`bayes_ccr.control.decisions`.
 """
 
 from __future__ import annotations
@@ -94,7 +87,9 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import numpy.typing as npt
+
+from bayes_ccr.control.methods import method_parameters
+from bayes_ccr.control.objective import NP, TorchOps, band_excess, band_slope
 
 if TYPE_CHECKING:
     from bayes_ccr.control.problem import ControlProblem
@@ -106,12 +101,11 @@ __all__ = [
     "RiskSpec",
     "Scenarios",
     "check_method",
-    "choose_draw",
     "make_scenarios",
     "prediction_factor",
-    "scenario_fan",
-    "violation_frequency",
-    "violation_probability",
+    "risk_noise",
+    "risk_residuals",
+    "risk_vjp",
 ]
 
 #: Decision rules: what of the control posterior is applied.
@@ -251,21 +245,10 @@ def check_method(method: str, settings: dict[str, Any], risk: RiskSpec | None) -
     """Refuse a risk term with a method that cannot honour it (module doc)."""
     if risk is None:
         return
-    import inspect
-
-    from bayes_ccr.control.planning import METHODS
-
     for name, key, value in RISK_REFUSED:
         if method != name:
             continue
-        import importlib
-
-        module, fn = METHODS[name]
-        default = (
-            inspect.signature(getattr(importlib.import_module(module), fn))
-            .parameters[key]
-            .default
-        )
+        default = method_parameters(name)[key].default
         if settings.get(key, default) == value:
             raise ValueError(
                 f"a {risk.objective} risk term cannot be honoured by {method} with "
@@ -359,18 +342,21 @@ def _band(problem: ControlProblem) -> tuple[np.ndarray, np.ndarray]:
     return lo[:L], hi[:L]
 
 
+def _ops(a: Any) -> Any:
+    """The array shim of ``a``: numpy or torch."""
+    if _is_numpy(a):
+        return NP
+    import torch
+
+    return TorchOps(torch)
+
+
 def _discomfort(problem: ControlProblem, T: Any) -> Any:
     """D_s in K·h per member and scenario over the L steps, (n, S)."""
     lo, hi = _band(problem)
     T = T[..., : len(lo)]
-    if _is_numpy(T):
-        out = np.maximum(lo - T, 0.0) + np.maximum(T - hi, 0.0)
-    else:
-        import torch
-
-        lo_t = torch.as_tensor(np.array(lo), dtype=torch.float64)
-        hi_t = torch.as_tensor(np.array(hi), dtype=torch.float64)
-        out = torch.relu(lo_t - T) + torch.relu(T - hi_t)
+    xp = _ops(T)
+    out = band_excess(T, xp.asarray(lo), xp.asarray(hi), xp)
     return out.sum(-1) * problem.step_hours
 
 
@@ -383,29 +369,23 @@ def risk_residuals(problem: ControlProblem, T: Any) -> Any:
     if risk.objective == "chance":
         k = prediction_factor(risk.epsilon, S)
         mu, sd = _moments(T[..., : len(lo)], risk.sensor_noise_std**2)
-        if _is_numpy(T):
-            r_lo = np.maximum(lo - (mu - k * sd), 0.0)
-            r_hi = np.maximum(mu + k * sd - hi, 0.0)
-            return np.concatenate([r_lo, r_hi], 1)
-        import torch
-
-        lo_t = torch.as_tensor(np.array(lo), dtype=torch.float64)
-        hi_t = torch.as_tensor(np.array(hi), dtype=torch.float64)
-        r_lo = torch.relu(lo_t - (mu - k * sd))
-        r_hi = torch.relu(mu + k * sd - hi_t)
-        return torch.cat([r_lo, r_hi], 1)
+        xp = _ops(T)
+        r_lo = xp.relu(xp.asarray(lo) - (mu - k * sd))
+        r_hi = xp.relu(mu + k * sd - xp.asarray(hi))
+        return xp.cat([r_lo, r_hi], 1)
     D = _discomfort(problem, T)
     w = _cvar_weights(risk.alpha, S)
     coef = math.sqrt(2.0 * risk.cvar_weight)
+    xp = _ops(D)
     if _is_numpy(D):
         c = -np.sort(-D, axis=1) @ w
-        return (coef * np.sqrt(np.maximum(c, 0.0)))[:, None]
-    import torch
+    else:
+        import torch
 
-    srt = torch.sort(D, dim=1, descending=True).values
-    c = srt @ torch.as_tensor(w, dtype=torch.float64)
-    # sqrt'(0) is infinite; the same floor as the energy term's torch path.
-    return (coef * torch.sqrt(torch.clamp(c, min=0.0) + 1e-12))[:, None]
+        srt = torch.sort(D, dim=1, descending=True).values
+        c = srt @ torch.as_tensor(w, dtype=torch.float64)
+    # Like the energy term's: the torch sqrt has a floor (sqrt'(0) is infinite).
+    return (coef * xp.sqrt(xp.clip(c, 0.0)))[:, None]
 
 
 def risk_vjp(problem: ControlProblem, T: np.ndarray, G: np.ndarray) -> np.ndarray:
@@ -437,7 +417,7 @@ def risk_vjp(problem: ControlProblem, T: np.ndarray, G: np.ndarray) -> np.ndarra
     c = (wt * D).sum(1)
     coef = math.sqrt(2.0 * risk.cvar_weight)
     dc = G[:, 0] * coef * 0.5 / np.sqrt(np.maximum(c, 0.0) + 1e-12) * (c >= 0)
-    slope = (hi < TL).astype(float) - (lo > TL)
+    slope = band_slope(TL, lo, hi)
     out[..., :L] = (dc[:, None] * wt)[..., None] * slope * problem.step_hours
     return out
 
@@ -449,187 +429,3 @@ def risk_noise(problem: ControlProblem) -> np.ndarray:
     if risk.objective == "chance":
         return np.full(2 * risk.leads(problem.horizon), risk.softness)
     return np.ones(1)
-
-
-# --------------------------------------------------------------- decisions
-def violation_probability(
-    T: npt.ArrayLike, lower: npt.ArrayLike, upper: npt.ArrayLike
-) -> np.ndarray:
-    """Per-step fraction of temperature paths (n_paths, horizon) outside the band."""
-    a = np.asarray(T, dtype=float)
-    return ((a < np.asarray(lower)) | (a > np.asarray(upper))).mean(axis=0)
-
-
-def choose_draw(
-    problem: ControlProblem,
-    theta: npt.ArrayLike,
-    seed: int | np.random.Generator | None = None,
-) -> tuple[int, dict[str, Any]]:
-    """The ``"risk"`` decision rule: which posterior draw to apply (module doc).
-
-    Each candidate is scored by the problem's own misfit, ½ Σ ((Y - d)/σ)²
-    (the negative log posterior up to a constant), on a *fresh* set of
-    scenarios; of those whose chance hinges are all zero there (every step's
-    predicted violation at most ε), the best-scoring is applied. Without one,
-    the draw with the smallest largest hinge. A CVaR term is scored by the
-    misfit alone (it is in it).
-
-    Parameters
-    ----------
-    problem : ControlProblem with a ``risk``
-    theta : array (n_draws, n_params)
-        Posterior draws of the block controls.
-    seed : int, Generator or None
-        Draws the candidates (when there are more than ``max_candidates``)
-        and the fresh validation scenarios.
-
-    Returns
-    -------
-    index : int
-        Row of ``theta`` to apply.
-    info : dict
-        ``n_candidates``, ``n_feasible`` (chance: hinges zero; CVaR: finite),
-        the chosen draw's ``misfit``, ``max_hinge_k`` (chance) or ``cvar_kh``
-        (CVaR), and its ``energy_cost``.
-    """
-    risk = problem.risk
-    if risk is None:
-        raise ValueError("the 'risk' decision rule needs a problem with a RiskSpec")
-    th = np.asarray(theta, dtype=float)
-    rng = np.random.default_rng(seed)
-    n = th.shape[0]
-    cand = np.arange(n)
-    if n > risk.max_candidates:
-        cand = np.sort(rng.choice(n, size=risk.max_candidates, replace=False))
-    fresh = dataclasses.replace(
-        problem, risk=risk.reseeded(int(rng.integers(2**31))), decision="median"
-    )
-    Y = fresh.forward(th[cand])
-    r = (Y - fresh.observations()) / fresh.noise_std()
-    misfit = 0.5 * (r * r).sum(axis=1)
-    ok = np.isfinite(misfit)
-    layout = fresh.residual_layout()
-    info: dict[str, Any] = {"n_candidates": len(cand)}
-    if risk.objective == "chance":
-        hinge = np.concatenate(
-            [Y[:, layout["risk_lower"]], Y[:, layout["risk_upper"]]], axis=1
-        )
-        worst = np.where(ok, hinge.max(axis=1), np.inf)
-        feasible = ok & (worst <= 1e-9)
-        if feasible.any():
-            pick = int(np.flatnonzero(feasible)[np.argmin(misfit[feasible])])
-        else:
-            pick = int(np.argmin(worst))
-        info.update(n_feasible=int(feasible.sum()), max_hinge_k=float(worst[pick]))
-    else:
-        pick = int(np.argmin(np.where(ok, misfit, np.inf)))
-        c = Y[pick, layout["risk_cvar"]][0] ** 2 / (2 * risk.cvar_weight)
-        info.update(n_feasible=int(ok.sum()), cvar_kh=float(c))
-    info["misfit"] = float(misfit[pick])
-    info["energy_cost"] = float(problem.energy_cost(th[cand[pick]])[0])
-    return int(cand[pick]), info
-
-
-def scenario_fan(
-    plan: Any, *, n_scenarios: int = 16, seed: int = 0, summary: str | None = None
-) -> dict[str, np.ndarray]:
-    """Weather paths and the temperature paths they give under a plan's controls.
-
-    The plan's own scenarios when its problem has a risk term, else
-    ``n_scenarios`` drawn here; the controls are the plan's decision
-    (``summary``, default the problem's ``decision``) at every step.
-
-    Returns
-    -------
-    dict
-        ``weather`` (S, horizon, E) and ``temperature`` (S, horizon) of the
-        scenarios, ``mean_temperature`` (horizon,) of the mean path,
-        ``controls`` (horizon, C), ``lower``, ``upper`` (horizon,),
-        ``violation`` (horizon,) the fraction of scenarios outside the band.
-    """
-    from bayes_ccr.control.rollout import rollout
-
-    problem = plan.problem
-    sc = (
-        problem.scenarios()
-        if problem.risk is not None
-        else make_scenarios(problem, RiskSpec(n_scenarios=n_scenarios, seed=seed))
-    )
-    h = problem.horizon
-    u = np.stack([plan.control_at(j, summary) for j in range(h)])  # (h, C)
-    U = np.broadcast_to(u, (sc.n + 1, *u.shape))
-    f = np.asarray(problem.forecast, dtype=float)
-    mean_path = f.mean(axis=0) if f.ndim == 3 else f
-    res = rollout(
-        problem.model,
-        problem.spec,
-        problem.hist,
-        np.concatenate([mean_path[None, :h], sc.exog]),
-        U,
-        sample=False,
-        with_var=False,
-        innovations=np.vstack([np.zeros((1, h)), sc.innovations]),
-    )
-    lo, hi = problem.band_path
-    return {
-        "weather": sc.exog,
-        "temperature": res.y[1:],
-        "mean_temperature": res.y[0],
-        "controls": u,
-        "lower": lo,
-        "upper": hi,
-        "violation": violation_probability(res.y[1:], lo, hi),
-    }
-
-
-# ------------------------------------------------------------- the room
-def violation_frequency(
-    room: npt.ArrayLike,
-    lower: npt.ArrayLike,
-    upper: npt.ArrayLike,
-    epsilon: float | None = None,
-) -> dict[str, float | None]:
-    """Realised frequency of steps outside the band, and its binomial tolerance.
-
-    Violations of neighbouring steps are correlated, so the tolerance uses an
-    effective number of independent steps, n_eff = n (1 - ρ₁)/(1 + ρ₁) with ρ₁
-    the lag-1 autocorrelation of the violation indicator (an AR(1) reading;
-    n_eff = n when it is not positive).
-
-    Parameters
-    ----------
-    room, lower, upper : arrays (n_steps,)
-        The room temperature the plant had and its comfort bounds.
-    epsilon : float, optional
-        The promised probability; the tolerance is two binomial standard
-        errors at ``epsilon``, sqrt(ε(1 - ε)/n_eff).
-
-    Returns
-    -------
-    dict
-        ``frequency``, ``n_steps``, ``n_violations``, ``n_eff``, ``rho1`` and,
-        with ``epsilon``, ``tolerance`` (2 standard errors, at least 0.02:
-        the ±2 pp target) and ``calibrated`` (1.0 / 0.0).
-    """
-    y = np.asarray(room, dtype=float)
-    v = ((y < np.asarray(lower)) | (y > np.asarray(upper))).astype(float)
-    n = v.size
-    if n < 2:
-        raise ValueError("need at least 2 steps for a violation frequency")
-    freq = float(v.mean())
-    d = v - freq
-    denom = float((d * d).sum())
-    rho = float((d[1:] * d[:-1]).sum() / denom) if denom > 0 else 0.0
-    n_eff = n * (1 - rho) / (1 + rho) if rho > 0 else float(n)
-    out: dict[str, float | None] = {
-        "frequency": freq,
-        "n_steps": float(n),
-        "n_violations": float(v.sum()),
-        "n_eff": float(n_eff),
-        "rho1": rho,
-    }
-    if epsilon is not None:
-        tol = max(0.02, 2.0 * math.sqrt(epsilon * (1 - epsilon) / max(n_eff, 1.0)))
-        out["tolerance"] = tol
-        out["calibrated"] = float(abs(freq - epsilon) <= tol)
-    return out

@@ -50,6 +50,7 @@ from bayes_ccr.plant.controllers import Thermostat
 from bayes_ccr.plant.heat_pump import HeatPump
 from bayes_ccr.plant.plant import Plant
 from bayes_ccr.plant.scenario import Scenario
+from bayes_ccr.weather_columns import HISTORY_TO_DATASET
 
 __all__ = [
     "EXPERIMENT2_COLUMNS",
@@ -58,13 +59,11 @@ __all__ = [
     "write_dataset",
 ]
 
+#: Plant history column -> dataset column (the weather's from
+#: :mod:`bayes_ccr.weather_columns`), in the dataset's order.
 EXPERIMENT2_COLUMNS = {
     "time": "time",
-    "t_ambient": "ambient_temperature [C]",
-    "t_ground": "ground_temperature [C]",
-    "ghi": "global_irradiance [W/m2]",
-    "dni": "direct_irradiance [W/m2]",
-    "dhi": "diffuse_irradiance [W/m2]",
+    **HISTORY_TO_DATASET,
     "heat": "heat_supply [kW]",
     "power": "electrical_load [kW]",
     "setpoint": "setpoint [C]",

@@ -30,8 +30,12 @@ from bayes_ccr.data.errors import DataError
 from bayes_ccr.plant.building import STATES, RCBuilding
 from bayes_ccr.plant.heat_pump import HeatPump
 from bayes_ccr.plant.scenario import Scenario
+from bayes_ccr.weather_columns import WEATHER_TO_HISTORY
 
 __all__ = ["Controller", "Plant", "run_closed_loop"]
+
+#: The weather columns the plant reads (history order).
+_WEATHER = ("temp_air", "temp_ground", "ghi")
 
 _HISTORY = (
     "time",
@@ -41,9 +45,7 @@ _HISTORY = (
     "heat",
     "cop",
     "t_supply",
-    "t_ambient",
-    "t_ground",
-    "ghi",
+    *(WEATHER_TO_HISTORY[c] for c in _WEATHER),
     "setpoint",
     "comfort_lower",
     "comfort_upper",
@@ -230,7 +232,7 @@ def _check_weather(weather: pd.DataFrame) -> pd.DatetimeIndex:
         weather.index, pd.DatetimeIndex
     ):
         raise DataError("weather must be a DataFrame with a DatetimeIndex")
-    need = ["temp_air", "temp_ground", "ghi"]
+    need = list(_WEATHER)
     missing = [c for c in need if c not in weather.columns]
     if missing:
         raise DataError(f"weather lacks column(s) {missing}")

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from bayes_ccr.control.records import interval_keys
 from bayes_ccr.jsonsafe import jsonable
 from bayes_ccr.report import figures as fig
 from bayes_ccr.report.html import write_report
@@ -67,10 +68,9 @@ RHAT_OK = 1.01
 def _lead1_frame(
     trajectories: Mapping[str, pd.DataFrame],
 ) -> tuple[str, pd.DataFrame] | None:
+    lo, hi = interval_keys(1, 0.9)
     for name, df in trajectories.items():
-        if {"lead1_lo90", "lead1_hi90"} <= set(df.columns) and df[
-            "lead1_lo90"
-        ].notna().any():
+        if {lo, hi} <= set(df.columns) and df[lo].notna().any():
             return name, df
     return None
 
@@ -167,7 +167,7 @@ def build_report(
         ``problem`` with ``step_hours``, ``setpoint_path``, ``band_path`` and
         ``control_bounds`` will do.
     scenario_fan : dict, optional
-        The plan's scenario fan (:func:`bayes_ccr.control.risk.scenario_fan`:
+        The plan's scenario fan (:func:`bayes_ccr.control.decisions.scenario_fan`:
         weather paths and the temperature paths they give under the applied
         controls); computed here from ``plan`` when it is a
         :class:`~bayes_ccr.control.Plan`.
@@ -249,7 +249,7 @@ def build_report(
         )
         fan = scenario_fan
         if fan is None and hasattr(plan, "control_at") and hasattr(prob, "model"):
-            from bayes_ccr.control.risk import scenario_fan as make_fan
+            from bayes_ccr.control.decisions import scenario_fan as make_fan
 
             fan = make_fan(plan)
         if fan is not None:

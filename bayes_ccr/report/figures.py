@@ -25,6 +25,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from scipy import stats
 
+from bayes_ccr.control.records import interval_keys, median_key
+
 if TYPE_CHECKING:
     import arviz
     from matplotlib.axes import Axes
@@ -392,16 +394,19 @@ def plot_one_step_intervals(traj: pd.DataFrame, path: str | Path) -> Path:
     -------
     Path
     """
-    need = {"measured_temperature", "lead1_lo90", "lead1_hi90"}
+    lo90, hi90 = interval_keys(1, 0.9)
+    lo50, hi50 = interval_keys(1, 0.5)
+    med = median_key(1)
+    need = {"measured_temperature", lo90, hi90}
     missing = need - set(traj.columns)
     if missing:
         raise ValueError(f"trajectories lack columns {sorted(missing)}")
     t = _as_times(traj.index)
-    shifted = traj.filter(like="lead1_").shift(1)
+    shifted = traj[[c for c in (lo90, hi90, lo50, hi50, med) if c in traj]].shift(1)
     y = traj["measured_temperature"].to_numpy(float)
     lo, hi = (
-        shifted["lead1_lo90"].to_numpy(float),
-        shifted["lead1_hi90"].to_numpy(float),
+        shifted[lo90].to_numpy(float),
+        shifted[hi90].to_numpy(float),
     )
     ok = np.isfinite(lo) & np.isfinite(hi)
     inside = ok & (y >= lo) & (y <= hi)
@@ -413,23 +418,19 @@ def plot_one_step_intervals(traj: pd.DataFrame, path: str | Path) -> Path:
     ax.fill_between(
         t, lo, hi, color=BAND_COLOR, alpha=0.25, lw=0, label="90% one-step interval"
     )
-    has50 = {"lead1_lo50", "lead1_hi50"} <= set(shifted.columns)
+    has50 = {lo50, hi50} <= set(shifted.columns)
     if has50:
         ax.fill_between(
             t,
-            shifted["lead1_lo50"],
-            shifted["lead1_hi50"],
+            shifted[lo50],
+            shifted[hi50],
             color=BAND_COLOR,
             alpha=0.4,
             lw=0,
             label="50% interval",
         )
-    centre = (
-        shifted["lead1_median"].to_numpy(float)
-        if "lead1_median" in shifted.columns
-        else 0.5 * (lo + hi)
-    )
-    if "lead1_median" in shifted.columns:
+    centre = shifted[med].to_numpy(float) if med in shifted.columns else 0.5 * (lo + hi)
+    if med in shifted.columns:
         ax.plot(t, centre, color=BAND_COLOR, lw=1.0, label="predictive median")
     ax.plot(t, y, color="black", lw=0.8, label="measured")
     miss = ok & ~inside
@@ -459,8 +460,8 @@ def plot_one_step_intervals(traj: pd.DataFrame, path: str | Path) -> Path:
     if has50:
         res.fill_between(
             t,
-            shifted["lead1_lo50"] - centre,
-            shifted["lead1_hi50"] - centre,
+            shifted[lo50] - centre,
+            shifted[hi50] - centre,
             color=BAND_COLOR,
             alpha=0.4,
             lw=0,

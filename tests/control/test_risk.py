@@ -20,15 +20,17 @@ import torch
 
 from bayes_ccr.control import ControlProblem, ControlWeights, History, plan
 from bayes_ccr.control.adjoint import rollout_mean_vjp
+from bayes_ccr.control.decisions import (
+    choose_draw,
+    scenario_fan,
+    violation_frequency,
+    violation_probability,
+)
 from bayes_ccr.control.risk import (
     RiskSpec,
     Scenarios,
     check_method,
-    choose_draw,
     prediction_factor,
-    scenario_fan,
-    violation_frequency,
-    violation_probability,
 )
 from bayes_ccr.control.rollout import rollout, rollout_torch
 from tests.control.conftest import LinearRoom

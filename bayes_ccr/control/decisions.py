@@ -1,0 +1,227 @@
+"""Decisions that use the uncertainty, and whether the room kept their promise.
+
+**Decision rule** ``"risk"``: of the posterior draws (at most
+``max_candidates``), apply the most probable (the smallest misfit of the whole
+objective) among those that keep the constraint on a *fresh* set of
+scenarios (a validation draw, so the choice is not scored on the scenarios it
+was fitted to): every step's predicted violation probability at most ε
+(chance), or simply the most probable (CVaR, whose term is in the misfit).
+When no draw keeps it, the one that comes closest. A whole trajectory is
+applied, not a per-step summary that no draw planned.
+
+:func:`violation_frequency` scores the promise where it counts, on the
+plant's room temperature, with a tolerance (:func:`promise_check`) that
+counts correlated neighbouring steps once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import numpy.typing as npt
+
+from bayes_ccr.control.risk import RiskSpec, make_scenarios
+from bayes_ccr.control.rollout import rollout
+
+if TYPE_CHECKING:
+    from bayes_ccr.control.problem import ControlProblem
+
+__all__ = [
+    "choose_draw",
+    "promise_check",
+    "scenario_fan",
+    "violation_frequency",
+    "violation_probability",
+]
+
+
+def violation_probability(
+    T: npt.ArrayLike, lower: npt.ArrayLike, upper: npt.ArrayLike
+) -> np.ndarray:
+    """Per-step fraction of temperature paths (n_paths, horizon) outside the band."""
+    a = np.asarray(T, dtype=float)
+    return ((a < np.asarray(lower)) | (a > np.asarray(upper))).mean(axis=0)
+
+
+def choose_draw(
+    problem: ControlProblem,
+    theta: npt.ArrayLike,
+    seed: int | np.random.Generator | None = None,
+) -> tuple[int, dict[str, Any]]:
+    """The ``"risk"`` decision rule: which posterior draw to apply (module doc).
+
+    Each candidate is scored by the problem's own misfit, ½ Σ ((Y - d)/σ)²
+    (the negative log posterior up to a constant), on a *fresh* set of
+    scenarios; of those whose chance hinges are all zero there (every step's
+    predicted violation at most ε), the best-scoring is applied. Without one,
+    the draw with the smallest largest hinge. A CVaR term is scored by the
+    misfit alone (it is in it).
+
+    Parameters
+    ----------
+    problem : ControlProblem with a ``risk``
+    theta : array (n_draws, n_params)
+        Posterior draws of the block controls.
+    seed : int, Generator or None
+        Draws the candidates (when there are more than ``max_candidates``)
+        and the fresh validation scenarios.
+
+    Returns
+    -------
+    index : int
+        Row of ``theta`` to apply.
+    info : dict
+        ``n_candidates``, ``n_feasible`` (chance: hinges zero; CVaR: finite),
+        the chosen draw's ``misfit``, ``max_hinge_k`` (chance) or ``cvar_kh``
+        (CVaR), and its ``energy_cost``.
+    """
+    risk = problem.risk
+    if risk is None:
+        raise ValueError("the 'risk' decision rule needs a problem with a RiskSpec")
+    th = np.asarray(theta, dtype=float)
+    rng = np.random.default_rng(seed)
+    n = th.shape[0]
+    cand = np.arange(n)
+    if n > risk.max_candidates:
+        cand = np.sort(rng.choice(n, size=risk.max_candidates, replace=False))
+    fresh = dataclasses.replace(
+        problem, risk=risk.reseeded(int(rng.integers(2**31))), decision="median"
+    )
+    Y = fresh.forward(th[cand])
+    r = (Y - fresh.observations()) / fresh.noise_std()
+    misfit = 0.5 * (r * r).sum(axis=1)
+    ok = np.isfinite(misfit)
+    layout = fresh.residual_layout()
+    info: dict[str, Any] = {"n_candidates": len(cand)}
+    if risk.objective == "chance":
+        hinge = np.concatenate(
+            [Y[:, layout["risk_lower"]], Y[:, layout["risk_upper"]]], axis=1
+        )
+        worst = np.where(ok, hinge.max(axis=1), np.inf)
+        feasible = ok & (worst <= 1e-9)
+        if feasible.any():
+            pick = int(np.flatnonzero(feasible)[np.argmin(misfit[feasible])])
+        else:
+            pick = int(np.argmin(worst))
+        info.update(n_feasible=int(feasible.sum()), max_hinge_k=float(worst[pick]))
+    else:
+        pick = int(np.argmin(np.where(ok, misfit, np.inf)))
+        c = Y[pick, layout["risk_cvar"]][0] ** 2 / (2 * risk.cvar_weight)
+        info.update(n_feasible=int(ok.sum()), cvar_kh=float(c))
+    info["misfit"] = float(misfit[pick])
+    info["energy_cost"] = float(problem.energy_cost(th[cand[pick]])[0])
+    return int(cand[pick]), info
+
+
+def scenario_fan(
+    plan: Any, *, n_scenarios: int = 16, seed: int = 0, summary: str | None = None
+) -> dict[str, np.ndarray]:
+    """Weather paths and the temperature paths they give under a plan's controls.
+
+    The plan's own scenarios when its problem has a risk term, else
+    ``n_scenarios`` drawn here; the controls are the plan's decision
+    (``summary``, default the problem's ``decision``) at every step.
+
+    Returns
+    -------
+    dict
+        ``weather`` (S, horizon, E) and ``temperature`` (S, horizon) of the
+        scenarios, ``mean_temperature`` (horizon,) of the mean path,
+        ``controls`` (horizon, C), ``lower``, ``upper`` (horizon,),
+        ``violation`` (horizon,) the fraction of scenarios outside the band.
+    """
+    problem = plan.problem
+    sc = (
+        problem.scenarios()
+        if problem.risk is not None
+        else make_scenarios(problem, RiskSpec(n_scenarios=n_scenarios, seed=seed))
+    )
+    h = problem.horizon
+    u = np.stack([plan.control_at(j, summary) for j in range(h)])  # (h, C)
+    U = np.broadcast_to(u, (sc.n + 1, *u.shape))
+    f = np.asarray(problem.forecast, dtype=float)
+    mean_path = f.mean(axis=0) if f.ndim == 3 else f
+    res = rollout(
+        problem.model,
+        problem.spec,
+        problem.hist,
+        np.concatenate([mean_path[None, :h], sc.exog]),
+        U,
+        sample=False,
+        with_var=False,
+        innovations=np.vstack([np.zeros((1, h)), sc.innovations]),
+    )
+    lo, hi = problem.band_path
+    return {
+        "weather": sc.exog,
+        "temperature": res.y[1:],
+        "mean_temperature": res.y[0],
+        "controls": u,
+        "lower": lo,
+        "upper": hi,
+        "violation": violation_probability(res.y[1:], lo, hi),
+    }
+
+
+def violation_frequency(
+    room: npt.ArrayLike,
+    lower: npt.ArrayLike,
+    upper: npt.ArrayLike,
+    epsilon: float | None = None,
+) -> dict[str, float | None]:
+    """Realised frequency of steps outside the band, and its binomial tolerance.
+
+    Violations of neighbouring steps are correlated, so the tolerance uses an
+    effective number of independent steps, n_eff = n (1 - ρ₁)/(1 + ρ₁) with ρ₁
+    the lag-1 autocorrelation of the violation indicator (an AR(1) reading;
+    n_eff = n when it is not positive).
+
+    Parameters
+    ----------
+    room, lower, upper : arrays (n_steps,)
+        The room temperature the plant had and its comfort bounds.
+    epsilon : float, optional
+        The promised probability; the tolerance is two binomial standard
+        errors at ``epsilon``, sqrt(ε(1 - ε)/n_eff).
+
+    Returns
+    -------
+    dict
+        ``frequency``, ``n_steps``, ``n_violations``, ``n_eff``, ``rho1`` and,
+        with ``epsilon``, ``tolerance`` (2 standard errors, at least 0.02:
+        the ±2 pp target) and ``calibrated`` (1.0 / 0.0).
+    """
+    y = np.asarray(room, dtype=float)
+    v = ((y < np.asarray(lower)) | (y > np.asarray(upper))).astype(float)
+    n = v.size
+    if n < 2:
+        raise ValueError("need at least 2 steps for a violation frequency")
+    freq = float(v.mean())
+    d = v - freq
+    denom = float((d * d).sum())
+    rho = float((d[1:] * d[:-1]).sum() / denom) if denom > 0 else 0.0
+    n_eff = n * (1 - rho) / (1 + rho) if rho > 0 else float(n)
+    out: dict[str, float | None] = {
+        "frequency": freq,
+        "n_steps": float(n),
+        "n_violations": float(v.sum()),
+        "n_eff": float(n_eff),
+        "rho1": rho,
+    }
+    if epsilon is not None:
+        out.update(promise_check(freq, epsilon, n_eff))
+    return out
+
+
+def promise_check(frequency: float, epsilon: float, n_eff: float) -> dict[str, float]:
+    """Was "P(outside the band) <= ε" kept? The tolerance rule, in one place.
+
+    Returns ``tolerance``, two binomial standard errors at ``epsilon`` over
+    ``n_eff`` independent steps (at least 0.02: the ±2 pp target), and
+    ``calibrated`` (1.0 when ``|frequency - epsilon| <= tolerance``, else 0.0).
+    """
+    tol = max(0.02, 2.0 * math.sqrt(epsilon * (1 - epsilon) / max(n_eff, 1.0)))
+    return {"tolerance": tol, "calibrated": float(abs(frequency - epsilon) <= tol)}

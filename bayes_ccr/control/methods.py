@@ -1,0 +1,51 @@
+"""The inverse methods a control problem can be solved with, and their signatures.
+
+One registry for the planner (:func:`bayes_ccr.control.planning.plan`), the
+receding-horizon controller (warm starts) and the risk checks: each looks a
+method up here instead of importing :mod:`inference` by hand.
+"""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+from collections.abc import Callable, Mapping
+from typing import Any
+
+__all__ = [
+    "GRADIENT_METHODS",
+    "METHODS",
+    "POINT_INIT_METHODS",
+    "TORCH_METHODS",
+    "method_parameters",
+    "solver",
+]
+
+#: method name -> (module, function) in the model-agnostic inference package
+METHODS = {
+    "lm_ies": ("inference.ies", "lm_ies"),
+    "esmda": ("inference.esmda", "esmda"),
+    "chees": ("inference.chees", "chees"),
+    "laplace": ("inference.laplace", "laplace"),
+    "nuts": ("inference.mcmc", "nuts"),
+    "random_walk": ("inference.mcmc", "random_walk"),
+    "nelder_mead": ("inference.optimize", "nelder_mead"),
+    "lbfgs": ("inference.optimize", "lbfgs"),
+}
+# Methods that need the torch forward, and those that take either gradient route
+# (a numpy adjoint, ``forward_vjp``, or torch autograd).
+TORCH_METHODS = {"lbfgs"}
+# Methods whose ``init`` is one point (n_params,), not members or chains.
+POINT_INIT_METHODS = {"laplace", "lbfgs", "nelder_mead"}
+GRADIENT_METHODS = TORCH_METHODS | {"chees", "laplace", "nuts"}
+
+
+def solver(method: str) -> Callable[..., Any]:
+    """The inference function of ``method`` (a key of :data:`METHODS`)."""
+    module, name = METHODS[method]
+    return getattr(importlib.import_module(module), name)
+
+
+def method_parameters(method: str) -> Mapping[str, inspect.Parameter]:
+    """The keyword parameters (with their defaults) of ``method``'s function."""
+    return inspect.signature(solver(method)).parameters
