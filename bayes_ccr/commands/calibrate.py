@@ -8,18 +8,14 @@ from typing import Annotated, Any
 import typer
 
 from bayes_ccr.commands.common import (
-    ConfigOption,
+    Config,
+    check_choice,
     check_out_dir,
     fail,
     limit_threads,
     staged_dir,
 )
-from bayes_ccr.commands.data import (
-    DATE_FORMAT_HELP,
-    DROP_HELP,
-    TIME_COLUMN_HELP,
-    read,
-)
+from bayes_ccr.commands.data import DateFormat, DropInvalid, TimeColumn, read_or_fail
 
 __all__ = ["calibrate"]
 
@@ -56,10 +52,10 @@ def calibrate(
             help="Share of the rows (the earliest) --recalibrate fits on [0.5].",
         ),
     ] = None,
-    time_column: Annotated[str | None, typer.Option(help=TIME_COLUMN_HELP)] = None,
-    date_format: Annotated[str | None, typer.Option(help=DATE_FORMAT_HELP)] = None,
-    drop_invalid: Annotated[bool, typer.Option(help=DROP_HELP)] = False,
-    config: Annotated[Path | None, ConfigOption()] = None,
+    time_column: TimeColumn = None,
+    date_format: DateFormat = None,
+    drop_invalid: DropInvalid = False,
+    config: Config = None,
 ) -> None:
     """Score a saved model's one-step predictive intervals on a data file.
 
@@ -94,11 +90,7 @@ def calibrate(
     from bayes_ccr.control.model import DynamicModel
     from bayes_ccr.data import DataError
 
-    if recalibrate is not None and recalibrate not in RECALIBRATION_METHODS:
-        fail(
-            f"--recalibrate must be one of {', '.join(RECALIBRATION_METHODS)}, "
-            f"got {recalibrate!r}"
-        )
+    check_choice("--recalibrate", recalibrate, RECALIBRATION_METHODS)
     if calibration_fraction is not None and recalibrate is None:
         fail("--calibration-fraction needs --recalibrate METHOD")
     fraction = 0.5 if calibration_fraction is None else calibration_fraction
@@ -114,16 +106,16 @@ def calibrate(
     except (ModelFormatError, ValueError, OSError) as exc:
         fail(f"--model {model}: {exc}")
     spec = dyn.spec
+    ds, notes = read_or_fail(
+        data,
+        target=target or spec.target,
+        inputs=list(spec.exogenous),
+        controls=list(spec.controls),
+        time_column=time_column,
+        date_format=date_format,
+        drop_invalid=drop_invalid,
+    )
     try:
-        ds, notes = read(
-            data,
-            target=target or spec.target,
-            inputs=list(spec.exogenous),
-            controls=list(spec.controls),
-            time_column=time_column,
-            date_format=date_format,
-            drop_invalid=drop_invalid,
-        )
         ds.require_rows(spec.max_lag + 25, "calibration (25 scored rows)")
         if spec.max_lag:
             ds.require_consecutive("the model's lagged features")

@@ -20,10 +20,10 @@ import tempfile
 import tomllib
 import types
 import typing
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Annotated, Any, NoReturn
 
 import typer
 
@@ -32,8 +32,10 @@ from bayes_ccr.jsonsafe import jsonable
 from inference.threads import pin_threads
 
 __all__ = [
+    "Config",
     "ConfigOption",
     "Progress",
+    "check_choice",
     "check_count",
     "check_hour",
     "check_out_dir",
@@ -80,6 +82,12 @@ def limit_threads() -> None:
 
 
 # --- option checks (each fails with the option's name) -----------------------
+
+
+def check_choice(option: str, value: str | None, choices: Sequence[str]) -> None:
+    """An option's value must be one of ``choices`` (None passes)."""
+    if value is not None and value not in choices:
+        fail(f"{option} must be one of {', '.join(choices)}, got {value!r}")
 
 
 def check_count(option: str, value: int | None, minimum: int = 1) -> None:
@@ -317,5 +325,8 @@ def ConfigOption() -> Any:
         dir_okay=False,
     )
 
+
+#: The ``--config`` parameter of a command: ``config: Config = None``.
+Config = Annotated[Path | None, ConfigOption()]
 
 ProgressFn = Callable[[int, int], None]

@@ -15,22 +15,26 @@ from bayes_ccr.data.errors import DataError, DataWarning
 from bayes_ccr.data.loaders import load_csv
 from bayes_ccr.data.timeindex import format_timedelta
 
-__all__ = ["DATE_FORMAT_HELP", "DROP_HELP", "TIME_COLUMN_HELP", "inspect", "read"]
+__all__ = ["DateFormat", "DropInvalid", "TimeColumn", "inspect", "read_or_fail"]
 
-TIME_COLUMN_HELP = (
+_TIME_COLUMN_HELP = (
     "Time column (default: looked up by name: Date/Time, time, timestamp, "
     "datetime, date); 'none' for a file without one."
 )
-DATE_FORMAT_HELP = (
+_DATE_FORMAT_HELP = (
     "strptime format of the time column, e.g. '%d/%m/%Y %H:%M' (default: ISO 8601 "
     "and EnergyPlus MM/DD are recognised; day/month order is never guessed)."
 )
-DROP_HELP = "Drop rows with empty, non-numeric or non-finite cells (and say how many)."
+_DROP_HELP = "Drop rows with empty, non-numeric or non-finite cells (and say how many)."
+# The options of every command that reads a data file.
+TimeColumn = Annotated[str | None, typer.Option(help=_TIME_COLUMN_HELP)]
+DateFormat = Annotated[str | None, typer.Option(help=_DATE_FORMAT_HELP)]
+DropInvalid = Annotated[bool, typer.Option(help=_DROP_HELP)]
 #: Rows of the inspect table; wider files show the first inputs and say so.
 MAX_TABLE_ROWS = 200
 
 
-def read(
+def read_or_fail(
     path: Path,
     *,
     target: str | None,
@@ -41,11 +45,11 @@ def read(
     drop_invalid: bool = False,
     regular: bool = True,
 ) -> tuple[Dataset, list[str]]:
-    """``load_csv`` with the command line's conventions.
+    """``load_csv`` with the command line's conventions, or fail saying why not.
 
     ``time_column="none"`` means no time column, the target defaults to the
     last column, and a drop warning becomes a note. Returns the Dataset and
-    the notes; raises DataError.
+    the notes; a DataError fails the command with its message.
     """
     tcol: str | bool | None = (
         False
@@ -54,16 +58,19 @@ def read(
     )
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", DataWarning)
-        ds = load_csv(
-            path,
-            target=target,
-            inputs=inputs,
-            controls=controls,
-            time_column=tcol,
-            drop_invalid=drop_invalid,
-            date_format=date_format,
-            regular=regular,
-        )
+        try:
+            ds = load_csv(
+                path,
+                target=target,
+                inputs=inputs,
+                controls=controls,
+                time_column=tcol,
+                drop_invalid=drop_invalid,
+                date_format=date_format,
+                regular=regular,
+            )
+        except DataError as exc:
+            fail(str(exc))
     notes = [
         str(w.message).replace("(drop_invalid=True)", "(--drop-invalid)")
         for w in caught
@@ -84,9 +91,9 @@ def inspect(
         list[str] | None,
         typer.Option("--control", help="A control column (repeat for several)."),
     ] = None,
-    time_column: Annotated[str | None, typer.Option(help=TIME_COLUMN_HELP)] = None,
-    date_format: Annotated[str | None, typer.Option(help=DATE_FORMAT_HELP)] = None,
-    drop_invalid: Annotated[bool, typer.Option(help=DROP_HELP)] = False,
+    time_column: TimeColumn = None,
+    date_format: DateFormat = None,
+    drop_invalid: DropInvalid = False,
     as_json: Annotated[
         bool, typer.Option("--json", help="Print JSON instead of a table.")
     ] = False,
@@ -96,17 +103,14 @@ def inspect(
     Exits with status 2 and a one-line reason when the file is not usable: bad
     cells, unordered, duplicated, ambiguous or unevenly spaced times among them.
     """
-    try:
-        ds, dropped = read(
-            path,
-            target=target,
-            controls=controls,
-            time_column=time_column,
-            date_format=date_format,
-            drop_invalid=drop_invalid,
-        )
-    except DataError as exc:
-        fail(str(exc))
+    ds, dropped = read_or_fail(
+        path,
+        target=target,
+        controls=controls,
+        time_column=time_column,
+        date_format=date_format,
+        drop_invalid=drop_invalid,
+    )
     info = ds.summary()
     info["notes"] = [*dropped, *info["notes"]]
     if as_json:

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from bayes_ccr.commands.common import (
-    ConfigOption,
+    Config,
     Progress,
     check_count,
     check_out_dir,
@@ -17,6 +17,7 @@ from bayes_ccr.commands.common import (
     limit_threads,
     staged_dir,
 )
+from bayes_ccr.commands.options import MaxIter
 
 __all__ = ["demo"]
 
@@ -30,7 +31,7 @@ def demo(
         int, typer.Option(help="CCR-MPC horizon (steps of 15 min).")
     ] = 96,
     members: Annotated[int, typer.Option(help="LM-IES ensemble size.")] = 100,
-    max_iter: Annotated[int, typer.Option(help="LM-IES iterations per step.")] = 10,
+    max_iter: MaxIter = 10,
     chains: Annotated[
         int, typer.Option(help="ChEES-HMC chains on the 24 h planning step.")
     ] = 64,
@@ -41,7 +42,7 @@ def demo(
     ] = 100,
     nuts_chains: Annotated[int, typer.Option(help="NUTS reference chains.")] = 2,
     seed: Annotated[int, typer.Option(help="Seed of everything.")] = 0,
-    config: Annotated[Path | None, ConfigOption()] = None,
+    config: Config = None,
 ) -> None:
     """Simulate the default house on real TMY weather, fit the forecaster and
     BayesianCCR with GP experts, run receding-horizon CCR-MPC with LM-IES, sample

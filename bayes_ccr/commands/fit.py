@@ -8,26 +8,24 @@ from typing import Annotated
 import typer
 
 from bayes_ccr.commands.common import (
-    ConfigOption,
+    Config,
+    check_choice,
     check_count,
     check_out_dir,
     fail,
     limit_threads,
     staged_dir,
 )
-from bayes_ccr.commands.data import (
-    DATE_FORMAT_HELP,
-    DROP_HELP,
-    TIME_COLUMN_HELP,
-    read,
-)
+from bayes_ccr.commands.data import DateFormat, DropInvalid, TimeColumn, read_or_fail
 
-__all__ = ["EXPERT_NAMES", "GATE_NAMES", "fit"]
+__all__ = ["EXPERTS", "EXPERT_NAMES", "GATE_NAMES", "fit"]
 
 #: The expert and gate registries' names (tests keep them equal), known here
 #: without importing torch, so that a bad name fails at once.
 EXPERT_NAMES = ("gp", "sparse_gp", "bnn", "poly")
 GATE_NAMES = ("xgboost", "forest", "softmax")
+#: What ``--expert`` takes (fit, closed-loop, fleet): auto picks by blocked CV.
+EXPERTS = ("auto", *EXPERT_NAMES)
 
 
 def fit(
@@ -71,10 +69,10 @@ def fit(
     seed: Annotated[
         int, typer.Option(help="Seed of clustering, gate and experts.")
     ] = 0,
-    time_column: Annotated[str | None, typer.Option(help=TIME_COLUMN_HELP)] = None,
-    date_format: Annotated[str | None, typer.Option(help=DATE_FORMAT_HELP)] = None,
-    drop_invalid: Annotated[bool, typer.Option(help=DROP_HELP)] = False,
-    config: Annotated[Path | None, ConfigOption()] = None,
+    time_column: TimeColumn = None,
+    date_format: DateFormat = None,
+    drop_invalid: DropInvalid = False,
+    config: Config = None,
 ) -> None:
     """Fit a BayesianCCR forward model (dynamic with lags, or static) and save it.
 
@@ -84,11 +82,8 @@ def fit(
     temporary name and renamed at the end; `control` and `closed-loop` reuse it
     with --model.
     """
-    if expert != "auto" and expert not in EXPERT_NAMES:
-        known = ", ".join(("auto", *EXPERT_NAMES))
-        fail(f"--expert must be one of {known}, got {expert!r}")
-    if gate != "auto" and gate not in GATE_NAMES:
-        fail(f"--gate must be one of {', '.join(('auto', *GATE_NAMES))}, got {gate!r}")
+    check_choice("--expert", expert, EXPERTS)
+    check_choice("--gate", gate, ("auto", *GATE_NAMES))
     check_count("--clusters", clusters)
     check_count("--y-lags", y_lags, 0)
     check_count("--u-lags", u_lags, 0)
@@ -98,18 +93,15 @@ def fit(
 
     from bayes_ccr.data import DataError
 
-    try:
-        ds, notes = read(
-            data,
-            target=target,
-            inputs=inputs,
-            controls=controls,
-            time_column=time_column,
-            date_format=date_format,
-            drop_invalid=drop_invalid,
-        )
-    except DataError as exc:
-        fail(str(exc))
+    ds, notes = read_or_fail(
+        data,
+        target=target,
+        inputs=inputs,
+        controls=controls,
+        time_column=time_column,
+        date_format=date_format,
+        drop_invalid=drop_invalid,
+    )
     from bayes_ccr.control.lags import LagSpec
 
     spec = LagSpec(

@@ -8,13 +8,25 @@ from typing import Annotated, Any
 import typer
 
 from bayes_ccr.commands.common import (
-    ConfigOption,
+    Config,
+    check_choice,
     check_count,
     check_out_dir,
     check_span,
     check_start,
     fail,
     limit_threads,
+)
+from bayes_ccr.commands.options import (
+    Blocking,
+    Forecast,
+    Horizon,
+    MaxIter,
+    Members,
+    OutDir,
+    Weather,
+    WindowDays,
+    WindowStart,
 )
 
 __all__ = ["fleet"]
@@ -47,7 +59,7 @@ def _method_settings(
 
 
 def fleet(
-    out: Annotated[Path, typer.Option("--out", help="Output directory.")],
+    out: OutDir,
     houses: Annotated[
         int | None,
         typer.Option(help="Number of houses drawn from the documented ranges."),
@@ -59,14 +71,9 @@ def fleet(
             help="JSON list of houses (as DIR/houses.json) instead of --houses.",
         ),
     ] = None,
-    weather: Annotated[
-        str, typer.Option(help="greensboro, sandpoint or a weather CSV.")
-    ] = "greensboro",
-    start: Annotated[
-        str,
-        typer.Option(help="First day of the evaluation window, MM-DD (e.g. 01-15)."),
-    ] = "01-15",
-    days: Annotated[float, typer.Option(help="Days in the evaluation window.")] = 1.0,
+    weather: Weather = "greensboro",
+    start: WindowStart = "01-15",
+    days: WindowDays = 1.0,
     controller: Annotated[
         list[str] | None,
         typer.Option(
@@ -96,22 +103,20 @@ def fleet(
     progress: Annotated[
         bool, typer.Option(help="Progress bar with ETA on stderr.")
     ] = True,
-    horizon: Annotated[int, typer.Option(help="Planning horizon in steps.")] = 96,
-    blocking: Annotated[int, typer.Option(help="Steps per control block.")] = 4,
-    members: Annotated[int, typer.Option(help="Ensemble size (ES-MDA, LM-IES).")] = 100,
-    max_iter: Annotated[int, typer.Option(help="LM-IES iterations per step.")] = 10,
+    horizon: Horizon = 96,
+    blocking: Blocking = 4,
+    members: Members = 100,
+    max_iter: MaxIter = 10,
     draws: Annotated[int, typer.Option(help="NUTS draws per chain.")] = 200,
     chains: Annotated[int, typer.Option(help="NUTS chains.")] = 2,
-    forecast: Annotated[
-        str, typer.Option(help="xgboost | persistence | perfect.")
-    ] = "xgboost",
+    forecast: Forecast = "xgboost",
     expert: Annotated[
         str, typer.Option(help="Expert of each house's model (auto: by blocked CV).")
     ] = "auto",
     train_days: Annotated[
         float, typer.Option(help="Days of emulator data each house's model fits on.")
     ] = 28.0,
-    config: Annotated[Path | None, ConfigOption()] = None,
+    config: Config = None,
 ) -> None:
     """Run a fleet of houses in closed loop, each with its own model and controller.
 
@@ -128,7 +133,7 @@ def fleet(
     (every option, the window and any results.json a resume would read are
     checked before the engine starts).
     """
-    from bayes_ccr.commands.fit import EXPERT_NAMES
+    from bayes_ccr.commands.fit import EXPERTS
     from bayes_ccr.commands.planning import check_loop_options
     from bayes_ccr.fleet import (
         FleetConfig,
@@ -158,9 +163,7 @@ def fleet(
         max_iter=max_iter,
         plans=any(n.startswith("ccr") for n in names),
     )
-    if expert != "auto" and expert not in EXPERT_NAMES:
-        known = ", ".join(("auto", *EXPERT_NAMES))
-        fail(f"--expert must be one of {known}, got {expert!r}")
+    check_choice("--expert", expert, EXPERTS)
     check_count("--workers", workers)
     check_count("--seed", seed, 0)
     if resume:

@@ -8,7 +8,8 @@ from typing import Annotated
 import typer
 
 from bayes_ccr.commands.common import (
-    ConfigOption,
+    Config,
+    check_choice,
     check_count,
     check_hour,
     check_out_file,
@@ -18,6 +19,7 @@ from bayes_ccr.commands.common import (
     limit_threads,
     staged_file,
 )
+from bayes_ccr.commands.options import Weather
 
 __all__ = ["forecast"]
 
@@ -26,9 +28,7 @@ _KINDS = ("xgboost", "lstm", "persistence", "climatology")
 
 def forecast(
     out: Annotated[Path, typer.Option("--out", help="CSV file for the forecast.")],
-    weather: Annotated[
-        str, typer.Option(help="greensboro, sandpoint or a weather CSV.")
-    ] = "greensboro",
+    weather: Weather = "greensboro",
     start: Annotated[
         str, typer.Option(help="Day of the origin, MM-DD (e.g. 01-15).")
     ] = "01-15",
@@ -44,15 +44,14 @@ def forecast(
         float, typer.Option(help="Days before the origin to fit on.")
     ] = 90.0,
     seed: Annotated[int, typer.Option(help="Seed.")] = 0,
-    config: Annotated[Path | None, ConfigOption()] = None,
+    config: Config = None,
 ) -> None:
     """Fit a forecaster on the weather before the origin; write mean and quantiles.
 
     The CSV has one row per lead time and, per variable, the mean and the 5, 25,
     50, 75 and 95 % quantiles. Only weather up to the origin is used.
     """
-    if model not in _KINDS:
-        fail(f"--model must be one of {', '.join(_KINDS)}, got {model!r}")
+    check_choice("--model", model, _KINDS)
     check_out_file(out, (".csv",))
     start = check_start(start)
     check_hour(hour)

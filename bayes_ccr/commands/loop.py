@@ -2,15 +2,15 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Annotated, Any
 
 import pandas as pd
 import typer
 
 from bayes_ccr.commands.common import (
-    ConfigOption,
+    Config,
     Progress,
+    check_choice,
     check_count,
     check_hour,
     check_out_dir,
@@ -21,7 +21,19 @@ from bayes_ccr.commands.common import (
     staged_dir,
     write_json,
 )
-from bayes_ccr.commands.fit import EXPERT_NAMES
+from bayes_ccr.commands.fit import EXPERTS
+from bayes_ccr.commands.options import (
+    Blocking,
+    Forecast,
+    Horizon,
+    MaxIter,
+    Members,
+    OutDir,
+    SavedModel,
+    Weather,
+    WindowDays,
+    WindowStart,
+)
 from bayes_ccr.commands.planning import (
     check_gradients,
     check_loop_options,
@@ -31,7 +43,15 @@ from bayes_ccr.commands.planning import (
     method_settings,
     warmup_steps,
 )
-from bayes_ccr.commands.risk_options import check_risk_options
+from bayes_ccr.commands.risk_options import (
+    CvarAlpha,
+    Decision,
+    EnergyWeight,
+    Epsilon,
+    Prices,
+    Scenarios,
+    check_risk_options,
+)
 
 __all__ = ["closed_loop", "control"]
 
@@ -42,24 +62,16 @@ _CONTROLLER_HELP = (
 
 
 def closed_loop(
-    out: Annotated[Path, typer.Option("--out", help="Output directory.")],
-    weather: Annotated[
-        str, typer.Option(help="greensboro, sandpoint or a weather CSV.")
-    ] = "greensboro",
-    start: Annotated[
-        str,
-        typer.Option(help="First day of the evaluation window, MM-DD (e.g. 01-15)."),
-    ] = "01-15",
-    days: Annotated[float, typer.Option(help="Days in the evaluation window.")] = 2.0,
+    out: OutDir,
+    weather: Weather = "greensboro",
+    start: WindowStart = "01-15",
+    days: WindowDays = 2.0,
     controller: Annotated[str, typer.Option(help=_CONTROLLER_HELP)] = "ccr-ies",
-    model: Annotated[
-        Path | None,
-        typer.Option(help="A model saved by `bayes-ccr fit` (default: fit one here)."),
-    ] = None,
-    horizon: Annotated[int, typer.Option(help="Planning horizon in steps.")] = 96,
-    blocking: Annotated[int, typer.Option(help="Steps per control block.")] = 4,
-    members: Annotated[int, typer.Option(help="Ensemble size (ES-MDA, LM-IES).")] = 100,
-    max_iter: Annotated[int, typer.Option(help="LM-IES iterations per step.")] = 10,
+    model: SavedModel = None,
+    horizon: Horizon = 96,
+    blocking: Blocking = 4,
+    members: Members = 100,
+    max_iter: MaxIter = 10,
     draws: Annotated[
         int | None,
         typer.Option(help="Draws per chain (ccr-chees, ccr-nuts; default: its own)."),
@@ -68,9 +80,7 @@ def closed_loop(
         int | None,
         typer.Option(help="Chains (ccr-chees 64, ccr-nuts 2 unless given)."),
     ] = None,
-    forecast: Annotated[
-        str, typer.Option(help="xgboost | persistence | perfect.")
-    ] = "xgboost",
+    forecast: Forecast = "xgboost",
     expert: Annotated[
         str, typer.Option(help="Expert of a model fitted here (auto: by blocked CV).")
     ] = "auto",
@@ -80,48 +90,16 @@ def closed_loop(
     train_days: Annotated[
         float, typer.Option(help="Days of emulator data to fit on.")
     ] = 28.0,
-    prices: Annotated[
-        str | None,
-        typer.Option(
-            help="Electricity prices: constant | dynamic | highly_dynamic "
-            "(BOPTEST's profiles) or a CSV with a time column (path, or "
-            "path.csv:column); default: the time-of-use tariff."
-        ),
-    ] = None,
-    epsilon: Annotated[
-        float | None,
-        typer.Option(
-            help="Chance constraint: P(outside the comfort band) <= EPSILON at "
-            "each step, in (0, 1), in place of setpoint tracking."
-        ),
-    ] = None,
-    cvar_alpha: Annotated[
-        float | None,
-        typer.Option(
-            "--cvar-alpha", help="CVaR_alpha of discomfort instead, in (0, 1)."
-        ),
-    ] = None,
-    scenarios: Annotated[
-        int, typer.Option(help="Scenario rollouts per plan of a risk term.")
-    ] = 16,
-    decision: Annotated[
-        str,
-        typer.Option(
-            help="median | mean | map | risk (the most probable draw that keeps "
-            "the risk term on fresh scenarios)."
-        ),
-    ] = "median",
-    energy_weight: Annotated[
-        float | None,
-        typer.Option(
-            "--energy-weight",
-            help="Weight on the energy cost (default 1; 30 with a risk term).",
-        ),
-    ] = None,
+    prices: Prices = None,
+    epsilon: Epsilon = None,
+    cvar_alpha: CvarAlpha = None,
+    scenarios: Scenarios = 16,
+    decision: Decision = "median",
+    energy_weight: EnergyWeight = None,
     seed: Annotated[
         int, typer.Option(help="Seed of data, model, plant noise, planner.")
     ] = 0,
-    config: Annotated[Path | None, ConfigOption()] = None,
+    config: Config = None,
 ) -> None:
     """Run a controller on the plant emulator and score what the room did.
 
@@ -141,10 +119,7 @@ def closed_loop(
         write_results,
     )
 
-    if controller not in CONTROLLERS:
-        fail(
-            f"--controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}"
-        )
+    check_choice("--controller", controller, CONTROLLERS)
     check_out_dir(out)
     start = check_start(start)
     check_span("--days", days)
@@ -160,9 +135,7 @@ def closed_loop(
         max_iter=max_iter,
         plans=ccr,
     )
-    if expert != "auto" and expert not in EXPERT_NAMES:
-        known = ", ".join(("auto", *EXPERT_NAMES))
-        fail(f"--expert must be one of {known}, got {expert!r}")
+    check_choice("--expert", expert, EXPERTS)
     if heat_pump not in ("gshp", "ashp"):
         fail(f"--heat-pump must be gshp or ashp, got {heat_pump!r}")
     check_count("--seed", seed, 0)
@@ -265,19 +238,14 @@ def closed_loop(
 
 
 def control(
-    out: Annotated[Path, typer.Option("--out", help="Output directory.")],
-    weather: Annotated[
-        str, typer.Option(help="greensboro, sandpoint or a weather CSV.")
-    ] = "greensboro",
+    out: OutDir,
+    weather: Weather = "greensboro",
     start: Annotated[
         str, typer.Option(help="Day of the plan's origin, MM-DD (e.g. 01-15).")
     ] = "01-15",
     hour: Annotated[float, typer.Option(help="Hour of day of the origin.")] = 0.0,
-    model: Annotated[
-        Path | None,
-        typer.Option(help="A model saved by `bayes-ccr fit` (default: fit one here)."),
-    ] = None,
-    horizon: Annotated[int, typer.Option(help="Planning horizon in steps.")] = 96,
+    model: SavedModel = None,
+    horizon: Horizon = 96,
     method: Annotated[
         str,
         typer.Option(
@@ -285,7 +253,7 @@ def control(
             "nelder_mead | lbfgs"
         ),
     ] = "lm_ies",
-    members: Annotated[int, typer.Option(help="Ensemble size (ES-MDA, LM-IES).")] = 100,
+    members: Members = 100,
     draws: Annotated[
         int | None,
         typer.Option(help="Draws per chain (samplers; default: the method's own)."),
@@ -303,50 +271,16 @@ def control(
             "else the first)."
         ),
     ] = None,
-    blocking: Annotated[int, typer.Option(help="Steps per control block.")] = 4,
-    forecast: Annotated[
-        str, typer.Option(help="xgboost | persistence | perfect.")
-    ] = "xgboost",
-    prices: Annotated[
-        str | None,
-        typer.Option(
-            help="Electricity prices: constant | dynamic | highly_dynamic "
-            "(BOPTEST's profiles) or a CSV with a time column (path, or "
-            "path.csv:column); default: the time-of-use tariff."
-        ),
-    ] = None,
-    epsilon: Annotated[
-        float | None,
-        typer.Option(
-            help="Chance constraint: P(outside the comfort band) <= EPSILON at "
-            "each step, in (0, 1), in place of setpoint tracking."
-        ),
-    ] = None,
-    cvar_alpha: Annotated[
-        float | None,
-        typer.Option(
-            "--cvar-alpha", help="CVaR_alpha of discomfort instead, in (0, 1)."
-        ),
-    ] = None,
-    scenarios: Annotated[
-        int, typer.Option(help="Scenario rollouts per plan of a risk term.")
-    ] = 16,
-    decision: Annotated[
-        str,
-        typer.Option(
-            help="median | mean | map | risk (the most probable draw that keeps "
-            "the risk term on fresh scenarios)."
-        ),
-    ] = "median",
-    energy_weight: Annotated[
-        float | None,
-        typer.Option(
-            "--energy-weight",
-            help="Weight on the energy cost (default 1; 30 with a risk term).",
-        ),
-    ] = None,
+    blocking: Blocking = 4,
+    forecast: Forecast = "xgboost",
+    prices: Prices = None,
+    epsilon: Epsilon = None,
+    cvar_alpha: CvarAlpha = None,
+    scenarios: Scenarios = 16,
+    decision: Decision = "median",
+    energy_weight: EnergyWeight = None,
     seed: Annotated[int, typer.Option(help="Seed.")] = 0,
-    config: Annotated[Path | None, ConfigOption()] = None,
+    config: Config = None,
 ) -> None:
     """Plan one horizon: a posterior over the heat-pump power trajectory.
 
@@ -358,8 +292,7 @@ def control(
     from bayes_ccr.control.closed_loop import start_time
     from bayes_ccr.control.planning import METHODS
 
-    if method not in METHODS:
-        fail(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+    check_choice("--method", method, METHODS)
     others = [m.strip() for m in compare.split(",")] if compare else []
     for m in others:
         if m not in METHODS:

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pandas as pd
 
-from bayes_ccr.commands.common import check_count, fail
+from bayes_ccr.commands.common import check_choice, check_count, fail
 
 if TYPE_CHECKING:
     from bayes_ccr.control.model import DynamicModel
@@ -56,8 +56,7 @@ def check_loop_options(
     check_count("--max-iter", max_iter)
     check_count("--draws", draws)
     check_count("--chains", chains)
-    if forecast not in FORECASTS:
-        fail(f"--forecast must be one of {', '.join(FORECASTS)}, got {forecast!r}")
+    check_choice("--forecast", forecast, FORECASTS)
 
 
 #: Chains and draws of each sampler when the user gives none.

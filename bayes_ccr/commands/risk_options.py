@@ -11,14 +11,60 @@ one line naming the option.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Annotated, Any
 
-from bayes_ccr.commands.common import fail
+import typer
+
+from bayes_ccr.commands.common import check_choice, fail
 
 __all__ = [
     "RISK_ENERGY_WEIGHT",
+    "CvarAlpha",
+    "Decision",
+    "EnergyWeight",
+    "Epsilon",
+    "Prices",
     "RiskOptions",
+    "Scenarios",
     "check_risk_options",
+]
+
+# The options themselves, one definition for both commands.
+Prices = Annotated[
+    str | None,
+    typer.Option(
+        help="Electricity prices: constant | dynamic | highly_dynamic "
+        "(BOPTEST's profiles) or a CSV with a time column (path, or "
+        "path.csv:column); default: the time-of-use tariff."
+    ),
+]
+Epsilon = Annotated[
+    float | None,
+    typer.Option(
+        help="Chance constraint: P(outside the comfort band) <= EPSILON at "
+        "each step, in (0, 1), in place of setpoint tracking."
+    ),
+]
+CvarAlpha = Annotated[
+    float | None,
+    typer.Option("--cvar-alpha", help="CVaR_alpha of discomfort instead, in (0, 1)."),
+]
+Scenarios = Annotated[
+    int, typer.Option(help="Scenario rollouts per plan of a risk term.")
+]
+Decision = Annotated[
+    str,
+    typer.Option(
+        help="median | mean | map | risk (the most probable draw that keeps "
+        "the risk term on fresh scenarios)."
+    ),
+]
+EnergyWeight = Annotated[
+    float | None,
+    typer.Option(
+        "--energy-weight",
+        help="Weight on the energy cost (default 1; 30 with a risk term).",
+    ),
 ]
 
 #: ``--energy-weight`` default with a risk term: without setpoint tracking only
@@ -59,8 +105,7 @@ def check_risk_options(
             fail(f"{name} must lie in (0, 1), got {v:g}")
     if epsilon is not None and cvar_alpha is not None:
         fail("give --epsilon (a chance constraint) or --cvar-alpha, not both")
-    if decision not in DECISIONS:
-        fail(f"--decision must be one of {', '.join(DECISIONS)}, got {decision!r}")
+    check_choice("--decision", decision, DECISIONS)
     if scenarios < 4:
         fail(f"--scenarios must be at least 4, got {scenarios}")
     if energy_weight is not None and not (
