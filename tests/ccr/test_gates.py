@@ -11,12 +11,8 @@ from hypothesis.extra.numpy import arrays
 from sklearn.ensemble import RandomForestClassifier
 from sklearn.exceptions import NotFittedError
 
-from bayes_ccr.ccr.gates import (
-    _forest_arrays,
-    _forest_predict,
-    gate_from_state,
-    make_gate,
-)
+from bayes_ccr.ccr.gates import gate_from_state, make_gate
+from bayes_ccr.ccr.gates.trees import forest_arrays, forest_predict
 from tests.seeds import seeded
 
 NAMES = ["xgboost", "forest", "softmax"]
@@ -92,7 +88,7 @@ def test_forest_node_arrays_reproduce_sklearn():
     rf = RandomForestClassifier(n_estimators=15, random_state=0, n_jobs=1).fit(X, lab)
     Xt, _ = _separable(200, seed=5)
     np.testing.assert_allclose(
-        _forest_predict(_forest_arrays(rf, 3), Xt), rf.predict_proba(Xt), atol=1e-12
+        forest_predict(forest_arrays(rf, 3), Xt), rf.predict_proba(Xt), atol=1e-12
     )
 
 

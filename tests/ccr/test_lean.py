@@ -248,7 +248,7 @@ def test_saved_and_loaded_model_gives_the_same_lean_numbers(fitted, tmp_path):
 def test_mixed_experts_stacked_padded_and_ordered(mixed):
     lean = mixed.lean()
     kinds = sorted(type(b).__name__ + str(len(b.cols)) for b in lean.blocks)
-    assert kinds == ["_BNNBlock1", "_GPBlock1", "_GPBlock2", "_PolyBlock1"]
+    assert kinds == ["BNNBlock1", "GPBlock1", "GPBlock2", "PolyBlock1"]
     assert not np.array_equal(lean.order, np.arange(5))
     X = _points()
     _check_components(mixed, X)
@@ -428,20 +428,20 @@ def test_extrapolation_guard_is_kept(dynamic):
 # ------------------------------------------------------------------- n_inducing
 def test_projecting_a_sparse_gp_onto_all_its_points_is_exact(mixed):
     """reduce_gp keeping every point reproduces the expert (same jitter, same Z)."""
-    from bayes_ccr.ccr.lean import _expert_spec, _gp_block, reduce_gp
+    from bayes_ccr.ccr.lean import reduce_gp
+    from bayes_ccr.ccr.lean.experts import expert_spec, gp_block
+    from bayes_ccr.ccr.lean.ops import NP
 
     e = mixed.experts_[2]  # the RBF GP that delegated to a sparse GP
-    _, kernel, sparse, arrays = _expert_spec(e)
+    _, kernel, sparse, arrays = expert_spec(e)
     assert sparse
     m = len(arrays["B"])
-    ref = _gp_block(kernel, True, [(0, arrays)], "float64")
-    red = _gp_block(kernel, True, [(0, reduce_gp(kernel, True, arrays, m))], "float64")
+    ref = gp_block(kernel, True, [(0, arrays)], "float64")
+    red = gp_block(kernel, True, [(0, reduce_gp(kernel, True, arrays, m))], "float64")
     Xs = mixed.scaler_.transform(_points())
-    from bayes_ccr.ccr.lean import _NP
-
     for a, b in zip(
-        ref.forward(ref.arrays, Xs, _NP, True),
-        red.forward(red.arrays, Xs, _NP, True),
+        ref.forward(ref.arrays, Xs, NP, True),
+        red.forward(red.arrays, Xs, NP, True),
         strict=True,
     ):
         np.testing.assert_allclose(a, b, atol=1e-8, rtol=0)
@@ -452,7 +452,7 @@ def test_fewer_inducing_points_keep_the_twins_consistent(mixed):
     assert all(
         b.sparse and b.arrays["B"].shape[1] <= 6
         for b in lean.blocks
-        if type(b).__name__ == "_GPBlock"
+        if type(b).__name__ == "GPBlock"
     )
     X = _points()
     _check_torch(lean, X)

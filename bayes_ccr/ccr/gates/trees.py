@@ -1,0 +1,304 @@
+"""Tree gates: XGBoost (the paper's choice) and a random forest kept as node arrays.
+
+Soft labels train them by row duplication: each row appears once per class
+with that class's probability as its sample weight (rows with weight below
+1e-8 dropped), which is the weighted cross-entropy the EM M-step asks for.
+Tree gates are piecewise constant in x: their torch path is not
+differentiable (``supports_torch`` is False).
+
+The forest's trees are kept as plain node arrays (children, feature, threshold,
+class fractions) and predictions always use those arrays, so a saved gate
+predicts exactly what the fitted one did, without pickle; XGBoost's booster is
+kept in its own JSON format.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Self
+
+import numpy as np
+
+from bayes_ccr.ccr.cluster import _seed_int
+from bayes_ccr.ccr.gates.base import Gate, check_X
+
+__all__ = [
+    "FOREST_KEYS",
+    "ForestGate",
+    "XGBoostGate",
+    "booster_from_bytes",
+    "booster_to_bytes",
+    "forest_arrays",
+    "forest_predict",
+    "xgboost_proba",
+]
+
+#: The node arrays of a forest gate (its saved state and its lean form).
+FOREST_KEYS = ("offset", "left", "right", "feature", "threshold", "value")
+
+
+def _duplicate(
+    X: np.ndarray, R: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows repeated once per class with the class probability as weight."""
+    n, L = R.shape
+    rows = np.repeat(np.arange(n), L)
+    cls = np.tile(np.arange(L), n)
+    w = R.reshape(-1)
+    keep = w > 1e-8
+    return X[rows[keep]], cls[keep], w[keep]
+
+
+class _TreeGate(Gate):
+    """Fit and predict of a tree gate around its trees (``_model``)."""
+
+    #: The fitted trees: a booster or node arrays (None for a one-class gate).
+    _model: Any = None
+
+    def fit(
+        self, X: np.ndarray, labels: np.ndarray, n_classes: int | None = None
+    ) -> Self:
+        """Fit on hard (n,) or soft (n, L) labels."""
+        x, R = self._prepare(X, labels, n_classes)
+        assert self.classes_ is not None
+        self._model = None
+        if self.classes_.size < 2:
+            return self
+        Rp = R[:, self.classes_]
+        xd, cls, w = _duplicate(x, Rp / Rp.sum(axis=1, keepdims=True))
+        self._model = self._fit_trees(xd, cls, w, self.classes_.size)
+        return self
+
+    def _fit_trees(
+        self, X: np.ndarray, cls: np.ndarray, w: np.ndarray, n_present: int
+    ) -> Any:
+        """The fitted trees on duplicated rows (classes 0..n_present-1)."""
+        raise NotImplementedError
+
+    def _predict_trees(self, x: np.ndarray) -> np.ndarray:
+        """Probabilities over the present classes, (n, n_present)."""
+        raise NotImplementedError
+
+    def predict_proba(self, X: np.ndarray) -> np.ndarray:
+        """Gate probabilities g_l(x), shape (n_samples, n_classes), rows sum to 1."""
+        self._check_fitted()
+        x = check_X(X, self.n_features_)
+        if self._model is None:
+            return self._constant(x.shape[0])
+        return self._expand(self._predict_trees(x))
+
+
+def booster_to_bytes(booster: Any) -> np.ndarray:
+    """An XGBoost booster as its JSON model, uint8 bytes (data, not pickle)."""
+    raw = booster.save_raw(raw_format="json")
+    return np.frombuffer(bytes(raw), dtype=np.uint8).copy()
+
+
+def booster_from_bytes(data: np.ndarray) -> Any:
+    """Inverse of :func:`booster_to_bytes` (one thread)."""
+    import xgboost as xgb
+
+    booster = xgb.Booster(params={"nthread": 1})
+    booster.load_model(bytearray(np.asarray(data).tobytes()))
+    return booster
+
+
+def xgboost_proba(booster: Any, x: np.ndarray) -> np.ndarray:
+    """The booster's class probabilities at float64 rows x, (n, n_present)."""
+    import xgboost as xgb
+
+    P = booster.predict(xgb.DMatrix(x, nthread=1))
+    return np.asarray(P, dtype=np.float64).reshape(x.shape[0], -1)
+
+
+class XGBoostGate(_TreeGate):
+    """Gradient-boosted tree classifier gate (the paper's choice).
+
+    Objective ``multi:softprob`` for every L >= 2, ``nthread=1``, fixed seed.
+
+    Parameters
+    ----------
+    n_estimators, max_depth, learning_rate, subsample, min_child_weight, reg_lambda
+        XGBoost parameters (``num_boost_round`` is ``n_estimators``).
+    random_state : int, Generator or None
+        Seed of XGBoost (``None`` is 0).
+    """
+
+    name = "xgboost"
+
+    def __init__(
+        self,
+        random_state: int | np.random.Generator | None = None,
+        *,
+        n_estimators: int = 100,
+        max_depth: int = 3,
+        learning_rate: float = 0.1,
+        subsample: float = 1.0,
+        min_child_weight: float = 1.0,
+        reg_lambda: float = 1.0,
+    ) -> None:
+        super().__init__(random_state)
+        self.n_estimators = n_estimators
+        self.max_depth = max_depth
+        self.learning_rate = learning_rate
+        self.subsample = subsample
+        self.min_child_weight = min_child_weight
+        self.reg_lambda = reg_lambda
+
+    def _params(self, n_present: int) -> dict[str, Any]:
+        return {
+            "objective": "multi:softprob",
+            "num_class": n_present,
+            "max_depth": int(self.max_depth),
+            "eta": float(self.learning_rate),
+            "subsample": float(self.subsample),
+            "min_child_weight": float(self.min_child_weight),
+            "lambda": float(self.reg_lambda),
+            "nthread": 1,
+            "seed": _seed_int(self.random_state),
+            "tree_method": "hist",
+            "verbosity": 0,
+        }
+
+    def _fit_trees(
+        self, X: np.ndarray, cls: np.ndarray, w: np.ndarray, n_present: int
+    ) -> Any:
+        import xgboost as xgb
+
+        dtrain = xgb.DMatrix(X, label=cls, weight=w, nthread=1)
+        return xgb.train(
+            self._params(n_present), dtrain, num_boost_round=int(self.n_estimators)
+        )
+
+    def _predict_trees(self, x: np.ndarray) -> np.ndarray:
+        return xgboost_proba(self._model, x)
+
+    def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """JSON-safe meta and arrays; the booster is stored in XGBoost's JSON format."""
+        self._check_fitted()
+        arrays: dict[str, np.ndarray] = {}
+        if self._model is not None:
+            arrays["xgboost_json"] = booster_to_bytes(self._model)
+        return self._base_meta(), arrays
+
+    @classmethod
+    def from_state(
+        cls, meta: dict[str, Any], arrays: dict[str, np.ndarray]
+    ) -> XGBoostGate:
+        """Rebuild a gate saved by :meth:`get_state`."""
+        gate = cls._unfitted_from(meta)
+        if "xgboost_json" in arrays:
+            gate._model = booster_from_bytes(arrays["xgboost_json"])
+        return gate
+
+
+class ForestGate(_TreeGate):
+    """Random-forest classifier gate, predicting from plain node arrays.
+
+    Parameters
+    ----------
+    n_estimators, max_depth, min_samples_leaf, max_features
+        scikit-learn ``RandomForestClassifier`` parameters.
+    random_state : int, Generator or None
+    """
+
+    name = "forest"
+
+    def __init__(
+        self,
+        random_state: int | np.random.Generator | None = None,
+        *,
+        n_estimators: int = 100,
+        max_depth: int | None = 8,
+        min_samples_leaf: int = 2,
+        max_features: str | float | None = "sqrt",
+    ) -> None:
+        super().__init__(random_state)
+        self.n_estimators = n_estimators
+        self.max_depth = max_depth
+        self.min_samples_leaf = min_samples_leaf
+        self.max_features = max_features
+
+    def _fit_trees(
+        self, X: np.ndarray, cls: np.ndarray, w: np.ndarray, n_present: int
+    ) -> Any:
+        from sklearn.ensemble import RandomForestClassifier
+
+        rf = RandomForestClassifier(
+            n_estimators=int(self.n_estimators),
+            max_depth=self.max_depth,
+            min_samples_leaf=int(self.min_samples_leaf),
+            max_features=self.max_features,
+            random_state=_seed_int(self.random_state),
+            n_jobs=1,
+        ).fit(X, cls, sample_weight=w)
+        return forest_arrays(rf, n_present)
+
+    def _predict_trees(self, x: np.ndarray) -> np.ndarray:
+        return forest_predict(self._model, x)
+
+    def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        """JSON-safe meta and the trees' node arrays."""
+        self._check_fitted()
+        return self._base_meta(), dict(self._model or {})
+
+    @classmethod
+    def from_state(
+        cls, meta: dict[str, Any], arrays: dict[str, np.ndarray]
+    ) -> ForestGate:
+        """Rebuild a gate saved by :meth:`get_state`."""
+        gate = cls._unfitted_from(meta)
+        if arrays:
+            missing = [k for k in FOREST_KEYS if k not in arrays]
+            if missing:
+                raise ValueError(f"forest gate state lacks arrays {missing}")
+            gate._model = {k: np.asarray(arrays[k]) for k in FOREST_KEYS}
+        return gate
+
+
+def forest_arrays(rf: Any, n_classes: int) -> dict[str, np.ndarray]:
+    """Concatenate the node arrays of all trees, child indices made global."""
+    lefts, rights, feats, thrs, vals, offs = [], [], [], [], [], []
+    start = 0
+    for est in rf.estimators_:
+        t = est.tree_
+        left = t.children_left.astype(np.int64)
+        right = t.children_right.astype(np.int64)
+        leaf = left < 0
+        lefts.append(np.where(leaf, -1, left + start))
+        rights.append(np.where(leaf, -1, right + start))
+        feats.append(np.where(leaf, 0, t.feature).astype(np.int64))
+        thrs.append(t.threshold.astype(np.float64))
+        v = np.zeros((t.node_count, n_classes))
+        cls = est.classes_.astype(np.int64)
+        raw = t.value[:, 0, :]
+        v[:, cls] = raw / raw.sum(axis=1, keepdims=True)
+        vals.append(v)
+        offs.append(start)
+        start += t.node_count
+    return {
+        "offset": np.asarray(offs, dtype=np.int64),
+        "left": np.concatenate(lefts),
+        "right": np.concatenate(rights),
+        "feature": np.concatenate(feats),
+        "threshold": np.concatenate(thrs),
+        "value": np.concatenate(vals),
+    }
+
+
+def forest_predict(nodes: dict[str, np.ndarray], X: np.ndarray) -> np.ndarray:
+    """Mean class fractions over trees, by vectorised traversal (float32 split test
+    as in scikit-learn)."""
+    x32 = X.astype(np.float32)
+    left, right = nodes["left"], nodes["right"]
+    feat, thr = nodes["feature"], nodes["threshold"]
+    n, T = X.shape[0], nodes["offset"].size
+    node = np.broadcast_to(nodes["offset"], (n, T)).copy()
+    rows = np.broadcast_to(np.arange(n)[:, None], (n, T))
+    while True:
+        inner = left[node] >= 0
+        if not inner.any():
+            break
+        go_left = x32[rows, feat[node]] <= thr[node]
+        nxt = np.where(go_left, left[node], right[node])
+        node = np.where(inner, nxt, node)
+    return nodes["value"][node].mean(axis=1)
