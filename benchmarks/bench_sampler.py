@@ -45,6 +45,7 @@ import numpy as np
 from inference import InverseProblem, Posterior, chees, lbfgs, nuts
 from inference._common import blas_limit
 from inference.arviz_io import mcmc_diagnostics
+from inference.potential import log_density_and_grad
 from inference.testing import LinearGaussianCase, linear_gaussian_case
 
 
@@ -151,10 +152,10 @@ def part_b(quick: bool) -> None:
     for name, p in routes.items():
         for c in chains:
             z = p.to_free(p.sample_prior(c, np.random.default_rng(0)))
-            p.log_density_and_grad_free(z)
+            log_density_and_grad(p, z)
             t = time.perf_counter()
             for _ in range(3):
-                p.log_density_and_grad_free(z)
+                log_density_and_grad(p, z)
             per_call[name, c] = (time.perf_counter() - t) / 3
         ms = ", ".join(f"{c} chains {per_call[name, c] * 1e3:.1f} ms" for c in chains)
         print(f"one gradient call, {name}: {ms}")

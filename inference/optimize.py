@@ -139,8 +139,8 @@ def lbfgs(
     def f(z: Array) -> tuple[float, Array]:
         counter["n"] += 1
         zt = torch.as_tensor(z, dtype=torch.float64).requires_grad_(True)
-        # MAP in the bounded space: remove the Jacobian the free-space density adds.
-        val = -(problem.torch_log_density_free(zt) - _torch_log_jac(problem, zt))
+        # MAP in the bounded space: no Jacobian.
+        val = -problem.torch_log_density_free(zt, jacobian=False)
         if not torch.isfinite(val):
             return np.inf, np.zeros_like(z)
         (grad,) = torch.autograd.grad(val, zt)
@@ -156,22 +156,6 @@ def lbfgs(
         options={"maxiter": int(max_iter), "gtol": gtol, "ftol": 1e-15},
     )
     return _map_posterior(problem, "lbfgs", res, counter["n"], seed_record, t0)
-
-
-def _torch_log_jac(problem: InverseProblem, z: Any) -> Any:
-    import torch
-    import torch.nn.functional as F
-
-    lo, hi = problem.bounds
-    out = torch.zeros((), dtype=z.dtype)
-    for i in range(problem.n_params):
-        if np.isfinite(lo[i]) and np.isfinite(hi[i]):
-            out = out + np.log(hi[i] - lo[i]) - F.softplus(-z[i]) - F.softplus(z[i])
-        elif np.isfinite(lo[i]):
-            out = out + z[i]
-        elif np.isfinite(hi[i]):
-            out = out - z[i]
-    return out
 
 
 def _map_posterior(

@@ -29,7 +29,9 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from inference.problem import _LOWER, _TWO_SIDED, _UPPER, InverseProblem, _sigmoid
+from inference import transforms
+from inference.backend import NUMPY, torch_ops
+from inference.problem import InverseProblem
 
 Array = npt.NDArray[np.floating[Any]]
 BoolArray = npt.NDArray[np.bool_]
@@ -132,7 +134,7 @@ def _vjp_route(problem: InverseProblem, z: Array) -> tuple[Array, Array]:
     lp = np.where(ok, lp, -np.inf)
     if not problem.has_bounds:
         return lp, gx
-    dxdz, dlogj = _transform_derivatives(problem, z)
+    dxdz, dlogj = transforms.derivatives(z, problem._lo, problem._hi, problem._kind)
     return lp + problem.log_det_jacobian(z), gx * dxdz + dlogj
 
 
@@ -144,14 +146,13 @@ def _gaussian_prior(problem: InverseProblem, x: Array) -> tuple[Array, Array]:
     """
     if problem._mean is None:
         return np.zeros(x.shape[0]), np.zeros_like(x)
-    dev = x - problem._mean
+    w = problem._whiten_prior(x - problem._mean, problem._consts, NUMPY)
+    # d/dx of -0.5 |w|^2 = -C^{-1} (x - m) = -L_p^{-T} w
     if problem._prior_chol is None:
-        w = dev / problem._prior_sd
         grad = -w / problem._prior_sd
     else:
         from scipy.linalg import solve_triangular
 
-        w = solve_triangular(problem._prior_chol, dev.T, lower=True).T
         grad = -solve_triangular(problem._prior_chol, w.T, lower=True, trans="T").T
     return -0.5 * np.sum(w**2, axis=1), grad
 
@@ -162,42 +163,12 @@ def _penalty_and_grad(problem: InverseProblem, x: Array) -> tuple[Array, Array]:
 
     assert problem.log_penalty is not None
     xt = torch.as_tensor(x, dtype=torch.float64).requires_grad_(True)
-    pen = problem.log_penalty(xt)
-    if not isinstance(pen, torch.Tensor):
-        raise TypeError(
-            "log_penalty must return a torch tensor when called with one (its "
-            "gradient comes from torch autograd)"
-        )
-    pen = pen.reshape(-1)
-    if pen.shape[0] != x.shape[0]:
-        raise ValueError(
-            f"log_penalty returned shape {tuple(pen.shape)}; expected ({x.shape[0]},)"
-        )
-    (g,) = torch.autograd.grad(pen.sum(), xt, allow_unused=True)
+    # Grad mode on: nuts calls this inside an autograd Function's forward.
+    with torch.enable_grad():
+        pen = problem._log_penalty(xt, x.shape[0], torch_ops(xt))
+        (g,) = torch.autograd.grad(pen.sum(), xt, allow_unused=True)
     grad = np.zeros_like(x) if g is None else g.detach().numpy()
     return pen.detach().numpy(), grad
-
-
-def _transform_derivatives(problem: InverseProblem, z: Array) -> tuple[Array, Array]:
-    """``dx/dz`` per coordinate and the gradient of ``log |dx/dz|`` in ``z``."""
-    lo, hi, k = problem._lo, problem._hi, problem._kind
-    dxdz = np.ones_like(z)
-    dlogj = np.zeros_like(z)
-    m = k == _TWO_SIDED
-    if np.any(m):
-        s = _sigmoid(z[:, m])
-        dxdz[:, m] = (hi[m] - lo[m]) * s * (1.0 - s)
-        dlogj[:, m] = 1.0 - 2.0 * s  # d/dz [log s + log(1 - s)]
-    with np.errstate(over="ignore"):
-        m = k == _LOWER
-        if np.any(m):
-            dxdz[:, m] = np.exp(z[:, m])
-            dlogj[:, m] = 1.0
-        m = k == _UPPER
-        if np.any(m):
-            dxdz[:, m] = np.exp(-z[:, m])
-            dlogj[:, m] = -1.0
-    return dxdz, dlogj
 
 
 def _torch_route(problem: InverseProblem, z: Array) -> tuple[Array, Array]:

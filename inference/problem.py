@@ -16,20 +16,23 @@ Priors
 Free space
 ----------
 Every method except the ensemble update itself works on unconstrained coordinates ``z``
-mapped to the bounded parameters ``x`` by a bijection, per parameter:
-
-* two finite bounds: ``x = lower + (upper - lower) * sigmoid(z)`` (scaled logit),
-* only a lower bound: ``x = lower + exp(z)``,
-* only an upper bound: ``x = upper - exp(-z)``,
-* no bound: ``x = z``.
-
-Densities in free space include the log-Jacobian ``log |dx/dz|`` so that samplers
-targeting ``exp(-potential(z))`` produce draws of the bounded-space posterior.
+mapped to the bounded parameters ``x`` by a bijection per parameter (scaled logit,
+``exp`` on one side, identity; :mod:`inference.transforms`). Densities in free space
+include the log-Jacobian ``log |dx/dz|`` so that samplers targeting
+``exp(-potential(z))`` produce draws of the bounded-space posterior.
 
 Ensemble smoothers (``esmda``, ``lm_ies``) also work in free space: their prior ensemble
 is drawn from the bounded prior above and mapped to free space, so the Gaussian prior
 they assume there is the empirical Gaussian of that transformed ensemble (exact when
 there are no bounds). Optimisers maximise the bounded-space density (no Jacobian).
+
+One formula, two backends
+-------------------------
+The log-likelihood, the Gaussian prior, the transform and its log-Jacobian are written
+once over an array backend (:mod:`inference.backend`): the numpy methods give numbers,
+the ``torch_*`` methods a differentiable graph from the same lines. The numpy methods
+add what only numbers need: ``-inf`` for failed rows and outside the box, and
+clipping to the closed box.
 """
 
 from __future__ import annotations
@@ -43,32 +46,15 @@ import numpy as np
 import numpy.typing as npt
 from scipy import stats
 
+from inference import transforms, validation
+from inference.backend import NUMPY, sigmoid, torch_ops
+
 Array = npt.NDArray[np.floating[Any]]
 SeedLike = int | np.random.Generator | None
 
-_TWO_SIDED, _LOWER, _UPPER, _FREE = 0, 1, 2, 3
-
-
-def _as_vector(value: Any, n: int, name: str) -> Array:
-    arr = np.asarray(value, dtype=float)
-    if arr.ndim == 0:
-        arr = np.full(n, float(arr))
-    if arr.shape != (n,):
-        raise ValueError(
-            f"{name} must be a scalar or have shape ({n},); got {arr.shape}"
-        )
-    return arr
-
-
-def _cholesky(cov: Array, name: str) -> Array:
-    if not np.all(np.isfinite(cov)):
-        raise ValueError(f"{name} contains non-finite values")
-    if not np.allclose(cov, cov.T, rtol=1e-10, atol=1e-12):
-        raise ValueError(f"{name} must be symmetric")
-    try:
-        return np.linalg.cholesky(cov)
-    except np.linalg.LinAlgError:
-        raise ValueError(f"{name} must be positive definite") from None
+# The former private names, still imported from here by inference.laplace.
+_TWO_SIDED, _LOWER, _UPPER = transforms.TWO_SIDED, transforms.LOWER, transforms.UPPER
+_sigmoid = sigmoid
 
 
 @dataclass(frozen=True, eq=False)
@@ -144,6 +130,7 @@ class InverseProblem:
     _lo: Array = field(init=False, repr=False)
     _hi: Array = field(init=False, repr=False)
     _kind: npt.NDArray[np.int_] = field(init=False, repr=False)
+    _consts: dict[str, Array] = field(init=False, repr=False)  # what formulas read
     _torch_cache: dict[Any, dict[str, Any]] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -153,121 +140,27 @@ class InverseProblem:
             raise TypeError("forward must be callable: forward(X) -> Y")
         if self.forward_vjp is not None and not callable(self.forward_vjp):
             raise TypeError("forward_vjp must be callable: forward_vjp(X) -> (Y, vjp)")
-        d = np.asarray(self.observations, dtype=float)
-        if d.ndim != 1 or d.size == 0:
-            raise ValueError(
-                f"observations must be a non-empty 1-D array; got {d.shape}"
-            )
-        if not np.all(np.isfinite(d)):
-            raise ValueError("observations contain NaN or inf")
-        n_obs = d.size
+        d = validation.observations(self.observations)
         set_("_d", d)
-
-        # Noise model.
-        if (self.noise_std is None) == (self.noise_cov is None):
-            raise ValueError("give exactly one of noise_std or noise_cov")
-        if self.noise_std is not None:
-            sd = _as_vector(self.noise_std, n_obs, "noise_std")
-            if not np.all(np.isfinite(sd)) or np.any(sd <= 0):
-                raise ValueError("noise_std must be finite and > 0")
-            set_("_noise_diag", True)
-            set_("_noise_sd", sd)
-            # No dense (n_obs, n_obs) factor: a kept problem would carry it.
-            set_("_noise_chol", None)
-        else:
-            cov = np.asarray(self.noise_cov, dtype=float)
-            if cov.shape != (n_obs, n_obs):
-                raise ValueError(
-                    f"noise_cov must have shape ({n_obs}, {n_obs}); got {cov.shape}"
-                )
-            chol = _cholesky(cov, "noise_cov")
-            set_("_noise_diag", False)
-            set_("_noise_sd", np.sqrt(np.diag(cov)))
-            set_("_noise_chol", chol)
-
-        # Dimension from whatever defines it.
-        n_params = None
-        for name in ("prior_mean", "prior_cov", "prior_std", "lower", "upper"):
-            value = getattr(self, name)
-            if value is None:
-                continue
-            arr = np.asarray(value, dtype=float)
-            if arr.ndim >= 1:
-                n_params = arr.shape[0]
-                break
-        if n_params is None or n_params == 0:
-            raise ValueError(
-                "cannot tell n_params: give prior_mean or lower/upper as arrays"
-            )
-
-        # Gaussian prior.
-        has_gauss = self.prior_mean is not None
-        if has_gauss:
-            mean = _as_vector(self.prior_mean, n_params, "prior_mean")
-            if not np.all(np.isfinite(mean)):
-                raise ValueError("prior_mean contains NaN or inf")
-            if (self.prior_std is None) == (self.prior_cov is None):
-                raise ValueError(
-                    "prior_mean needs exactly one of prior_std or prior_cov"
-                )
-            if self.prior_std is not None:
-                psd = _as_vector(self.prior_std, n_params, "prior_std")
-                if not np.all(np.isfinite(psd)) or np.any(psd <= 0):
-                    raise ValueError("prior_std must be finite and > 0")
-                set_("_prior_sd", psd)
-                set_("_prior_chol", None)
-            else:
-                pcov = np.asarray(self.prior_cov, dtype=float)
-                if pcov.shape != (n_params, n_params):
-                    raise ValueError(
-                        f"prior_cov must have shape ({n_params}, {n_params}); "
-                        f"got {pcov.shape}"
-                    )
-                set_("_prior_chol", _cholesky(pcov, "prior_cov"))
-                set_("_prior_sd", np.sqrt(np.diag(pcov)))
-            set_("_mean", mean)
-        else:
-            if self.prior_std is not None or self.prior_cov is not None:
-                raise ValueError("prior_std / prior_cov given without prior_mean")
-            set_("_mean", None)
-            set_("_prior_sd", np.ones(n_params))  # unused without a Gaussian prior
-            set_("_prior_chol", None)
-
-        # Bounds.
-        lo = (
-            np.full(n_params, -np.inf)
-            if self.lower is None
-            else _as_vector(self.lower, n_params, "lower")
+        diag, sd, chol = validation.noise(self.noise_std, self.noise_cov, d.size)
+        set_("_noise_diag", diag)
+        set_("_noise_sd", sd)
+        set_("_noise_chol", chol)
+        n_params = validation.n_params(
+            self.prior_mean, self.prior_cov, self.prior_std, self.lower, self.upper
         )
-        hi = (
-            np.full(n_params, np.inf)
-            if self.upper is None
-            else _as_vector(self.upper, n_params, "upper")
+        mean, psd, pchol = validation.gaussian_prior(
+            self.prior_mean, self.prior_std, self.prior_cov, n_params
         )
-        if np.any(np.isnan(lo)) or np.any(np.isnan(hi)):
-            raise ValueError("lower / upper contain NaN (use -inf / inf for no bound)")
-        if np.any(lo == np.inf) or np.any(hi == -np.inf):
-            raise ValueError("lower must be < inf and upper > -inf")
-        bad = np.flatnonzero(lo >= hi)
-        if bad.size:
-            raise ValueError(
-                f"lower must be < upper; violated for parameters {bad.tolist()}"
-            )
-        if not has_gauss and not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-            missing = np.flatnonzero(~(np.isfinite(lo) & np.isfinite(hi)))
-            raise ValueError(
-                "without prior_mean the prior is uniform on the box, so lower and "
-                "upper "
-                f"must be finite; parameters {missing.tolist()} are unbounded"
-            )
-        kind = np.full(n_params, _FREE)
-        fl, fh = np.isfinite(lo), np.isfinite(hi)
-        kind[fl & fh] = _TWO_SIDED
-        kind[fl & ~fh] = _LOWER
-        kind[~fl & fh] = _UPPER
+        set_("_mean", mean)
+        set_("_prior_sd", psd)
+        set_("_prior_chol", pchol)
+        lo, hi = validation.box(self.lower, self.upper, n_params, mean is not None)
+        kind = transforms.kinds(lo, hi)
         set_("_lo", lo)
         set_("_hi", hi)
         set_("_kind", kind)
+        set_("_consts", self._constants())
         if self.torch_forward is not None and not callable(self.torch_forward):
             raise TypeError("torch_forward must be callable")
         if self.log_penalty is not None and not callable(self.log_penalty):
@@ -297,7 +190,7 @@ class InverseProblem:
     @property
     def has_bounds(self) -> bool:
         """Whether any parameter is bounded."""
-        return bool(np.any(self._kind != _FREE))
+        return bool(np.any(self._kind != transforms.FREE))
 
     @property
     def has_gaussian_prior(self) -> bool:
@@ -317,24 +210,62 @@ class InverseProblem:
             return np.diag(self._noise_sd)
         return self._noise_chol.copy()
 
+    # ------------------------------------------------------------- formulas
+    def _constants(self) -> dict[str, Array]:
+        """The numpy arrays the formulas read (torch converts them once)."""
+        c = transforms.box_constants(self._lo, self._hi, self._kind)
+        c["d"] = self._d
+        c["noise_sd"] = self._noise_sd
+        if self._noise_chol is not None:
+            c["noise_chol"] = self._noise_chol
+        if self._mean is not None:
+            c["mean"] = self._mean
+            c["prior_sd"] = self._prior_sd
+            if self._prior_chol is not None:
+                c["prior_chol"] = self._prior_chol
+        return c
+
+    def _in(self, xp: Any) -> dict[str, Any]:
+        """:meth:`_constants` in backend ``xp``."""
+        return xp.constants(self._consts, self._torch_cache)
+
+    def _whiten(self, r: Any, c: dict[str, Any], xp: Any) -> Any:
+        """``L^{-1} r`` per row, ``C_D = L L^T``."""
+        if self._noise_diag:
+            return r / c["noise_sd"]
+        return xp.solve_lower(c["noise_chol"], r)
+
+    def _log_likelihood(self, y: Any, c: dict[str, Any], xp: Any) -> Any:
+        """``-0.5 |L^{-1}(y - d)|^2`` per row (constant dropped)."""
+        rw = self._whiten(y - c["d"], c, xp)
+        return -0.5 * (rw**2).sum(-1)
+
+    def _whiten_prior(self, dev: Any, c: dict[str, Any], xp: Any) -> Any:
+        """``L_p^{-1} (x - m)`` per row, ``C = L_p L_p^T``; needs a Gaussian prior."""
+        if self._prior_chol is None:
+            return dev / c["prior_sd"]
+        return xp.solve_lower(c["prior_chol"], dev)
+
+    def _log_gaussian_prior(self, x: Any, c: dict[str, Any], xp: Any) -> Any:
+        """``-0.5 (x - m)^T C^{-1} (x - m)`` per row; needs a Gaussian prior."""
+        w = self._whiten_prior(x - c["mean"], c, xp)
+        return -0.5 * (w**2).sum(-1)
+
+    def _log_penalty(self, x: Any, n: int, xp: Any) -> Any:
+        """``log_penalty(x)`` as a flat array of ``n`` rows, checked."""
+        assert self.log_penalty is not None
+        pen = xp.result(self.log_penalty(x), "log_penalty").reshape(-1)
+        if tuple(pen.shape) != (n,):
+            raise ValueError(
+                f"log_penalty returned shape {tuple(pen.shape)}; expected ({n},)"
+            )
+        return pen
+
     # ------------------------------------------------------------- transforms
     def to_free(self, x: npt.ArrayLike) -> Array:
         """Map bounded-space parameters ``x`` (..., n_params) to free space."""
         x = np.asarray(x, dtype=float)
-        z = x.copy()
-        lo, hi, k = self._lo, self._hi, self._kind
-        with np.errstate(divide="ignore", invalid="ignore"):
-            m = k == _TWO_SIDED
-            if np.any(m):
-                u = (x[..., m] - lo[m]) / (hi[m] - lo[m])
-                z[..., m] = np.log(u) - np.log1p(-u)
-            m = k == _LOWER
-            if np.any(m):
-                z[..., m] = np.log(x[..., m] - lo[m])
-            m = k == _UPPER
-            if np.any(m):
-                z[..., m] = -np.log(hi[m] - x[..., m])
-        return z
+        return transforms.to_free(x, self._lo, self._hi, self._kind)
 
     def to_bounded(self, z: npt.ArrayLike) -> Array:
         """Map free-space ``z`` (..., n_params) to the bounded space.
@@ -343,39 +274,16 @@ class InverseProblem:
         sigmoid can reach a bound but never cross it.
         """
         z = np.asarray(z, dtype=float)
-        x = z.copy()
-        lo, hi, k = self._lo, self._hi, self._kind
+        if not self.has_bounds:
+            return z.copy()
         with np.errstate(over="ignore"):
-            m = k == _TWO_SIDED
-            if np.any(m):
-                x[..., m] = lo[m] + (hi[m] - lo[m]) * _sigmoid(z[..., m])
-            m = k == _LOWER
-            if np.any(m):
-                x[..., m] = lo[m] + np.exp(z[..., m])
-            m = k == _UPPER
-            if np.any(m):
-                x[..., m] = hi[m] - np.exp(-z[..., m])
-        return np.clip(x, lo, hi)
+            x = transforms.to_bounded(z, self._consts, NUMPY)
+        return np.clip(x, self._lo, self._hi)
 
     def log_det_jacobian(self, z: npt.ArrayLike) -> Array:
         """``sum_i log |dx_i / dz_i|`` for free-space ``z`` (..., n_params) -> (...)."""
         z = np.asarray(z, dtype=float)
-        out = np.zeros(z.shape[:-1])
-        lo, hi, k = self._lo, self._hi, self._kind
-        m = k == _TWO_SIDED
-        if np.any(m):
-            zm = z[..., m]
-            # log sigmoid(z) + log sigmoid(-z) = -softplus(-z) - softplus(z)
-            out += np.sum(
-                np.log(hi[m] - lo[m]) - np.logaddexp(0, -zm) - np.logaddexp(0, zm), -1
-            )
-        m = k == _LOWER
-        if np.any(m):
-            out += np.sum(z[..., m], -1)
-        m = k == _UPPER
-        if np.any(m):
-            out += np.sum(-z[..., m], -1)
-        return out
+        return np.asarray(transforms.log_det_jacobian(z, self._consts, NUMPY))
 
     # ---------------------------------------------------------------- numpy
     def evaluate(self, x: npt.ArrayLike) -> Array:
@@ -396,22 +304,14 @@ class InverseProblem:
 
     def whiten(self, r: npt.ArrayLike) -> Array:
         """Apply ``L^{-1}`` to residuals or data (..., n_obs), ``C_D = L L^T``."""
-        r = np.asarray(r, dtype=float)
-        if self._noise_diag:
-            return r / self._noise_sd
-        from scipy.linalg import solve_triangular
-
-        flat = r.reshape(-1, self.n_obs)
-        out = solve_triangular(self._noise_chol, flat.T, lower=True).T
-        return out.reshape(r.shape)
+        return self._whiten(np.asarray(r, dtype=float), self._consts, NUMPY)
 
     def log_likelihood_from_pred(self, y: npt.ArrayLike) -> Array:
         """Gaussian log-likelihood (constant dropped) of predictions (..., n_obs).
 
         Rows with non-finite predictions give ``-inf``.
         """
-        rw = self.whiten(np.asarray(y, dtype=float) - self._d)
-        ll = -0.5 * np.sum(rw**2, -1)
+        ll = self._log_likelihood(np.asarray(y, dtype=float), self._consts, NUMPY)
         return np.where(np.isfinite(ll), ll, -np.inf)
 
     def log_prior(self, x: npt.ArrayLike) -> Array:
@@ -425,17 +325,7 @@ class InverseProblem:
         if self._mean is None:
             lp = np.zeros(x.shape[:-1])
         else:
-            dev = x - self._mean
-            if self._prior_chol is None:
-                w = dev / self._prior_sd
-            else:
-                from scipy.linalg import solve_triangular
-
-                flat = dev.reshape(-1, self.n_params)
-                w = solve_triangular(self._prior_chol, flat.T, lower=True).T.reshape(
-                    dev.shape
-                )
-            lp = -0.5 * np.sum(w**2, -1)
+            lp = self._log_gaussian_prior(x, self._consts, NUMPY)
         return np.where(inside, lp, -np.inf)
 
     def log_posterior(self, x: npt.ArrayLike) -> Array:
@@ -451,12 +341,7 @@ class InverseProblem:
         x = np.atleast_2d(np.asarray(x, dtype=float))
         lp = self.log_likelihood_from_pred(y) + self.log_prior(x)
         if self.log_penalty is not None:
-            pen = np.asarray(self.log_penalty(x), dtype=float).reshape(-1)
-            if pen.shape != lp.shape:
-                raise ValueError(
-                    f"log_penalty returned shape {pen.shape}; expected {lp.shape}"
-                )
-            lp = lp + pen
+            lp = lp + self._log_penalty(x, lp.shape[0], NUMPY)
         return np.where(np.isnan(lp), -np.inf, lp)
 
     def log_density_free(self, z: npt.ArrayLike) -> Array:
@@ -468,78 +353,29 @@ class InverseProblem:
         """Potential energy ``-log p(z | d)`` in free space (n, n_params) -> (n,)."""
         return -self.log_density_free(z)
 
-    def log_density_and_grad_free(
-        self, z: npt.ArrayLike
-    ) -> tuple[Array, Array, npt.NDArray[np.bool_]]:
-        """Free-space log density, its gradient and the failed rows, for a batch.
-
-        See :func:`inference.potential.log_density_and_grad` (uses ``forward_vjp``
-        when given, else ``torch_forward``).
-        """
-        from inference.potential import log_density_and_grad
-
-        return log_density_and_grad(self, z)
-
     # ---------------------------------------------------------------- torch
-    def _torch_consts(self, like: Any) -> dict[str, Any]:
-        import torch
-
-        key = (like.dtype, like.device)
-        cached = self._torch_cache.get(key)
-        if cached is not None:
-            return cached
-
-        def t(a: Array) -> Any:
-            return torch.as_tensor(a, dtype=like.dtype, device=like.device)
-
-        out: dict[str, Any] = {
-            "d": t(self._d),
-            "lo": t(np.where(np.isfinite(self._lo), self._lo, 0.0)),
-            "hi": t(np.where(np.isfinite(self._hi), self._hi, 0.0)),
-            "kind": torch.as_tensor(self._kind, device=like.device),
-            "noise_sd": t(self._noise_sd),
-        }
-        if self._noise_chol is not None:
-            out["noise_chol"] = t(self._noise_chol)
-        if self._mean is not None:
-            out["mean"] = t(self._mean)
-            out["prior_sd"] = t(self._prior_sd)
-            out["prior_chol"] = (
-                None if self._prior_chol is None else t(self._prior_chol)
-            )
-        self._torch_cache[key] = out  # a cache, not state: values never change
-        return out
-
     def torch_to_bounded(self, z: Any) -> Any:
         """Differentiable free -> bounded map for a torch tensor (..., n_params)."""
-        import torch
+        xp = torch_ops(z)
+        return transforms.to_bounded(z, self._in(xp), xp)
 
-        c = self._torch_consts(z)
-        k = c["kind"]
-        two = c["lo"] + (c["hi"] - c["lo"]) * torch.sigmoid(z)
-        low = c["lo"] + torch.exp(torch.where(k == _LOWER, z, torch.zeros_like(z)))
-        up = c["hi"] - torch.exp(torch.where(k == _UPPER, -z, torch.zeros_like(z)))
-        return torch.where(
-            k == _TWO_SIDED,
-            two,
-            torch.where(k == _LOWER, low, torch.where(k == _UPPER, up, z)),
-        )
-
-    def torch_log_density_free(self, z: Any) -> Any:
+    def torch_log_density_free(self, z: Any, *, jacobian: bool = True) -> Any:
         """Torch log posterior in free space, with Jacobian; (..., n_params) -> (...).
 
         Needs ``torch_forward``. Non-finite forward outputs give ``-inf``/NaN, which
-        samplers treat as rejected proposals.
+        samplers treat as rejected proposals. ``jacobian=False`` leaves out the
+        log-Jacobian: the bounded-space log posterior at ``to_bounded(z)``, which the
+        optimisers maximise.
         """
         import torch
-        import torch.nn.functional as F
 
         if self.torch_forward is None:
             raise ValueError("this method needs InverseProblem(torch_forward=...)")
-        c = self._torch_consts(z)
+        xp = torch_ops(z)
+        c = self._in(xp)
         batch = z.reshape(-1, self.n_params)
         bounded = self.has_bounds
-        x = self.torch_to_bounded(batch) if bounded else batch
+        x = transforms.to_bounded(batch, c, xp) if bounded else batch
         y = self.torch_forward(x)
         if not isinstance(y, torch.Tensor) or y.shape != (batch.shape[0], self.n_obs):
             shape = getattr(y, "shape", type(y))
@@ -547,39 +383,13 @@ class InverseProblem:
                 f"torch_forward returned {shape}; expected a tensor of shape "
                 f"({batch.shape[0]}, {self.n_obs})"
             )
-        r = y - c["d"]
-        if self._noise_diag:
-            rw = r / c["noise_sd"]
-        else:
-            rw = torch.linalg.solve_triangular(c["noise_chol"], r.T, upper=False).T
-        lp = -0.5 * (rw**2).sum(-1)
+        lp = self._log_likelihood(y, c, xp)
         if self._mean is not None:
-            dev = x - c["mean"]
-            if c["prior_chol"] is None:
-                w = dev / c["prior_sd"]
-            else:
-                w = torch.linalg.solve_triangular(c["prior_chol"], dev.T, upper=False).T
-            lp = lp - 0.5 * (w**2).sum(-1)
+            lp = lp + self._log_gaussian_prior(x, c, xp)
         if self.log_penalty is not None:
-            pen = self.log_penalty(x)
-            if not isinstance(pen, torch.Tensor):
-                raise TypeError(
-                    "log_penalty must return a torch tensor when called with one "
-                    "(it is used on the torch path)"
-                )
-            lp = lp + pen.reshape(-1)
-        if bounded:
-            k = c["kind"]
-            jac = torch.where(
-                k == _TWO_SIDED,
-                torch.log(c["hi"] - c["lo"] + (k != _TWO_SIDED).to(z.dtype))
-                - F.softplus(-batch)
-                - F.softplus(batch),
-                torch.where(
-                    k == _LOWER, batch, torch.where(k == _UPPER, -batch, 0 * batch)
-                ),
-            )
-            lp = lp + jac.sum(-1)
+            lp = lp + self._log_penalty(x, batch.shape[0], xp)
+        if bounded and jacobian:
+            lp = lp + transforms.log_det_jacobian(batch, c, xp)
         return lp.reshape(z.shape[:-1])
 
     # --------------------------------------------------------------- random
@@ -636,12 +446,3 @@ class InverseProblem:
             span = np.where(np.isfinite(self._hi - self._lo), self._hi - self._lo, 1.0)
             x = np.clip(x, self._lo + 1e-3 * span, self._hi - 1e-3 * span)
         return self.to_free(x)
-
-
-def _sigmoid(z: Array) -> Array:
-    out = np.empty_like(z)
-    pos = z >= 0
-    out[pos] = 1.0 / (1.0 + np.exp(-z[pos]))
-    ez = np.exp(z[~pos])
-    out[~pos] = ez / (1.0 + ez)
-    return out

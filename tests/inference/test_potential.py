@@ -119,14 +119,6 @@ def test_vjp_route_matches_torch_and_finite_differences(name: str) -> None:
     np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-5 * np.abs(fd).max())
 
 
-def test_method_on_the_problem_delegates() -> None:
-    problem = CASES["tanh, all bound kinds"]
-    z = _points(problem, 3, seed=1)
-    ours = problem.log_density_and_grad_free(z)
-    for a, b in zip(ours, log_density_and_grad(problem, z), strict=True):
-        np.testing.assert_array_equal(a, b)
-
-
 @pytest.mark.parametrize("route", ["vjp", "torch"])
 def test_nonfinite_rows_are_reported_by_index(route: str) -> None:
     """Rows whose forward is NaN get lp = -inf and a zero gradient; others are exact."""

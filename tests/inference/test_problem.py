@@ -123,13 +123,14 @@ def test_diagonal_noise_keeps_no_dense_factor_and_the_same_numbers() -> None:
     )
     dense = np.diag(sd)
     held = [v for v in vars(pb).values() if isinstance(v, np.ndarray)]
+    held += list(pb._consts.values())  # the arrays the formulas read
     assert max(a.size for a in held) < 288**2
     np.testing.assert_array_equal(pb.noise_chol, dense)
     np.testing.assert_array_equal(pb.noise_covariance, dense @ dense.T)
     z = np.random.default_rng(4).standard_normal((50, 288))
     np.testing.assert_array_equal(pb.sample_noise(50, seed=4), z @ dense.T)
-    x = torch.zeros((3, 2), dtype=torch.float64)
-    assert "noise_chol" not in pb._torch_consts(x)
+    pb.torch_to_bounded(torch.zeros((3, 2), dtype=torch.float64))
+    assert all("noise_chol" not in c for c in pb._torch_cache.values())
 
 
 def test_log_penalty_enters_the_posterior() -> None:
