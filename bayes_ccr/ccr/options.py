@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from bayes_ccr.ccr.cluster import _seed_int
+from bayes_ccr.ccr.experts.registry import EXPERT_NAMES
 from bayes_ccr.ccr.gates import GATES, make_gate
 from bayes_ccr.ccr.structure import Candidate
 
@@ -32,7 +33,6 @@ __all__ = [
     "RECALIBRATION_METHODS",
 ]
 
-EXPERT_NAMES = ("gp", "sparse_gp", "bnn", "poly")
 #: Expert families ``expert="auto"`` chooses among: key -> (registry name, params).
 AUTO_EXPERTS: dict[str, tuple[str, dict[str, Any]]] = {
     "gp": ("gp", {}),

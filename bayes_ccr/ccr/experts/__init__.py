@@ -15,11 +15,17 @@ from bayes_ccr.ccr.experts.base import Expert
 from bayes_ccr.ccr.experts.bnn import BNNExpert
 from bayes_ccr.ccr.experts.gp import GPExpert, LargeClusterWarning
 from bayes_ccr.ccr.experts.poly import PolyExpert
-from bayes_ccr.ccr.experts.registry import EXPERTS, expert_from_state, make_expert
+from bayes_ccr.ccr.experts.registry import (
+    EXPERT_NAMES,
+    EXPERTS,
+    expert_from_state,
+    make_expert,
+)
 from bayes_ccr.ccr.experts.sparse_gp import SparseGPExpert
 
 __all__ = [
     "EXPERTS",
+    "EXPERT_NAMES",
     "BNNExpert",
     "Expert",
     "GPExpert",

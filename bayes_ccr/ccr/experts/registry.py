@@ -12,14 +12,13 @@ from bayes_ccr.ccr.experts.gp import GPExpert
 from bayes_ccr.ccr.experts.poly import PolyExpert
 from bayes_ccr.ccr.experts.sparse_gp import SparseGPExpert
 
-__all__ = ["EXPERTS", "expert_from_state", "make_expert"]
+__all__ = ["EXPERTS", "EXPERT_NAMES", "expert_from_state", "make_expert"]
 
 EXPERTS: dict[str, type[Expert]] = {
-    PolyExpert.name: PolyExpert,
-    GPExpert.name: GPExpert,
-    SparseGPExpert.name: SparseGPExpert,
-    BNNExpert.name: BNNExpert,
+    cls.name: cls for cls in (GPExpert, SparseGPExpert, BNNExpert, PolyExpert)
 }
+#: The registry's names, in the order messages list them.
+EXPERT_NAMES: tuple[str, ...] = tuple(EXPERTS)
 
 
 def make_expert(name: str, **params: Any) -> Expert:
