@@ -247,7 +247,7 @@ def write_calibration_report(
     dict
         The summary written to ``calibration.json`` (with ``files``).
     """
-    from bayes_ccr.report.figures import plot_pit, plot_reliability
+    from bayes_ccr.report.calibration_figures import plot_pit, plot_reliability
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from bayes_ccr.report.figures import _figure, _outside_legend, _save
+from bayes_ccr.report.canvas import new_figure, outside_legend, save_png
 
 __all__ = ["METHOD_LABELS", "agreement_table", "method_label", "plot_agreement"]
 
@@ -69,7 +69,7 @@ def plot_agreement(
     """Per-parameter means and 5-95 % bands of every method, and their SMDs."""
     methods = list(agr.per_param)
     p = len(agr.per_param[agr.reference]["mean"])
-    fig, axes = _figure(2, 1, size=(9.0, 5.5), sharex=True)
+    fig, axes = new_figure(2, 1, size=(9.0, 5.5), sharex=True)
     top, bottom = axes[0, 0], axes[1, 0]
     width = 0.8 / max(len(methods), 1)
     x = np.arange(p, dtype=float)
@@ -112,6 +112,6 @@ def plot_agreement(
     bottom.set_xticks(x if p <= 30 else x[:: int(np.ceil(p / 30))])
     for ax in (top, bottom):
         ax.grid(alpha=0.3)
-    _outside_legend(top)
-    _outside_legend(bottom)
-    return _save(fig, path)
+    outside_legend(top)
+    outside_legend(bottom)
+    return save_png(fig, path)

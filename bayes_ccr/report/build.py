@@ -24,8 +24,11 @@ import pandas as pd
 
 from bayes_ccr.control.records import interval_keys
 from bayes_ccr.jsonsafe import jsonable
-from bayes_ccr.report import figures as fig
+from bayes_ccr.report.calibration_figures import plot_pit, plot_reliability
 from bayes_ccr.report.html import write_report
+from bayes_ccr.report.inference_figures import plot_ies_objective, plot_mcmc_diagnostics
+from bayes_ccr.report.loop_figures import plot_closed_loop, plot_one_step_intervals
+from bayes_ccr.report.plan_figures import plot_control_bands, plot_temperature_intervals
 
 __all__ = ["FIGURE_FILES", "SECTION_TITLES", "build_report", "jsonable"]
 
@@ -230,7 +233,7 @@ def build_report(
         cq = plan.control_quantiles()
         horizon = len(np.asarray(cq["0.5"]))
         times = np.arange(horizon) * float(prob.step_hours)
-        fig.plot_control_bands(
+        plot_control_bands(
             times,
             cq,
             figure(
@@ -257,7 +260,7 @@ def build_report(
         else:
             skip("scenario_fan", "the plan has no model to roll its scenarios")
         lower, upper = prob.band_path
-        fig.plot_temperature_intervals(
+        plot_temperature_intervals(
             times,
             plan.temperature_quantiles(),
             prob.setpoint_path,
@@ -284,7 +287,7 @@ def build_report(
 
     # --- closed loop
     if trajectories:
-        fig.plot_closed_loop(
+        plot_closed_loop(
             trajectories,
             figure(
                 "closed_loop",
@@ -296,7 +299,7 @@ def build_report(
         lead = _lead1_frame(trajectories)
         if lead is not None:
             name, frame = lead
-            fig.plot_one_step_intervals(
+            plot_one_step_intervals(
                 frame,
                 figure(
                     "one_step",
@@ -314,7 +317,7 @@ def build_report(
 
     # --- forward-model calibration
     if calibration is not None:
-        fig.plot_reliability(
+        plot_reliability(
             calibration["nominal"],
             calibration["empirical"],
             int(calibration["n"]),
@@ -326,7 +329,7 @@ def build_report(
             ),
         )
         pit = np.asarray(calibration["pit"], dtype=float)
-        fig.plot_pit(
+        plot_pit(
             pit,
             figure(
                 "pit",
@@ -371,7 +374,7 @@ def build_report(
         written.append("posterior_ies.nc")
         iters = getattr(ies_posterior, "iterations", None) or {}
         if "objective" in iters or "data_mismatch" in iters:
-            fig.plot_ies_objective(
+            plot_ies_objective(
                 iters,
                 figure(
                     "ies_objective",
@@ -396,7 +399,7 @@ def build_report(
         written.append("posterior_mcmc.nc")
         table = _mcmc_table(mcmc_posterior)
         if table is not None:
-            fig.plot_mcmc_diagnostics(
+            plot_mcmc_diagnostics(
                 mcmc_posterior.to_arviz(),
                 figure(
                     "mcmc",

@@ -10,8 +10,8 @@
   against the ε each chance-constrained controller promised, with its
   binomial tolerance (effective number of independent steps).
 
-Same conventions as :mod:`bayes_ccr.report.figures` (own Figure on the Agg
-canvas, PNG at 110 dpi, units on the axes).
+Same conventions as the other figures (:mod:`bayes_ccr.report.canvas`: own
+Figure on the Agg canvas, PNG at 110 dpi, units on the axes).
 """
 
 from __future__ import annotations
@@ -21,12 +21,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
+
+from bayes_ccr.report.canvas import new_figure, save_png
 
 __all__ = ["plot_calibration", "plot_kpi_distributions", "plot_scenario_fan"]
-
-DPI = 110
 
 KPI_LABELS = {
     "discomfort_kh": "discomfort [K·h]",
@@ -34,19 +32,6 @@ KPI_LABELS = {
     "energy_cost": "energy cost [currency]",
     "total_cost": "total cost [currency]",
 }
-
-
-def _figure(nrows: int, ncols: int, size: tuple[float, float]) -> tuple[Figure, Any]:
-    fig = Figure(figsize=size, dpi=DPI, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig, fig.subplots(nrows, ncols, squeeze=False)
-
-
-def _save(fig: Figure, path: str | Path) -> Path:
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(p, dpi=DPI, format="png")
-    return p
 
 
 def plot_scenario_fan(
@@ -74,7 +59,7 @@ def plot_scenario_fan(
     T = np.asarray(fan["temperature"])
     h = T.shape[1]
     t = np.arange(1, h + 1) * step_hours
-    fig, ax = _figure(3, 1, (9.0, 7.0))
+    fig, ax = new_figure(3, 1, (9.0, 7.0))
     a0, a1, a2 = ax[:, 0]
     a0.plot(t, w.T, color="tab:gray", lw=0.8, alpha=0.6)
     a0.set_ylabel(weather_label)
@@ -89,7 +74,7 @@ def plot_scenario_fan(
     a2.set_ylabel("share outside band")
     a2.set_xlabel("time ahead [h]")
     a2.set_ylim(0, 1)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def plot_kpi_distributions(
@@ -107,7 +92,7 @@ def plot_kpi_distributions(
     kpis : KPI names to draw.
     """
     names = list(values)
-    fig, ax = _figure(1, len(kpis), (3.2 * len(kpis), 4.2))
+    fig, ax = new_figure(1, len(kpis), (3.2 * len(kpis), 4.2))
     for j, k in enumerate(kpis):
         a = ax[0, j]
         data = [np.asarray(values[n].get(k, []), dtype=float) for n in names]
@@ -116,7 +101,7 @@ def plot_kpi_distributions(
         a.set_xticks(range(1, len(names) + 1), names, rotation=60, fontsize=8)
         a.set_ylabel(KPI_LABELS.get(k, k))
         a.grid(axis="y", alpha=0.3)
-    return _save(fig, path)
+    return save_png(fig, path)
 
 
 def plot_calibration(
@@ -132,7 +117,7 @@ def plot_calibration(
         controller (pooled over the campaign).
     path : str or Path
     """
-    fig, ax = _figure(1, 1, (5.0, 4.5))
+    fig, ax = new_figure(1, 1, (5.0, 4.5))
     a = ax[0, 0]
     eps = np.array([r["epsilon"] for r in rows], dtype=float)
     freq = np.array([r["frequency"] for r in rows], dtype=float)
@@ -158,4 +143,4 @@ def plot_calibration(
     a.set_ylim(0, 1.1 * top)
     a.legend(fontsize=8, loc="upper left")
     a.grid(alpha=0.3)
-    return _save(fig, path)
+    return save_png(fig, path)
