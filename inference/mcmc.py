@@ -104,8 +104,11 @@ def nuts(
     -------
     Posterior
         ``kind="mcmc"``; ``sample_stats``: ``lp`` (free-space log density, Jacobian
-        included, as Stan's ``lp__``), ``acceptance_rate`` (mean Metropolis probability
-        over the tree), ``diverging``, ``step_size``, ``n_steps`` (leapfrog steps) and
+        included, as Stan's ``lp__``), ``acceptance_rate`` (1 where the draw moved to
+        a point of the new trajectory, 0 where it stayed: pyro's acceptance count, whose
+        mean over draws is its "acceptance rate"; pyro keeps the mean Metropolis
+        probability over the tree only in private attributes), ``diverging`` (from
+        ``MCMC.diagnostics()``), ``step_size``, ``n_steps`` (leapfrog steps) and
         ``tree_depth`` (``ceil(log2(n_steps + 1))``, derived from ``n_steps``).
     """
     if problem.torch_forward is None and problem.forward_vjp is None:
@@ -126,15 +129,20 @@ def nuts(
     counter = {"n": 0}
 
     log_density = _torch_log_density(problem)
+    # Energies of the points evaluated since the last draw, by value of z: a draw is
+    # one of them (or the previous draw), so its lp needs no extra forward call.
+    energies: dict[bytes, float] = {}
 
     def potential_fn(params: dict[str, Any]) -> Any:
         counter["n"] += 1
         energy = -log_density(params["z"])
         # NaN/inf from the forward: infinite energy, so NUTS marks the leaf divergent
         # and never moves there (a NaN would compare False and slip through).
-        return torch.where(
+        energy = torch.where(
             torch.isfinite(energy), energy, torch.full_like(energy, float("inf"))
         )
+        energies[_key(params["z"])] = float(energy.detach())
+        return energy
 
     draws = np.empty((n_chains, n_draws, problem.n_params))
     stats = {
@@ -154,7 +162,12 @@ def nuts(
                 max_tree_depth=max_tree_depth,
                 target_accept_prob=target_accept_prob,
             )
-            state = {"prev_mean": 0.0, "prev_count": counter["n"]}
+            z0 = torch.as_tensor(z_init[c], dtype=tdtype)
+            if not torch.isfinite(potential_fn({"z": z0})):
+                raise NonFiniteForwardError(
+                    f"nuts: the log density is not finite at the start of chain {c}"
+                )
+            state: dict[str, Any] = {"count": counter["n"], "z": z0}
 
             def hook(
                 kern: Any,
@@ -162,31 +175,28 @@ def nuts(
                 stage: str,
                 i: int,
                 c: int = c,
-                state: dict[str, float] = state,
+                state: dict[str, Any] = state,
             ) -> None:
-                n_calls = counter["n"] - state["prev_count"]
-                state["prev_count"] = counter["n"]
-                mean_acc = float(kern._mean_accept_prob)
+                # Only public pieces: the draw, the step size, our own counter and
+                # energies (pyro's per-step statistics are private attributes).
+                z = params["z"].detach()
+                key = _key(z)
+                n_calls = counter["n"] - state["count"]
+                if key not in energies:  # not met since the last draw: evaluate it
+                    potential_fn({"z": z.clone()})
+                state["count"] = counter["n"]
+                energy = energies[key]
+                energies.clear()
+                energies[key] = energy
                 if stage.startswith("Sample"):
-                    # pyro keeps a running mean of the acceptance probability; undo it.
-                    n = i + 1
-                    acc = (
-                        n * mean_acc - (n - 1) * state["prev_mean"]
-                        if n > 1
-                        else mean_acc
-                    )
-                    draws[c, i] = params["z"].detach().numpy()
-                    stats["acceptance_rate"][c, i] = acc
+                    draws[c, i] = z.numpy()
+                    moved = not torch.equal(z, state["z"])
+                    stats["acceptance_rate"][c, i] = float(moved)
                     stats["step_size"][c, i] = float(kern.step_size)
                     stats["n_steps"][c, i] = n_calls
-                    stats["lp"][c, i] = -float(kern._potential_energy_last)
-                state["prev_mean"] = mean_acc
+                    stats["lp"][c, i] = -energy
+                state["z"] = z
 
-            z0 = torch.as_tensor(z_init[c], dtype=tdtype)
-            if not torch.isfinite(potential_fn({"z": z0})):
-                raise NonFiniteForwardError(
-                    f"nuts: the log density is not finite at the start of chain {c}"
-                )
             mcmc = MCMC(
                 kernel,
                 num_samples=n_draws,
@@ -197,7 +207,7 @@ def nuts(
                 disable_progbar=True,
             )
             mcmc.run()
-            for idx in kernel._divergences:
+            for idx in mcmc.diagnostics()["divergences"]["chain 0"]:
                 if 0 <= idx < n_draws:
                     diverging[c, idx] = True
     finally:
@@ -219,6 +229,11 @@ def nuts(
         info={"n_warmup": n_warmup, "full_mass": full_mass},
         problem=problem,
     )
+
+
+def _key(z: Any) -> bytes:
+    """A point's identity by value (its bytes), for the energy memo of ``nuts``."""
+    return bytes(z.detach().numpy().tobytes())
 
 
 def _torch_log_density(problem: InverseProblem) -> Any:

@@ -130,6 +130,19 @@ def test_nuts_never_moves_where_the_forward_is_nan() -> None:
     assert post.draws.max() <= 0.5
     assert np.isfinite(post.sample_stats["lp"]).all()
     assert post.draws.max() > 0.0  # it did explore up to the edge
+    # Trajectories that ran into the NaN region ended as divergent leaves.
+    assert post.sample_stats["diverging"].any()
+
+
+def test_nuts_stats_agree_with_the_draws() -> None:
+    """lp is the free-space density at each draw; a draw that stayed is not accepted."""
+    pb, _, _ = small_gaussian()
+    post = nuts(pb, n_chains=2, n_draws=50, n_warmup=50, seed=seeded(3))
+    lp = pb.log_density_free(pb.to_free(post.flat_draws()))
+    np.testing.assert_allclose(post.sample_stats["lp"].reshape(-1), lp, rtol=1e-10)
+    stayed = np.all(post.draws[:, 1:] == post.draws[:, :-1], axis=2)
+    assert np.all(post.sample_stats["acceptance_rate"][:, 1:][stayed] == 0.0)
+    assert np.all(post.sample_stats["acceptance_rate"][:, 1:][~stayed] == 1.0)
 
 
 @pytest.mark.slow
@@ -157,8 +170,8 @@ def test_nuts_192_parameter_linear_gaussian() -> None:
     assert check.ok, f"worst |z| {check.worst:.2f} > {check.z_crit:.2f}"
     mcse = mcse_mean_sd(post.draws)["mcse_mean"]
     prior_mean = np.asarray(case.problem.prior_mean, dtype=float)
-    allowed = 1.5 * np.linalg.norm(mcse) / np.linalg.norm(
-        case.posterior_mean - prior_mean
+    allowed = (
+        1.5 * np.linalg.norm(mcse) / np.linalg.norm(case.posterior_mean - prior_mean)
     )
     assert case.relative_error(post.mean()) < allowed
     assert post.diagnostics()["r_hat"].max() < 1.05

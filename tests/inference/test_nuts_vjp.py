@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
 from inference import InverseProblem, nuts
@@ -41,21 +43,14 @@ def test_adjoint_node_equals_torch_autograd() -> None:
     import torch
 
     pb, _, _ = _problem(with_torch=True)
-    bare = InverseProblem(
-        forward=pb.forward,
-        observations=pb.observations,
-        noise_std=pb.noise_std,
-        prior_mean=pb.prior_mean,
-        prior_std=pb.prior_std,
-        torch_forward=pb.torch_forward,
-    )
+    bare = dataclasses.replace(pb, forward_vjp=None)
     for z0 in np.random.default_rng(seeded(5)).normal(size=(4, 3)):
         grads = []
         for problem in (pb, bare):
             z = torch.tensor(z0, dtype=torch.float64, requires_grad=True)
             lp = _torch_log_density(problem)(z)
             lp.backward()
-            grads.append((float(lp), z.grad.numpy().copy()))
+            grads.append((float(lp.detach()), z.grad.numpy().copy()))
         assert np.isclose(grads[0][0], grads[1][0], rtol=1e-12)
         np.testing.assert_allclose(grads[0][1], grads[1][1], rtol=1e-10, atol=1e-12)
 
@@ -69,3 +64,12 @@ def test_nuts_samples_a_problem_with_only_a_numpy_adjoint() -> None:
     centre = post.draws.mean(axis=(0, 1))
     shrunk = centre + 0.7 * (post.draws - centre)
     assert not moment_check(shrunk, mean, sd).ok
+
+
+def test_nuts_on_the_adjoint_with_a_log_penalty() -> None:
+    """The penalty's autograd runs inside the adjoint node's forward (no-grad mode)."""
+    pb, _, _ = _problem(with_torch=False)
+    pen = dataclasses.replace(pb, log_penalty=lambda x: -0.5 * (x**2).sum(-1))
+    post = nuts(pen, n_chains=1, n_draws=20, n_warmup=20, seed=seeded(1))
+    lp = pen.log_density_free(pen.to_free(post.flat_draws()))
+    np.testing.assert_allclose(post.sample_stats["lp"][0], lp, rtol=1e-10)
