@@ -76,9 +76,10 @@ def test_smooth_data_stays_at_one_expert_or_within_noise(smooth_fit) -> None:  #
     assert chosen == one or (
         s["scores"][one] - s["scores"][chosen] <= s["standard_errors"][one]
     )
-    # Negative control: silhouette clustering (the old rule) splits these rows.
+    # Negative control: silhouette clustering (the old rule: an absolute
+    # silhouette, no null reference) splits these rows.
     ys = (y - y.min()) / np.ptp(y)
-    assert fit_clusters(X, ys, None, random_state=0).n_clusters > 1
+    assert fit_clusters(X, ys, None, min_excess=0.0, random_state=0).n_clusters > 1
 
 
 def test_one_se_rule_prefers_fewer_experts_within_noise() -> None:
