@@ -18,7 +18,7 @@ import pandas as pd
 from bayes_ccr.control.lags import LagSpec
 from bayes_ccr.control.objective import ControlWeights
 from bayes_ccr.control.records import CONTROL_STEP
-from bayes_ccr.control.risk import DECISIONS, RiskSpec, check_method
+from bayes_ccr.control.risk import RiskSpec, check_decision, check_method
 
 __all__ = [
     "CONTROLLERS",
@@ -184,20 +184,15 @@ class ClosedLoopConfig:
         self._check_risk()
 
     def _check_risk(self) -> None:
-        if self.decision not in DECISIONS:
-            raise ValueError(
-                f"decision must be one of {', '.join(DECISIONS)}, got {self.decision!r}"
-            )
         if self.epsilon is not None and self.cvar_alpha is not None:
             raise ValueError("give epsilon (chance constraint) or cvar_alpha, not both")
         risk = self.risk_spec()
+        check_decision(self.decision, risk, needs="epsilon or cvar_alpha")
         if risk is not None and self.controller not in _METHOD:
             raise ValueError(
                 f"a risk term (epsilon / cvar_alpha) needs a CCR controller, "
                 f"not {self.controller}"
             )
-        if self.decision == "risk" and risk is None:
-            raise ValueError("decision 'risk' needs epsilon or cvar_alpha")
         if risk is not None:
             check_method(_METHOD[self.controller], self.method_settings, risk)
         if self.prices is not None:

@@ -31,7 +31,7 @@ from bayes_ccr.control.objective import ControlWeights
 from bayes_ccr.control.planning import Plan, plan
 from bayes_ccr.control.problem import ControlProblem
 from bayes_ccr.control.records import CONTROL_STEP, lead_intervals
-from bayes_ccr.control.risk import DECISIONS, RiskSpec, check_method
+from bayes_ccr.control.risk import check_decision, check_method
 from bayes_ccr.control.rollout import History
 from bayes_ccr.control.sources import ExogenousSource
 from inference.errors import NonFiniteForwardError
@@ -106,14 +106,7 @@ class MPCSettings:
             raise ValueError(
                 f"unknown method {self.method!r}; choose one of {', '.join(METHODS)}"
             )
-        if self.summary not in DECISIONS:
-            raise ValueError(
-                f"summary must be one of {', '.join(DECISIONS)}, got {self.summary!r}"
-            )
-        if self.risk is not None and not isinstance(self.risk, RiskSpec):
-            raise ValueError(f"risk must be a RiskSpec or None, got {self.risk!r}")
-        if self.summary == "risk" and self.risk is None:
-            raise ValueError("summary 'risk' needs a risk term (risk=RiskSpec(...))")
+        check_decision(self.summary, self.risk, name="summary")
         check_method(self.method, self.method_settings, self.risk)
 
 

@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+import pandas as pd
 
 __all__ = [
     "NP",
@@ -48,6 +49,8 @@ __all__ = [
     "control_moves",
     "energy_residual",
     "energy_weight",
+    "schedules",
+    "step_hours",
 ]
 
 
@@ -89,6 +92,63 @@ class ControlWeights:
             v = getattr(self, name)
             if not (v >= 0 and np.isfinite(v)):
                 raise ValueError(f"weights.{name} must be finite and >= 0, got {v}")
+
+
+def step_hours(step: Any) -> float:
+    """Length of a control step like ``"15min"`` in hours (Δt), validated."""
+    try:
+        td = pd.Timedelta(step)
+    except ValueError as exc:
+        raise ValueError(f"step {step!r} is not a time step like '15min'") from exc
+    if td <= pd.Timedelta(0):
+        raise ValueError(f"step must be positive, got {step!r}")
+    return td.total_seconds() / 3600.0
+
+
+def _per_step(value: Any, horizon: int, name: str) -> np.ndarray:
+    a = np.asarray(value, dtype=float)
+    if a.ndim == 0:
+        a = np.full(horizon, float(a))
+    if a.ndim != 1 or a.shape[0] < horizon:
+        raise ValueError(
+            f"{name} must be a scalar or cover the horizon ({horizon} steps); "
+            f"got shape {np.shape(value)}"
+        )
+    a = a[:horizon]
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} contains NaN or inf")
+    return a
+
+
+def schedules(
+    setpoint: Any, comfort_band: tuple[Any, Any], price: Any, horizon: int
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray], np.ndarray]:
+    """The objective's per-step inputs over ``horizon``, validated.
+
+    Parameters
+    ----------
+    setpoint : float or array
+    comfort_band : (below, above) offsets from the setpoint (scalars), or
+        (lower, upper) arrays of absolute bounds
+    price : float or array
+    horizon : int
+
+    Returns
+    -------
+    setpoint, (lower, upper), price : arrays (horizon,)
+    """
+    sp = _per_step(setpoint, horizon, "setpoint")
+    band_lo, band_hi = comfort_band
+    if np.ndim(band_lo) == 0 and np.ndim(band_hi) == 0:
+        if not band_lo <= 0 <= band_hi:
+            raise ValueError("comfort_band offsets must satisfy below <= 0 <= above")
+        lo_t, hi_t = sp + float(band_lo), sp + float(band_hi)
+    else:
+        lo_t = _per_step(band_lo, horizon, "comfort_band lower")
+        hi_t = _per_step(band_hi, horizon, "comfort_band upper")
+        if np.any(lo_t > hi_t):
+            raise ValueError("comfort band lower bound above upper bound")
+    return sp, (lo_t, hi_t), _per_step(price, horizon, "price")
 
 
 class _NPOps:

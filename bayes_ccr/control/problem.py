@@ -29,7 +29,6 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import pandas as pd
 
 from bayes_ccr.control.lags import LagSpec
 from bayes_ccr.control.objective import (
@@ -39,35 +38,13 @@ from bayes_ccr.control.objective import (
     band_excess,
     control_moves,
     energy_residual,
+    schedules,
+    step_hours,
 )
+from bayes_ccr.control.risk import check_decision
 from bayes_ccr.control.rollout import History, rollout, rollout_torch
 
 __all__ = ["ControlProblem", "ControlWeights"]
-
-
-def _step_hours(step: str | pd.Timedelta) -> float:
-    try:
-        td = pd.Timedelta(step)
-    except ValueError as exc:
-        raise ValueError(f"step {step!r} is not a time step like '15min'") from exc
-    if td <= pd.Timedelta(0):
-        raise ValueError(f"step must be positive, got {step!r}")
-    return td.total_seconds() / 3600.0
-
-
-def _per_step(value: Any, horizon: int, name: str) -> np.ndarray:
-    a = np.asarray(value, dtype=float)
-    if a.ndim == 0:
-        a = np.full(horizon, float(a))
-    if a.ndim != 1 or a.shape[0] < horizon:
-        raise ValueError(
-            f"{name} must be a scalar or cover the horizon ({horizon} steps); "
-            f"got shape {np.shape(value)}"
-        )
-    a = a[:horizon]
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} contains NaN or inf")
-    return a
 
 
 @dataclass(frozen=True)
@@ -157,34 +134,16 @@ class ControlProblem:
         if self.history is None:
             raise ValueError("history is required: the measured past at the origin")
         self.history.check(spec)
-        sp = _per_step(self.setpoint, h, "setpoint")
-        band_lo, band_hi = self.comfort_band
-        if np.ndim(band_lo) == 0 and np.ndim(band_hi) == 0:
-            if not band_lo <= 0 <= band_hi:
-                raise ValueError(
-                    "comfort_band offsets must satisfy below <= 0 <= above"
-                )
-            lo_t, hi_t = sp + float(band_lo), sp + float(band_hi)
-        else:
-            lo_t = _per_step(band_lo, h, "comfort_band lower")
-            hi_t = _per_step(band_hi, h, "comfort_band upper")
-            if np.any(lo_t > hi_t):
-                raise ValueError("comfort band lower bound above upper bound")
-        price = _per_step(self.price, h, "price")
-        dt = _step_hours(self.step)
-        from bayes_ccr.control.risk import DECISIONS, RiskSpec
-
-        if self.risk is not None and not isinstance(self.risk, RiskSpec):
-            raise ValueError(f"risk must be a RiskSpec or None, got {self.risk!r}")
-        if self.decision not in DECISIONS:
-            raise ValueError(
-                f"decision must be one of {', '.join(DECISIONS)}, got {self.decision!r}"
-            )
-        if self.decision == "risk" and self.risk is None:
-            raise ValueError(
-                "decision 'risk' needs a risk term (risk=RiskSpec(...)): it picks "
-                "the draw that keeps the chance constraint or CVaR"
-            )
+        sp, (lo_t, hi_t), price = schedules(
+            self.setpoint, self.comfort_band, self.price, h
+        )
+        dt = step_hours(self.step)
+        check_decision(
+            self.decision,
+            self.risk,
+            needs="a risk term (risk=RiskSpec(...)): it picks the draw that "
+            "keeps the chance constraint or CVaR",
+        )
         cache = {
             "lo": lo.copy(),
             "hi": hi.copy(),

@@ -100,6 +100,7 @@ __all__ = [
     "RISK_REFUSED",
     "RiskSpec",
     "Scenarios",
+    "check_decision",
     "check_method",
     "make_scenarios",
     "prediction_factor",
@@ -239,6 +240,28 @@ class Scenarios:
     def n(self) -> int:
         """S."""
         return int(self.exog.shape[0])
+
+
+def check_decision(
+    decision: str,
+    risk: Any,
+    *,
+    name: str = "decision",
+    needs: str = "a risk term (risk=RiskSpec(...))",
+) -> None:
+    """Refuse an unknown decision rule, or ``"risk"`` without a risk term.
+
+    ``name`` and ``needs`` word the message for the caller's options (e.g.
+    ``MPCSettings.summary``, or ``epsilon`` / ``cvar_alpha`` of a closed loop).
+    """
+    if risk is not None and not isinstance(risk, RiskSpec):
+        raise ValueError(f"risk must be a RiskSpec or None, got {risk!r}")
+    if decision not in DECISIONS:
+        raise ValueError(
+            f"{name} must be one of {', '.join(DECISIONS)}, got {decision!r}"
+        )
+    if decision == "risk" and risk is None:
+        raise ValueError(f"{name} 'risk' needs {needs}")
 
 
 def check_method(method: str, settings: dict[str, Any], risk: RiskSpec | None) -> None:
