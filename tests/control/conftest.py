@@ -1,4 +1,6 @@
-"""A small linear-Gaussian room model with the DynamicModel interface.
+"""Shared control fixtures: a small linear room, its problems, a fitted poly model.
+
+The linear-Gaussian room model has the DynamicModel interface:
 
 y_t = y_{t-1} + a (T_out,t - y_{t-1}) + b u_t + c u_{t-1} + N(0, s²): a first-order
 room, cheap enough to run every inverse method in a unit test, with a known
@@ -8,10 +10,11 @@ torch path and a known training range for the extrapolation guard.
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from bayes_ccr.ccr.predictive import GaussianPredictive
-from bayes_ccr.control import History, LagSpec
+from bayes_ccr.control import ControlProblem, History, LagSpec
 
 SPEC = LagSpec(
     exogenous=("t_out",), controls=("power",), target="t_room", y_lags=1, u_lags=1
@@ -69,3 +72,30 @@ def forecast():
     # 2 days of cold weather at 15 min with a daily cycle
     t = np.arange(192) / 96.0
     return (2.0 + 4.0 * np.sin(2 * np.pi * (t - 0.3)))[:, None]
+
+
+def control_problem(room, history, forecast, **kw):
+    """A ControlProblem on the linear room: 24 h at 21 °C, 0-2 kW, blocks of 4."""
+    args = {
+        "model": room,
+        "forecast": forecast,
+        "setpoint": 21.0,
+        "bounds": (0.0, 2.0),
+        "horizon": 96,
+        "blocking": 4,
+        "history": history,
+    }
+    return ControlProblem(**(args | kw))
+
+
+@pytest.fixture(scope="module")
+def poly_model():
+    """The closed loop's default model with poly experts, on 7 days before 01-20."""
+    from bayes_ccr.control.closed_loop import fit_default_model
+    from bayes_ccr.data.weather import load_weather
+
+    wx = load_weather("greensboro")
+    model, _ = fit_default_model(
+        wx, pd.Timestamp("2021-01-20"), 7.0, expert="poly", n_clusters=2, seed=0
+    )
+    return model

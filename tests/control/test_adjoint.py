@@ -20,6 +20,7 @@ from bayes_ccr.ccr.predictive import GaussianPredictive
 from bayes_ccr.control import ControlProblem, ControlWeights, History, LagSpec
 from bayes_ccr.control.adjoint import TorchMeanGrad, rollout_mean_vjp
 from bayes_ccr.control.rollout import rollout, rollout_torch
+from tests.control.conftest import control_problem
 from tests.seeds import seeded
 
 TOL = 1e-9  # relative error of an exact adjoint: rounding only
@@ -189,7 +190,7 @@ def test_horizon_shorter_than_the_lags(h):
     spec = _spec(3, 3, 1, delay=1)
     model = ToyRoom(spec, "tanh", seed=seeded(6))
     hist, exog, U, gT, gf = _inputs(spec, n=3, h=h, seed=seeded(7))
-    T, _, vjp = rollout_mean_vjp(model, spec, hist, exog, U)
+    _, _, vjp = rollout_mean_vjp(model, spec, hist, exog, U)
     for g_feats in (None, gf):
         _, gU_ref = _autograd(model, spec, hist, exog, U, gT, g_feats)
         assert _rel_err(vjp(gT, g_feats), gU_ref) < TOL
@@ -440,16 +441,7 @@ def test_forward_vjp_diverged_rows_nan(make_room, history, forecast):
             g[:, 0], g[:, 1], g[:, 2], g[:, 3] = self.a, self.b, self.c, 1 - self.a
             return self._mean(X), g
 
-    room = Unstable(b=3.0)
-    cp = ControlProblem(
-        model=room,
-        forecast=forecast,
-        setpoint=21.0,
-        bounds=(0.0, 2.0),
-        horizon=96,
-        blocking=4,
-        history=history,
-    )
+    cp = control_problem(Unstable(b=3.0), history, forecast)
     theta = np.full((3, cp.n_params), 0.05)
     theta[1] = 2.0
     Y, vjp = cp.forward_vjp(theta)
@@ -462,15 +454,7 @@ def test_forward_vjp_diverged_rows_nan(make_room, history, forecast):
 
 
 def test_to_inverse_problem_without_lean_predictor_has_no_vjp(room, history, forecast):
-    cp = ControlProblem(
-        model=room,
-        forecast=forecast,
-        setpoint=21.0,
-        bounds=(0.0, 2.0),
-        horizon=96,
-        blocking=4,
-        history=history,
-    )
+    cp = control_problem(room, history, forecast)
     assert cp.to_inverse_problem().forward_vjp is None
     with pytest.raises(ValueError, match="mean_and_grad"):
         cp.forward_vjp(np.ones((1, cp.n_params)))

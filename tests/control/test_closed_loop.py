@@ -9,19 +9,9 @@ import pandas as pd
 import pytest
 
 from bayes_ccr.control import ClosedLoopConfig, run_closed_loop_experiment
-from bayes_ccr.control.closed_loop import DISCOMFORT_PRICE, fit_default_model
-from bayes_ccr.data.weather import load_weather
+from bayes_ccr.control.closed_loop import DISCOMFORT_PRICE
 
 FAST = {"horizon": 16, "blocking": 4, "train_days": 7.0, "forecast": "perfect"}
-
-
-@pytest.fixture(scope="module")
-def poly_model():
-    wx = load_weather("greensboro")
-    model, _ = fit_default_model(
-        wx, pd.Timestamp("2021-01-20"), 7.0, expert="poly", n_clusters=2, seed=0
-    )
-    return model
 
 
 def _run(controller, tmp_path, model=None, days=0.5, **kw):

@@ -7,12 +7,9 @@ at every step after the fallback's first ones, with no failed plan.
 
 from __future__ import annotations
 
-import pandas as pd
 import pytest
 
 from bayes_ccr.control import ClosedLoopConfig, run_closed_loop_experiment
-from bayes_ccr.control.closed_loop import fit_default_model
-from bayes_ccr.data.weather import load_weather
 
 FAST = {"horizon": 16, "blocking": 4, "train_days": 7.0, "forecast": "perfect"}
 SETTINGS = {
@@ -21,15 +18,6 @@ SETTINGS = {
     "ccr-chees": {"n_chains": 16, "n_draws": 10, "n_warmup": 20},
     "ccr-nuts": {"n_chains": 1, "n_draws": 10, "n_warmup": 10, "max_tree_depth": 4},
 }
-
-
-@pytest.fixture(scope="module")
-def poly_model():  # type: ignore[no-untyped-def]
-    wx = load_weather("greensboro")
-    model, _ = fit_default_model(
-        wx, pd.Timestamp("2021-01-20"), 7.0, expert="poly", n_clusters=2, seed=0
-    )
-    return model
 
 
 @pytest.mark.parametrize("controller", list(SETTINGS))

@@ -12,22 +12,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bayes_ccr.control import ControlProblem, plan
+from bayes_ccr.control import plan
+from tests.control.conftest import control_problem
 from tests.seeds import seeded
 
 SETPOINT = np.r_[np.full(8, 17.5), np.full(8, 21.0)]
 
 
 def _problem(room, hist, forecast):  # type: ignore[no-untyped-def]
-    return ControlProblem(
-        model=room,
-        forecast=forecast,
-        setpoint=SETPOINT,
-        bounds=(0.0, 2.0),
-        horizon=16,
-        blocking=4,
-        history=hist,
-        price=0.2,
+    return control_problem(
+        room, hist, forecast, setpoint=SETPOINT, horizon=16, price=0.2
     )
 
 

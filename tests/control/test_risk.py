@@ -33,7 +33,7 @@ from bayes_ccr.control.risk import (
     prediction_factor,
 )
 from bayes_ccr.control.rollout import rollout, rollout_torch
-from tests.control.conftest import LinearRoom
+from tests.control.conftest import LinearRoom, control_problem
 from tests.control.test_adjoint import ToyRoom, _inputs, _rel_err, _spec
 from tests.seeds import seeded
 
@@ -369,26 +369,17 @@ def test_risk_decision_rule_applies_a_feasible_draw():
     assert 0 <= idx < len(flat)
 
 
-def test_risk_rule_needs_a_risk_term(room, history, forecast):
-    with pytest.raises(ValueError, match="decision 'risk' needs a risk term"):
-        ControlProblem(
-            model=room,
-            forecast=forecast,
-            setpoint=21.0,
-            bounds=(0.0, 2.0),
-            horizon=16,
-            history=history,
-            decision="risk",
-        )
-    with pytest.raises(ValueError, match="decision must be one of"):
-        ControlProblem(
-            model=room,
-            forecast=forecast,
-            setpoint=21.0,
-            bounds=(0.0, 2.0),
-            horizon=16,
-            history=history,
-            decision="mode",
+@pytest.mark.parametrize(
+    ("decision", "match"),
+    [
+        ("risk", "decision 'risk' needs a risk term"),
+        ("mode", "decision must be one of"),
+    ],
+)
+def test_risk_rule_needs_a_risk_term(room, history, forecast, decision, match):
+    with pytest.raises(ValueError, match=match):
+        control_problem(
+            room, history, forecast, horizon=16, blocking=None, decision=decision
         )
 
 

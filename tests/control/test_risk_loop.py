@@ -4,25 +4,17 @@ price series that goes negative, the paper's deterministic recipe, bad options."
 from __future__ import annotations
 
 import numpy as np
-import pandas as pd
 import pytest
 
-from bayes_ccr.control import ClosedLoopConfig, run_closed_loop_experiment
-from bayes_ccr.control.closed_loop import fit_default_model, hard_gated
-from bayes_ccr.control.problem import ControlWeights
+from bayes_ccr.control import (
+    ClosedLoopConfig,
+    ControlWeights,
+    run_closed_loop_experiment,
+)
+from bayes_ccr.control.closed_loop import hard_gated
 from bayes_ccr.data.errors import DataError
-from bayes_ccr.data.weather import load_weather
 
 FAST = {"horizon": 16, "blocking": 4, "train_days": 7.0, "forecast": "persistence"}
-
-
-@pytest.fixture(scope="module")
-def poly_model():  # type: ignore[no-untyped-def]
-    wx = load_weather("greensboro")
-    model, _ = fit_default_model(
-        wx, pd.Timestamp("2021-01-20"), 7.0, expert="poly", n_clusters=2, seed=0
-    )
-    return model
 
 
 @pytest.fixture(scope="module")

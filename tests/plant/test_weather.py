@@ -10,6 +10,7 @@ import pvlib
 import pytest
 from pvlib.iotools import read_tmy3
 
+from bayes_ccr.data import weather
 from bayes_ccr.data.errors import DataError
 from bayes_ccr.data.weather import (
     GROUND_DEPTH,
@@ -20,20 +21,10 @@ from bayes_ccr.data.weather import (
     load_weather,
     wet_bulb_stull,
 )
+from tests.weather_frames import user_weather_frame
 
-COLUMNS = [
-    "temp_air",
-    "temp_dew",
-    "temp_wet_bulb",
-    "relative_humidity",
-    "pressure",
-    "wind_speed",
-    "wind_direction",
-    "ghi",
-    "dni",
-    "dhi",
-    "temp_ground",
-]
+# What a TMY3 file gives, in the loader's column order (no infrared irradiance).
+COLUMNS = [c for c in weather._ORDER if c != "ghi_infrared"]
 
 
 def _raw(site: str) -> pd.DataFrame:
@@ -129,18 +120,9 @@ def test_ground_needs_a_long_record():
 
 
 def _user_frame(n_hours: int = 24 * 400) -> pd.DataFrame:
-    index = pd.date_range("2020-01-01", periods=n_hours, freq="1h")
-    rng = np.random.default_rng(5)
-    return pd.DataFrame(
-        {
-            "time": index.strftime("%Y-%m-%d %H:%M"),
-            "temp_air [C]": 5 + rng.normal(0, 3, n_hours),
-            "ghi [W/m2]": np.clip(rng.normal(100, 80, n_hours), 0, None),
-            "dni [W/m2]": np.clip(rng.normal(100, 80, n_hours), 0, None),
-            "dhi [W/m2]": np.clip(rng.normal(50, 30, n_hours), 0, None),
-            "relative_humidity [%]": np.full(n_hours, 70.0),
-            "wind_direction [deg]": np.where(np.arange(n_hours) % 2 == 0, 350.0, 10.0),
-        }
+    wind = np.where(np.arange(n_hours) % 2 == 0, 350.0, 10.0)
+    return user_weather_frame(
+        n_hours, start="2020-01-01", seed=5, extra={"wind_direction [deg]": wind}
     )
 
 
