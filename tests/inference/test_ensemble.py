@@ -24,6 +24,7 @@ from inference import (
 )
 from inference.esmda import inflation_factors
 from inference.testing import linear_gaussian_case
+from tests.inference.problems import scalar_problem
 from tests.seeds import seeded
 from tests.tolerance import z_crit
 
@@ -202,14 +203,7 @@ def test_lm_ies_rejects_failing_trial_steps_per_member() -> None:
 
 @pytest.mark.parametrize("name", METHODS)
 def test_log_penalty_is_refused_unless_ignored(name: str) -> None:
-    pb = InverseProblem(
-        forward=lambda x: x,
-        observations=[0.0],
-        noise_std=1.0,
-        prior_mean=[0.0],
-        prior_std=1.0,
-        log_penalty=lambda x: -(x**2).sum(-1),
-    )
+    pb = scalar_problem(log_penalty=lambda x: -(x**2).sum(-1))
     with pytest.raises(ValueError, match="log_penalty"):
         METHODS[name](pb, n_members=10, seed=0)
     with warnings.catch_warnings():

@@ -8,31 +8,12 @@ import pytest
 from inference import InverseProblem, lbfgs, nuts, random_walk
 from inference.arviz_io import mcse_mean_sd
 from inference.testing import linear_gaussian_case, moment_check
+from tests.inference.problems import scalar_problem, small_gaussian
 from tests.seeds import seeded
 
 
-def small_gaussian() -> tuple[InverseProblem, np.ndarray, np.ndarray]:
-    """3 correlated parameters, 4 observations; exact posterior returned too."""
-    rng = np.random.default_rng(seeded(21))
-    g = rng.normal(size=(4, 3))
-    d = rng.normal(size=4)
-    sd = 0.5
-    prec = np.eye(3) + g.T @ g / sd**2
-    cov = np.linalg.inv(prec)
-    mean = cov @ g.T @ d / sd**2
-    pb = InverseProblem(
-        forward=lambda x: x @ g.T,
-        observations=d,
-        noise_std=sd,
-        prior_mean=np.zeros(3),
-        prior_std=1.0,
-        torch_forward=lambda x: x @ __import__("torch").as_tensor(g).T,
-    )
-    return pb, mean, cov
-
-
 def test_random_walk_recovers_small_gaussian_posterior() -> None:
-    pb, mean, cov = small_gaussian()
+    pb, mean, cov = small_gaussian(seeded(21), torch_forward=True)
     post = random_walk(pb, n_chains=4, n_draws=2000, n_warmup=1000, seed=seeded(0))
     diag = post.diagnostics()
     ess = diag["ess_bulk"]
@@ -51,7 +32,7 @@ def test_random_walk_recovers_small_gaussian_posterior() -> None:
 
 
 def test_nuts_small_gaussian_and_stats_names() -> None:
-    pb, mean, cov = small_gaussian()
+    pb, mean, cov = small_gaussian(seeded(21), torch_forward=True)
     post = nuts(pb, n_chains=2, n_draws=100, n_warmup=60, seed=seeded(0))
     ess = post.diagnostics()["ess_bulk"]
     sd = np.sqrt(np.diag(cov))
@@ -68,21 +49,14 @@ def test_nuts_small_gaussian_and_stats_names() -> None:
 
 
 def test_nuts_needs_torch_forward() -> None:
-    pb = InverseProblem(
-        forward=lambda x: x,
-        observations=[0.0],
-        noise_std=1.0,
-        prior_mean=[0.0],
-        prior_std=1.0,
-    )
     with pytest.raises(ValueError, match="torch_forward"):
-        nuts(pb, seed=0)
+        nuts(scalar_problem(), seed=0)
 
 
 def test_nuts_restores_global_rng_state() -> None:  # the legacy global RNG on purpose
     import torch
 
-    pb, _, _ = small_gaussian()
+    pb, _, _ = small_gaussian(seeded(21), torch_forward=True)
     np.random.seed(123)  # noqa: NPY002
     torch.manual_seed(123)
     nuts(pb, n_chains=1, n_draws=5, n_warmup=5, seed=0)
@@ -136,7 +110,7 @@ def test_nuts_never_moves_where_the_forward_is_nan() -> None:
 
 def test_nuts_stats_agree_with_the_draws() -> None:
     """lp is the free-space density at each draw; a draw that stayed is not accepted."""
-    pb, _, _ = small_gaussian()
+    pb, _, _ = small_gaussian(seeded(21), torch_forward=True)
     post = nuts(pb, n_chains=2, n_draws=50, n_warmup=50, seed=seeded(3))
     lp = pb.log_density_free(pb.to_free(post.flat_draws()))
     np.testing.assert_allclose(post.sample_stats["lp"].reshape(-1), lp, rtol=1e-10)

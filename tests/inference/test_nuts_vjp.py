@@ -9,33 +9,13 @@ import numpy as np
 from inference import InverseProblem, nuts
 from inference.mcmc import _torch_log_density
 from inference.testing import moment_check
+from tests.inference.problems import small_gaussian
 from tests.seeds import seeded
 
 
 def _problem(with_torch: bool) -> tuple[InverseProblem, np.ndarray, np.ndarray]:
-    """3 bounded-free correlated parameters; the exact Gaussian posterior too."""
-    import torch
-
-    rng = np.random.default_rng(21)
-    g = rng.normal(size=(4, 3))
-    d = rng.normal(size=4)
-    sd = 0.5
-    prec = np.eye(3) + g.T @ g / sd**2
-    cov = np.linalg.inv(prec)
-    mean = cov @ g.T @ d / sd**2
-
-    def forward_vjp(x: np.ndarray):  # type: ignore[no-untyped-def]
-        return x @ g.T, lambda gy: np.asarray(gy) @ g
-
-    pb = InverseProblem(
-        forward=lambda x: x @ g.T,
-        observations=d,
-        noise_std=sd,
-        prior_mean=np.zeros(3),
-        prior_std=1.0,
-        forward_vjp=forward_vjp,
-        torch_forward=(lambda x: x @ torch.as_tensor(g).T) if with_torch else None,
-    )
+    """The small Gaussian with a numpy adjoint; its exact mean and marginal sds."""
+    pb, mean, cov = small_gaussian(vjp=True, torch_forward=with_torch)
     return pb, mean, np.sqrt(np.diag(cov))
 
 

@@ -7,6 +7,7 @@ import pytest
 
 from inference import InverseProblem, lbfgs, nelder_mead
 from inference.testing import linear_gaussian_case
+from tests.inference.problems import scalar_problem
 
 
 def bounded_linear() -> tuple[InverseProblem, np.ndarray]:
@@ -49,15 +50,8 @@ def test_lbfgs_reaches_exact_map_of_192_parameter_problem() -> None:
 
 
 def test_lbfgs_needs_torch_forward() -> None:
-    pb = InverseProblem(
-        forward=lambda x: x,
-        observations=[0.0],
-        noise_std=1.0,
-        prior_mean=[0.0],
-        prior_std=1.0,
-    )
     with pytest.raises(ValueError, match="torch_forward"):
-        lbfgs(pb)
+        lbfgs(scalar_problem())
 
 
 def test_nelder_mead_init_prior_uses_seed() -> None:

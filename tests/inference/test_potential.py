@@ -16,6 +16,7 @@ import torch
 
 from inference import InverseProblem, log_density_and_grad
 from inference.testing import banana_problem, linear_gaussian_case
+from tests.inference.problems import scalar_problem
 
 
 def _linear_vjp(g: np.ndarray):  # type: ignore[no-untyped-def]
@@ -155,15 +156,8 @@ def test_nonfinite_rows_are_reported_by_index(route: str) -> None:
 
 
 def test_no_gradient_names_the_gradient_free_methods() -> None:
-    problem = InverseProblem(
-        forward=lambda x: x,
-        observations=[0.0],
-        noise_std=1.0,
-        prior_mean=[0.0],
-        prior_std=1.0,
-    )
     with pytest.raises(ValueError, match="random_walk, lm_ies or esmda"):
-        log_density_and_grad(problem, np.zeros((2, 1)))
+        log_density_and_grad(scalar_problem(), np.zeros((2, 1)))
 
 
 def test_bad_shapes_are_named() -> None:

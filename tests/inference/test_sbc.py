@@ -13,10 +13,21 @@ shared by its checks (two parameters' rank tests, their coverages).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import pytest
 
-from inference import InverseProblem, Posterior, esmda, lm_ies, nuts, random_walk, sbc
+from inference import (
+    InverseProblem,
+    Posterior,
+    SBCResult,
+    esmda,
+    lm_ies,
+    nuts,
+    random_walk,
+    sbc,
+)
 from inference.testing import banana_problem
 from tests.seeds import seeded
 from tests.tolerance import fitted_coverage_sd, p_crit, z_crit
@@ -43,6 +54,30 @@ def shrunk(problem: InverseProblem, rng: np.random.Generator) -> Posterior:
     m = post.mean()
     return Posterior(
         draws=m + 0.5 * (post.draws - m), method="overconfident", kind="ensemble"
+    )
+
+
+def sampler_sbc(
+    problem: InverseProblem,
+    sampler: Callable[..., Posterior],
+    *,
+    n_sims: int,
+    n_bins: int,
+    stacked: bool = False,
+    n_chains: int,
+    n_draws: int,
+) -> SBCResult:
+    """SBC of an MCMC sampler, as many warm-up steps as draws, 19 rank draws."""
+    return sbc(
+        problem,
+        lambda p, rng: sampler(
+            p, n_chains=n_chains, n_draws=n_draws, n_warmup=n_draws, seed=rng
+        ),
+        n_sims=n_sims,
+        n_rank_draws=19,
+        n_bins=n_bins,
+        seed=seeded(1),
+        stacked=stacked,
     )
 
 
@@ -88,13 +123,8 @@ def test_sbc_stacked_equals_per_simulation_for_a_blockwise_method(problem) -> No
 
 @pytest.mark.slow
 def test_random_walk_sbc(problem) -> None:  # type: ignore[no-untyped-def]
-    res = sbc(
-        problem,
-        lambda p, rng: random_walk(p, n_chains=2, n_draws=250, n_warmup=250, seed=rng),
-        n_sims=200,
-        n_rank_draws=19,
-        n_bins=10,
-        seed=seeded(1),
+    res = sampler_sbc(
+        problem, random_walk, n_sims=200, n_bins=10, n_chains=2, n_draws=250
     )
     # Two rank tests and two coverages (200 simulations each).
     assert res.min_p_value > p_crit(4)
@@ -106,14 +136,8 @@ def test_random_walk_sbc(problem) -> None:  # type: ignore[no-untyped-def]
 def test_nuts_sbc_stacked(problem) -> None:  # type: ignore[no-untyped-def]
     """NUTS on all 60 simulations at once (120 parameters): pyro's per-step overhead
     makes 60 separate runs several times slower (see inference.sbc)."""
-    res = sbc(
-        problem,
-        lambda p, rng: nuts(p, n_chains=1, n_draws=200, n_warmup=200, seed=rng),
-        n_sims=60,
-        n_rank_draws=19,
-        n_bins=5,
-        seed=seeded(1),
-        stacked=True,
+    res = sampler_sbc(
+        problem, nuts, n_sims=60, n_bins=5, stacked=True, n_chains=1, n_draws=200
     )
     assert res.min_p_value > p_crit(3)  # two rank tests and the coverage
     # 90% coverage pooled over both parameters: 120 indicators, two per
