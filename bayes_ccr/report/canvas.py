@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import matplotlib.dates as mdates
 import numpy as np
@@ -137,7 +137,7 @@ def draw_bands(
     x: np.ndarray,
     q: Mapping[float, np.ndarray],
     noun: str,
-    step: str | None = None,
+    step: Literal["pre", "post", "mid"] | None = None,
 ) -> None:
     """The 90% (light) and 50% (darker) bands of quantiles ``q`` keyed by level.
 
