@@ -15,7 +15,13 @@ from bayes_ccr.commands.common import (
     limit_threads,
     staged_dir,
 )
-from bayes_ccr.commands.data import DateFormat, DropInvalid, TimeColumn, read_or_fail
+from bayes_ccr.commands.data import (
+    DateFormat,
+    DropInvalid,
+    TimeColumn,
+    read_or_fail,
+    require_rows,
+)
 
 __all__ = ["calibrate"]
 
@@ -115,12 +121,8 @@ def calibrate(
         date_format=date_format,
         drop_invalid=drop_invalid,
     )
-    try:
-        ds.require_rows(spec.max_lag + 25, "calibration (25 scored rows)")
-        if spec.max_lag:
-            ds.require_consecutive("the model's lagged features")
-    except DataError as exc:
-        fail(str(exc))
+    purpose = "calibration (25 scored rows)"
+    require_rows(ds, spec.max_lag, 25, purpose, "the model's lagged features")
     if ds.step is not None:
         check_model_step(dyn, ds.step, str(data))
     for note in notes:

@@ -15,7 +15,14 @@ from bayes_ccr.data.errors import DataError, DataWarning
 from bayes_ccr.data.loaders import load_csv
 from bayes_ccr.data.timeindex import format_timedelta
 
-__all__ = ["DateFormat", "DropInvalid", "TimeColumn", "inspect", "read_or_fail"]
+__all__ = [
+    "DateFormat",
+    "DropInvalid",
+    "TimeColumn",
+    "inspect",
+    "read_or_fail",
+    "require_rows",
+]
 
 _TIME_COLUMN_HELP = (
     "Time column (default: looked up by name: Date/Time, time, timestamp, "
@@ -77,6 +84,22 @@ def read_or_fail(
         if issubclass(w.category, DataWarning)
     ]
     return ds, notes
+
+
+def require_rows(
+    ds: Dataset, max_lag: int, n_rows: int, purpose: str, lags: str
+) -> None:
+    """``max_lag + n_rows`` rows, consecutive when there are lags, or fail.
+
+    ``purpose`` and ``lags`` name, in the message, what needs the rows and what
+    needs them consecutive.
+    """
+    try:
+        ds.require_rows(max_lag + n_rows, purpose)
+        if max_lag:
+            ds.require_consecutive(lags)
+    except DataError as exc:
+        fail(str(exc))
 
 
 def inspect(

@@ -16,7 +16,13 @@ from bayes_ccr.commands.common import (
     limit_threads,
     staged_dir,
 )
-from bayes_ccr.commands.data import DateFormat, DropInvalid, TimeColumn, read_or_fail
+from bayes_ccr.commands.data import (
+    DateFormat,
+    DropInvalid,
+    TimeColumn,
+    read_or_fail,
+    require_rows,
+)
 
 __all__ = ["EXPERTS", "EXPERT_NAMES", "GATE_NAMES", "fit"]
 
@@ -112,12 +118,8 @@ def fit(
         u_lags=u_lags if ds.controls else 0,
         control_delay=delay if ds.controls else 0,
     )
-    try:
-        ds.require_rows(spec.max_lag + 20, "fitting")
-        if spec.max_lag:
-            ds.require_consecutive("a model with lags (--y-lags, --u-lags, --delay)")
-    except DataError as exc:
-        fail(str(exc))
+    lags = "a model with lags (--y-lags, --u-lags, --delay)"
+    require_rows(ds, spec.max_lag, 20, "fitting", lags)
     for note in notes:
         typer.echo(f"note: {note}", err=True)
 

@@ -9,11 +9,7 @@ import typer
 
 from bayes_ccr.commands.common import (
     Config,
-    check_choice,
     check_count,
-    check_out_dir,
-    check_span,
-    check_start,
     fail,
     limit_threads,
 )
@@ -133,8 +129,7 @@ def fleet(
     (every option, the window and any results.json a resume would read are
     checked before the engine starts).
     """
-    from bayes_ccr.commands.fit import EXPERTS
-    from bayes_ccr.commands.planning import check_loop_options
+    from bayes_ccr.commands.planning import check_run_options
     from bayes_ccr.fleet import (
         FleetConfig,
         draw_houses,
@@ -149,11 +144,12 @@ def fleet(
     if houses is not None and houses < 1:
         fail(f"--houses must be a positive number of houses, got {houses}")
     names = _controllers(controller or ["thermostat"])
-    check_out_dir(out)
-    start = check_start(start)
-    check_span("--days", days)
-    check_span("--train-days", train_days)
-    check_loop_options(
+    start = check_run_options(
+        out=out,
+        start=start,
+        days=days,
+        train_days=train_days,
+        expert=expert,
         horizon=horizon,
         blocking=blocking,
         members=members,
@@ -163,7 +159,6 @@ def fleet(
         max_iter=max_iter,
         plans=any(n.startswith("ccr") for n in names),
     )
-    check_choice("--expert", expert, EXPERTS)
     check_count("--workers", workers)
     check_count("--seed", seed, 0)
     if resume:

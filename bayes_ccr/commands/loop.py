@@ -14,14 +14,12 @@ from bayes_ccr.commands.common import (
     check_count,
     check_hour,
     check_out_dir,
-    check_span,
     check_start,
     fail,
     limit_threads,
     staged_dir,
     write_json,
 )
-from bayes_ccr.commands.fit import EXPERTS
 from bayes_ccr.commands.options import (
     Blocking,
     Forecast,
@@ -38,6 +36,7 @@ from bayes_ccr.commands.planning import (
     check_gradients,
     check_loop_options,
     check_model_step,
+    check_run_options,
     load_plant_model,
     load_weather_or_fail,
     method_settings,
@@ -120,12 +119,13 @@ def closed_loop(
     )
 
     check_choice("--controller", controller, CONTROLLERS)
-    check_out_dir(out)
-    start = check_start(start)
-    check_span("--days", days)
-    check_span("--train-days", train_days)
     ccr = controller.startswith("ccr")
-    check_loop_options(
+    start = check_run_options(
+        out=out,
+        start=start,
+        days=days,
+        train_days=train_days,
+        expert=expert,
         horizon=horizon,
         blocking=blocking,
         members=members,
@@ -135,7 +135,6 @@ def closed_loop(
         max_iter=max_iter,
         plans=ccr,
     )
-    check_choice("--expert", expert, EXPERTS)
     if heat_pump not in ("gshp", "ashp"):
         fail(f"--heat-pump must be gshp or ashp, got {heat_pump!r}")
     check_count("--seed", seed, 0)

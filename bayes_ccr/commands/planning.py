@@ -10,7 +10,15 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pandas as pd
 
-from bayes_ccr.commands.common import check_choice, check_count, fail
+from bayes_ccr.commands.common import (
+    check_choice,
+    check_count,
+    check_out_dir,
+    check_span,
+    check_start,
+    fail,
+)
+from bayes_ccr.commands.fit import EXPERTS
 
 if TYPE_CHECKING:
     from bayes_ccr.control.model import DynamicModel
@@ -22,6 +30,7 @@ __all__ = [
     "check_gradients",
     "check_loop_options",
     "check_model_step",
+    "check_run_options",
     "load_plant_model",
     "load_weather_or_fail",
     "method_settings",
@@ -57,6 +66,29 @@ def check_loop_options(
     check_count("--draws", draws)
     check_count("--chains", chains)
     check_choice("--forecast", forecast, FORECASTS)
+
+
+def check_run_options(
+    *,
+    out: Path,
+    start: str,
+    days: float,
+    train_days: float,
+    expert: str,
+    **loop: Any,
+) -> str:
+    """The options of a closed-loop run (``closed-loop``, ``fleet``), in order.
+
+    ``loop``: the keywords of :func:`check_loop_options`. Returns ``start``
+    normalised to ``MM-DD``.
+    """
+    check_out_dir(out)
+    start = check_start(start)
+    check_span("--days", days)
+    check_span("--train-days", train_days)
+    check_loop_options(**loop)
+    check_choice("--expert", expert, EXPERTS)
+    return start
 
 
 #: Chains and draws of each sampler when the user gives none.
