@@ -41,20 +41,11 @@ SETTINGS: dict[str, dict[str, int]] = {
     "ccr-nm": {"max_evals": 3000},
 }
 
-COLUMNS = (
-    "discomfort_kh",
-    "energy_kwh",
-    "energy_cost",
-    "total_cost",
-    "coverage_90",
-    "step_time_median_s",
-)
-
 
 def main(argv: list[str] | None = None) -> int:
     import torch
 
-    from bayes_ccr.control.closed_loop import ClosedLoopConfig
+    from bayes_ccr.control.closed_loop import SUMMARY_KEYS, ClosedLoopConfig
     from bayes_ccr.data.weather import load_weather
     from bayes_ccr.fleet import (
         make_engine,
@@ -142,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
             )
             res = o.value["results"]
             done.setdefault((site, name), []).append(
-                {k: res[k] for k in COLUMNS} | {"seed": s}
+                {k: res[k] for k in SUMMARY_KEYS} | {"seed": s}
             )
             print(
                 f"{site:10s} {name:11s} "
@@ -150,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
                     f"{k}={res[k]:.3f}"
                     if isinstance(res[k], float)
                     else f"{k}={res[k]}"
-                    for k in COLUMNS
+                    for k in SUMMARY_KEYS
                 )
                 + f"  ({o.compute_s:.0f} s)",
                 flush=True,
@@ -163,7 +154,9 @@ def main(argv: list[str] | None = None) -> int:
         )
         if not per_seed or name in summary.get(site, {}):
             continue
-        row = {k: _mean([r[k] for r in per_seed]) for k in COLUMNS} | {"start": start}
+        row = {k: _mean([r[k] for r in per_seed]) for k in SUMMARY_KEYS} | {
+            "start": start
+        }
         if len(seeds) > 1:
             row |= {"n_seeds": len(per_seed), "runs": per_seed}
         summary.setdefault(site, {})[name] = row

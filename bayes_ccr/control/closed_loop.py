@@ -50,11 +50,23 @@ from bayes_ccr.jsonsafe import jsonable
 __all__ = [
     "CONTROLLERS",
     "DISCOMFORT_PRICE",
+    "SUMMARY_KEYS",
     "ClosedLoopConfig",
     "default_spec",
     "fit_default_model",
     "run_closed_loop_experiment",
 ]
+
+
+#: The headline numbers of a run's results (summaries and tables print these).
+SUMMARY_KEYS = (
+    "discomfort_kh",
+    "energy_kwh",
+    "energy_cost",
+    "total_cost",
+    "coverage_90",
+    "step_time_median_s",
+)
 
 
 def fit_default_model(

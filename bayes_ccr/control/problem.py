@@ -41,6 +41,7 @@ from bayes_ccr.control.objective import (
     schedules,
     step_hours,
 )
+from bayes_ccr.control.records import CONTROL_STEP
 from bayes_ccr.control.risk import check_decision
 from bayes_ccr.control.rollout import History, rollout, rollout_torch
 
@@ -90,7 +91,7 @@ class ControlProblem:
     setpoint: Any
     bounds: tuple[Any, Any]
     horizon: int = 96
-    step: str = "15min"
+    step: str = CONTROL_STEP
     comfort_band: tuple[Any, Any] = (-1.0, 1.0)
     price: Any = 0.2
     weights: ControlWeights = field(default_factory=ControlWeights)

@@ -1,7 +1,8 @@
 """Baselines with the forecaster interface: the oracle and persistence.
 
-:class:`PerfectForecast` returns the true future (the oracle controller's
-forecast). :class:`PersistenceForecaster` repeats the past: ``mode="daily"``
+:class:`PerfectForecast` returns the true future (CCR-MPC's ``"perfect"``
+forecast, to separate model error from forecast error).
+:class:`PersistenceForecaster` repeats the past: ``mode="daily"``
 repeats the last observed day (the value at the same slot of the day, 24 h
 before the target for leads up to a day), ``mode="last"`` holds the last
 observed value. Daily persistence is the strong baseline for irradiance and
@@ -30,7 +31,9 @@ class PerfectForecast(Forecaster):
     """Oracle: forecasts the true weather taken from ``truth``.
 
     ``fit`` is optional (it only fixes the columns); quantiles collapse onto
-    the truth, so every interval has zero width.
+    the truth, so every interval has zero width. The closed loop's
+    ``forecast="perfect"`` hands it to CCR-MPC through
+    :class:`~bayes_ccr.control.sources.ForecasterSource`.
 
     Parameters
     ----------
