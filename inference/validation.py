@@ -17,6 +17,7 @@ __all__ = [
     "as_vector",
     "box",
     "cholesky",
+    "gaussian",
     "gaussian_prior",
     "n_params",
     "noise",
@@ -58,28 +59,33 @@ def observations(value: Any) -> Array:
     return d
 
 
+def gaussian(std: Any, cov: Any, n: int, name: str) -> tuple[Array, Array | None]:
+    """``(sd, chol)`` of a zero-mean Gaussian given by ``std`` or by ``cov``.
+
+    ``name`` is the prefix of the two arguments (``"noise"``, ``"prior"``) for the
+    messages. ``chol`` is None when given by standard deviations: no dense (n, n)
+    factor is made (a kept problem would carry it).
+    """
+    if std is not None:
+        sd = as_vector(std, n, f"{name}_std")
+        if not np.all(np.isfinite(sd)) or np.any(sd <= 0):
+            raise ValueError(f"{name}_std must be finite and > 0")
+        return sd, None
+    full = np.asarray(cov, dtype=float)
+    if full.shape != (n, n):
+        raise ValueError(f"{name}_cov must have shape ({n}, {n}); got {full.shape}")
+    chol = cholesky(full, f"{name}_cov")
+    return np.sqrt(np.diag(full)), chol
+
+
 def noise(
     noise_std: Any, noise_cov: Any, n_obs: int
 ) -> tuple[bool, Array, Array | None]:
-    """``(diagonal, sd, chol)`` of the noise; ``chol`` None when diagonal.
-
-    A diagonal noise keeps no dense (n_obs, n_obs) factor: a kept problem would carry
-    it.
-    """
+    """``(diagonal, sd, chol)`` of the noise; ``chol`` None when diagonal."""
     if (noise_std is None) == (noise_cov is None):
         raise ValueError("give exactly one of noise_std or noise_cov")
-    if noise_std is not None:
-        sd = as_vector(noise_std, n_obs, "noise_std")
-        if not np.all(np.isfinite(sd)) or np.any(sd <= 0):
-            raise ValueError("noise_std must be finite and > 0")
-        return True, sd, None
-    cov = np.asarray(noise_cov, dtype=float)
-    if cov.shape != (n_obs, n_obs):
-        raise ValueError(
-            f"noise_cov must have shape ({n_obs}, {n_obs}); got {cov.shape}"
-        )
-    chol = cholesky(cov, "noise_cov")
-    return False, np.sqrt(np.diag(cov)), chol
+    sd, chol = gaussian(noise_std, noise_cov, n_obs, "noise")
+    return chol is None, sd, chol
 
 
 def n_params(*values: Any) -> int:
@@ -112,16 +118,8 @@ def gaussian_prior(
         raise ValueError("prior_mean contains NaN or inf")
     if (prior_std is None) == (prior_cov is None):
         raise ValueError("prior_mean needs exactly one of prior_std or prior_cov")
-    if prior_std is not None:
-        sd = as_vector(prior_std, n, "prior_std")
-        if not np.all(np.isfinite(sd)) or np.any(sd <= 0):
-            raise ValueError("prior_std must be finite and > 0")
-        return mean, sd, None
-    cov = np.asarray(prior_cov, dtype=float)
-    if cov.shape != (n, n):
-        raise ValueError(f"prior_cov must have shape ({n}, {n}); got {cov.shape}")
-    chol = cholesky(cov, "prior_cov")
-    return mean, np.sqrt(np.diag(cov)), chol
+    sd, chol = gaussian(prior_std, prior_cov, n, "prior")
+    return mean, sd, chol
 
 
 def box(lower: Any, upper: Any, n: int, has_gaussian: bool) -> tuple[Array, Array]:
