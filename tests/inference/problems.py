@@ -1,8 +1,10 @@
-"""Small inverse problems the inference tests share.
+"""Small inverse problems the inference tests share, and one shared check.
 
 :func:`scalar_problem` is the smallest valid problem (one parameter, one observation,
 numpy forward only), for argument and error checks; :func:`small_gaussian` is a
-3-parameter linear-Gaussian problem with its exact posterior, for samplers.
+3-parameter linear-Gaussian problem with its exact posterior, for samplers;
+:func:`assert_recovers_linear_gaussian` is the check every sampler passes on the
+192-parameter case of :func:`inference.testing.linear_gaussian_case`.
 """
 
 from __future__ import annotations
@@ -11,9 +13,11 @@ from typing import Any
 
 import numpy as np
 
-from inference import InverseProblem
+from inference import InverseProblem, Posterior
+from inference.arviz_io import mcse_mean_sd
+from inference.testing import LinearGaussianCase, moment_check
 
-__all__ = ["scalar_problem", "small_gaussian"]
+__all__ = ["assert_recovers_linear_gaussian", "scalar_problem", "small_gaussian"]
 
 
 def scalar_problem(**overrides: Any) -> InverseProblem:
@@ -77,3 +81,31 @@ def small_gaussian(
         forward_vjp=(lambda x: (x @ g.T, lambda c: np.asarray(c) @ g)) if vjp else None,
     )
     return pb, mean, cov
+
+
+def assert_recovers_linear_gaussian(
+    post: Posterior, case: LinearGaussianCase, *, min_ess: float
+) -> None:
+    """The draws match the exact posterior of ``case``; their shrunk copy does not.
+
+    Each mean and sd is compared with the exact one in units of its own Monte Carlo
+    standard error (:func:`inference.testing.moment_check`, Bonferroni over all
+    scores), after a minimum bulk ESS so that a sticky sampler cannot pass on huge
+    MCSEs. The relative error of the mean is bounded by what its MCSEs allow (its
+    square is a sum of squared errors, so 1.5x its expectation is far out in the
+    chi-square tail); R-hat below 1.05. Negative control: the same draws shrunk by
+    15 % about their mean must fail the moment check.
+    """
+    check = moment_check(post.draws, case.posterior_mean, case.posterior_std)
+    assert check.ess_bulk.min() > min_ess
+    assert check.ok, f"worst |z| {check.worst:.2f} > {check.z_crit:.2f}"
+    mcse = mcse_mean_sd(post.draws)["mcse_mean"]
+    prior_mean = np.asarray(case.problem.prior_mean, dtype=float)
+    allowed = (
+        1.5 * np.linalg.norm(mcse) / np.linalg.norm(case.posterior_mean - prior_mean)
+    )
+    assert case.relative_error(post.mean()) < allowed
+    assert post.diagnostics()["r_hat"].max() < 1.05
+    centre = post.draws.mean(axis=(0, 1))
+    shrunk = centre + 0.85 * (post.draws - centre)
+    assert not moment_check(shrunk, case.posterior_mean, case.posterior_std).ok

@@ -6,9 +6,12 @@ import numpy as np
 import pytest
 
 from inference import InverseProblem, lbfgs, nuts, random_walk
-from inference.arviz_io import mcse_mean_sd
-from inference.testing import linear_gaussian_case, moment_check
-from tests.inference.problems import scalar_problem, small_gaussian
+from inference.testing import linear_gaussian_case
+from tests.inference.problems import (
+    assert_recovers_linear_gaussian,
+    scalar_problem,
+    small_gaussian,
+)
 from tests.seeds import seeded
 
 
@@ -138,17 +141,5 @@ def test_nuts_192_parameter_linear_gaussian() -> None:
     post = nuts(
         case.problem, n_chains=4, n_draws=150, n_warmup=100, seed=seeded(0), init=start
     )
-    check = moment_check(post.draws, case.posterior_mean, case.posterior_std)
     # Enough draws that the tolerances are tight (sd MCSE about 3 %).
-    assert check.ess_bulk.min() > 200
-    assert check.ok, f"worst |z| {check.worst:.2f} > {check.z_crit:.2f}"
-    mcse = mcse_mean_sd(post.draws)["mcse_mean"]
-    prior_mean = np.asarray(case.problem.prior_mean, dtype=float)
-    allowed = (
-        1.5 * np.linalg.norm(mcse) / np.linalg.norm(case.posterior_mean - prior_mean)
-    )
-    assert case.relative_error(post.mean()) < allowed
-    assert post.diagnostics()["r_hat"].max() < 1.05
-    centre = post.draws.mean(axis=(0, 1))
-    shrunk = centre + 0.85 * (post.draws - centre)
-    assert not moment_check(shrunk, case.posterior_mean, case.posterior_std).ok
+    assert_recovers_linear_gaussian(post, case, min_ess=200)
