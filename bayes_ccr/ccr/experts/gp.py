@@ -73,12 +73,14 @@ from bayes_ccr.ccr.experts.gp_prior import (
     center_json,
     check_gp_params,
     hyperparameter_dict,
+    prior_forward,
     prior_iterations,
+    prior_modules,
     standardised_center,
     training_tensors,
     weighted_likelihood,
 )
-from bayes_ccr.ccr.experts.kernels import build_kernel, kernel_scaled
+from bayes_ccr.ccr.experts.kernels import kernel_scaled
 from bayes_ccr.ccr.experts.sparse_gp import SparseGPExpert
 from bayes_ccr.ccr.experts.torch_utils import (
     arrays_to_state_dict,
@@ -109,13 +111,12 @@ def _exact_model(
     class ExactGPModel(gpytorch.models.ExactGP):
         def __init__(self) -> None:
             super().__init__(train_x, train_y, lik)
-            self.mean_module = gpytorch.means.ConstantMean()
-            self.covar_module = build_kernel(kernel, train_x.shape[1], center, width)
+            self.mean_module, self.covar_module = prior_modules(
+                kernel, train_x.shape[1], center, width
+            )
 
         def forward(self, x: torch.Tensor) -> Any:
-            return gpytorch.distributions.MultivariateNormal(
-                self.mean_module(x), self.covar_module(x)
-            )
+            return prior_forward(self, x)
 
     return ExactGPModel().double()
 

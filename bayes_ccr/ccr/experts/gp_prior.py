@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bayes_ccr.ccr.experts.base import check_at_least, check_positive
-from bayes_ccr.ccr.experts.kernels import check_kernel
+from bayes_ccr.ccr.experts.kernels import build_kernel, check_kernel
 
 if TYPE_CHECKING:
     import torch
@@ -24,11 +24,32 @@ __all__ = [
     "check_gp_params",
     "check_prior_center",
     "hyperparameter_dict",
+    "prior_forward",
     "prior_iterations",
+    "prior_modules",
     "standardised_center",
     "training_tensors",
     "weighted_likelihood",
 ]
+
+
+def prior_modules(
+    kernel: str, n_inputs: int, center: dict[str, Any] | None, width: float
+) -> tuple[Any, Any]:
+    """The GP prior's mean and covariance modules: ``ConstantMean`` and
+    :func:`~bayes_ccr.ccr.experts.kernels.build_kernel` (both GP experts)."""
+    import gpytorch
+
+    return gpytorch.means.ConstantMean(), build_kernel(kernel, n_inputs, center, width)
+
+
+def prior_forward(model: Any, x: torch.Tensor) -> Any:
+    """The prior f(x) ~ N(m(x), k(x, x)) of a model with :func:`prior_modules`."""
+    import gpytorch
+
+    return gpytorch.distributions.MultivariateNormal(
+        model.mean_module(x), model.covar_module(x)
+    )
 
 
 def weighted_likelihood(

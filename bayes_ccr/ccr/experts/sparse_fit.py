@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bayes_ccr.ccr.experts.kernels import build_kernel
+from bayes_ccr.ccr.experts.gp_prior import prior_forward, prior_modules
 
 if TYPE_CHECKING:
     import torch
@@ -47,13 +47,12 @@ def svgp_model(
                 self, inducing, dist, learn_inducing_locations=True
             )
             super().__init__(strategy)
-            self.mean_module = gpytorch.means.ConstantMean()
-            self.covar_module = build_kernel(kernel, inducing.shape[1], center, width)
+            self.mean_module, self.covar_module = prior_modules(
+                kernel, inducing.shape[1], center, width
+            )
 
         def forward(self, x: torch.Tensor) -> Any:
-            return gpytorch.distributions.MultivariateNormal(
-                self.mean_module(x), self.covar_module(x)
-            )
+            return prior_forward(self, x)
 
     return SVGPModel().double()
 

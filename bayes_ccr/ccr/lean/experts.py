@@ -27,6 +27,7 @@ from bayes_ccr.ccr.experts.sparse_gp import SparseGPExpert
 from bayes_ccr.ccr.lean.ops import NP, cast, to_torch
 
 __all__ = [
+    "ArrayBlock",
     "BNNBlock",
     "Block",
     "GPBlock",
@@ -60,7 +61,20 @@ def scaled_kernel(
 
 
 @dataclass(frozen=True, eq=False)
-class GPBlock:
+class ArrayBlock:
+    """An expert block: the mixture components it gives (``cols``), its arrays."""
+
+    cols: tuple[int, ...]
+    arrays: dict[str, np.ndarray]
+
+    @functools.cached_property
+    def tensors(self) -> dict[str, Any]:
+        """The arrays as tensors, for the torch twin (built once)."""
+        return to_torch(self.arrays)
+
+
+@dataclass(frozen=True, eq=False)
+class GPBlock(ArrayBlock):
     """GP experts of one kernel and kind (exact or sparse), stacked (G of them).
 
     Arrays: ``center``, ``ls`` (G, d); ``B`` (G, M, d) points scaled by the
@@ -71,12 +85,6 @@ class GPBlock:
 
     kernel: str
     sparse: bool
-    cols: tuple[int, ...]
-    arrays: dict[str, np.ndarray]
-
-    @functools.cached_property
-    def tensors(self) -> dict[str, Any]:
-        return to_torch(self.arrays)
 
     def _kernel(self, p: dict[str, Any], A: Any, xp: Any) -> tuple[Any, Any]:
         """K(x, Z) (G, n, M) for scaled inputs A (G, n, d), and what makes it."""
@@ -178,15 +186,12 @@ class GPBlock:
 
 
 @dataclass(frozen=True, eq=False)
-class PolyBlock:
+class PolyBlock(ArrayBlock):
     """One Bayesian polynomial expert: design exponents, coefficients, covariance.
 
     Arrays: ``powers`` (p, d) int, ``coef`` (p,), ``cov`` (p, p), ``scalars``
     (3,) = (y_mean, y_scale, var_factor) with var_factor = (b_n/a_n)·ν/(ν − 2).
     """
-
-    cols: tuple[int, ...]
-    arrays: dict[str, np.ndarray]
 
     @functools.cached_property
     def tensors(self) -> dict[str, Any]:
@@ -250,19 +255,12 @@ class PolyBlock:
 
 
 @dataclass(frozen=True, eq=False)
-class BNNBlock:
+class BNNBlock(ArrayBlock):
     """One BNN expert: its posterior draws, first layers stacked.
 
     Arrays: ``W1`` (d, S·H), ``b1`` (S·H,), ``W2`` (S, H), ``b2`` (S,),
     ``scalars`` (3,) = (y_mean, y_scale, mean noise variance in y units).
     """
-
-    cols: tuple[int, ...]
-    arrays: dict[str, np.ndarray]
-
-    @functools.cached_property
-    def tensors(self) -> dict[str, Any]:
-        return to_torch(self.arrays)
 
     def _draws(self, p: dict[str, Any], Xs: Any, xp: Any) -> tuple[Any, Any]:
         hidden = xp.tanh(Xs @ p["W1"] + p["b1"])  # (n, S·H)
@@ -405,4 +403,9 @@ def gp_block(
         arrays.update({"L_inv_T": square, "S": S, "jitter": jitter})
     else:
         arrays["chol"] = square + eye_pad
-    return GPBlock(kernel, sparse, tuple(c for c, _ in members), cast(arrays, dtype))
+    return GPBlock(
+        cols=tuple(c for c, _ in members),
+        arrays=cast(arrays, dtype),
+        kernel=kernel,
+        sparse=sparse,
+    )
