@@ -17,6 +17,7 @@ from bayes_ccr.plant.generator import (
     write_dataset,
 )
 from bayes_ccr.plant.heat_pump import HeatPump
+from bayes_ccr.weather_columns import DATASET_TO_WEATHER
 
 HEAT, ELEC = "heat_supply [kW]", "electrical_load [kW]"
 ROOM = "internal_temperature [C]"
@@ -34,6 +35,16 @@ def test_schema(ten_days):
     for name in list(ten_days.columns)[1:]:
         assert re.fullmatch(r"[a-z_]+ \[[A-Za-z0-9/]+\]", name)
     assert np.isfinite(ten_days.iloc[:, 1:].to_numpy()).all()
+
+
+def test_weather_columns_are_the_weather_under_the_one_mapping(ten_days, greensboro):
+    # The dataset's weather columns, named back by bayes_ccr.weather_columns,
+    # hold the weather frame's values at the same times.
+    times = pd.DatetimeIndex(ten_days["time"])
+    for data_col, wx_col in DATASET_TO_WEATHER.items():
+        np.testing.assert_array_equal(
+            ten_days[data_col].to_numpy(), greensboro.loc[times, wx_col].to_numpy()
+        )
 
 
 def test_heat_and_power_consistent(ten_days):
