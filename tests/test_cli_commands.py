@@ -5,48 +5,27 @@ from __future__ import annotations
 import json
 
 import pytest
-from typer.testing import CliRunner
 
 from bayes_ccr.cli import app
-
-runner = CliRunner()
-
-
-def _one_line_error(res):
-    lines = [ln for ln in res.output.splitlines() if ln.strip()]
-    return res.exit_code == 2 and len(lines) == 1 and lines[0].startswith("error:")
+from tests.cli_helpers import (
+    fit_plant_model,
+    is_one_line_error,
+    runner,
+    simulate,
+    thermostat_half_day,
+)
 
 
 @pytest.mark.slow
 def test_fit_then_closed_loop_reuses_the_model(tmp_path):
-    data = tmp_path / "data.csv"
-    res = runner.invoke(
-        app, ["simulate", "--days", "7", "--start", "01-10", "--out", str(data)]
+    data = simulate(tmp_path / "data.csv", "7", "01-10")
+    model = fit_plant_model(
+        data,
+        tmp_path / "model",
+        target="internal_temperature",
+        inputs=("ambient_temperature", "global_irradiance"),
+        control="electrical_load",
     )
-    assert res.exit_code == 0, res.output
-    model = tmp_path / "model"
-    res = runner.invoke(
-        app,
-        [
-            "fit",
-            str(data),
-            "--target",
-            "internal_temperature",
-            "--input",
-            "ambient_temperature",
-            "--input",
-            "global_irradiance",
-            "--control",
-            "electrical_load",
-            "--expert",
-            "poly",
-            "--clusters",
-            "2",
-            "--out",
-            str(model),
-        ],
-    )
-    assert res.exit_code == 0, res.output
     assert (model / "dynamic.json").exists()
     cfg = tmp_path / "run.toml"
     cfg.write_text(
@@ -68,21 +47,7 @@ def test_fit_then_closed_loop_reuses_the_model(tmp_path):
 
 
 def test_closed_loop_thermostat_writes_results(tmp_path):
-    out = tmp_path / "t"
-    res = runner.invoke(
-        app,
-        [
-            "closed-loop",
-            "--controller",
-            "thermostat",
-            "--days",
-            "0.5",
-            "--out",
-            str(out),
-        ],
-    )
-    assert res.exit_code == 0, res.output
-    r = json.loads((out / "results.json").read_text())
+    _, r = thermostat_half_day(tmp_path / "t")
     for key in (
         "discomfort_kh",
         "discomfort_mse",
@@ -140,7 +105,7 @@ def test_closed_loop_thermostat_writes_results(tmp_path):
 def test_bad_input_gives_one_line_and_status_2(args, needle, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     res = runner.invoke(app, args)
-    assert _one_line_error(res), res.output
+    assert is_one_line_error(res), res.output
     assert needle in res.output
 
 
@@ -189,4 +154,4 @@ def test_report_from_closed_loop_runs(tmp_path):
     kpis = json.loads((rep / "kpis.json").read_text())
     assert set(kpis) == {"thermostat", "pi"}
     res = runner.invoke(app, ["report", str(tmp_path / "nothing"), "--out", str(rep)])
-    assert _one_line_error(res)
+    assert is_one_line_error(res)

@@ -6,33 +6,17 @@ import json
 from pathlib import Path
 
 import pytest
-from typer.testing import CliRunner
 
 from bayes_ccr.cli import app
-
-runner = CliRunner()
-
-TARGET = "internal_temperature [C]"
-INPUTS = ("ambient_temperature [C]", "global_irradiance [W/m2]")
-CONTROL = "electrical_load [kW]"
+from tests.cli_helpers import fit_plant_model, runner, simulate
 
 
 @pytest.fixture(scope="module")
 def model_dir(tmp_path_factory) -> Path:
     """A poly-expert dynamic model (softmax gate) on the plant's columns."""
     root = tmp_path_factory.mktemp("compare")
-    data = root / "data.csv"
-    res = runner.invoke(
-        app, ["simulate", "--days", "3", "--start", "01-10", "--out", str(data)]
-    )
-    assert res.exit_code == 0, res.output
-    args = ["fit", str(data), "--target", TARGET, "--control", CONTROL]
-    for c in INPUTS:
-        args += ["--input", c]
-    args += ["--expert", "poly", "--clusters", "2", "--out", str(root / "model")]
-    res = runner.invoke(app, args)
-    assert res.exit_code == 0, res.output
-    return root / "model"
+    data = simulate(root / "data.csv", "3", "01-10")
+    return fit_plant_model(data, root / "model")
 
 
 def test_compare_writes_the_agreement(model_dir, tmp_path):

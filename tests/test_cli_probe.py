@@ -23,17 +23,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pytest
-from typer.testing import CliRunner
 
 from bayes_ccr.cli import app
+from tests.cli_helpers import CONTROL, INPUTS, TARGET, fit_plant_model, runner, simulate
 from tests.conftest import SHARED_DATA
-
-runner = CliRunner()
-
-TARGET = "internal_temperature [C]"
-INPUTS = ("ambient_temperature [C]", "global_irradiance [W/m2]")
-CONTROL = "electrical_load [kW]"
-
 
 # --- fixtures: one small simulated data file and one saved model per session --
 
@@ -41,25 +34,13 @@ CONTROL = "electrical_load [kW]"
 @pytest.fixture(scope="session")
 def plant_csv(tmp_path_factory) -> Path:
     """Three days of the emulator's 15-minute data (288 rows)."""
-    path = tmp_path_factory.mktemp("probe_data") / "data.csv"
-    res = runner.invoke(
-        app, ["simulate", "--days", "3", "--start", "01-10", "--out", str(path)]
-    )
-    assert res.exit_code == 0, res.output
-    return path
+    return simulate(tmp_path_factory.mktemp("probe_data") / "data.csv", "3", "01-10")
 
 
 @pytest.fixture(scope="session")
 def model_dir(plant_csv, tmp_path_factory) -> Path:
     """A poly-expert dynamic model on the plant's columns, saved by `fit`."""
-    out = tmp_path_factory.mktemp("probe_model") / "model"
-    args = ["fit", str(plant_csv), "--target", TARGET, "--control", CONTROL]
-    for c in INPUTS:
-        args += ["--input", c]
-    args += ["--expert", "poly", "--clusters", "2", "--out", str(out)]
-    res = runner.invoke(app, args)
-    assert res.exit_code == 0, res.output
-    return out
+    return fit_plant_model(plant_csv, tmp_path_factory.mktemp("probe_model") / "model")
 
 
 @dataclass

@@ -6,16 +6,9 @@ import json
 
 import pandas as pd
 import pytest
-from typer.testing import CliRunner
 
 from bayes_ccr.cli import app
-
-runner = CliRunner()
-
-
-def _one_line_error(res):
-    lines = [ln for ln in res.output.splitlines() if ln.strip()]
-    return res.exit_code == 2 and len(lines) == 1 and lines[0].startswith("error:")
+from tests.cli_helpers import is_one_line_error, runner, thermostat_half_day
 
 
 @pytest.mark.parametrize(
@@ -35,7 +28,7 @@ def _one_line_error(res):
 def test_bad_risk_options_one_line(command, extra, needle, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     res = runner.invoke(app, [command, *extra, "--out", "x"])
-    assert _one_line_error(res), res.output
+    assert is_one_line_error(res), res.output
     assert needle in res.output
 
 
@@ -43,7 +36,7 @@ def test_bad_price_csv_names_the_row(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "p.csv").write_text("time,price\n0,0.1\n900,0.2\n2700,0.3\n")
     res = runner.invoke(app, ["closed-loop", "--prices", "p.csv", "--out", "x"])
-    assert _one_line_error(res), res.output
+    assert is_one_line_error(res), res.output
     assert "row 3" in res.output
     assert "gap" in res.output
 
@@ -53,7 +46,7 @@ def test_risk_term_with_a_baseline_is_refused(tmp_path, monkeypatch):
     res = runner.invoke(
         app, ["closed-loop", "--controller", "pi", "--epsilon", "0.1", "--out", "x"]
     )
-    assert _one_line_error(res), res.output
+    assert is_one_line_error(res), res.output
     assert "needs a CCR controller" in res.output
 
 
@@ -71,22 +64,7 @@ def test_thermostat_on_a_price_csv_reports_its_cost(tmp_path):
         + "\n"
     )
     out = tmp_path / "t"
-    res = runner.invoke(
-        app,
-        [
-            "closed-loop",
-            "--controller",
-            "thermostat",
-            "--days",
-            "0.5",
-            "--prices",
-            str(csv),
-            "--out",
-            str(out),
-        ],
-    )
-    assert res.exit_code == 0, res.output
-    r = json.loads((out / "results.json").read_text())
+    res, r = thermostat_half_day(out, "--prices", str(csv))
     assert r["prices"] == "spot.csv"
     traj = pd.read_csv(out / "trajectories.csv")
     assert (traj["price"] < 0).any()

@@ -5,16 +5,9 @@ from __future__ import annotations
 import json
 
 import pytest
-from typer.testing import CliRunner
 
 from bayes_ccr.cli import app
-
-runner = CliRunner()
-
-
-def _one_line_error(res) -> bool:  # type: ignore[no-untyped-def]
-    lines = [ln for ln in res.output.splitlines() if ln.strip()]
-    return res.exit_code == 2 and len(lines) == 1 and lines[0].startswith("error:")
+from tests.cli_helpers import fit_plant_model, is_one_line_error, runner, simulate
 
 
 @pytest.fixture(scope="module")
@@ -22,58 +15,29 @@ def fitted(tmp_path_factory):  # type: ignore[no-untyped-def]
     """Fit on 4 January days; a later, separately simulated 2-day block to score."""
     tmp = tmp_path_factory.mktemp("cal_cli")
     train, test = tmp / "train.csv", tmp / "test.csv"
-    for path, start, days, seed in (
-        (train, "01-10", "4", "1"),
-        (test, "01-16", "2", "2"),
-    ):
-        res = runner.invoke(
-            app,
-            [
-                "simulate",
-                "--days",
-                days,
-                "--start",
-                start,
-                "--seed",
-                seed,
-                "--out",
-                str(path),
-            ],
-        )
-        assert res.exit_code == 0, res.output
-    model = tmp / "model"
-    res = runner.invoke(
-        app,
-        [
-            "fit",
-            str(train),
-            "--target",
-            "internal_temperature",
-            "--input",
-            "ambient_temperature",
-            "--input",
-            "global_irradiance",
-            "--control",
-            "electrical_load",
-            "--expert",
-            "poly",
-            "--clusters",
-            "2",
-            "--out",
-            str(model),
-        ],
+    simulate(train, "4", "01-10", "--seed", "1")
+    simulate(test, "2", "01-16", "--seed", "2")
+    # Names without their units: the loader matches them.
+    model = fit_plant_model(
+        train,
+        tmp / "model",
+        target="internal_temperature",
+        inputs=("ambient_temperature", "global_irradiance"),
+        control="electrical_load",
     )
-    assert res.exit_code == 0, res.output
     return tmp, model, test
+
+
+def _calibrate(model, data, out, *extra):  # type: ignore[no-untyped-def]
+    """``bayes-ccr calibrate --model MODEL --data DATA --out OUT EXTRA...``."""
+    args = ["calibrate", "--model", str(model), "--data", str(data), "--out", str(out)]
+    return runner.invoke(app, [*args, *extra])
 
 
 def test_calibrate_writes_the_documented_report(fitted) -> None:  # type: ignore[no-untyped-def]
     tmp, model, test = fitted
     out = tmp / "report"
-    res = runner.invoke(
-        app,
-        ["calibrate", "--model", str(model), "--data", str(test), "--out", str(out)],
-    )
+    res = _calibrate(model, test, out)
     assert res.exit_code == 0, res.output
     r = json.loads((out / "calibration.json").read_text())
     assert set(r["coverage"]) == {"0.5", "0.8", "0.9", "0.95"}
@@ -102,7 +66,7 @@ def test_calibrate_bad_input_is_one_line_and_status_2(fitted, args, needle) -> N
     for i in range(0, len(args), 2):
         base[args[i]] = args[i + 1]
     res = runner.invoke(app, ["calibrate", *[t for kv in base.items() for t in kv]])
-    assert _one_line_error(res), res.output
+    assert is_one_line_error(res), res.output
     assert needle in res.output
 
 
@@ -110,18 +74,14 @@ def test_calibrate_rejects_a_file_without_the_model_columns(fitted) -> None:  # 
     tmp, model, _ = fitted
     bad = tmp / "bad.csv"
     bad.write_text("time,a,b\n2001-01-01 00:00,1,2\n2001-01-01 00:15,2,3\n")
-    res = runner.invoke(
-        app, ["calibrate", "--model", str(model), "--data", str(bad), "--out", str(tmp)]
-    )
-    assert _one_line_error(res), res.output
+    res = _calibrate(model, bad, tmp)
+    assert is_one_line_error(res), res.output
 
 
 def test_calibrate_rejects_a_directory_that_is_not_a_model(fitted) -> None:  # type: ignore[no-untyped-def]
     tmp, _, test = fitted
-    res = runner.invoke(
-        app, ["calibrate", "--model", str(tmp), "--data", str(test), "--out", str(tmp)]
-    )
-    assert _one_line_error(res), res.output
+    res = _calibrate(tmp, test, tmp)
+    assert is_one_line_error(res), res.output
     assert "dynamic.json" in res.output
 
 
@@ -155,20 +115,7 @@ def test_calibrate_recalibrate_keeps_the_schema_and_reports_before(
 
     tmp, model, test = fitted
     out = tmp / f"recal_{method}"
-    res = runner.invoke(
-        app,
-        [
-            "calibrate",
-            "--model",
-            str(model),
-            "--data",
-            str(test),
-            "--out",
-            str(out),
-            "--recalibrate",
-            method,
-        ],
-    )
+    res = _calibrate(model, test, out, "--recalibrate", method)
     assert res.exit_code == 0, res.output
     assert f"after {method} recalibration" in res.output
     r = json.loads((out / "calibration.json").read_text())
@@ -221,10 +168,7 @@ def test_calibrate_uses_a_saved_recalibration(fitted, tmp_path) -> None:  # type
     dyn.estimator.set_params(calibration="mondrian").recalibrate(X[:60], y[:60])
     saved = dyn.save(tmp_path / "recal_model")
     out = tmp_path / "report"
-    res = runner.invoke(
-        app,
-        ["calibrate", "--model", str(saved), "--data", str(test), "--out", str(out)],
-    )
+    res = _calibrate(saved, test, out)
     assert res.exit_code == 0, res.output
     r = json.loads((out / "calibration.json").read_text())
     assert r["recalibration"] == {
@@ -245,18 +189,6 @@ def test_calibrate_uses_a_saved_recalibration(fitted, tmp_path) -> None:  # type
 )
 def test_calibrate_bad_recalibration_options(fitted, args, needle) -> None:  # type: ignore[no-untyped-def]
     tmp, model, test = fitted
-    res = runner.invoke(
-        app,
-        [
-            "calibrate",
-            "--model",
-            str(model),
-            "--data",
-            str(test),
-            "--out",
-            str(tmp / "bad"),
-            *args,
-        ],
-    )
-    assert _one_line_error(res), res.output
+    res = _calibrate(model, test, tmp / "bad", *args)
+    assert is_one_line_error(res), res.output
     assert needle in res.output
