@@ -20,7 +20,7 @@ import tempfile
 import tomllib
 import types
 import typing
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
@@ -84,7 +84,7 @@ def limit_threads() -> None:
 # --- option checks (each fails with the option's name) -----------------------
 
 
-def check_choice(option: str, value: str | None, choices: Sequence[str]) -> None:
+def check_choice(option: str, value: str | None, choices: Collection[str]) -> None:
     """An option's value must be one of ``choices`` (None passes)."""
     if value is not None and value not in choices:
         fail(f"{option} must be one of {', '.join(choices)}, got {value!r}")
