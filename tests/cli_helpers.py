@@ -17,6 +17,12 @@ runner = CliRunner()
 TARGET = "internal_temperature [C]"
 INPUTS = ("ambient_temperature [C]", "global_irradiance [W/m2]")
 CONTROL = "electrical_load [kW]"
+#: The same columns without their units (the loader matches them too).
+SHORT_NAMES = {
+    "target": "internal_temperature",
+    "inputs": ("ambient_temperature", "global_irradiance"),
+    "control": "electrical_load",
+}
 
 
 def invoke_ok(args: Sequence[str]) -> Any:

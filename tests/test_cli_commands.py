@@ -8,6 +8,7 @@ import pytest
 
 from bayes_ccr.cli import app
 from tests.cli_helpers import (
+    SHORT_NAMES,
     fit_plant_model,
     is_one_line_error,
     runner,
@@ -22,9 +23,7 @@ def test_fit_then_closed_loop_reuses_the_model(tmp_path):
     model = fit_plant_model(
         data,
         tmp_path / "model",
-        target="internal_temperature",
-        inputs=("ambient_temperature", "global_irradiance"),
-        control="electrical_load",
+        **SHORT_NAMES,
     )
     assert (model / "dynamic.json").exists()
     cfg = tmp_path / "run.toml"

@@ -112,6 +112,7 @@ def closed_loop(
     """
     from bayes_ccr.control.closed_loop import (
         CONTROLLERS,
+        SUMMARY_KEYS,
         ClosedLoopConfig,
         run_closed_loop_experiment,
         start_time,
@@ -219,14 +220,7 @@ def closed_loop(
     except (ValueError, FileNotFoundError, OSError) as exc:
         fail(str(exc))
     typer.echo(f"wrote {out / 'results.json'}")
-    for key in (
-        "discomfort_kh",
-        "energy_kwh",
-        "energy_cost",
-        "total_cost",
-        "coverage_90",
-        "step_time_median_s",
-    ):
+    for key in SUMMARY_KEYS:
         v = res.get(key)
         typer.echo(
             f"  {key:20s} {v:.3f}" if isinstance(v, float) else f"  {key:20s} {v}"

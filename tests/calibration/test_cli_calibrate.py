@@ -7,7 +7,13 @@ import json
 import pytest
 
 from bayes_ccr.cli import app
-from tests.cli_helpers import fit_plant_model, is_one_line_error, runner, simulate
+from tests.cli_helpers import (
+    SHORT_NAMES,
+    fit_plant_model,
+    is_one_line_error,
+    runner,
+    simulate,
+)
 
 
 @pytest.fixture(scope="module")
@@ -17,13 +23,10 @@ def fitted(tmp_path_factory):  # type: ignore[no-untyped-def]
     train, test = tmp / "train.csv", tmp / "test.csv"
     simulate(train, "4", "01-10", "--seed", "1")
     simulate(test, "2", "01-16", "--seed", "2")
-    # Names without their units: the loader matches them.
     model = fit_plant_model(
         train,
         tmp / "model",
-        target="internal_temperature",
-        inputs=("ambient_temperature", "global_irradiance"),
-        control="electrical_load",
+        **SHORT_NAMES,
     )
     return tmp, model, test
 
