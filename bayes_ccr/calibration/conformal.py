@@ -29,7 +29,6 @@ samples.)
 
 from __future__ import annotations
 
-import math
 import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -39,6 +38,12 @@ import numpy.typing as npt
 
 from bayes_ccr.calibration.report import INTERVAL_LEVELS
 from bayes_ccr.ccr.predictive import _check_level
+from bayes_ccr.ccr.split_conformal import (
+    CalibrationWarning,
+    conformal_margin,
+    conformal_rank,
+    min_calibration_size,
+)
 
 __all__ = [
     "CalibrationWarning",
@@ -49,10 +54,6 @@ __all__ = [
     "gate_taxonomy",
     "min_calibration_size",
 ]
-
-
-class CalibrationWarning(UserWarning):
-    """A recalibration fell back to a coarser rule (too few calibration rows)."""
 
 
 def check_y(y: npt.ArrayLike, n: int | None = None) -> np.ndarray:
@@ -76,57 +77,6 @@ def _check_groups(groups: npt.ArrayLike | None, n: int) -> np.ndarray:
             f"groups must be an int array of shape ({n},), got {g.dtype} {g.shape}"
         )
     return g.astype(int)
-
-
-def conformal_rank(n: int, level: float) -> int:
-    """Rank k = ⌈(n + 1)·level⌉ of the split-conformal quantile among n scores.
-
-    Returns a value above ``n`` when ``n`` calibration scores cannot give
-    ``level`` coverage (the interval would have to be infinite).
-    """
-    # The small epsilon guards (n + 1)·level landing a hair above an integer.
-    return math.ceil((n + 1) * _check_level(level) - 1e-9)
-
-
-def min_calibration_size(level: float) -> int:
-    """Fewest calibration scores whose conformal quantile at ``level`` is finite."""
-    lv = _check_level(level)
-    n = max(1, math.ceil(lv / (1.0 - lv) - 1e-9))
-    while conformal_rank(n, lv) > n:
-        n += 1
-    return n
-
-
-def conformal_margin(scores: npt.ArrayLike, level: float) -> float:
-    """Split-conformal quantile q̂ of nonconformity scores at ``level``.
-
-    Parameters
-    ----------
-    scores : array (n,)
-        Nonconformity scores of the calibration rows.
-    level : float
-        Target coverage in (0, 1).
-
-    Returns
-    -------
-    float
-        The ⌈(n + 1)·level⌉-th smallest score.
-
-    Raises
-    ------
-    ValueError
-        If there are fewer than :func:`min_calibration_size` scores.
-    """
-    s = np.sort(np.asarray(scores, dtype=float).ravel())
-    if not np.all(np.isfinite(s)):
-        raise ValueError("conformal scores contain NaN or inf")
-    k = conformal_rank(s.size, level)
-    if k > s.size:
-        raise ValueError(
-            f"{s.size} calibration rows cannot give {level} coverage; "
-            f"at least {min_calibration_size(level)} are needed"
-        )
-    return float(s[k - 1])
 
 
 def _scores(kind: str, dist: Any, y: np.ndarray, level: float) -> np.ndarray:

@@ -20,6 +20,7 @@ from bayes_ccr.ccr.options import (
     RECALIBRATION_METHODS,
 )
 from bayes_ccr.ccr.predicting import _Predicting
+from bayes_ccr.ccr.split_conformal import CalibrationWarning
 from bayes_ccr.ccr.structure import conformal_scale, mondrian_scales
 
 if TYPE_CHECKING:
@@ -143,8 +144,6 @@ class _Calibrating(_Predicting):
                 W, M, V, ya, groups, level, MONDRIAN_MIN_ROWS
             )
             if fb:
-                from bayes_ccr.calibration.conformal import CalibrationWarning
-
                 warnings.warn(
                     f"Mondrian calibration: regime(s) {fb} have fewer than "
                     f"{MONDRIAN_MIN_ROWS} held-out rows; they use the global "

@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from bayes_ccr.ccr.split_conformal import conformal_margin, min_calibration_size
 from bayes_ccr.metrics import crps_mixture
 
 __all__ = [
@@ -284,8 +285,6 @@ def conformal_scale(
     ValueError
         If n is too small for ``level`` (⌈(n + 1)·level⌉ > n).
     """
-    from bayes_ccr.calibration.conformal import conformal_margin
-
     return conformal_margin(_scores(W, M, V, y, level), level)
 
 
@@ -318,11 +317,6 @@ def mondrian_scales(
     fallbacks : list of int
         Components that got the global factor.
     """
-    from bayes_ccr.calibration.conformal import (
-        conformal_margin,
-        min_calibration_size,
-    )
-
     s = _scores(W, M, V, y, level)
     q = conformal_margin(s, level)
     L = W.shape[1]
