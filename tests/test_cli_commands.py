@@ -154,3 +154,18 @@ def test_report_from_closed_loop_runs(tmp_path):
     assert set(kpis) == {"thermostat", "pi"}
     res = runner.invoke(app, ["report", str(tmp_path / "nothing"), "--out", str(rep)])
     assert is_one_line_error(res)
+
+
+def test_outputs_get_the_mode_of_a_new_file(tmp_path):
+    """Staged outputs are renamed into place with 0666 less the umask, not
+    mkstemp's 0600 (a report others could not read)."""
+    import os
+
+    from bayes_ccr.commands.common import write_json
+
+    old = os.umask(0o022)
+    try:
+        out = write_json(tmp_path / "a.json", {"x": 1})
+    finally:
+        os.umask(old)
+    assert out.stat().st_mode & 0o777 == 0o644

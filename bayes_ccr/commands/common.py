@@ -187,6 +187,11 @@ def staged_file(out: Path) -> Iterator[Path]:
     try:
         yield tmp
         out.parent.mkdir(parents=True, exist_ok=True)
+        # mkstemp makes the file 0600; a finished output gets the mode any new
+        # file would get (0666 less the umask), as the user expects of `> out`.
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, out)
     finally:
         tmp.unlink(missing_ok=True)
