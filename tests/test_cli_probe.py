@@ -27,6 +27,7 @@ import pytest
 from bayes_ccr.cli import app
 from tests.cli_helpers import CONTROL, INPUTS, TARGET, fit_plant_model, runner, simulate
 from tests.conftest import SHARED_DATA
+from tests.weather_frames import user_weather_frame
 
 # --- fixtures: one small simulated data file and one saved model per session --
 
@@ -119,19 +120,7 @@ def hourly(n: int = 48, start: str = "2021-01-01") -> list[str]:
 
 
 def weather_frame(n_hours: int = 24 * 5) -> pd.DataFrame:
-    index = pd.date_range("2021-01-01", periods=n_hours, freq="1h")
-    rng = np.random.default_rng(1)
-    return pd.DataFrame(
-        {
-            "time": index.strftime("%Y-%m-%d %H:%M"),
-            "temp_air [C]": 5 + rng.normal(0, 3, n_hours),
-            "ghi [W/m2]": np.clip(rng.normal(100, 80, n_hours), 0, None),
-            "dni [W/m2]": np.clip(rng.normal(100, 80, n_hours), 0, None),
-            "dhi [W/m2]": np.clip(rng.normal(50, 30, n_hours), 0, None),
-            "relative_humidity [%]": np.full(n_hours, 70.0),
-            "temp_ground [C]": np.full(n_hours, 9.0),
-        }
-    )
+    return user_weather_frame(n_hours, extra={"temp_ground [C]": 9.0})
 
 
 def weather_csv(env: Env, edit: Callable[[pd.DataFrame], pd.DataFrame]) -> Path:
