@@ -71,21 +71,48 @@ How the work is split: once, the starting ensemble and the metric; per iteration
 momentum draw and ``n_steps`` batched gradient calls (chains that failed or diverged
 are dropped from the batch for the rest of their trajectory); per warm-up iteration the
 step-size and trajectory-length updates from cross-chain statistics (a few vector
-operations).
+operations); with ``stop_rhat``, every ``stop_every`` kept iterations the stop rule
+(arviz R-hat and bulk ESS of the kept draws, a few ms). The modules: this one (the
+loop and the starting points), :mod:`inference.hmc` (metric and leapfrog) and
+:mod:`inference.chees_adapt` (the adaptation rules and the stop rule).
+
+Where the time goes (24 h control problem, 24 block controls, 32 chains, 100
+warm-up iterations; ``benchmarks/bench_sampler.py --part b``): nearly all of it in
+the batched gradient calls (about 11 ms each, the numpy rollout and its adjoint),
+about 1000 of them in warm-up and 11-12 per kept iteration. The free-space marginals
+of controls near a bound are skewed and heavy-tailed (excess kurtosis up to 9), and
+the folded (tail) R-hat is the last to pass 1.01: even with a fixed kernel tuned on
+a long run and started at stationarity it needed 220-280 kept iterations per chain,
+whatever the chain count (16, 32, 64) and trajectory length (3 to 14). The stop
+rule ends a run there instead of at ``n_draws``.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy.linalg import solve_triangular
 
 from inference._common import SeedLike, as_rng, blas_limit
+from inference.chees_adapt import (
+    TARGET_ACCEPT,
+    DualAveraging,
+    TrajectoryAdam,
+    chees_gradient,
+    converged,
+    halton,
+    metric_windows,
+)
 from inference.errors import NonFiniteForwardError
+from inference.hmc import (
+    Metric,
+    as_cov,
+    harmonic_mean,
+    initial_step_size,
+    trajectory,
+)
 from inference.posterior import Posterior
 from inference.potential import gradient_route, log_density_and_grad
 from inference.problem import InverseProblem
@@ -93,12 +120,6 @@ from inference.problem import InverseProblem
 Array = npt.NDArray[np.floating[Any]]
 
 __all__ = ["chees"]
-
-TARGET_ACCEPT = 0.651  # Beskos et al. (2013), optimal HMC acceptance; paper sec. 3.4
-DIVERGENCE = 1000.0  # energy error beyond which a trajectory is divergent
-_LOG_UPDATE_CLIP = 0.35  # ~log(2)/2, as the paper's reference code
-_ADAM_BETA2 = 0.95
-_DENSE_FACTOR = 10  # dense metric only with >= 10 n_params points
 
 
 def chees(
@@ -116,6 +137,9 @@ def chees(
     jitter: str = "halton",
     adapt_mass: bool = True,
     learning_rate: float = 0.025,
+    stop_rhat: float | None = None,
+    stop_ess: float = 400.0,
+    stop_every: int = 10,
     blas_threads: int | None = 1,
 ) -> Posterior:
     """Sample with ChEES-HMC, all chains advanced by one batched gradient per step.
@@ -158,6 +182,16 @@ def chees(
         ``n_warmup >= 20``; see the module docstring).
     learning_rate : float
         Adam learning rate for ``log T``.
+    stop_rhat : float, optional
+        Stop rule: end sampling at the first check where every parameter's
+        rank-normalised R-hat (arviz) is below ``stop_rhat`` and its bulk ESS at
+        least ``stop_ess``; ``n_draws`` is then the most kept draws. None: always
+        ``n_draws``. Stopping on a diagnostic is the usual "run until converged"
+        practice; it is not part of the paper.
+    stop_ess : float
+        Bulk ESS the stop rule asks of every parameter.
+    stop_every : int
+        Kept iterations between checks of the stop rule.
     blas_threads : int or None
         BLAS threads while sampling (None: leave as set).
 
@@ -175,7 +209,8 @@ def chees(
         ``trajectory_length`` (final ``T``, whitened units), ``step_size`` (final
         ``ε``), ``n_grad_evals``, ``n_superchains``, ``metric`` (``"dense"`` /
         ``"diag"``), ``gradient`` (``"vjp"`` / ``"torch"``), ``init``,
-        ``warmup_wall_time_s``. ``iterations``, per warm-up iteration:
+        ``warmup_wall_time_s``, ``stopped_early`` (the stop rule ended sampling
+        before ``n_draws``; the draws axis is then shorter). ``iterations``, per warm-up iteration:
         ``step_size``, ``trajectory_length``, ``harmonic_mean_accept`` and
         ``n_steps``.
     """
@@ -190,6 +225,9 @@ def chees(
         raise ValueError(f"target_accept must lie in (0, 1); got {target_accept}")
     if not learning_rate > 0:
         raise ValueError(f"learning_rate must be > 0; got {learning_rate}")
+    _check_int("stop_every", stop_every, 1)
+    if stop_rhat is not None and not stop_rhat > 1:
+        raise ValueError(f"stop_rhat must be > 1; got {stop_rhat}")
     t0 = time.perf_counter()
     rng, seed_record = as_rng(seed)
     p = problem.n_params
@@ -198,9 +236,9 @@ def chees(
         problem, init, n_chains, n_superchains, rng
     )
     metric = (
-        _Metric.from_cov(_as_cov(init_cov, p))
+        Metric.from_cov(as_cov(init_cov, p))
         if init_cov is not None
-        else _Metric.from_samples(ensemble)
+        else Metric.from_samples(ensemble)
     )
     counter = {"grad": 0}
 
@@ -217,12 +255,12 @@ def chees(
                 "chees: the log density is not finite at the start of chains "
                 f"{np.flatnonzero(bad).tolist()}"
             )
-        eps = _initial_step_size(potential, metric, z, lp, grad, rng, target_accept)
-        da = _DualAveraging(eps)
-        traj = _TrajectoryAdam(1.0, learning_rate)
+        eps = initial_step_size(potential, metric, z, lp, grad, rng, target_accept)
+        da = DualAveraging(eps)
+        traj = TrajectoryAdam(1.0, learning_rate)
         # Metric windows [start, end) of warm-up iterations; the metric is
         # re-estimated from each window's pooled states at its end.
-        windows = _metric_windows(n_warmup) if adapt_mass else []
+        windows = metric_windows(n_warmup) if adapt_mass else []
         window: list[Array] = []
         n_total = n_warmup + n_draws
         draws = np.empty((n_chains, n_draws, p))
@@ -239,6 +277,7 @@ def chees(
             "n_steps": [],
         }
         t_warm = time.perf_counter()
+        n_kept = n_draws
         for it in range(n_total):
             warm = it < n_warmup
             if it == n_warmup:
@@ -247,10 +286,10 @@ def chees(
             elif warm:
                 eps = da.current
                 t_len = traj.current
-            u = _halton(it + 1) if jitter == "halton" else float(rng.random())
+            u = halton(it + 1) if jitter == "halton" else float(rng.random())
             n_steps = int(np.clip(np.ceil(u * t_len / eps), 1, max_leapfrog))
             mom = metric.sample_momentum(rng, n_chains)
-            res = _trajectory(potential, metric, z, lp, grad, mom, eps, n_steps)
+            res = trajectory(potential, metric, z, lp, grad, mom, eps, n_steps)
             log_u = np.log(rng.random(n_chains))
             move = log_u < res.log_accept
             acc = np.exp(res.log_accept)
@@ -258,13 +297,13 @@ def chees(
             if warm:
                 n_div_warm += int(res.diverged.sum())
                 ok = ~(res.failed | res.diverged)
-                hm = _harmonic_mean(acc[ok])
+                hm = harmonic_mean(acc[ok])
                 trace["step_size"].append(eps)
                 trace["trajectory_length"].append(t_len)
                 trace["harmonic_mean_accept"].append(hm)
                 trace["n_steps"].append(n_steps)
                 da.update(target_accept - hm)
-                g = _chees_gradient(metric, z, res.z, res.p, acc, ok) * u
+                g = chees_gradient(metric, z, res.z, res.p, acc, ok) * u
                 traj.update(g, max_len=max_leapfrog * da.current)
             z = np.where(move[:, None], res.z, z)
             lp = np.where(move, res.lp, lp)
@@ -272,10 +311,10 @@ def chees(
             if windows and windows[0][0] <= it < windows[0][1]:
                 window.append(z.copy())
             if windows and it == windows[0][1] - 1:
-                metric = _Metric.from_samples(np.concatenate(window))
+                metric = Metric.from_samples(np.concatenate(window))
                 window = []
                 windows.pop(0)
-                traj = _TrajectoryAdam(traj.current, learning_rate)
+                traj = TrajectoryAdam(traj.current, learning_rate)
             if not warm:
                 k = it - n_warmup
                 draws[:, k] = z
@@ -285,7 +324,19 @@ def chees(
                 stats["n"][:, k] = n_steps
                 flags["div"][:, k] = res.diverged
                 flags["nonfinite"][:, k] = res.failed
+                if (
+                    stop_rhat is not None
+                    and (k + 1) % stop_every == 0
+                    and converged(
+                        problem.to_bounded(draws[:, : k + 1]), stop_rhat, stop_ess
+                    )
+                ):
+                    n_kept = k + 1
+                    break
         final_eps, final_t = eps, t_len
+        draws = draws[:, :n_kept]
+        stats = {k: v[:, :n_kept] for k, v in stats.items()}
+        flags = {k: v[:, :n_kept] for k, v in flags.items()}
     wall = time.perf_counter() - t0
     return Posterior(
         draws=problem.to_bounded(draws),
@@ -317,122 +368,10 @@ def chees(
             "gradient": route,
             "init": init_kind,
             "warmup_wall_time_s": float(t_warm - t0),
+            "stopped_early": bool(n_kept < n_draws),
         },
         problem=problem,
     )
-
-
-# ------------------------------------------------------------------- metric
-@dataclass(frozen=True)
-class _Metric:
-    """Inverse mass matrix ``Σ = L L^T`` (dense) or ``diag(sd^2)``.
-
-    Momenta ``p ~ N(0, Σ^{-1})``, velocity ``Σ p``, kinetic energy ``½ p^T Σ p``;
-    whitened coordinates ``w = L^{-1} z`` with velocity ``L^T p``.
-    """
-
-    kind: str
-    sd: Array  # diag: standard deviations
-    chol: Array | None = None  # dense: L
-    cov: Array | None = None  # dense: Σ
-
-    @classmethod
-    def from_cov(cls, cov: Array) -> _Metric:
-        if cov.ndim == 1:
-            return cls("diag", np.sqrt(cov))
-        return cls("dense", np.sqrt(np.diag(cov)), np.linalg.cholesky(cov), cov)
-
-    @classmethod
-    def from_samples(cls, zs: Array) -> _Metric:
-        """Dense (shrunk) with >= 10 n_params points, else diagonal."""
-        n, p = zs.shape
-        if n < 2:
-            return cls("diag", np.ones(p))
-        var = zs.var(0, ddof=1)
-        good = np.isfinite(var) & (var > 1e-12)
-        fill = float(np.median(var[good])) if np.any(good) else 1.0
-        var = np.where(good, var, fill)
-        if n < _DENSE_FACTOR * p or p == 1:
-            return cls("diag", np.sqrt(var))
-        sd = np.sqrt(var)
-        x = (zs - zs.mean(0)) / sd
-        corr = _ledoit_wolf(x)
-        cov = corr * np.outer(sd, sd)
-        return cls.from_cov(0.5 * (cov + cov.T))
-
-    def sample_momentum(self, rng: np.random.Generator, n: int) -> Array:
-        xi = rng.standard_normal((n, self.sd.size))
-        if self.chol is None:
-            return xi / self.sd
-        # L^{-T} xi has covariance (L L^T)^{-1} = Σ^{-1}
-        return solve_triangular(self.chol, xi.T, lower=True, trans="T").T
-
-    def velocity(self, mom: Array) -> Array:
-        if self.cov is None:
-            return mom * self.sd**2
-        return mom @ self.cov
-
-    def whiten(self, dz: Array) -> Array:
-        if self.chol is None:
-            return dz / self.sd
-        return solve_triangular(self.chol, dz.T, lower=True).T
-
-    def whitened_velocity(self, mom: Array) -> Array:
-        if self.chol is None:
-            return mom * self.sd
-        return mom @ self.chol
-
-
-def _metric_windows(n_warmup: int) -> list[tuple[int, int]]:
-    """Warm-up windows whose pooled states re-estimate the metric.
-
-    ``[0.15, 0.3)`` and ``[0.3, 0.6)`` of warm-up: the second sees chains that
-    already move with the first's metric, so directions the starting ensemble
-    got too narrow are widened twice; the last 40 % tunes ``ε`` and ``T`` for
-    the final metric. None with fewer than 20 warm-up iterations.
-    """
-    if n_warmup < 20:
-        return []
-    a, b, c = (round(f * n_warmup) for f in (0.15, 0.3, 0.6))
-    return [(a, b), (b, c)]
-
-
-def _ledoit_wolf(x: Array) -> Array:
-    """Ledoit & Wolf (2004) shrinkage of ``x^T x / n`` towards ``mean(diag) I``.
-
-    ``x`` (n, p) is centred and standardised, so this shrinks the correlation matrix
-    towards the identity, with the optimal intensity estimated from the data.
-    """
-    n, p = x.shape
-    s = x.T @ x / n
-    mu = np.trace(s) / p
-    d2 = np.sum((s - mu * np.eye(p)) ** 2)
-    b2_bar = (np.sum(np.sum(x**2, axis=1) ** 2) - n * np.sum(s**2)) / n**2
-    shrink = 1.0 if d2 <= 0 else min(max(b2_bar, 0.0), d2) / d2
-    out = shrink * mu * np.eye(p) + (1.0 - shrink) * s
-    dscale = np.sqrt(np.diag(out))
-    return out / np.outer(dscale, dscale)
-
-
-def _as_cov(init_cov: npt.ArrayLike, p: int) -> Array:
-    cov = np.asarray(init_cov, dtype=float)
-    if cov.shape not in ((p,), (p, p)):
-        raise ValueError(
-            f"init_cov must have shape ({p},) or ({p}, {p}); got {cov.shape}"
-        )
-    if not np.all(np.isfinite(cov)):
-        raise ValueError("init_cov contains NaN or inf")
-    if cov.ndim == 1:
-        if np.any(cov <= 0):
-            raise ValueError("init_cov variances must be > 0")
-        return cov
-    if not np.allclose(cov, cov.T):
-        raise ValueError("init_cov must be symmetric")
-    try:
-        np.linalg.cholesky(cov)
-    except np.linalg.LinAlgError:
-        raise ValueError("init_cov must be positive definite") from None
-    return cov
 
 
 # ----------------------------------------------------------------- starting
@@ -511,198 +450,6 @@ def _inside(problem: InverseProblem, x: Array) -> Array:
     lo, hi = problem.bounds
     span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
     return np.clip(x, lo + 1e-6 * span, hi - 1e-6 * span)
-
-
-# --------------------------------------------------------------- dynamics
-@dataclass
-class _Trajectory:
-    z: Array
-    p: Array
-    lp: Array
-    grad: Array
-    log_accept: Array
-    failed: npt.NDArray[np.bool_]
-    diverged: npt.NDArray[np.bool_]
-
-
-def _trajectory(
-    potential: Any,
-    metric: _Metric,
-    z0: Array,
-    lp0: Array,
-    grad0: Array,
-    mom0: Array,
-    eps: float,
-    n_steps: int,
-) -> _Trajectory:
-    """``n_steps`` leapfrog steps of every chain, one batched gradient call per step.
-
-    A chain whose forward fails or whose energy error passes ``DIVERGENCE`` stops (and
-    leaves the batch); its proposal is rejected.
-    """
-    n = z0.shape[0]
-    h0 = -lp0 + 0.5 * np.sum(mom0 * metric.velocity(mom0), axis=1)
-    z, lp, grad = z0.copy(), lp0.copy(), grad0.copy()
-    mom = mom0 + 0.5 * eps * grad0
-    failed = np.zeros(n, dtype=bool)
-    diverged = np.zeros(n, dtype=bool)
-    alive = np.arange(n)
-    for i in range(n_steps):
-        vel = metric.velocity(mom[alive])
-        z[alive] += eps * vel
-        lp_a, g_a, bad_a = potential(z[alive])
-        lp[alive], grad[alive] = lp_a, g_a
-        # Half-step momentum: a cheap proxy for the energy, enough to catch blow-ups.
-        err = -lp_a + 0.5 * np.sum(mom[alive] * vel, axis=1) - h0[alive]
-        div_a = ~bad_a & ~(err < DIVERGENCE)
-        failed[alive[bad_a]] = True
-        diverged[alive[div_a]] = True
-        mom[alive] += (eps if i < n_steps - 1 else 0.5 * eps) * g_a
-        alive = alive[~(bad_a | div_a)]
-        if alive.size == 0:
-            break
-    h1 = -lp + 0.5 * np.sum(mom * metric.velocity(mom), axis=1)
-    with np.errstate(invalid="ignore"):
-        delta = h1 - h0
-    diverged |= ~failed & ~(delta < DIVERGENCE)
-    log_accept = np.where(failed | diverged, -np.inf, np.minimum(0.0, -delta))
-    return _Trajectory(z, mom, lp, grad, log_accept, failed, diverged)
-
-
-def _initial_step_size(
-    potential: Any,
-    metric: _Metric,
-    z: Array,
-    lp: Array,
-    grad: Array,
-    rng: np.random.Generator,
-    target: float,
-) -> float:
-    """Double or halve ``ε`` until one leapfrog step's harmonic-mean acceptance
-    crosses ``target`` (Hoffman & Gelman 2014, Algorithm 4, over all chains)."""
-    eps = 1.0
-    direction = 0
-    for _ in range(40):
-        mom = metric.sample_momentum(rng, z.shape[0])
-        res = _trajectory(potential, metric, z, lp, grad, mom, eps, 1)
-        ok = ~(res.failed | res.diverged)
-        up = _harmonic_mean(np.exp(res.log_accept[ok])) > target
-        if direction == 0:
-            direction = 1 if up else -1
-        elif (direction == 1) != up:
-            break
-        eps = eps * 2.0 if direction == 1 else eps / 2.0
-    return eps if direction == -1 else eps / 2.0
-
-
-def _harmonic_mean(a: Array) -> float:
-    if a.size == 0 or np.any(a <= 0):
-        return 0.0
-    with np.errstate(over="ignore", divide="ignore"):
-        return float(1.0 / np.mean(1.0 / a))
-
-
-# ------------------------------------------------------------- adaptation
-class _DualAveraging:
-    """Nesterov dual averaging of ``log ε`` (Hoffman & Gelman 2014, Algorithm 5)."""
-
-    gamma, t0, kappa = 0.05, 10.0, 0.75
-
-    def __init__(self, eps0: float) -> None:
-        self.mu = np.log(10.0 * eps0)
-        self.h_bar = 0.0
-        self.log_eps = np.log(eps0)
-        self.log_eps_bar = np.log(eps0)
-        self.t = 0
-
-    def update(self, error: float) -> None:
-        """``error`` = target - observed acceptance."""
-        self.t += 1
-        w = 1.0 / (self.t + self.t0)
-        self.h_bar = (1.0 - w) * self.h_bar + w * error
-        self.log_eps = self.mu - np.sqrt(self.t) / self.gamma * self.h_bar
-        eta = self.t**-self.kappa
-        self.log_eps_bar = eta * self.log_eps + (1.0 - eta) * self.log_eps_bar
-
-    @property
-    def current(self) -> float:
-        return float(np.exp(self.log_eps))
-
-    @property
-    def final(self) -> float:
-        return float(np.exp(self.log_eps_bar))
-
-
-class _TrajectoryAdam:
-    """Adam (``β1 = 0``, ``β2 = 0.95``) ascent of ChEES in ``log T``, with averaging."""
-
-    def __init__(self, t_len: float, learning_rate: float) -> None:
-        self.log_t = np.log(t_len)
-        self.log_t_bar = self.log_t
-        self.sq = 0.0
-        self.t = 0
-        self.lr = learning_rate
-
-    def update(self, grad_t: float, *, max_len: float) -> None:
-        """``grad_t``: the criterion's gradient in ``T`` (already times the jitter)."""
-        self.t += 1
-        # Normalised by its running RMS, the gradient in T moves log T (as the
-        # paper's reference code does); the gradient in log T, T times larger,
-        # would feed back on its own growth while T grows.
-        g = grad_t
-        if np.isfinite(g):
-            self.sq = _ADAM_BETA2 * self.sq + (1.0 - _ADAM_BETA2) * g**2
-            scale = np.sqrt(self.sq / (1.0 - _ADAM_BETA2**self.t) + 1e-20)
-            step = np.clip(self.lr * g / scale, -_LOG_UPDATE_CLIP, _LOG_UPDATE_CLIP)
-            self.log_t = self.log_t + step
-        # No lower clip: ceil(T / ε) >= 1 already, and dual averaging's early
-        # large trial steps would otherwise ratchet T up.
-        self.log_t = float(min(self.log_t, np.log(max_len)))
-        w = self.t**-0.5
-        self.log_t_bar = w * self.log_t + (1.0 - w) * self.log_t_bar
-
-    @property
-    def current(self) -> float:
-        return float(np.exp(self.log_t))
-
-    @property
-    def final(self) -> float:
-        return float(np.exp(self.log_t_bar))
-
-
-def _chees_gradient(
-    metric: _Metric,
-    z: Array,
-    z_prop: Array,
-    mom_prop: Array,
-    acc: Array,
-    ok: npt.NDArray[np.bool_],
-) -> float:
-    """Acceptance-weighted ChEES gradient in the trajectory length (paper Eqn 7).
-
-    Computed in whitened coordinates; failed and divergent chains get weight zero.
-    """
-    w = np.where(ok & (acc > 1e-4), acc, 0.0)
-    if w.sum() <= 0:
-        return 0.0
-    x = metric.whiten(z - z.mean(0))
-    safe = np.where(ok[:, None], z_prop, z)
-    x_prop_mean = (w[:, None] * safe).sum(0) / w.sum()
-    xp = metric.whiten(safe - x_prop_mean)
-    v = metric.whitened_velocity(np.where(ok[:, None], mom_prop, 0.0))
-    g = (np.sum(xp**2, 1) - np.sum(x**2, 1)) * np.sum(xp * v, 1)
-    g = np.where(np.isfinite(g), g, 0.0)
-    return float(np.sum(w * g) / (w.sum() + 1e-20))
-
-
-def _halton(n: int, base: int = 2) -> float:
-    """The ``n``-th point (n >= 1) of the base-``base`` van der Corput sequence."""
-    out, f = 0.0, 1.0 / base
-    while n > 0:
-        n, r = divmod(n, base)
-        out += f * r
-        f /= base
-    return out
 
 
 def _check_int(name: str, value: Any, minimum: int) -> None:

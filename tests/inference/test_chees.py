@@ -24,28 +24,13 @@ from inference import (
     nested_rhat,
     sbc,
 )
-from inference.arviz_io import mcse_mean_sd
 from inference.testing import banana_problem, linear_gaussian_case, moment_check
+from tests.inference.problems import (
+    assert_recovers_linear_gaussian,
+    scalar_problem,
+    small_gaussian,
+)
 from tests.seeds import seeded
-
-
-def small_gaussian() -> tuple[InverseProblem, np.ndarray, np.ndarray]:
-    """3 correlated parameters, 4 observations, numpy adjoint; exact posterior."""
-    rng = np.random.default_rng(21)
-    g = rng.normal(size=(4, 3))
-    d = rng.normal(size=4)
-    sd = 0.5
-    cov = np.linalg.inv(np.eye(3) + g.T @ g / sd**2)
-    mean = cov @ g.T @ d / sd**2
-    pb = InverseProblem(
-        forward=lambda x: x @ g.T,
-        observations=d,
-        noise_std=sd,
-        prior_mean=np.zeros(3),
-        prior_std=1.0,
-        forward_vjp=lambda x: (x @ g.T, lambda c: c @ g),
-    )
-    return pb, mean, cov
 
 
 def _shrunk(draws: np.ndarray, factor: float = 0.85) -> np.ndarray:
@@ -76,7 +61,7 @@ def banana_moments() -> tuple[np.ndarray, np.ndarray]:
 
 # ------------------------------------------------------------- posteriors
 def test_small_correlated_gaussian() -> None:
-    pb, mean, cov = small_gaussian()
+    pb, mean, cov = small_gaussian(vjp=True)
     post = chees(pb, n_chains=32, n_draws=200, n_warmup=200, seed=seeded(0))
     sd = np.sqrt(np.diag(cov))
     check = moment_check(post.draws, mean, sd)
@@ -124,21 +109,8 @@ def test_192_parameter_linear_gaussian() -> None:
     post = chees(problem, n_chains=64, n_draws=200, n_warmup=200, seed=seeded(0))
     assert post.info["gradient"] == "vjp"
     assert post.info["metric"] == "dense"
-    check = moment_check(post.draws, case.posterior_mean, case.posterior_std)
-    assert check.ess_bulk.min() > 1000
-    assert check.ok, f"worst |z| {check.worst:.2f} > {check.z_crit:.2f}"
-    mcse = mcse_mean_sd(post.draws)["mcse_mean"]
-    prior_mean = np.asarray(case.problem.prior_mean, dtype=float)
-    allowed = (
-        1.5 * np.linalg.norm(mcse) / np.linalg.norm(case.posterior_mean - prior_mean)
-    )
-    assert case.relative_error(post.mean()) < allowed
-    diag = post.diagnostics()
-    assert diag["r_hat"].max() < 1.05
-    assert diag["nested_r_hat"].max() < 1.05
-    assert not moment_check(
-        _shrunk(post.draws), case.posterior_mean, case.posterior_std
-    ).ok
+    assert_recovers_linear_gaussian(post, case, min_ess=1000)
+    assert post.diagnostics()["nested_r_hat"].max() < 1.05
 
 
 def test_bounded_banana() -> None:
@@ -191,19 +163,36 @@ def test_nan_region_is_rejected_by_index_and_counted() -> None:
 
 
 def test_no_gradient_is_a_clear_error() -> None:
-    pb = InverseProblem(
-        forward=lambda x: x,
-        observations=[0.0],
-        noise_std=1.0,
-        prior_mean=[0.0],
-        prior_std=1.0,
-    )
+    pb = scalar_problem()
     with pytest.raises(ValueError, match="random_walk, lm_ies or esmda"):
         chees(pb, seed=0)
 
 
+def test_stop_rule_ends_sampling_once_converged() -> None:
+    """With ``stop_rhat`` the run ends at the first check that passes: the kept
+    draws then meet the rule, a multiple of ``stop_every`` of them, and the
+    draws before the stop are those of the run without the rule (same seed)."""
+    pb, mean, cov = small_gaussian(vjp=True)
+    kw = {"n_chains": 16, "n_warmup": 100, "seed": seeded(6)}
+    full = chees(pb, n_draws=400, **kw)
+    post = chees(pb, n_draws=400, stop_rhat=1.01, stop_ess=400, stop_every=20, **kw)
+    n = post.n_draws
+    assert post.info["stopped_early"]
+    assert n % 20 == 0
+    assert n < 400
+    diag = post.diagnostics()
+    assert diag["r_hat"].max() < 1.01
+    assert diag["ess_bulk"].min() >= 400
+    np.testing.assert_array_equal(post.draws, full.draws[:, :n])
+    assert post.sample_stats["lp"].shape == (16, n)
+    check = moment_check(post.draws, mean, np.sqrt(np.diag(cov)))
+    assert check.ok, f"worst |z| {check.worst:.2f} > {check.z_crit:.2f}"
+    with pytest.raises(ValueError, match="stop_rhat"):
+        chees(pb, n_draws=10, stop_rhat=0.9, **kw)
+
+
 def test_same_seed_same_numbers() -> None:
-    pb, _, _ = small_gaussian()
+    pb, _, _ = small_gaussian(vjp=True)
     run = lambda s: chees(pb, n_chains=8, n_draws=20, n_warmup=30, seed=s)  # noqa: E731
     a, b, c = run(5), run(5), run(6)
     np.testing.assert_array_equal(a.draws, b.draws)
@@ -215,7 +204,7 @@ def test_same_seed_same_numbers() -> None:
 
 
 def test_starting_points_and_superchains() -> None:
-    pb, mean, cov = small_gaussian()
+    pb, mean, cov = small_gaussian(vjp=True)
     kw = {"n_draws": 10, "n_warmup": 20, "seed": 0}
     starts = np.repeat(mean[None] + np.eye(3)[[0, 1]] * 0.1, 4, axis=0)  # 2 x 4
     post = chees(pb, n_chains=8, init=starts, n_superchains=2, **kw)
