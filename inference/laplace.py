@@ -98,6 +98,9 @@ JACOBIANS = ("auto", "vjp", "jacfwd", "jacrev")
 OPTIMIZERS = ("lbfgs", "gauss_newton")
 # Damping ladder of the batched Levenberg-Marquardt step, relative to mean(diag H).
 _DAMPING = (0.0, 1e-3, 1e-2, 1e-1, 1.0, 10.0)
+# L-BFGS hands over to Gauss-Newton once an iteration gains less than this (nats):
+# on the 24 h control problem the last 80 of 111 iterations gained < 1e-3 in all.
+_HANDOVER_GAIN = 1e-5
 
 
 def laplace(
@@ -397,16 +400,28 @@ def _find_mode(
                 (np.inf, np.zeros_like(zz)) if not np.isfinite(val) else (-val, -grad)
             )
 
+        state = {"f": -lp}
+
+        def hand_over(intermediate_result: optimize.OptimizeResult) -> None:
+            # Gauss-Newton converges fast from here: stop once an iteration
+            # gains less than _HANDOVER_GAIN nats.
+            gain = state["f"] - float(intermediate_result.fun)
+            state["f"] = float(intermediate_result.fun)
+            if gain < _HANDOVER_GAIN:
+                raise StopIteration
+
         res = optimize.minimize(
             f,
             z0,
             jac=True,
             method="L-BFGS-B",
+            callback=hand_over,
             options={"maxiter": int(max_iter), "gtol": 1e-8, "ftol": 1e-15},
         )
         if np.isfinite(res.fun) and -res.fun >= lp:
+            # L-BFGS-B's result carries the gradient at its final point.
             z = np.asarray(res.x, dtype=float)
-            lp, g = value_and_grad(z)
+            lp, g = -float(res.fun), -np.asarray(res.jac, dtype=float)
 
     converged, decrement, it = False, np.inf, 0
     jac_x, stale = None, True

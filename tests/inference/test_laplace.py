@@ -14,6 +14,7 @@ from inference import InferenceWarning, InverseProblem, NonFiniteForwardWarning
 from inference.laplace import laplace
 from inference.potential import log_density_and_grad
 from inference.testing import banana_problem, linear_gaussian_case, moment_check
+from tests.inference.problems import scalar_problem
 from tests.inference.test_contract import bounded_nonlinear, check_inverse_method
 from tests.seeds import seeded
 from tests.tolerance import ALPHA, z_crit
@@ -271,13 +272,7 @@ def test_nonfinite_rows_are_rejected_and_counted(correction: str | None) -> None
 
 
 def test_no_gradient_names_gradient_free_methods() -> None:
-    pb = InverseProblem(
-        forward=lambda x: x,
-        observations=[0.0],
-        noise_std=1.0,
-        prior_mean=[0.0],
-        prior_std=1.0,
-    )
+    pb = scalar_problem()
     with pytest.raises(ValueError, match="random_walk"):
         laplace(pb)
 
