@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> None:
     from benchmarks.bench_control import _problem
     from inference import chees, laplace
     from inference.arviz_io import mcmc_diagnostics
-    from inference.laplace import _jacobian
+    from inference.gauss_newton import jacobian
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="shorter reference")
@@ -104,9 +104,9 @@ def main(argv: list[str] | None = None) -> None:
     routes = ["jacfwd", "jacrev"] + (["vjp"] if ip.forward_vjp is not None else [])
     jacs = {}
     for route in routes:
-        _jacobian(ip, z_star, route, {"n": 0})  # warm-up (torch.func first call)
+        jacobian(ip, z_star, route, {"n": 0})  # warm-up (torch.func first call)
         t = time.perf_counter()
-        jacs[route] = _jacobian(ip, z_star, route, {"n": 0})
+        jacs[route] = jacobian(ip, z_star, route, {"n": 0})
         print(f"  {route:7s} {time.perf_counter() - t:6.3f} s")
     base = jacs[routes[0]]
     for route in routes[1:]:

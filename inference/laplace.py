@@ -23,14 +23,22 @@ How the work is split:
 
 1. the mode, by scipy's L-BFGS-B on the free-space density (one gradient per
    iteration, :func:`inference.potential.log_density_and_grad`: ``forward_vjp`` when
-   given, else torch autograd), polished by damped Gauss-Newton (Levenberg-Marquardt)
-   steps: per iteration one Jacobian (one batched call, below), then the steps
+   given, else torch autograd) until an iteration gains less than 1e-5 nats (far
+   from the optimum L-BFGS is cheap per step; near it Gauss-Newton converges in a few
+   steps where L-BFGS takes many of round-off size), polished by damped
+   Gauss-Newton (Levenberg-Marquardt) steps: per iteration one Jacobian (one
+   batched call, below), then the steps
    ``(H + mu I)^{-1} grad`` for a ladder of damping values ``mu``, evaluated together
    in one batched forward call, keeping the best; it stops when the Newton decrement
    ``grad^T H^{-1} grad`` is at most ``tol`` (after one last Newton step).
    ``optimizer="gauss_newton"`` skips L-BFGS. On the 24 h control problem
-   (``benchmarks/bench_laplace.py``) L-BFGS then one polishing step took 1.8 s, the
-   Gauss-Newton iterations alone 13 Jacobians and 5.8 s, to the same mode.
+   (``benchmarks/bench_laplace.py``; CPU time, one thread) about 30 L-BFGS
+   iterations (5 ms each) and two polishing steps (a 55 ms Jacobian each) find the
+   mode in 0.3 s, where L-BFGS to its own tolerance took 111 iterations and one
+   step 0.55 s, to the same mode (1e-8); the 1000 proposals' log densities (one
+   100 ms forward call) are most of the rest. The mode search and the Hessian live
+   in :mod:`inference.gauss_newton`, the proposals, PSIS and IMH in
+   :mod:`inference.importance`.
 2. ``J_x`` at a point, by one batched call: the vjp of ``forward_vjp`` with the
    identity rows as cotangents (width ``n_obs``), or torch forward mode
    (``torch.func.jvp`` with identity tangents over the batch of ``n_params`` copies
@@ -76,31 +84,26 @@ from __future__ import annotations
 
 import time
 import warnings
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy import optimize
 from scipy.linalg import solve_triangular
 
 from inference._common import SeedLike, as_rng, warn_rejected
 from inference.errors import InferenceWarning, NonFiniteForwardError
+from inference.gauss_newton import find_mode, log_density_batched
+from inference.importance import imh, psis, sample_proposal
 from inference.optimize import _start
 from inference.posterior import Posterior
-from inference.potential import gradient_route, log_density_and_grad
-from inference.problem import _LOWER, _TWO_SIDED, _UPPER, InverseProblem, _sigmoid
+from inference.potential import gradient_route
+from inference.problem import InverseProblem
 
 Array = npt.NDArray[np.floating[Any]]
 
 CORRECTIONS = ("imh", "importance", None)
 JACOBIANS = ("auto", "vjp", "jacfwd", "jacrev")
 OPTIMIZERS = ("lbfgs", "gauss_newton")
-# Damping ladder of the batched Levenberg-Marquardt step, relative to mean(diag H).
-_DAMPING = (0.0, 1e-3, 1e-2, 1e-1, 1.0, 10.0)
-# L-BFGS hands over to Gauss-Newton once an iteration gains less than this (nats):
-# on the 24 h control problem the last 80 of 111 iterations gained < 1e-3 in all.
-_HANDOVER_GAIN = 1e-5
 
 
 def laplace(
@@ -221,7 +224,7 @@ def laplace(
 
     # 1-2. Mode and Hessian.
     z0 = _start(problem, init, rng)
-    mode = _find_mode(
+    mode = find_mode(
         problem, z0, counter, jac_route, optimizer, max_iter, tol, max_jitter
     )
     z_star, chol, jitter = mode["z"], mode["chol"], mode["jitter"]
@@ -230,11 +233,11 @@ def laplace(
     # 3. Proposals, their log densities and the PSIS diagnostic.
     # Raw draws are the Gaussian's own, so their check is of the Gaussian alone.
     mix = 0.0 if correction is None else defensive
-    u, log_q = _sample_proposal(rng, n_draws, p, mix, df)
+    u, log_q = sample_proposal(rng, n_draws, p, mix, df)
     # z = z* + s L^{-T} u, so that the Gaussian part has covariance s² H^{-1}.
     dz = solve_triangular(chol, u.T, lower=True, trans="T").T
     z = z_star + proposal_scale * dz
-    lp = _log_density_batched(problem, z, batch_size, counter)
+    lp = log_density_batched(problem, z, batch_size, counter)
     ok = np.isfinite(lp)
     n_bad = int(np.sum(~ok))
     if int(ok.sum()) < 10:
@@ -243,12 +246,12 @@ def laplace(
             "proposals; too few left for importance ratios"
         )
     log_w = np.where(ok, lp - log_q, -np.inf)
-    psis = _psis(log_w, ok)
-    trusted = psis["khat"] <= psis["khat_threshold"]
+    check = psis(log_w, ok)
+    trusted = check["khat"] <= check["khat_threshold"]
     if not trusted:
         warnings.warn(
-            f"laplace: Pareto k-hat = {psis['khat']:.2f} > "
-            f"{psis['khat_threshold']:.2f}: the Laplace approximation cannot be "
+            f"laplace: Pareto k-hat = {check['khat']:.2f} > "
+            f"{check['khat_threshold']:.2f}: the Laplace approximation cannot be "
             "trusted (nor its importance or IMH correction); use a sampler "
             "(chees, nuts or random_walk)",
             InferenceWarning,
@@ -257,23 +260,23 @@ def laplace(
 
     # 4. Correction.
     info: dict[str, Any] = {
-        "khat": psis["khat"],
-        "khat_threshold": psis["khat_threshold"],
+        "khat": check["khat"],
+        "khat_threshold": check["khat_threshold"],
         "khat_verdict": (
-            "good" if psis["khat"] <= 0.5 else ("marginal" if trusted else "bad")
+            "good" if check["khat"] <= 0.5 else ("marginal" if trusted else "bad")
         ),
         "trusted": bool(trusted),
-        "ess_weights": psis["ess"],
+        "ess_weights": check["ess"],
         "n_nonfinite": n_bad,
     }
     sample_stats: dict[str, npt.NDArray[Any]]
     if correction == "imh":
-        zs, lps, acc = _imh(z, lp, log_w, psis["weights"], n_chains, rng)
+        zs, lps, acc = imh(z, lp, log_w, check["weights"], n_chains, rng)
         kind = "mcmc"
         sample_stats = {"lp": lps, "acceptance_rate": acc}
         info["acceptance_rate"] = float(acc.mean())
     elif correction == "importance":
-        idx = rng.choice(n_draws, size=n_draws, p=psis["weights"])
+        idx = rng.choice(n_draws, size=n_draws, p=check["weights"])
         zs = z[idx][None]
         kind = "ensemble"
         sample_stats = {"lp": lp[idx][None]}
@@ -364,398 +367,3 @@ def _jacobian_route(problem: InverseProblem, jacobian: str) -> str:
             f"jacobian={jacobian!r} needs InverseProblem(torch_forward=...)"
         )
     return jacobian
-
-
-# ---------------------------------------------------------------- the mode
-def _find_mode(
-    problem: InverseProblem,
-    z0: Array,
-    counter: dict[str, int],
-    jac_route: str,
-    optimizer: str,
-    max_iter: int,
-    tol: float,
-    max_jitter: float,
-) -> dict[str, Any]:
-    """Mode of the free-space density and the Cholesky factor of H there."""
-
-    def value_and_grad(z: Array) -> tuple[float, Array]:
-        counter["n"] += 1
-        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-            lp, g, bad = log_density_and_grad(problem, z[None])
-        return (-np.inf, np.zeros_like(z)) if bad[0] else (float(lp[0]), g[0])
-
-    lp, g = value_and_grad(z0)
-    if not np.isfinite(lp):
-        raise NonFiniteForwardError(
-            "laplace: the log density is not finite at init; pass init= inside the "
-            "region where the forward is finite"
-        )
-    z = z0
-    if optimizer == "lbfgs":
-
-        def f(zz: Array) -> tuple[float, Array]:
-            val, grad = value_and_grad(zz)
-            return (
-                (np.inf, np.zeros_like(zz)) if not np.isfinite(val) else (-val, -grad)
-            )
-
-        state = {"f": -lp}
-
-        def hand_over(intermediate_result: optimize.OptimizeResult) -> None:
-            # Gauss-Newton converges fast from here: stop once an iteration
-            # gains less than _HANDOVER_GAIN nats.
-            gain = state["f"] - float(intermediate_result.fun)
-            state["f"] = float(intermediate_result.fun)
-            if gain < _HANDOVER_GAIN:
-                raise StopIteration
-
-        res = optimize.minimize(
-            f,
-            z0,
-            jac=True,
-            method="L-BFGS-B",
-            callback=hand_over,
-            options={"maxiter": int(max_iter), "gtol": 1e-8, "ftol": 1e-15},
-        )
-        if np.isfinite(res.fun) and -res.fun >= lp:
-            # L-BFGS-B's result carries the gradient at its final point.
-            z = np.asarray(res.x, dtype=float)
-            lp, g = -float(res.fun), -np.asarray(res.jac, dtype=float)
-
-    converged, decrement, it = False, np.inf, 0
-    jac_x, stale = None, True
-    for it in range(1, max_iter + 1):  # noqa: B007 (it is reported)
-        jac_x, stale = _jacobian(problem, z, jac_route, counter), False
-        hess = gauss_newton_hessian(problem, z, jac_x, g)
-        # Away from the mode the transform term can make H indefinite: the step
-        # only needs some positive definite model, so allow any jitter here.
-        chol, _ = _cholesky(hess, 1e6, warn=False)
-        step = _chol_solve(chol, g)
-        decrement = float(g @ step)
-        if decrement <= tol:
-            converged = True
-            # A last Newton step, at most sqrt(tol) sds long, costs one forward row
-            # and one gradient; J is not refreshed for it. Its gain (at most tol / 2)
-            # can be below the round-off of lp, so only a loss beyond tol refuses it.
-            cand = z + step
-            if _log_density_batched(problem, cand[None], 1, counter)[0] >= lp - tol:
-                z = cand
-                lp, g = value_and_grad(z)
-                decrement = float(g @ _chol_solve(chol, g))
-            break
-        cand = z + _damped_steps(hess, g, step)
-        lp_c = _log_density_batched(problem, cand, cand.shape[0], counter)
-        best = int(np.argmax(lp_c))
-        if not lp_c[best] > lp:
-            break  # no step up: round-off level, or stuck (reported by converged)
-        z, stale = cand[best], True
-        lp, g = value_and_grad(z)
-    if stale:
-        jac_x = _jacobian(problem, z, jac_route, counter)
-    assert jac_x is not None
-    hess = gauss_newton_hessian(problem, z, jac_x, g)
-    chol, jitter = _cholesky(hess, max_jitter, warn=True)
-    if not converged:
-        decrement = float(g @ _chol_solve(chol, g))
-        converged = decrement <= tol
-    return {
-        "z": z,
-        "chol": chol,
-        "jitter": jitter,
-        "n_iterations": it,
-        "converged": bool(converged),
-        "decrement": decrement,
-    }
-
-
-def _damped_steps(hess: Array, g: Array, newton: Array) -> Array:
-    """Levenberg-Marquardt steps ``(H + mu I)^{-1} g`` for the damping ladder."""
-    scale = max(float(np.mean(np.abs(np.diag(hess)))), 1e-300)
-    steps = [newton]
-    eye = np.eye(hess.shape[0])
-    for mu in _DAMPING[1:]:
-        try:
-            c = np.linalg.cholesky(hess + mu * scale * eye)
-        except np.linalg.LinAlgError:
-            continue
-        steps.append(_chol_solve(c, g))
-    return np.asarray(steps)
-
-
-def _chol_solve(chol: Array, b: Array) -> Array:
-    return solve_triangular(
-        chol, solve_triangular(chol, b, lower=True), lower=True, trans="T"
-    )
-
-
-def _cholesky(hess: Array, max_jitter: float, *, warn: bool) -> tuple[Array, float]:
-    """Cholesky factor of ``hess``, adding diagonal jitter up to ``max_jitter``."""
-    try:
-        return np.linalg.cholesky(hess), 0.0
-    except np.linalg.LinAlgError:
-        pass
-    scale = max(float(np.mean(np.abs(np.diag(hess)))), 1e-300)
-    eye = np.eye(hess.shape[0])
-    tau = 1e-12
-    while tau <= max_jitter * (1 + 1e-9):
-        try:
-            chol = np.linalg.cholesky(hess + tau * scale * eye)
-        except np.linalg.LinAlgError:
-            tau *= 10
-            continue
-        if warn:
-            warnings.warn(
-                f"laplace: the Gauss-Newton Hessian is not positive definite at the "
-                f"mode; added {tau:.0e} * mean(diag H) to its diagonal",
-                InferenceWarning,
-                stacklevel=4,
-            )
-        return chol, tau
-    eig = float(np.linalg.eigvalsh(0.5 * (hess + hess.T))[0])
-    raise ValueError(
-        "laplace: the Gauss-Newton Hessian is not positive definite (smallest "
-        f"eigenvalue {eig:.3g}, mean diagonal {scale:.3g}) even with a relative "
-        f"jitter of max_jitter={max_jitter:g}: the point found is not a maximum, or "
-        "the posterior is flat in some direction; raise max_jitter, pass another "
-        "init=, or use a sampler"
-    )
-
-
-# -------------------------------------------------------------- the Hessian
-def gauss_newton_hessian(
-    problem: InverseProblem, z: npt.ArrayLike, jac_x: npt.ArrayLike, grad: npt.ArrayLike
-) -> Array:
-    """Gauss-Newton Hessian of ``-log p(z | d)`` in free space (module docstring).
-
-    Parameters
-    ----------
-    problem : InverseProblem
-    z : array, shape (n_params,)
-        Free-space point.
-    jac_x : array, shape (n_obs, n_params)
-        Jacobian of the forward at ``x = to_bounded(z)``, in the bounded space.
-    grad : array, shape (n_params,)
-        Gradient of the free-space log density at ``z`` (for the transform's
-        curvature; zero at the mode).
-
-    Returns
-    -------
-    array, shape (n_params, n_params)
-        Symmetric; positive semi-definite at the mode.
-    """
-    z = np.asarray(z, dtype=float)
-    jac_x = np.asarray(jac_x, dtype=float)
-    grad = np.asarray(grad, dtype=float)
-    t1, dlogj, ratio, d2logj = _transform_terms(problem, z)
-    jw = problem.whiten(jac_x.T).T * t1  # L^{-1} J_x D
-    hess = jw.T @ jw
-    if problem._mean is not None:
-        if problem._prior_chol is None:
-            prec = np.diag(1.0 / problem._prior_sd**2)
-        else:
-            inv_l = solve_triangular(
-                problem._prior_chol, np.eye(problem.n_params), lower=True
-            )
-            prec = inv_l.T @ inv_l
-        hess += t1[:, None] * prec * t1[None, :]
-    if problem.log_penalty is not None:
-        hess -= t1[:, None] * _penalty_hessian(problem, problem.to_bounded(z)) * t1
-    hess += np.diag(ratio * (dlogj - grad) - d2logj)
-    return 0.5 * (hess + hess.T)
-
-
-def _transform_terms(
-    problem: InverseProblem, z: Array
-) -> tuple[Array, Array, Array, Array]:
-    """``T'``, ``d log J/dz``, ``T''/T'`` and ``d² log J/dz²`` per coordinate."""
-    lo, hi, k = problem._lo, problem._hi, problem._kind
-    t1 = np.ones_like(z)
-    dlogj = np.zeros_like(z)
-    ratio = np.zeros_like(z)
-    d2logj = np.zeros_like(z)
-    m = k == _TWO_SIDED
-    if np.any(m):
-        s = _sigmoid(z[m])
-        t1[m] = (hi[m] - lo[m]) * s * (1.0 - s)
-        dlogj[m] = ratio[m] = 1.0 - 2.0 * s
-        d2logj[m] = -2.0 * s * (1.0 - s)
-    with np.errstate(over="ignore"):
-        m = k == _LOWER
-        t1[m] = np.exp(z[m])
-        dlogj[m] = ratio[m] = 1.0
-        m = k == _UPPER
-        t1[m] = np.exp(-z[m])
-        dlogj[m] = ratio[m] = -1.0
-    return t1, dlogj, ratio, d2logj
-
-
-def _penalty_hessian(problem: InverseProblem, x: Array) -> Array:
-    """Hessian of ``log_penalty`` at ``x`` by torch autograd (the penalty alone)."""
-    import torch
-
-    assert problem.log_penalty is not None
-    penalty = problem.log_penalty
-
-    def pen(xx: Any) -> Any:
-        out = penalty(xx[None])
-        if not isinstance(out, torch.Tensor):
-            raise TypeError(
-                "log_penalty must return a torch tensor when called with one (its "
-                "Hessian comes from torch autograd)"
-            )
-        return out.sum()
-
-    xt = torch.as_tensor(x, dtype=torch.float64)
-    return np.asarray(torch.autograd.functional.hessian(pen, xt).numpy(), dtype=float)
-
-
-# -------------------------------------------------------------- Jacobians
-def _jacobian(
-    problem: InverseProblem, z: Array, route: str, counter: dict[str, int]
-) -> Array:
-    """``dF/dx`` at ``x = to_bounded(z)``, shape (n_obs, n_params), one batched call."""
-    x = problem.to_bounded(z)
-    p, m = problem.n_params, problem.n_obs
-    if route == "vjp":
-        assert problem.forward_vjp is not None
-        y, vjp = problem.forward_vjp(np.tile(x, (m, 1)))
-        jac = np.asarray(vjp(np.eye(m)), dtype=float)
-        counter["n"] += m
-        y = np.asarray(y, dtype=float)
-    else:
-        import torch
-
-        assert problem.torch_forward is not None
-        fwd: Callable[[Any], Any] = problem.torch_forward
-        xt = torch.as_tensor(x, dtype=torch.float64)
-        if route == "jacfwd":
-            # Forward mode: row i of the batch carries the tangent e_i.
-            batch = xt.expand(p, p).clone()
-            tangents = torch.eye(p, dtype=torch.float64)
-            out = torch.func.jvp(fwd, (batch,), (tangents,))
-            yt, jt = out[0], out[1]
-            jac = jt.detach().numpy().T
-            counter["n"] += p
-        else:
-            batch = xt.expand(m, p).clone().requires_grad_(True)
-            yt = fwd(batch)
-            (jt,) = torch.autograd.grad(yt, batch, torch.eye(m, dtype=torch.float64))
-            jac = jt.detach().numpy()
-            counter["n"] += m
-        y = yt.detach().numpy()
-    if jac.shape != (m, p):
-        raise ValueError(f"the Jacobian has shape {jac.shape}; expected ({m}, {p})")
-    if not (np.all(np.isfinite(y)) and np.all(np.isfinite(jac))):
-        raise NonFiniteForwardError(
-            "laplace: the forward or its Jacobian is not finite at the current point "
-            "of the mode search"
-        )
-    return np.asarray(jac, dtype=float)
-
-
-# ------------------------------------------------------------ proposals
-def _sample_proposal(
-    rng: np.random.Generator, n: int, p: int, defensive: float, df: float
-) -> tuple[Array, Array]:
-    """Whitened draws ``u`` of ``(1 - b) N(0, I) + b t_df(0, I)`` and ``log q(u)``."""
-    from scipy.special import gammaln, logsumexp
-
-    eps = rng.standard_normal((n, p))
-    is_t = rng.random(n) < defensive
-    radius = np.ones(n)
-    radius[is_t] = np.sqrt(df / rng.chisquare(df, int(is_t.sum())))
-    u = eps * radius[:, None]
-    u2 = np.sum(u**2, axis=1)
-    log_n = -0.5 * p * np.log(2 * np.pi) - 0.5 * u2
-    log_t = (
-        gammaln(0.5 * (df + p))
-        - gammaln(0.5 * df)
-        - 0.5 * p * np.log(df * np.pi)
-        - 0.5 * (df + p) * np.log1p(u2 / df)
-    )
-    if defensive == 0:
-        return u, log_n
-    if defensive == 1:
-        return u, log_t
-    parts = np.stack([np.log1p(-defensive) + log_n, np.log(defensive) + log_t])
-    return u, logsumexp(parts, axis=0)
-
-
-def _log_density_batched(
-    problem: InverseProblem, z: Array, batch_size: int, counter: dict[str, int]
-) -> Array:
-    """Free-space log densities, one forward call per ``batch_size`` rows."""
-    out = np.empty(z.shape[0])
-    for a in range(0, z.shape[0], batch_size):
-        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-            out[a : a + batch_size] = problem.log_density_free(z[a : a + batch_size])
-        counter["n"] += min(batch_size, z.shape[0] - a)
-    return np.where(np.isfinite(out), out, -np.inf)
-
-
-def _psis(log_w: Array, ok: npt.NDArray[np.bool_]) -> dict[str, Any]:
-    """PSIS of the finite log ratios: k-hat, threshold, smoothed weights, ESS."""
-    import arviz as az
-
-    lw = log_w[ok] - np.max(log_w[ok])
-    if np.ptp(lw) < 1e-9:
-        # Equal ratios (q is the posterior up to round-off): there is no tail to fit,
-        # and the Pareto fit of round-off is meaningless.
-        lw_s, khat = lw, -np.inf
-    else:
-        with warnings.catch_warnings():
-            # arviz warns itself when k-hat is large; laplace's warning says more.
-            warnings.simplefilter("ignore", UserWarning)
-            warnings.simplefilter("ignore", RuntimeWarning)
-            lw_s, khat = az.psislw(lw, reff=1.0)
-    w_ok = np.exp(lw_s - np.max(lw_s))
-    w_ok /= w_ok.sum()
-    weights = np.zeros(log_w.shape[0])
-    weights[ok] = w_ok
-    n_ok = int(ok.sum())
-    return {
-        "khat": float(khat),
-        "khat_threshold": float(min(0.7, 1.0 - 1.0 / np.log10(n_ok))),
-        "weights": weights,
-        "ess": float(1.0 / np.sum(w_ok**2)),
-    }
-
-
-def _imh(
-    z: Array,
-    lp: Array,
-    log_w: Array,
-    weights: Array,
-    n_chains: int,
-    rng: np.random.Generator,
-) -> tuple[Array, Array, Array]:
-    """Independence Metropolis-Hastings over the proposals, chains in lock-step.
-
-    Chain ``c`` proposes rows ``c * m .. (c + 1) * m - 1`` in turn; it starts from a
-    PSIS-weighted draw of the pool, so it begins close to stationarity.
-    """
-    n, p = z.shape
-    m = n // n_chains
-    prop = z.reshape(n_chains, m, p)
-    prop_lw = log_w.reshape(n_chains, m)
-    prop_lp = lp.reshape(n_chains, m)
-    start = rng.choice(n, size=n_chains, p=weights)
-    cur, cur_lw, cur_lp = z[start].copy(), log_w[start].copy(), lp[start].copy()
-    out = np.empty((n_chains, m, p))
-    out_lp = np.empty((n_chains, m))
-    out_acc = np.empty((n_chains, m))
-    u = rng.random((n_chains, m))
-    for t in range(m):
-        with np.errstate(over="ignore", invalid="ignore"):
-            acc = np.where(
-                np.isfinite(prop_lw[:, t]),
-                np.minimum(1.0, np.exp(prop_lw[:, t] - cur_lw)),
-                0.0,
-            )
-        move = u[:, t] < acc
-        cur = np.where(move[:, None], prop[:, t], cur)
-        cur_lw = np.where(move, prop_lw[:, t], cur_lw)
-        cur_lp = np.where(move, prop_lp[:, t], cur_lp)
-        out[:, t], out_lp[:, t], out_acc[:, t] = cur, cur_lp, acc
-    return out, out_lp, out_acc

@@ -291,17 +291,17 @@ def test_bad_settings_are_named() -> None:
 
 def test_hessian_jitter_fallback_and_clear_error() -> None:
     """Singular H: small diagonal jitter with a warning; indefinite H: a clear error."""
-    from inference.laplace import _cholesky
+    from inference.gauss_newton import cholesky
 
     singular = np.array([[1.0, 1.0], [1.0, 1.0]])
     with pytest.warns(InferenceWarning, match="not positive definite"):
-        chol, jitter = _cholesky(singular, 1e-6, warn=True)
+        chol, jitter = cholesky(singular, 1e-6, warn=True)
     assert 0 < jitter <= 1e-6
     np.testing.assert_allclose(chol @ chol.T, singular, atol=1e-5)
     with pytest.raises(ValueError, match=r"not positive definite.*max_jitter"):
-        _cholesky(np.diag([1.0, -0.5]), 1e-6, warn=True)
+        cholesky(np.diag([1.0, -0.5]), 1e-6, warn=True)
     with pytest.raises(ValueError, match="not positive definite"):
-        _cholesky(singular, 0.0, warn=True)
+        cholesky(singular, 0.0, warn=True)
 
 
 def test_same_seed_same_numbers() -> None:
