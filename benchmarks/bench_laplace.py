@@ -9,8 +9,8 @@ gate) planning 96 steps of 15 min with blocking 4, i.e. 24 block controls in
 [0, 1.5], through ``ControlProblem.to_inverse_problem()`` (numpy adjoint
 ``forward_vjp`` when the model has a lean predictor). Printed:
 
-- wall time of ``laplace`` with each correction (target: at most 1 s), cold (mode
-  search from the box centre) and warm (started at the mode, the floor a receding
+- CPU and wall time of ``laplace`` with each correction (target: at most 1 s), cold
+  (mode search from the box centre) and warm (started at the mode, the floor a receding
   horizon's warm start approaches), with forward evaluations, k-hat, the ESS of
   the importance weights and the IMH acceptance rate;
 - one Jacobian at the mode by each route (numpy vjp, torch forward and reverse mode);
@@ -66,8 +66,12 @@ def main(argv: list[str] | None = None) -> None:
     )
     ip.log_density_free(ip.initial_free()[None])  # first-call costs out of the timings
 
-    print("\n| run | wall s | mode s | evals | GN iters | k-hat | ESS(w) | accept |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    print(
+        "\n| run | CPU s | wall s | mode s | evals | GN iters | k-hat | ESS(w) "
+        "| accept |"
+    )
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    cpu: dict[str, float] = {}
     posts: dict[str, Any] = {}
     for name, kw in [
         ("imh, cold", {"correction": "imh", "seed": 0}),
@@ -75,25 +79,31 @@ def main(argv: list[str] | None = None) -> None:
         ("importance, cold", {"correction": "importance", "seed": 2}),
         ("none (Gaussian), cold", {"correction": None, "seed": 3}),
     ]:
-        post = laplace(ip, n_draws=1000, **kw)
-        posts[name] = post
+        c0 = time.process_time()
+        posts[name] = laplace(ip, n_draws=1000, **kw)
+        cpu[name] = time.process_time() - c0
     z_mode = posts["imh, cold"].map
+    c0 = time.process_time()
     posts["imh, warm (init at mode)"] = laplace(
         ip, n_draws=1000, seed=4, init=z_mode, correction="imh"
     )
+    cpu["imh, warm (init at mode)"] = time.process_time() - c0
     for name, post in posts.items():
         i = post.info
         acc = f"{i['acceptance_rate']:.3f}" if "acceptance_rate" in i else "-"
         print(
-            f"| {name} | {post.wall_time_s:.2f} | {i['mode_wall_time_s']:.2f} | "
+            f"| {name} | {cpu[name]:.2f} | {post.wall_time_s:.2f} | "
+            f"{i['mode_wall_time_s']:.2f} | "
             f"{post.n_forward_evals} | {i['n_iterations']} | {i['khat']:.2f} | "
             f"{i['ess_weights']:.1f} | {acc} |"
         )
     if args.gauss_newton:
+        c0 = time.process_time()
         post = laplace(ip, n_draws=1000, seed=0, optimizer="gauss_newton")
         i = post.info
         print(
-            f"| imh, cold, optimizer=gauss_newton | {post.wall_time_s:.2f} | "
+            f"| imh, cold, optimizer=gauss_newton | {time.process_time() - c0:.2f} | "
+            f"{post.wall_time_s:.2f} | "
             f"{i['mode_wall_time_s']:.2f} | {post.n_forward_evals} | "
             f"{i['n_iterations']} | {i['khat']:.2f} | {i['ess_weights']:.1f} | "
             f"{i['acceptance_rate']:.3f} |"
@@ -101,17 +111,27 @@ def main(argv: list[str] | None = None) -> None:
 
     z_star = posts["imh, cold"].info["mode_free"]
     print("\nOne Jacobian (288 x 24) at the mode:")
-    routes = ["jacfwd", "jacrev"] + (["vjp"] if ip.forward_vjp is not None else [])
+    routes = (["vjp"] if ip.forward_vjp is not None else []) + ["jacfwd", "jacrev"]
     jacs = {}
     for route in routes:
-        jacobian(ip, z_star, route, {"n": 0})  # warm-up (torch.func first call)
-        t = time.perf_counter()
+        try:
+            jacobian(ip, z_star, route, {"n": 0})  # warm-up (torch.func first call)
+        except RuntimeError as err:
+            # A numpy-only gate (tree models) cannot carry torch.func's dual tensors.
+            print(f"  {route:7s} not available for this model ({err})")
+            continue
+        t, cpu = time.perf_counter(), time.process_time()
         jacs[route] = jacobian(ip, z_star, route, {"n": 0})
-        print(f"  {route:7s} {time.perf_counter() - t:6.3f} s")
-    base = jacs[routes[0]]
-    for route in routes[1:]:
-        err = np.max(np.abs(jacs[route] - base)) / np.max(np.abs(base))
-        print(f"  max relative difference {route} vs {routes[0]}: {err:.1e}")
+        print(
+            f"  {route:7s} {time.perf_counter() - t:6.3f} s wall, "
+            f"{time.process_time() - cpu:6.3f} s CPU"
+        )
+    done = list(jacs)
+    for route in done[1:]:
+        err = np.max(np.abs(jacs[route] - jacs[done[0]])) / np.max(
+            np.abs(jacs[done[0]])
+        )
+        print(f"  max relative difference {route} vs {done[0]}: {err:.1e}")
 
     n_chains, n_each = (16, 100) if args.quick else (32, 200)
     t = time.perf_counter()

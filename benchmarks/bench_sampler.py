@@ -13,11 +13,10 @@ fewer draws, ``--part a`` or ``--part b`` for one half).
     ``g @ G``).
 (b) The 24 h control problem on the default closed-loop model (96 steps of 15
     min, blocking 4, so 24 block controls; built as ``bench_control`` does):
-    wall time until every control has rank-normalised R-hat < 1.01 and bulk ESS
-    >= 400 (target <= 10 s), for 16, 32 and 64 chains and 100 warm-up
-    iterations. The draws of one long run are checked on growing prefixes; a
-    prefix's time is the start and warm-up time plus the sampling time in
-    proportion to its leapfrog steps. Each gradient path the problem provides
+    CPU and wall time until every control has rank-normalised R-hat < 1.01 and
+    bulk ESS >= 400 (target <= 10 s), for 16, 32 and 64 chains and 100 warm-up
+    iterations: each run ends by ``chees``'s stop rule (checked every 10 kept
+    draws, the checks' cost included). Each gradient path the problem provides
     is timed per call (torch autograd; the numpy adjoint ``forward_vjp`` when
     ``ControlProblem`` has one); the sampler runs on the faster one and the
     other's time is estimated from the same number of gradient calls.
@@ -119,22 +118,6 @@ def _control_problem() -> InverseProblem:
     return cp.to_inverse_problem()
 
 
-def time_to_converge(
-    post: Posterior, rhat: float = 1.01, min_ess: float = 400.0, every: int = 10
-) -> tuple[float | None, int | None]:
-    """Seconds (and draws per chain) until max R-hat < ``rhat`` and min ESS >=
-    ``min_ess``, checked on prefixes of ``every`` draws; (None, None) if never."""
-    steps = post.sample_stats["n_steps"][0]
-    t_warm = post.info["warmup_wall_time_s"]
-    t_sample = post.wall_time_s - t_warm
-    frac = np.cumsum(steps) / steps.sum()
-    for k in range(every, post.n_draws + 1, every):
-        d = mcmc_diagnostics(post.draws[:, :k])
-        if np.max(d["r_hat"]) < rhat and np.min(d["ess_bulk"]) >= min_ess:
-            return t_warm + t_sample * float(frac[k - 1]), k
-    return None, None
-
-
 def part_b(quick: bool) -> None:
     t0 = time.perf_counter()
     pb = _control_problem()
@@ -149,48 +132,57 @@ def part_b(quick: bool) -> None:
         print("ControlProblem gives no forward_vjp here: torch path only\n")
     chains = (16, 32, 64)
     per_call: dict[tuple[str, int], float] = {}
+    per_cpu: dict[tuple[str, int], float] = {}
     for name, p in routes.items():
         for c in chains:
             z = p.to_free(p.sample_prior(c, np.random.default_rng(0)))
             log_density_and_grad(p, z)
-            t = time.perf_counter()
+            t, cpu = time.perf_counter(), time.process_time()
             for _ in range(3):
                 log_density_and_grad(p, z)
             per_call[name, c] = (time.perf_counter() - t) / 3
-        ms = ", ".join(f"{c} chains {per_call[name, c] * 1e3:.1f} ms" for c in chains)
-        print(f"one gradient call, {name}: {ms}")
+            per_cpu[name, c] = (time.process_time() - cpu) / 3
+        ms = ", ".join(
+            f"{c} chains {per_call[name, c] * 1e3:.1f} ms "
+            f"(CPU {per_cpu[name, c] * 1e3:.1f})"
+            for c in chains
+        )
+        print(f"one gradient call, {name}, wall: {ms}")
     print(
-        "\n| gradient | chains | warm-up | draws run | s to R-hat < 1.01 & ESS >= 400 "
-        "| draws needed | gradient calls to then | total wall s | step size | T | "
+        "\n| gradient | chains | warm-up | draws kept | CPU s | wall s "
+        "| max R-hat | min bulk ESS | gradient calls | step size | T | "
         "leapfrog / iter |"
     )
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
-    # Sampling runs on the fastest path; a slower path's time to the target is
-    # estimated as the same gradient calls at its measured cost per call (a
-    # torch run of these lengths takes many minutes on 2 cores).
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    # Sampling runs on the fastest path with the stop rule (R-hat < 1.01 and
+    # ESS >= 400, checked every 10 kept draws); a slower path's time is estimated
+    # as the same gradient calls at its measured cost per call.
     name, p = next(iter(routes.items()))
-    n_draws = {16: 300, 32: 200, 64: 150}
+    n_max = 600
     for c in chains[:1] if quick else chains:
-        post = chees(p, n_chains=c, n_draws=n_draws[c], n_warmup=100, seed=0)
-        secs, k = time_to_converge(post)
-        warm_calls = int(post.iterations["n_steps"].sum())
-        calls = warm_calls + int(post.sample_stats["n_steps"][0, : k or 0].sum())
+        t, cpu = time.perf_counter(), time.process_time()
+        post = chees(p, n_chains=c, n_draws=n_max, n_warmup=100, seed=0, stop_rhat=1.01)
+        cpu, wall = time.process_time() - cpu, time.perf_counter() - t
+        d = mcmc_diagnostics(post.draws)
+        calls = int(post.iterations["n_steps"].sum()) + int(
+            post.sample_stats["n_steps"][0].sum()
+        )
         i = post.info
+        kept = post.n_draws if i["stopped_early"] else f"{n_max} (not reached)"
         print(
-            f"| {name} | {c} | 100 | {post.n_draws} | "
-            f"{'not reached' if secs is None else f'{secs:.1f}'} | {k or '-'} | "
-            f"{calls} | {post.wall_time_s:.1f} | {i['step_size']:.3f} | "
-            f"{i['trajectory_length']:.2f} | "
+            f"| {name} | {c} | 100 | {kept} | {cpu:.1f} | {wall:.1f} | "
+            f"{np.max(d['r_hat']):.4f} | {np.min(d['ess_bulk']):.0f} | {calls} | "
+            f"{i['step_size']:.3f} | {i['trajectory_length']:.2f} | "
             f"{post.sample_stats['n_steps'][0].mean():.1f} |",
             flush=True,
         )
         for other in routes:
-            if other != name and secs is not None:
+            if other != name:
                 est = calls * per_call[other, c]
                 print(
                     f"| {other} (estimated: {calls} calls x "
-                    f"{per_call[other, c] * 1e3:.0f} ms) | {c} | 100 | - | "
-                    f"~{est:.0f} | {k} | {calls} | - | - | - | - |"
+                    f"{per_call[other, c] * 1e3:.0f} ms) | {c} | 100 | - | - | "
+                    f"~{est:.0f} | - | - | {calls} | - | - | - |"
                 )
 
 

@@ -18,9 +18,11 @@ import numpy.typing as npt
 from scipy import optimize
 from scipy.linalg import solve_triangular
 
+from inference.backend import sigmoid
 from inference.errors import InferenceWarning, NonFiniteForwardError
 from inference.potential import log_density_and_grad
-from inference.problem import _LOWER, _TWO_SIDED, _UPPER, InverseProblem, _sigmoid
+from inference.problem import InverseProblem
+from inference.transforms import LOWER, TWO_SIDED, UPPER
 
 Array = npt.NDArray[np.floating[Any]]
 
@@ -248,17 +250,17 @@ def _transform_terms(
     dlogj = np.zeros_like(z)
     ratio = np.zeros_like(z)
     d2logj = np.zeros_like(z)
-    m = k == _TWO_SIDED
+    m = k == TWO_SIDED
     if np.any(m):
-        s = _sigmoid(z[m])
+        s = sigmoid(z[m])
         t1[m] = (hi[m] - lo[m]) * s * (1.0 - s)
         dlogj[m] = ratio[m] = 1.0 - 2.0 * s
         d2logj[m] = -2.0 * s * (1.0 - s)
     with np.errstate(over="ignore"):
-        m = k == _LOWER
+        m = k == LOWER
         t1[m] = np.exp(z[m])
         dlogj[m] = ratio[m] = 1.0
-        m = k == _UPPER
+        m = k == UPPER
         t1[m] = np.exp(-z[m])
         dlogj[m] = ratio[m] = -1.0
     return t1, dlogj, ratio, d2logj
