@@ -57,10 +57,13 @@ class PosteriorFields(Protocol):
 
 def _per_param(draws: Array, stats: dict[str, Any]) -> dict[str, Array]:
     """Each arviz statistic ``name -> f(dataset)`` per parameter of ``draws``."""
-    ds = az.convert_to_dataset({"theta": np.asarray(draws)}, dims={"theta": ["param"]})
     with warnings.catch_warnings():
         # One chain: arviz warns that R-hat needs several; the value is still returned.
+        # Many short chains (ChEES): arviz guesses the axes are swapped; they are not.
         warnings.simplefilter("ignore", UserWarning)
+        ds = az.convert_to_dataset(
+            {"theta": np.asarray(draws)}, dims={"theta": ["param"]}
+        )
         warnings.simplefilter("ignore", RuntimeWarning)
         return {name: f(ds)["theta"].values for name, f in stats.items()}
 
@@ -123,7 +126,9 @@ def to_inference_data(post: PosteriorFields) -> az.InferenceData:
         kwargs["posterior_predictive"] = {"y": post.predictive}
     if post.observations is not None:
         kwargs["observed_data"] = {"y": np.asarray(post.observations, dtype=float)}
-    idata = az.from_dict(**kwargs)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "More chains", UserWarning)
+        idata = az.from_dict(**kwargs)
     if post.iterations:
         ds = xr.Dataset(
             {k: ("iteration", np.asarray(v)) for k, v in post.iterations.items()}
