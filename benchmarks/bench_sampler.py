@@ -25,11 +25,14 @@ Measured (2 cores shared with other jobs, load about 5, so absolute times are
 inflated; the ratios hold): (a) ChEES 64 x 500 with the numpy adjoint 4.1 s,
 relative error 0.011, sd ratios 0.985-1.020, max R-hat 1.005, 3383 bulk ESS/s
 (torch gradients: 7.2 s, 1941 ESS/s, the same draws); NUTS 4 x 250 from the MAP
-80 s, 0.028, 0.91-1.07, 1.018, 19.8 ESS/s. (b) one gradient call for 16 / 32 /
-64 chains: numpy adjoint 19 / 26 / 41 ms, torch 249 / 335 / 345 ms; time to
-max R-hat < 1.01 and min ESS >= 400: 16 chains 50 s (280 draws, 2817 gradient
-calls), 32 chains 90 s (200 draws), 64 chains not reached in 150 draws: the
-target of 10 s needs the gradient call at about 3.5 ms, or fewer calls.
+80 s, 0.028, 0.91-1.07, 1.018, 19.8 ESS/s. (b) re-measured with the stop rule
+(one thread, CPU time; wall on a shared machine): one gradient call for 16 / 32 /
+64 chains 8.2 / 10.7 / 16.9 ms CPU; to max R-hat < 1.01 and min ESS >= 400: 16
+chains 23.7 s CPU (390 draws, 2624 gradient calls), 32 chains 35.4 s (180 draws,
+3075 calls), 64 chains 70 s (170 draws, 3890 calls). The folded (tail) R-hat of
+the controls near a bound passes last; even a fixed kernel tuned on a long run,
+started at stationarity, needed 220-280 draws per chain (see inference.chees), so
+the 10 s target needs a cheaper gradient call rather than a different warm-up.
 """
 
 from __future__ import annotations
