@@ -10,8 +10,9 @@
 4. Receding-horizon CCR-MPC with LM-IES over the window, judged on the plant
    against the thermostat, the PI controller and the oracle.
 5. The first plan's full 24 h problem with the many-chain sampler (ChEES-HMC,
-   chains started at the LM-IES members) and the Laplace posterior, each set
-   beside a short pyro NUTS run (the reference) in the agreement section.
+   chains started at the LM-IES members, run until max R-hat < 1.01 and every
+   bulk ESS >= 400) and the Laplace posterior, each set beside a short pyro
+   NUTS run (the reference) in the agreement section.
 6. The report: HTML page, PNG figures, arviz NetCDF, KPIs as JSON.
 """
 
@@ -65,11 +66,13 @@ def run_demo(
     blocking: int = 4,
     members: int = 100,
     max_iter: int = 10,
-    mcmc_chains: int = 64,
-    mcmc_draws: int = 25,
-    mcmc_warmup: int = 75,
-    nuts_draws: int = 100,
+    mcmc_chains: int = 16,
+    mcmc_draws: int = 400,
+    mcmc_warmup: int = 100,
+    mcmc_stop_rhat: float | None = 1.01,
+    nuts_draws: int = 50,
     nuts_chains: int = 2,
+    nuts_max_tree_depth: int = 8,
     train_days: float = 28.0,
     calibration_days: float = 4.0,
     controllers: tuple[str, ...] = ("thermostat", "pi", "oracle", "ccr-ies"),
@@ -194,13 +197,16 @@ def run_demo(
             n_chains=mcmc_chains,
             n_draws=mcmc_draws,
             n_warmup=mcmc_warmup,
+            stop_rhat=mcmc_stop_rhat,
             init=init,
         ).posterior
         posts["chees"] = mcmc_post
         diag = mcmc_post.diagnostics()
+        kept_draws = mcmc_post.draws.shape[1]
+        stopped = " (stop rule met)" if mcmc_post.info.get("stopped_early") else ""
         log(
-            f"[5/6] ChEES-HMC {mcmc_chains} chains x {mcmc_draws} draws on the "
-            f"{problem.horizon}-step problem ({problem.n_params} blocks) in "
+            f"[5/6] ChEES-HMC {mcmc_chains} chains x {kept_draws} draws{stopped} on "
+            f"the {problem.horizon}-step problem ({problem.n_params} blocks) in "
             f"{time.perf_counter() - tic:.1f} s: max R-hat "
             f"{np.max(diag['r_hat']):.3f}, min bulk ESS {np.min(diag['ess_bulk']):.0f}"
         )
@@ -223,6 +229,7 @@ def run_demo(
             n_chains=nuts_chains,
             n_draws=nuts_draws,
             n_warmup=nuts_draws,
+            max_tree_depth=nuts_max_tree_depth,
             init=mcmc_post.draws[:nuts_chains, -1],
         ).posterior
         agr = agreement(posts, reference="nuts")
@@ -240,8 +247,11 @@ def run_demo(
         "blocking": blocking,
         "lm_ies_members": members,
         "lm_ies_max_iter": max_iter,
-        "chees": f"{mcmc_chains} chains x {mcmc_draws} draws ({mcmc_warmup} warm-up)",
-        "nuts_reference": f"{nuts_chains} chains x {nuts_draws} draws",
+        "chees": f"{mcmc_chains} chains x {mcmc_draws} draws at most "
+        f"({mcmc_warmup} warm-up, stop at R-hat < {mcmc_stop_rhat} and bulk ESS "
+        f">= 400)",
+        "nuts_reference": f"{nuts_chains} chains x {nuts_draws} draws "
+        f"(tree depth <= {nuts_max_tree_depth})",
         "model": f"BayesianCCR(gate={PLANNING_GATE!r}) (the defaults); chose "
         f"{est.structure_['chosen']}, calibration {est.calibration_['method']} "
         f"(variance factor {est.variance_scale_:.3g}, gate temperature "

@@ -994,6 +994,10 @@ CASES: dict[str, Case] = {
         ["demo", "--horizon", "0", "--out", "d"],
         ("--horizon must be an integer >= 1",),
     ),
+    "demo_stop_rhat_below_1": lambda e: (
+        ["demo", "--stop-rhat", "0.99", "--out", "d"],
+        ("--stop-rhat must be 0 (off) or in (1, 2)",),
+    ),
     "closed_loop_seed_negative": lambda e: (
         ["closed-loop", "--seed", "-1", "--out", "r"],
         ("--seed must be an integer >= 0",),

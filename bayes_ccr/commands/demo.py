@@ -34,12 +34,21 @@ def demo(
     max_iter: MaxIter = 10,
     chains: Annotated[
         int, typer.Option(help="ChEES-HMC chains on the 24 h planning step.")
-    ] = 64,
-    draws: Annotated[int, typer.Option(help="ChEES-HMC draws per chain.")] = 25,
-    warmup: Annotated[int, typer.Option(help="ChEES-HMC warm-up iterations.")] = 75,
+    ] = 16,
+    draws: Annotated[
+        int, typer.Option(help="ChEES-HMC draws per chain, at most.")
+    ] = 400,
+    warmup: Annotated[int, typer.Option(help="ChEES-HMC warm-up iterations.")] = 100,
+    stop_rhat: Annotated[
+        float,
+        typer.Option(
+            help="Stop ChEES-HMC once max R-hat is below this and every bulk ESS "
+            "is >= 400 (0: run all draws)."
+        ),
+    ] = 1.01,
     nuts_draws: Annotated[
         int, typer.Option(help="NUTS reference draws (and warm-up) per chain.")
-    ] = 100,
+    ] = 50,
     nuts_chains: Annotated[int, typer.Option(help="NUTS reference chains.")] = 2,
     seed: Annotated[int, typer.Option(help="Seed of everything.")] = 0,
     config: Config = None,
@@ -60,6 +69,8 @@ def demo(
     check_count("--chains", chains, 2)
     check_count("--draws", draws, 4)
     check_count("--warmup", warmup)
+    if not (stop_rhat == 0 or 1.0 < stop_rhat < 2.0):
+        fail(f"--stop-rhat must be 0 (off) or in (1, 2), got {stop_rhat}")
     check_count("--nuts-draws", nuts_draws, 4)
     check_count("--nuts-chains", nuts_chains)
     check_count("--seed", seed, 0)
@@ -77,6 +88,7 @@ def demo(
                 mcmc_chains=chains,
                 mcmc_draws=draws,
                 mcmc_warmup=warmup,
+                mcmc_stop_rhat=stop_rhat or None,
                 nuts_draws=nuts_draws,
                 nuts_chains=nuts_chains,
                 seed=seed,
