@@ -210,7 +210,8 @@ def chees(
         ``ε``), ``n_grad_evals``, ``n_superchains``, ``metric`` (``"dense"`` /
         ``"diag"``), ``gradient`` (``"vjp"`` / ``"torch"``), ``init``,
         ``warmup_wall_time_s``, ``stopped_early`` (the stop rule ended sampling
-        before ``n_draws``; the draws axis is then shorter). ``iterations``, per warm-up iteration:
+        before ``n_draws``; the draws axis is then shorter). ``iterations``, per
+        warm-up iteration:
         ``step_size``, ``trajectory_length``, ``harmonic_mean_accept`` and
         ``n_steps``.
     """
