@@ -233,11 +233,15 @@ def run_demo(
             init=mcmc_post.draws[:nuts_chains, -1],
         ).posterior
         agr = agreement(posts, reference="nuts")
-        worst = max(r["max_abs_smd"] for r in agr.rows)
+        smd = ", ".join(
+            f"{r['method']} {r['max_abs_smd']:.2f}"
+            for r in agr.rows
+            if r["method"] != "nuts"
+        )
         log(
             f"      NUTS reference {nuts_chains}x{nuts_draws} draws in "
-            f"{time.perf_counter() - tic:.0f} s; largest |mean difference| "
-            f"{worst:.2f} reference sds (agreement section)"
+            f"{time.perf_counter() - tic:.0f} s; largest |mean difference| in "
+            f"reference sds: {smd} (agreement section)"
         )
     config = {
         "weather": weather,
