@@ -97,6 +97,20 @@ def main() -> None:
         f"warm: {t_warm:5.2f} s, {warm.posterior.n_forward_evals} evals"
     )
 
+    # One closed-loop ChEES step: the controller's setting, warm-started from the
+    # previous step's posterior (here: the same problem's, which is the best case).
+    from experiments.closed_loop_weeks import SETTINGS
+
+    kw = SETTINGS["ccr-chees"]
+    prev = plan(prob, "chees", seed=1, init=cold.posterior, **kw).posterior
+    for s in range(3):
+        c0, t = time.process_time(), time.perf_counter()
+        prev = plan(prob, "chees", seed=2 + s, init=prev, **kw).posterior
+        print(
+            f"ChEES closed-loop step {s} ({kw}): {time.process_time() - c0:5.2f} s "
+            f"CPU, {time.perf_counter() - t:5.2f} s wall, {prev.n_forward_evals} evals"
+        )
+
     prob_n, _ = _problem(32, 4)
     t = time.perf_counter()
     nuts = plan(
