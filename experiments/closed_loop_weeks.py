@@ -28,17 +28,14 @@ import json
 import time
 from pathlib import Path
 
-#: Inverse-method settings per controller. The samplers restart each step from
-#: the previous step's posterior shifted by one step (warm start), which is what
-#: lets a short warm-up do: ChEES-HMC 32 chains x (30 warm-up + 10 kept) draws;
-#: NUTS and Nelder-Mead are the slow references (run them with --replan-every).
+from bayes_ccr.control.loop_config import _METHOD
+from bayes_ccr.control.methods import LOOP_SETTINGS
+
+#: Inverse-method settings per controller: the per-step settings every loop
+#: command uses (:data:`bayes_ccr.control.methods.LOOP_SETTINGS`).
 SETTINGS: dict[str, dict[str, int]] = {
-    "ccr-ies": {"n_members": 100, "max_iter": 10},
-    "ccr-esmda": {"n_members": 100},
-    "ccr-chees": {"n_chains": 32, "n_warmup": 30, "n_draws": 10},
-    "ccr-laplace": {"n_draws": 400},
-    "ccr-nuts": {"n_chains": 1, "n_warmup": 50, "n_draws": 50, "max_tree_depth": 6},
-    "ccr-nm": {"max_evals": 3000},
+    c: dict(LOOP_SETTINGS[_METHOD[c]])
+    for c in ("ccr-ies", "ccr-esmda", "ccr-chees", "ccr-laplace", "ccr-nuts", "ccr-nm")
 }
 
 

@@ -169,3 +169,23 @@ def test_outputs_get_the_mode_of_a_new_file(tmp_path):
     finally:
         os.umask(old)
     assert out.stat().st_mode & 0o777 == 0o644
+
+
+def test_loop_commands_and_the_experiment_share_one_per_step_setting():
+    """closed-loop, fleet and experiments.closed_loop_weeks plan each step with
+    control.methods.LOOP_SETTINGS (the README's closed-loop rows), and the
+    sampler options override it; the one-plan `control` keeps its own."""
+    from bayes_ccr.commands.fleet import _method_settings
+    from bayes_ccr.commands.planning import SAMPLER_DEFAULTS, method_settings
+    from bayes_ccr.control.methods import LOOP_SETTINGS
+    from experiments.closed_loop_weeks import SETTINGS
+
+    kw = {"members": 100, "draws": None, "chains": None, "max_iter": 10}
+    fleet = _method_settings(tuple(SETTINGS), 100, 10, None, None)
+    for controller, expected in SETTINGS.items():
+        assert fleet[controller] == expected
+    chees = method_settings("chees", per_step=True, **kw)
+    assert chees == LOOP_SETTINGS["chees"] != SAMPLER_DEFAULTS["chees"]
+    assert method_settings("chees", **kw) == SAMPLER_DEFAULTS["chees"]
+    given = method_settings("chees", per_step=True, **{**kw, "draws": 20, "chains": 8})
+    assert given == {"n_chains": 8, "n_warmup": 20, "n_draws": 20}

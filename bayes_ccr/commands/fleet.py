@@ -40,18 +40,28 @@ def _controllers(values: list[str]) -> tuple[str, ...]:
 
 
 def _method_settings(
-    controllers: tuple[str, ...], members: int, max_iter: int, draws: int, chains: int
+    controllers: tuple[str, ...],
+    members: int,
+    max_iter: int,
+    draws: int | None,
+    chains: int | None,
 ) -> dict[str, dict[str, Any]]:
     """The inverse-method keywords of each CCR controller (as ``closed-loop``)."""
-    out: dict[str, dict[str, Any]] = {}
-    for c in controllers:
-        if c in ("ccr-ies", "ccr-esmda"):
-            out[c] = {"n_members": members}
-        if c == "ccr-ies":
-            out[c]["max_iter"] = max_iter
-        if c == "ccr-nuts":
-            out[c] = {"n_draws": draws, "n_warmup": draws, "n_chains": chains}
-    return out
+    from bayes_ccr.commands.planning import method_settings
+    from bayes_ccr.control.loop_config import _METHOD
+
+    return {
+        c: method_settings(
+            _METHOD[c],
+            members=members,
+            draws=draws,
+            chains=chains,
+            max_iter=max_iter,
+            per_step=True,
+        )
+        for c in controllers
+        if c in _METHOD
+    }
 
 
 def fleet(
@@ -103,8 +113,17 @@ def fleet(
     blocking: Blocking = 4,
     members: Members = 100,
     max_iter: MaxIter = 10,
-    draws: Annotated[int, typer.Option(help="NUTS draws per chain.")] = 200,
-    chains: Annotated[int, typer.Option(help="NUTS chains.")] = 2,
+    draws: Annotated[
+        int | None,
+        typer.Option(
+            help="Draws (and warm-up) per chain of ccr-chees / ccr-nuts "
+            "(default: their per-step settings, 30 + 10 and 50 + 50)."
+        ),
+    ] = None,
+    chains: Annotated[
+        int | None,
+        typer.Option(help="Chains (ccr-chees 32, ccr-nuts 1 unless given)."),
+    ] = None,
     forecast: Forecast = "xgboost",
     expert: Annotated[
         str, typer.Option(help="Expert of each house's model (auto: by blocked CV).")

@@ -73,11 +73,14 @@ def closed_loop(
     max_iter: MaxIter = 10,
     draws: Annotated[
         int | None,
-        typer.Option(help="Draws per chain (ccr-chees, ccr-nuts; default: its own)."),
+        typer.Option(
+            help="Draws (and warm-up) per chain of ccr-chees / ccr-nuts "
+            "(default: their per-step settings, 30 + 10 and 50 + 50)."
+        ),
     ] = None,
     chains: Annotated[
         int | None,
-        typer.Option(help="Chains (ccr-chees 64, ccr-nuts 2 unless given)."),
+        typer.Option(help="Chains (ccr-chees 32, ccr-nuts 1 unless given)."),
     ] = None,
     forecast: Forecast = "xgboost",
     expert: Annotated[
@@ -147,7 +150,12 @@ def closed_loop(
 
         method = _METHOD[controller]
         settings = method_settings(
-            method, members=members, draws=draws, chains=chains, max_iter=max_iter
+            method,
+            members=members,
+            draws=draws,
+            chains=chains,
+            max_iter=max_iter,
+            per_step=True,
         )
         check_gradients(method, fitted, model)
     risk = check_risk_options(

@@ -106,19 +106,24 @@ def method_settings(
     draws: int | None,
     chains: int | None,
     max_iter: int | None = None,
+    per_step: bool = False,
 ) -> dict[str, Any]:
     """Keywords of an inverse method from the loop commands' options.
 
-    ``draws`` / ``chains`` None: the sampler's defaults (:data:`SAMPLER_DEFAULTS`;
-    a many-chain sampler wants tens of chains where NUTS runs two).
+    ``per_step``: the settings of one receding-horizon step
+    (:data:`~bayes_ccr.control.methods.LOOP_SETTINGS`, what ``closed-loop`` and
+    ``fleet`` use); otherwise those of one plan (``control``: the samplers get
+    :data:`SAMPLER_DEFAULTS`). ``draws`` / ``chains`` None keep those defaults.
     """
-    out: dict[str, Any] = {}
+    from bayes_ccr.control.methods import LOOP_SETTINGS
+
+    base = LOOP_SETTINGS if per_step else SAMPLER_DEFAULTS
+    out: dict[str, Any] = dict(base.get(method, {}))
     if method in ("lm_ies", "esmda"):
         out["n_members"] = members
     if method == "lm_ies" and max_iter is not None:
         out["max_iter"] = max_iter
     if method in SAMPLER_DEFAULTS:
-        out.update(SAMPLER_DEFAULTS[method])
         if draws is not None:
             out.update(n_draws=draws, n_warmup=draws)
         if chains is not None:

@@ -14,6 +14,7 @@ from typing import Any
 
 __all__ = [
     "GRADIENT_METHODS",
+    "LOOP_SETTINGS",
     "METHODS",
     "POINT_INIT_METHODS",
     "TORCH_METHODS",
@@ -38,6 +39,21 @@ TORCH_METHODS = {"lbfgs"}
 # Methods whose ``init`` is one point (n_params,), not members or chains.
 POINT_INIT_METHODS = {"laplace", "lbfgs", "nelder_mead"}
 GRADIENT_METHODS = TORCH_METHODS | {"chees", "laplace", "nuts"}
+
+#: Keywords of each method for one receding-horizon step: what `closed-loop`,
+#: `fleet` and `experiments.closed_loop_weeks` use unless told otherwise, and
+#: what the README's closed-loop rows were measured with. The samplers restart
+#: each step from the previous step's posterior shifted by one step (warm start),
+#: which is what lets a short warm-up do; NUTS and Nelder-Mead are the slow
+#: references (run them re-planning every few steps).
+LOOP_SETTINGS: dict[str, dict[str, int]] = {
+    "lm_ies": {"n_members": 100, "max_iter": 10},
+    "esmda": {"n_members": 100},
+    "chees": {"n_chains": 32, "n_warmup": 30, "n_draws": 10},
+    "laplace": {"n_draws": 400},
+    "nuts": {"n_chains": 1, "n_warmup": 50, "n_draws": 50, "max_tree_depth": 6},
+    "nelder_mead": {"max_evals": 3000},
+}
 
 
 def solver(method: str) -> Callable[..., Any]:
