@@ -56,6 +56,12 @@ class NumpyOps:
         return np.logaddexp(0, a)
 
     @staticmethod
+    def ndtr(a: Any) -> Any:
+        from scipy.special import ndtr
+
+        return ndtr(a)
+
+    @staticmethod
     def zeros_like(a: Any) -> Any:
         return np.zeros_like(a)
 
@@ -120,6 +126,9 @@ class TorchOps:
 
     def softplus(self, a: Any) -> Any:
         return self.torch.nn.functional.softplus(a)
+
+    def ndtr(self, a: Any) -> Any:
+        return self.torch.special.ndtr(a)
 
     def zeros_like(self, a: Any) -> Any:
         return self.torch.zeros_like(a)

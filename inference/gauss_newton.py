@@ -18,11 +18,10 @@ import numpy.typing as npt
 from scipy import optimize
 from scipy.linalg import solve_triangular
 
-from inference.backend import sigmoid
+from inference import transforms
 from inference.errors import InferenceWarning, NonFiniteForwardError
 from inference.potential import log_density_and_grad
 from inference.problem import InverseProblem
-from inference.transforms import LOWER, TWO_SIDED, UPPER
 
 Array = npt.NDArray[np.floating[Any]]
 
@@ -245,25 +244,9 @@ def _transform_terms(
     problem: InverseProblem, z: Array
 ) -> tuple[Array, Array, Array, Array]:
     """``T'``, ``d log J/dz``, ``T''/T'`` and ``d² log J/dz²`` per coordinate."""
-    lo, hi, k = problem._lo, problem._hi, problem._kind
-    t1 = np.ones_like(z)
-    dlogj = np.zeros_like(z)
-    ratio = np.zeros_like(z)
-    d2logj = np.zeros_like(z)
-    m = k == TWO_SIDED
-    if np.any(m):
-        s = sigmoid(z[m])
-        t1[m] = (hi[m] - lo[m]) * s * (1.0 - s)
-        dlogj[m] = ratio[m] = 1.0 - 2.0 * s
-        d2logj[m] = -2.0 * s * (1.0 - s)
-    with np.errstate(over="ignore"):
-        m = k == LOWER
-        t1[m] = np.exp(z[m])
-        dlogj[m] = ratio[m] = 1.0
-        m = k == UPPER
-        t1[m] = np.exp(-z[m])
-        dlogj[m] = ratio[m] = -1.0
-    return t1, dlogj, ratio, d2logj
+    return transforms.curvature(
+        z, problem._lo, problem._hi, problem._kind, problem.transform
+    )
 
 
 def _penalty_hessian(problem: InverseProblem, x: Array) -> Array:

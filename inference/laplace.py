@@ -17,7 +17,7 @@ prior's precision (zero for a uniform prior). Only the forward's own curvature
 the log-Jacobian are exact, so on a linear forward the Hessian is the exact one (and
 the approximation exact without bounds). The transform term is non-negative at the
 mode for every transform of :mod:`inference.problem` (``1 - 2s + 2s²`` for the scaled
-logit, 1 for the exponentials).
+logit, ``1 + z²`` for the probit, 1 for the exponentials).
 
 How the work is split:
 

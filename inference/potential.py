@@ -134,7 +134,9 @@ def _vjp_route(problem: InverseProblem, z: Array) -> tuple[Array, Array]:
     lp = np.where(ok, lp, -np.inf)
     if not problem.has_bounds:
         return lp, gx
-    dxdz, dlogj = transforms.derivatives(z, problem._lo, problem._hi, problem._kind)
+    dxdz, dlogj = transforms.derivatives(
+        z, problem._lo, problem._hi, problem._kind, problem.transform
+    )
     return lp + problem.log_det_jacobian(z), gx * dxdz + dlogj
 
 

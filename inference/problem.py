@@ -16,8 +16,9 @@ Priors
 Free space
 ----------
 Every method except the ensemble update itself works on unconstrained coordinates ``z``
-mapped to the bounded parameters ``x`` by a bijection per parameter (scaled logit,
-``exp`` on one side, identity; :mod:`inference.transforms`). Densities in free space
+mapped to the bounded parameters ``x`` by a bijection per parameter (scaled logit or
+probit between two bounds, by ``transform``; ``exp`` on one side; identity;
+:mod:`inference.transforms`). Densities in free space
 include the log-Jacobian ``log |dx/dz|`` so that samplers targeting
 ``exp(-potential(z))`` produce draws of the bounded-space posterior.
 
@@ -96,6 +97,12 @@ class InverseProblem:
         posterior (e.g. ``-w * energy(X)``, smoothness of controls). It is called with
         numpy arrays, and with torch tensors on the torch path, so write it with
         operations both support (``**``, ``.sum(-1)``, ``abs``, slicing).
+    transform : {"logit", "probit"}
+        The map of parameters with two finite bounds to free space:
+        ``lower + (upper - lower) * sigmoid(z)`` or ``... * Phi(z)`` (standard
+        normal CDF). The posterior over ``x`` is the same; the probit gives a
+        Gaussian instead of an exponential free-space tail where the density is
+        non-zero at a bound (:mod:`inference.transforms`).
 
     Notes
     -----
@@ -118,6 +125,7 @@ class InverseProblem:
     torch_forward: Callable[[Any], Any] | None = None
     forward_vjp: Callable[[Array], tuple[Array, Callable[[Array], Array]]] | None = None
     log_penalty: Callable[[Any], Any] | None = None
+    transform: str = "logit"
 
     # Derived, validated arrays (set in __post_init__).
     _d: Array = field(init=False, repr=False)
@@ -136,6 +144,7 @@ class InverseProblem:
     def __post_init__(self) -> None:
         set_ = functools.partial(object.__setattr__, self)
         set_("_torch_cache", {})
+        transforms.check_transform(self.transform)
         if not callable(self.forward):
             raise TypeError("forward must be callable: forward(X) -> Y")
         if self.forward_vjp is not None and not callable(self.forward_vjp):
@@ -265,25 +274,27 @@ class InverseProblem:
     def to_free(self, x: npt.ArrayLike) -> Array:
         """Map bounded-space parameters ``x`` (..., n_params) to free space."""
         x = np.asarray(x, dtype=float)
-        return transforms.to_free(x, self._lo, self._hi, self._kind)
+        return transforms.to_free(x, self._lo, self._hi, self._kind, self.transform)
 
     def to_bounded(self, z: npt.ArrayLike) -> Array:
         """Map free-space ``z`` (..., n_params) to the bounded space.
 
         Results are clipped to the closed box, so floating-point saturation of the
-        sigmoid can reach a bound but never cross it.
+        sigmoid or ``Phi`` can reach a bound but never cross it.
         """
         z = np.asarray(z, dtype=float)
         if not self.has_bounds:
             return z.copy()
         with np.errstate(over="ignore"):
-            x = transforms.to_bounded(z, self._consts, NUMPY)
+            x = transforms.to_bounded(z, self._consts, NUMPY, self.transform)
         return np.clip(x, self._lo, self._hi)
 
     def log_det_jacobian(self, z: npt.ArrayLike) -> Array:
         """``sum_i log |dx_i / dz_i|`` for free-space ``z`` (..., n_params) -> (...)."""
         z = np.asarray(z, dtype=float)
-        return np.asarray(transforms.log_det_jacobian(z, self._consts, NUMPY))
+        return np.asarray(
+            transforms.log_det_jacobian(z, self._consts, NUMPY, self.transform)
+        )
 
     # ---------------------------------------------------------------- numpy
     def evaluate(self, x: npt.ArrayLike) -> Array:
@@ -357,7 +368,7 @@ class InverseProblem:
     def torch_to_bounded(self, z: Any) -> Any:
         """Differentiable free -> bounded map for a torch tensor (..., n_params)."""
         xp = torch_ops(z)
-        return transforms.to_bounded(z, self._in(xp), xp)
+        return transforms.to_bounded(z, self._in(xp), xp, self.transform)
 
     def torch_log_density_free(self, z: Any, *, jacobian: bool = True) -> Any:
         """Torch log posterior in free space, with Jacobian; (..., n_params) -> (...).
@@ -375,7 +386,7 @@ class InverseProblem:
         c = self._in(xp)
         batch = z.reshape(-1, self.n_params)
         bounded = self.has_bounds
-        x = transforms.to_bounded(batch, c, xp) if bounded else batch
+        x = transforms.to_bounded(batch, c, xp, self.transform) if bounded else batch
         y = self.torch_forward(x)
         if not isinstance(y, torch.Tensor) or y.shape != (batch.shape[0], self.n_obs):
             shape = getattr(y, "shape", type(y))
@@ -389,7 +400,7 @@ class InverseProblem:
         if self.log_penalty is not None:
             lp = lp + self._log_penalty(x, batch.shape[0], xp)
         if bounded and jacobian:
-            lp = lp + transforms.log_det_jacobian(batch, c, xp)
+            lp = lp + transforms.log_det_jacobian(batch, c, xp, self.transform)
         return lp.reshape(z.shape[:-1])
 
     # --------------------------------------------------------------- random

@@ -130,6 +130,39 @@ def test_bounded_banana() -> None:
     assert np.mean((frac_neg > 0) & (frac_neg < 1)) > 0.5
 
 
+def _against_a_bound(transform: str) -> tuple[InverseProblem, np.ndarray, np.ndarray]:
+    """Uniform prior on [0, 1]^2, identity forward: the posterior is a product of
+    normals truncated to the box, with density far from zero at the bounds (most
+    mass within 0.2 of 0 for the first parameter, half beyond 1 cut off for the
+    second), the case where the two transforms shape free space differently."""
+    m, s = np.array([0.05, 0.9]), np.array([0.2, 0.3])
+    pb = InverseProblem(
+        forward=lambda x: x.copy(),
+        observations=m,
+        noise_std=s,
+        lower=[0.0, 0.0],
+        upper=[1.0, 1.0],
+        forward_vjp=lambda x: (x.copy(), lambda c: c),
+        transform=transform,
+    )
+    exact = stats.truncnorm((0.0 - m) / s, (1.0 - m) / s, loc=m, scale=s)
+    return pb, exact.mean(), exact.std()
+
+
+@pytest.mark.parametrize("transform", ["logit", "probit"])
+def test_logit_and_probit_target_the_same_posterior(transform: str) -> None:
+    """The probit is another parametrisation of the same posterior over ``x``:
+    both give the exact truncated-normal moments; the shrunk draws fail."""
+    pb, mean, sd = _against_a_bound(transform)
+    seed = seeded(3 if transform == "logit" else 4)
+    post = chees(pb, n_chains=32, n_draws=200, n_warmup=150, seed=seed)
+    check = moment_check(post.draws, mean, sd)
+    assert check.ess_bulk.min() > 300
+    assert check.ok, f"worst |z| {check.worst:.2f} > {check.z_crit:.2f}"
+    assert not moment_check(_shrunk(post.draws), mean, sd).ok
+    assert np.all((post.draws >= 0.0) & (post.draws <= 1.0))
+
+
 def test_nan_region_is_rejected_by_index_and_counted() -> None:
     """Where the forward is NaN the density is zero: the posterior is truncated."""
 

@@ -79,7 +79,7 @@ def test_imh_on_linear_gaussian_accepts_almost_everything() -> None:
 
 
 # --------------------------------------------------------------- bounded
-def bounded_linear(with_vjp: bool = True) -> InverseProblem:
+def bounded_linear(with_vjp: bool = True, transform: str = "logit") -> InverseProblem:
     """Linear forward with every kind of bound, full prior and noise covariances and
     a quadratic penalty: the Gauss-Newton Hessian is the exact one here."""
     rng = np.random.default_rng(5)
@@ -104,6 +104,7 @@ def bounded_linear(with_vjp: bool = True) -> InverseProblem:
         torch_forward=lambda x: x @ gt.T,
         forward_vjp=forward_vjp if with_vjp else None,
         log_penalty=lambda x: -0.3 * (x[..., 0] - x[..., 3]) ** 2,
+        transform=transform,
     )
 
 
@@ -118,9 +119,14 @@ def _numerical_hessian(problem: InverseProblem, z: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.filterwarnings("ignore::inference.errors.InferenceWarning")
-@pytest.mark.parametrize("jacobian", ["vjp", "jacfwd", "jacrev"])
-def test_bounded_hessian_is_exact_at_the_free_space_mode(jacobian: str) -> None:
-    pb = bounded_linear()
+@pytest.mark.parametrize(
+    ("jacobian", "transform"),
+    [("vjp", "logit"), ("jacfwd", "logit"), ("jacrev", "logit"), ("vjp", "probit")],
+)
+def test_bounded_hessian_is_exact_at_the_free_space_mode(
+    jacobian: str, transform: str
+) -> None:
+    pb = bounded_linear(transform=transform)
     post = laplace(
         pb, n_draws=1000, seed=seeded(2), correction=None, jacobian=jacobian, tol=1e-20
     )

@@ -75,6 +75,15 @@ def _cases() -> dict[str, InverseProblem]:
             ban, prior_mean=None, prior_std=None, lower=[-3.0, -1.0], upper=[3.0, 2.0]
         ),
         "tanh, all bound kinds": _tanh_problem(),
+        "tanh, all bound kinds, probit": _tanh_problem(transform="probit"),
+        "banana, uniform box prior, probit": dataclasses.replace(
+            ban,
+            prior_mean=None,
+            prior_std=None,
+            lower=[-3.0, -1.0],
+            upper=[3.0, 2.0],
+            transform="probit",
+        ),
         "tanh, full noise and a log-penalty": _tanh_problem(
             noise_std=None,
             noise_cov=0.09 * _full_cov(3, 3),

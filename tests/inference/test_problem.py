@@ -7,6 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from scipy import stats
 
 from inference import InverseProblem
 from inference.testing import banana_problem
@@ -64,10 +65,13 @@ def test_sizes_and_frozen() -> None:
         pb.noise_std = 1.0  # type: ignore[misc]
 
 
-def test_transform_round_trip_and_bounds() -> None:
-    pb = bounded_problem()
+@pytest.mark.parametrize("transform", ["logit", "probit"])
+def test_transform_round_trip_and_bounds(transform: str) -> None:
+    pb = bounded_problem(transform=transform)
     rng = np.random.default_rng(0)
-    z = rng.normal(scale=3.0, size=(500, 4))
+    # Within the range where the two-sided map keeps ~1e-9 relative precision.
+    scale = 3.0 if transform == "logit" else 1.5
+    z = rng.normal(scale=scale, size=(500, 4))
     x = pb.to_bounded(z)
     lo, hi = pb.bounds
     assert np.all(x >= lo)
@@ -79,8 +83,53 @@ def test_transform_round_trip_and_bounds() -> None:
     assert np.all(far >= lo)
 
 
-def test_log_jacobian_matches_finite_differences() -> None:
-    pb = bounded_problem()
+@pytest.mark.parametrize("transform", ["logit", "probit"])
+def test_round_trip_near_saturation_of_the_two_sided_map(transform: str) -> None:
+    """Up to where the map saturates in double precision (``z`` about 37 for the
+    logit, 8.2 for the probit), a point and its round trip agree to the rounding
+    of ``x`` amplified by ``1 / (dx/dz)``; beyond it ``x`` is the bound itself
+    (clipped, never outside) and ``to_free`` of a bound is +-inf."""
+    edge = 36.0 if transform == "logit" else 8.2
+    z1 = np.linspace(-edge, edge, 401)
+    pb = bounded_problem(transform=transform)
+    z = np.zeros((z1.size, 4))
+    z[:, 0] = z1  # parameter 0 is two-sided on [-1, 2]
+    x = pb.to_bounded(z)
+    assert np.all((x[:, 0] > -1.0) & (x[:, 0] < 2.0))
+    back = pb.to_free(x)[:, 0]
+    dxdz = np.exp(pb.log_det_jacobian(z) - pb.log_det_jacobian(np.zeros((1, 4))))
+    dxdz *= 3.0 * (0.25 if transform == "logit" else 1 / np.sqrt(2 * np.pi))
+    tol = 4 * np.finfo(float).eps * 2.0 / dxdz + 1e-12
+    assert np.all(np.abs(back - z1) <= tol)
+    np.testing.assert_allclose(back[np.abs(z1) < 5], z1[np.abs(z1) < 5], atol=1e-9)
+    sat = np.zeros((2, 4))
+    sat[:, 0] = [-1e3, 1e3]
+    xs = pb.to_bounded(sat)
+    np.testing.assert_array_equal(xs[:, 0], [-1.0, 2.0])
+    np.testing.assert_array_equal(pb.to_free(xs)[:, 0], [-np.inf, np.inf])
+
+
+def test_probit_is_the_normal_cdf_and_an_unknown_transform_is_named() -> None:
+    pb = bounded_problem(transform="probit")
+    z = np.random.default_rng(3).normal(size=(50, 4))
+    np.testing.assert_allclose(
+        pb.to_bounded(z)[:, 0], -1.0 + 3.0 * stats.norm.cdf(z[:, 0]), rtol=1e-13
+    )
+    # Only two-sided parameters change with the transform.
+    np.testing.assert_array_equal(
+        pb.to_bounded(z)[:, 1:], bounded_problem().to_bounded(z)[:, 1:]
+    )
+    with pytest.raises(
+        ValueError, match=r"transform must be one of 'logit', 'probit'.*'tanh'"
+    ):
+        bounded_problem(transform="tanh")
+    with pytest.raises(ValueError, match="transform must be one of"):
+        bounded_problem(transform=None)
+
+
+@pytest.mark.parametrize("transform", ["logit", "probit"])
+def test_log_jacobian_matches_finite_differences(transform: str) -> None:
+    pb = bounded_problem(transform=transform)
     z = np.random.default_rng(1).normal(size=(20, 4))
     h = 1e-6
     numeric = np.zeros(20)
@@ -92,8 +141,11 @@ def test_log_jacobian_matches_finite_differences() -> None:
     np.testing.assert_allclose(pb.log_det_jacobian(z), numeric, rtol=1e-6, atol=1e-6)
 
 
-def test_torch_density_equals_numpy_density() -> None:
-    pb = bounded_problem(log_penalty=lambda x: -0.1 * (x**2).sum(-1))
+@pytest.mark.parametrize("transform", ["logit", "probit"])
+def test_torch_density_equals_numpy_density(transform: str) -> None:
+    pb = bounded_problem(
+        log_penalty=lambda x: -0.1 * (x**2).sum(-1), transform=transform
+    )
     z = np.random.default_rng(2).normal(size=(7, 4))
     ref = pb.log_density_free(z)
     got = pb.torch_log_density_free(torch.as_tensor(z)).numpy()
