@@ -28,6 +28,7 @@ EXPERTS = {
     "sparse_gp": {"n_inducing": 16, "n_steps": 100},
     "poly": {"degree": 3},
     "bnn": {"n_steps": 200, "n_draws": 20, "n_hidden": 8},
+    "trend_gp": {"max_iter": 20},
 }
 GATES = {
     "softmax": ("softmax", "soft", {"max_iter": 50}),
@@ -254,6 +255,25 @@ def test_mixed_experts_stacked_padded_and_ordered(mixed):
     _check_components(mixed, X)
     _check_torch(lean, X)
     _check_grad(lean, X)
+
+
+def test_fused_gp_gradient_equals_the_shared_formula(mixed):
+    """``GPBlock.mean_grad`` (distances as one product, both gradient sums as
+    one product with ``[w b | w]``) equals the shared kernel formula it
+    replaced to 1e-10, for both kernels (Matérn exact GPs padded to a common
+    size, an RBF sparse GP); the gradient of a shifted input does not."""
+    lean = mixed.lean()
+    blocks = [b for b in lean.blocks if type(b).__name__ == "GPBlock"]
+    assert sorted(b.kernel for b in blocks) == ["matern52", "rbf"]
+    X = (_points() - lean.x_min) / lean.x_scale
+    for b in blocks:
+        mu, grad = b.mean_grad(X)
+        mu_ref, grad_ref = b.mean_grad_reference(X)
+        assert np.abs(grad_ref).max() > 0.1  # not vacuous
+        np.testing.assert_allclose(mu, mu_ref, atol=1e-10, rtol=0)
+        np.testing.assert_allclose(grad, grad_ref, atol=1e-10, rtol=0)
+        _, grad_off = b.mean_grad_reference(X + 0.01)
+        assert np.abs(grad_off - grad).max() > 1e-4
 
 
 # ------------------------------------------------------------ options and caching

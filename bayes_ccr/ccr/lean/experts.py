@@ -128,16 +128,20 @@ class GPBlock(ArrayBlock):
         aug[:, :d] = -2.0 * B.transpose(0, 2, 1)
         aug[:, d] = 1.0
         aug[:, d + 1] = np.einsum("gmd,gmd->gm", B, B)
+        w = (p["os"][:, None] * p["alpha"])[..., None]  # (G, M, 1)
         return {
             "aug": aug,
             "inv_ls": (f / p["ls"])[:, None],
             "center": p["center"][:, None],
-            "weights": (p["os"][:, None] * p["alpha"])[..., None],  # (G, M, 1)
+            "weights": w,
+            # [w b | w] (G, M, d + 1), b unscaled by f: one product gives
+            # Σ_m q_m w_m b_m and Σ_m q_m w_m for the gradient (mean_grad).
+            "wb": np.concatenate([w * p["B"], w], axis=-1),
         }
 
-    def mean_np(self, Xs: np.ndarray) -> np.ndarray:
-        """Means (n, G): :meth:`forward`'s without variances, in fewer passes."""
-        q, p = self._fast, self.arrays
+    def _distances(self, Xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Squared distances (G, n, M) in :attr:`_fast`'s units, and ``f·a``."""
+        q = self._fast
         G, n, d = q["center"].shape[0], Xs.shape[0], Xs.shape[1]
         A = np.empty((G, n, d + 2), dtype=Xs.dtype)
         a = A[..., :d]
@@ -145,7 +149,12 @@ class GPBlock(ArrayBlock):
         a *= q["inv_ls"]
         np.einsum("gnd,gnd->gn", a, a, out=A[..., d])
         A[..., d + 1] = 1.0
-        D = A @ q["aug"]  # squared distances (G, n, M)
+        return A @ q["aug"], a
+
+    def mean_np(self, Xs: np.ndarray) -> np.ndarray:
+        """Means (n, G): :meth:`forward`'s without variances, in fewer passes."""
+        q, p = self._fast, self.arrays
+        D, _ = self._distances(Xs)  # squared distances (G, n, M)
         if self.kernel == "rbf":
             D *= -0.5
             np.minimum(D, 0.0, out=D)
@@ -167,7 +176,50 @@ class GPBlock(ArrayBlock):
         return (p["y_mean"][:, None] + p["y_scale"][:, None] * mean_z).T
 
     def mean_grad(self, Xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Means (n, G) and their gradients in the scaled inputs (n, G, d)."""
+        """Means (n, G) and their gradients in the scaled inputs (n, G, d).
+
+        :meth:`mean_grad_reference`'s formulas in fewer passes over (G, n, M):
+        the distances as one product (:meth:`_distances`), the Matérn's
+        polynomial fused, and both reductions of the gradient as one product
+        with ``[w b | w]``. With a = (x − c)/ℓ, w = s·alpha, q_m = e^{−r}(1 + r):
+        Matérn 5/2 ∂μ_z/∂a = −(5/3) (a Σ q w − Σ q w b) and μ_z = const +
+        Σ (q + r² e^{−r}/3) w (r² = 5|a − b|²); RBF with q = e^{−|a−b|²/2}:
+        ∂μ_z/∂a = −(a Σ q w − Σ q w b), μ_z = const + Σ q w.
+        """
+        q, p = self._fast, self.arrays
+        D, af = self._distances(Xs)
+        d = Xs.shape[1]
+        if self.kernel == "rbf":
+            D *= -0.5
+            np.minimum(D, 0.0, out=D)
+            Q = np.exp(D, out=D)
+            S = Q @ q["wb"]  # (G, n, d + 1): [Σ q w b | Σ q w]
+            mean_z = S[..., d].copy()
+            scale = -1.0
+            a = af
+        else:
+            np.maximum(D, 0.0, out=D)
+            r = np.sqrt(D)
+            e = np.negative(r)
+            np.exp(e, out=e)
+            D *= e  # r² e^{−r}
+            r += 1.0
+            r *= e  # q = e^{−r}(1 + r)
+            S = r @ q["wb"]
+            mean_z = (D @ q["weights"])[..., 0]
+            mean_z *= 1.0 / 3.0
+            mean_z += S[..., d]
+            scale = -5.0 / 3.0
+            a = af * (1.0 / _SQRT5)
+        mean_z += p["const"][:, None]
+        mu = (p["y_mean"][:, None] + p["y_scale"][:, None] * mean_z).T
+        dA = a * S[..., d : d + 1]
+        dA -= S[..., :d]
+        dA *= (scale * p["y_scale"][:, None, None]) / p["ls"][:, None]
+        return mu, dA.transpose(1, 0, 2)
+
+    def mean_grad_reference(self, Xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`mean_grad` by the shared kernel formula (the reference for tests)."""
         p = self.arrays
         A = (Xs[None] - p["center"][:, None]) / p["ls"][:, None]
         K, (e, r) = self._kernel(p, A, NP)
