@@ -58,6 +58,8 @@ import math
 import os
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -79,7 +81,7 @@ class CampaignSettings:
     days: float = 2.0
     horizon: int = 48
     blocking: int = 4
-    replan_every: int = 4
+    replan_every: int = 8
     members: int = 32
     max_iter: int = 10
     n_scenarios: int = 12
@@ -88,6 +90,7 @@ class CampaignSettings:
     risk_controller: str = "ccr-laplace"
     risk_draws: int = 32
     risk_decision: str = "map"
+    risk_mode_tol: float = 1e-2
     nm_evals: int = 400
     train_days: float = 28.0
     expert: str = "gp"
@@ -241,7 +244,7 @@ def _configs(task: CampaignTask) -> dict[str, Any]:
     risk_settings = (
         dict(ies)
         if s.risk_controller == "ccr-ies"
-        else {"n_draws": s.risk_draws, "n_chains": 4}
+        else {"n_draws": s.risk_draws, "n_chains": 4, "tol": s.risk_mode_tol}
     )
     for eps in s.epsilons:
         out[risk_label(eps)] = ClosedLoopConfig(
@@ -254,6 +257,49 @@ def _configs(task: CampaignTask) -> dict[str, Any]:
             **common,
         )
     return out
+
+
+@contextmanager
+def shared_forecasts() -> Iterator[dict[str, int]]:
+    """Fit each weather forecaster once for all the controllers of a house-window.
+
+    Every CCR controller of a house-window fits the same forecaster (same
+    kind, start, columns, training span and seed, so the same fit: the fit is
+    deterministic and the source draws its sample paths from the generator
+    each call passes) and only the number of sample paths differs. Inside
+    this context :func:`bayes_ccr.control.closed_loop.run_closed_loop_experiment`
+    gets the first fit again, with the sample count it asks for; the yielded
+    dict counts ``fits`` and ``reuses``.
+    """
+    import copy
+
+    import pandas as pd
+
+    from bayes_ccr.control import closed_loop
+
+    fit = closed_loop.make_forecast_source
+    cache: dict[Any, Any] = {}
+    count = {"fits": 0, "reuses": 0}
+
+    def make(kind: str, weather: Any, start: Any, columns: Any, **kw: Any) -> Any:
+        n = kw.pop("n_samples", 30)
+        digest = int(pd.util.hash_pandas_object(weather).sum())
+        key = (kind, digest, start, tuple(columns), tuple(sorted(kw.items())))
+        if key not in cache:
+            cache[key] = fit(kind, weather, start, columns, n_samples=n, **kw)
+            count["fits"] += 1
+        else:
+            count["reuses"] += 1
+        src = copy.copy(cache[key])
+        if kind != "perfect":  # the perfect forecast is one path whatever is asked
+            src.n_samples = n
+        return src
+
+    closed_loop.make_forecast_source = make  # type: ignore[assignment]
+    try:
+        yield count
+    finally:
+        closed_loop.make_forecast_source = fit  # type: ignore[assignment]
 
 
 def run_task(task: CampaignTask) -> dict[str, Any]:
@@ -293,20 +339,23 @@ def run_task(task: CampaignTask) -> dict[str, Any]:
         )
     runs: dict[str, Any] = {}
     timing = {"fit_s": time.perf_counter() - tic}
-    for label, cfg in configs.items():
-        tic = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            res = run_closed_loop_experiment(
-                cfg, model=model if cfg.controller.startswith("ccr") else None
-            )
-        runs[label] = {k: res[k] for k in (*KPIS, "n_plan_failures", "n_steps")} | {
-            "violation": res["violation"],
-            "epsilon": cfg.epsilon,
-            "step_time_median_s": res["step_time_median_s"],
-            "wall_s": time.perf_counter() - tic,
-        }
-        timing[label] = runs[label]["wall_s"]
+    with shared_forecasts() as forecasts:
+        for label, cfg in configs.items():
+            tic, cpu = time.perf_counter(), time.process_time()
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                res = run_closed_loop_experiment(
+                    cfg, model=model if cfg.controller.startswith("ccr") else None
+                )
+            runs[label] = {k: res[k] for k in (*KPIS, "n_plan_failures", "n_steps")} | {
+                "violation": res["violation"],
+                "epsilon": cfg.epsilon,
+                "step_time_median_s": res["step_time_median_s"],
+                "wall_s": time.perf_counter() - tic,
+                "cpu_s": time.process_time() - cpu,
+            }
+            timing[label] = runs[label]["wall_s"]
+    timing["forecaster_fits"] = forecasts["fits"]
     return {"task": task.identity(), "runs": runs, "timing_s": timing}
 
 
