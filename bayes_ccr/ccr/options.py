@@ -38,6 +38,12 @@ AUTO_EXPERTS: dict[str, tuple[str, dict[str, Any]]] = {
     "gp": ("gp", {}),
     "poly2": ("poly", {"degree": 2}),
 }
+# Not among them: "trend_gp" (a GP on a quadratic's residuals).  Added to the
+# search on the paper's files (blocked 6-fold CV, issue 15) it was chosen for
+# the April block of GSHP.csv, where its residual GP extrapolates a regime
+# seen on four days (CRPS 2.33 there, 1.32 with the quadratic), and the
+# pooled CRPS of the default rose from 0.68 to 0.85.  It stays an
+# ``expert="trend_gp"`` option.
 #: Families ``expert="auto"`` tries as one expert on all rows only.  A
 #: quadratic fitted on one cluster extrapolates its parabola wherever the gate
 #: still gives it weight: on Box.csv (blocked CV, issue 15) a 3-quadratic
@@ -46,7 +52,7 @@ AUTO_SINGLE = frozenset({"poly2"})
 #: Gates ``gate="auto"`` chooses among.
 AUTO_GATES = ("softmax", "forest", "xgboost")
 _FALLBACK = ("poly", {"degree": 1})
-_GP_NAMES = ("gp", "sparse_gp")
+_GP_NAMES = ("gp", "sparse_gp", "trend_gp")
 
 #: Values of ``BayesianCCR(calibration=...)``.
 CALIBRATIONS = ("blocked_cv", "conformal", "mondrian", None)

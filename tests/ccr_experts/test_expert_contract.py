@@ -27,6 +27,7 @@ CASES: dict[str, dict] = {
     "gp": {},
     "sparse_gp": {"n_inducing": 32, "n_steps": 250, "lr": 0.05, "batch_size": 128},
     "bnn": {},
+    "trend_gp": {},
 }
 # Training rows of the shared fit: mean-field VI needs more rows to be
 # calibrated (its intervals are too wide on small clusters).

@@ -7,6 +7,8 @@
   points, minibatch ELBO.
 - :class:`BNNExpert` ("bnn"): one-hidden-layer Bayesian network (pyro),
   SVI with an AutoNormal guide; predictive over stored posterior draws.
+- :class:`TrendGPExpert` ("trend_gp"): a GP on the residuals of a Bayesian
+  quadratic trend (interpolates like the GP, extrapolates like the trend).
 - :func:`make_expert` builds one by name; :func:`expert_from_state` rebuilds a
   saved one; :class:`Expert` is the shared interface.
 """
@@ -22,6 +24,7 @@ from bayes_ccr.ccr.experts.registry import (
     make_expert,
 )
 from bayes_ccr.ccr.experts.sparse_gp import SparseGPExpert
+from bayes_ccr.ccr.experts.trend_gp import TrendGPExpert
 
 __all__ = [
     "EXPERTS",
@@ -32,6 +35,7 @@ __all__ = [
     "LargeClusterWarning",
     "PolyExpert",
     "SparseGPExpert",
+    "TrendGPExpert",
     "expert_from_state",
     "make_expert",
 ]

@@ -11,11 +11,13 @@ from bayes_ccr.ccr.experts.bnn import BNNExpert
 from bayes_ccr.ccr.experts.gp import GPExpert
 from bayes_ccr.ccr.experts.poly import PolyExpert
 from bayes_ccr.ccr.experts.sparse_gp import SparseGPExpert
+from bayes_ccr.ccr.experts.trend_gp import TrendGPExpert
 
 __all__ = ["EXPERTS", "EXPERT_NAMES", "expert_from_state", "make_expert"]
 
 EXPERTS: dict[str, type[Expert]] = {
-    cls.name: cls for cls in (GPExpert, SparseGPExpert, BNNExpert, PolyExpert)
+    cls.name: cls
+    for cls in (GPExpert, SparseGPExpert, BNNExpert, PolyExpert, TrendGPExpert)
 }
 #: The registry's names, in the order messages list them.
 EXPERT_NAMES: tuple[str, ...] = tuple(EXPERTS)
@@ -26,7 +28,7 @@ def make_expert(name: str, **params: Any) -> Expert:
 
     Parameters
     ----------
-    name : {"poly", "gp", "sparse_gp", "bnn"}
+    name : {"poly", "gp", "sparse_gp", "bnn", "trend_gp"}
         Which expert.
     **params
         Keyword arguments of that expert's class (e.g. ``degree`` for "poly",

@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from bayes_ccr.ccr.experts.trend_gp import TrendGPExpert
 from bayes_ccr.ccr.lean.experts import (
     Block,
     BNNBlock,
@@ -23,6 +24,7 @@ from bayes_ccr.ccr.lean.experts import (
 from bayes_ccr.ccr.lean.gates import NETWORK_KINDS, LeanGate, gate_arrays
 from bayes_ccr.ccr.lean.ops import NP, cast, to_torch, torch_ops
 from bayes_ccr.ccr.lean.reduce import reduce_gp
+from bayes_ccr.ccr.lean.trend_gp import trend_gp_block
 from bayes_ccr.ccr.predictive import mixture_moments
 
 if TYPE_CHECKING:
@@ -110,6 +112,7 @@ class LeanCCR:
             self.gate_temperature,
             self.gate_arrays,
             self.n_components,
+            self.n_features,
         )
 
     def _flat(self, X: npt.ArrayLike) -> tuple[np.ndarray, tuple[int, ...]]:
@@ -300,6 +303,9 @@ class LeanCCR:
         groups: dict[tuple[str, bool], list[tuple[int, dict[str, Any]]]] = {}
         singles: list[Block] = []
         for col, e in enumerate(est.experts_):
+            if isinstance(e, TrendGPExpert):  # its own block type (lean.trend_gp)
+                singles.append(trend_gp_block(col, e, dtype))  # type: ignore[arg-type]
+                continue
             spec = expert_spec(e)
             if spec[0] == "gp":
                 _, kernel, sparse, arrays = spec
