@@ -43,7 +43,8 @@ def calibration_record(
 ) -> dict[str, Any]:
     """The ``calibration_`` dict of a fitted model (see ``BayesianCCR``).
 
-    ``level`` is recorded only for the conformal methods.
+    ``level`` is recorded for the conformal methods and ``"blocked_cv"``
+    (whose variance factor is the conformal one of the out-of-fold rows).
     """
     return {
         "method": method,
@@ -52,7 +53,9 @@ def calibration_record(
         "gate_temperature": float(tau),
         "rows": int(rows),
         "block": block,
-        "level": float(level) if method in RECALIBRATION_METHODS else None,
+        "level": (
+            float(level) if method in (*RECALIBRATION_METHODS, "blocked_cv") else None
+        ),
         "fallbacks": list(fallbacks or []),
         "note": note,
     }

@@ -42,9 +42,18 @@ Fit, in the order of the paper, with the structure chosen by predictive skill:
    (:mod:`bayes_ccr.ccr.em`); ``loglik_history_`` never decreases.
 9. **Calibrate** — ``calibration`` (one knob):
 
-   * ``"blocked_cv"`` (default): the variance factor c and the gate
-     temperature τ that minimise the out-of-fold CRPS of step 2 (no extra
-     fits when the structure was chosen; ``cv_folds`` fits otherwise);
+   * ``"blocked_cv"`` (default): on the out-of-fold predictives of step 2
+     of the chosen structure (no extra fits when the structure was chosen;
+     ``cv_folds`` fits otherwise), the gate temperature τ that minimises
+     their CRPS and the split-conformal variance factor c at
+     ``calibration_level`` (the ⌈(n + 1)·level⌉-th smallest score, so at
+     least that share of the out-of-fold rows, each predicted by a model
+     that did not see its block, fall in the central interval).  A factor
+     fitted to minimise the CRPS instead covered 0.72 of GSHP.csv's days at
+     90 % under blocked CV (issue 15): the CRPS-optimal scale of
+     heavy-tailed errors is too narrow for the tails; with too few
+     out-of-fold rows for the level, c falls back to that CRPS-optimal
+     factor;
    * ``"conformal"``: the last ``calibration_fraction`` of the rows (the
      latest block in time) is held out and not used for fitting; c is the
      split-conformal variance factor at ``calibration_level`` on it, so at
@@ -202,7 +211,8 @@ class BayesianCCR(_Calibrating, _Fitting, RegressorMixin, BaseEstimator):
         held out for the calibration (at least ``MIN_RECALIBRATION_ROWS``);
         those rows are not used to fit the model.
     calibration_level : float
-        Central-interval level the conformal factor is exact for.
+        Central-interval level the conformal factor is exact for (all
+        calibrations but ``None``).
     selection : {"one_se", "best"}
         Which candidate is refitted: the one with the fewest experts among
         those within one standard error of the best out-of-fold score
@@ -414,17 +424,31 @@ class BayesianCCR(_Calibrating, _Fitting, RegressorMixin, BaseEstimator):
         c = 1.0
         if chosen is not None and calibrate and self.gating == "soft":
             tau = chosen.temperature
+        cal_note = ""
         if chosen is not None and self.calibration == "blocked_cv":
-            c = chosen.variance_scale
+            c = chosen.coverage_scale
+            cal_note = (
+                f"c: split-conformal factor at level {self.calibration_level} "
+                f"of the {cv_rows} out-of-fold rows of {best.key}; "
+                f"tau: lowest out-of-fold CRPS (CRPS-optimal c was "
+                f"{chosen.variance_scale:.4g})"
+            )
+            if not np.isfinite(c):
+                c = chosen.variance_scale
+                cal_note = (
+                    f"too few out-of-fold rows ({cv_rows}) for a conformal "
+                    f"factor at level {self.calibration_level}: c and tau by "
+                    "the lowest out-of-fold CRPS"
+                )
+        elif self.calibration == "blocked_cv":
+            cal_note = "too few rows for the blocked CV: not calibrated"
         self._set_calibration(
             c,
             np.full(L, c),
             tau,
             method=self.calibration,
             rows=int(cv_rows) if self.calibration == "blocked_cv" else 0,
-            note=""
-            if chosen is not None or self.calibration != "blocked_cv"
-            else "too few rows for the blocked CV: not calibrated",
+            note=cal_note,
         )
         if self.calibration in RECALIBRATION_METHODS:
             self._fit_conformal(X_cal, y_cal)

@@ -335,7 +335,16 @@ class _Fitting(_Options):
             M = np.vstack([pad(p[1], 0.0) for p in pieces])
             V = np.vstack([pad(p[2], 1.0) for p in pieces])
             results[ck] = fit_blocked_cv(
-                G, M, V, y_oof, calibrate=self.calibration is not None
+                G,
+                M,
+                V,
+                y_oof,
+                calibrate=self.calibration is not None,
+                level=(
+                    float(self.calibration_level)
+                    if self.calibration == "blocked_cv"
+                    else None
+                ),
             )
         note = ""
         if failed:

@@ -21,7 +21,8 @@ of arrays:
   in [1/2, 4], log c by bounded Brent in [1, 256] around the best of a
   coarse grid: it widens, never narrows, see :data:`C_GRID`); the score of a
   candidate is that minimum (or the CRPS at c = τ = 1 when the model is not
-  calibrated).
+  calibrated).  It also gives the split-conformal factor of those OOF rows
+  at the chosen τ (``coverage_scale``), the c the estimator applies.
 * :func:`conformal_scale` — split conformal prediction of one variance factor:
   the score of a held-out row is the smallest c (on a fine log grid, taken
   where the row enters the central ``level`` interval for good) at which the
@@ -112,6 +113,10 @@ class CVResult:
         Mean OOF CRPS at c = τ = 1.
     crps_rows : ndarray
         Per-row OOF CRPS at the chosen (c, τ) (for paired comparisons).
+    coverage_scale : float
+        The split-conformal variance factor at ``level`` of the OOF rows at
+        the chosen τ (:func:`conformal_scale`; NaN when not asked for or too
+        few rows): the factor ``calibration="blocked_cv"`` applies.
     """
 
     score: float
@@ -119,6 +124,7 @@ class CVResult:
     temperature: float
     uncalibrated: float
     crps_rows: np.ndarray = field(repr=False)
+    coverage_scale: float = math.nan
 
 
 def tempered(G: np.ndarray, tau: float) -> np.ndarray:
@@ -142,8 +148,12 @@ def fit_blocked_cv(
     *,
     calibrate: bool = True,
     temperatures: tuple[float, ...] = TAU_GRID,
+    level: float | None = None,
 ) -> CVResult:
     """Variance factor c and gate temperature τ minimising the mean OOF CRPS.
+
+    With ``level``, also the split-conformal factor of the OOF rows at the
+    chosen τ (``CVResult.coverage_scale``).
 
     Parameters
     ----------
@@ -157,6 +167,8 @@ def fit_blocked_cv(
         False: score at c = τ = 1 only (an uncalibrated model).
     temperatures : tuple of float
         τ tried (only 1 when L = 1 or the gate is one-hot).
+    level : float or None
+        Central-interval level of ``coverage_scale`` (None: not computed).
 
     Returns
     -------
@@ -193,8 +205,12 @@ def fit_blocked_cv(
         if s_t < best[0]:
             best = (s_t, c_t, float(tau))
     s, c, tau = best
-    rows = crps_mixture(y, tempered(G, tau), M, V * c)
-    return CVResult(s, c, tau, base, rows)
+    W = tempered(G, tau)
+    rows = crps_mixture(y, W, M, V * c)
+    cover = math.nan
+    if level is not None and y.size >= min_calibration_size(level):
+        cover = conformal_scale(W, M, V, y, level)
+    return CVResult(s, c, tau, base, rows, cover)
 
 
 def select(

@@ -77,7 +77,9 @@ def test_one_cluster_is_the_single_expert(step_train, step_test):
     m, v = e.predict_moments(model.scaler_.transform(Xt))
     d = model.predict_dist(Xt)
     np.testing.assert_allclose(d.mean, m, rtol=1e-12)
-    np.testing.assert_allclose(d.var, v, rtol=1e-12)
+    # The blocked-CV calibration multiplies the expert's variance by c.
+    np.testing.assert_allclose(d.var, model.variance_scale_ * v, rtol=1e-12)
+    np.testing.assert_allclose(model.predict_dist(Xt, calibrated=False).var, v)
 
 
 def test_step_intervals_are_calibrated_and_overconfident_ones_fail(ccr_poly, step_test):
