@@ -367,6 +367,7 @@ def chees(
             "n_superchains": int(n_super),
             "metric": metric.kind,
             "gradient": route,
+            "transform": problem.transform,
             "init": init_kind,
             "warmup_wall_time_s": float(t_warm - t0),
             "stopped_early": bool(n_kept < n_draws),

@@ -17,9 +17,17 @@ from bayes_ccr.control.problem import ControlProblem
 from bayes_ccr.control.rollout import rollout
 from bayes_ccr.jsonsafe import jsonable
 
-__all__ = ["METHODS", "Plan", "plan"]
+__all__ = ["METHODS", "TRANSFORMS", "Plan", "plan"]
 
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
+
+#: The free-space map of the block controls' box per method, where it is not the
+#: logit (``inference.transforms``; the posterior over controls is the same). ChEES
+#: on the probit: on the 24 h problem (``benchmarks.bench_sampler --part b``) it
+#: reached R-hat < 1.01 and ESS >= 400 in 10-35 % fewer gradient calls than on
+#: the logit (the free-space tails at P = 0 and P_max are Gaussian, not
+#: exponential). The other methods keep the logit, as their numbers were measured.
+TRANSFORMS: dict[str, str] = {"chees": "probit"}
 
 
 @dataclass(frozen=True)
@@ -143,6 +151,7 @@ def plan(
     *,
     seed: int | np.random.Generator | None = None,
     n_predictive: int = 200,
+    transform: str | None = None,
     **settings: Any,
 ) -> Plan:
     """Posterior over the control trajectory of ``problem`` with ``method``.
@@ -156,6 +165,10 @@ def plan(
         Seeds the method and the posterior predictive sampling.
     n_predictive : int
         Sampled temperature trajectories for the predictive intervals.
+    transform : {"logit", "probit"} or None
+        The map of the control box to free space the method works in (the
+        posterior over controls is the same); None: :data:`TRANSFORMS`'s choice
+        for ``method`` (the probit for ChEES), else the logit.
     **settings
         Passed to the method (``n_members``, ``n_draws``, ``max_iter``, ...).
 
@@ -167,7 +180,9 @@ def plan(
         raise ValueError(
             f"unknown method {method!r}; choose one of {', '.join(METHODS)}"
         )
-    inverse = problem.to_inverse_problem()
+    if transform is None:
+        transform = TRANSFORMS.get(method, "logit")
+    inverse = problem.to_inverse_problem(transform=transform)
     has_torch = inverse.torch_forward is not None
     if (method in TORCH_METHODS and not has_torch) or (
         method in GRADIENT_METHODS and not has_torch and inverse.forward_vjp is None

@@ -467,8 +467,13 @@ class ControlProblem:
             sd[start:stop] = risk_noise(self)
         return sd
 
-    def to_inverse_problem(self) -> Any:
-        """The equivalent :class:`inference.InverseProblem` over block controls."""
+    def to_inverse_problem(self, *, transform: str = "logit") -> Any:
+        """The equivalent :class:`inference.InverseProblem` over block controls.
+
+        ``transform`` ("logit" or "probit") maps the box of each block control
+        to free space (:mod:`inference.transforms`); the posterior over controls
+        is the same, its free-space shape is not (``plan`` picks per method).
+        """
         from inference.problem import InverseProblem
 
         lo, hi = self.control_bounds
@@ -483,6 +488,7 @@ class ControlProblem:
             upper=np.tile(hi, self.n_blocks),
             torch_forward=torch_fwd,
             forward_vjp=self.forward_vjp if self.lean_predictor() is not None else None,
+            transform=transform,
         )
 
     def energy_kwh(self, theta: npt.ArrayLike) -> np.ndarray:

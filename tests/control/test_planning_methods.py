@@ -51,3 +51,21 @@ def test_gradient_methods_need_a_gradient_route(make_room, history, forecast):  
     for method in ("chees", "laplace", "nuts"):
         with pytest.raises(ValueError, match=f"{method} needs gradients.*lm_ies"):
             plan(_problem(room, history, forecast), method)
+
+
+def test_chees_plans_on_the_probit_unless_told(room, history, forecast):  # type: ignore[no-untyped-def]
+    """``plan`` builds ChEES's problem with the probit map of the control box
+    (planning.TRANSFORMS), the other methods with the logit; ``transform=``
+    overrides it, and a map that does not exist is named."""
+    cp = _problem(room, history, forecast)
+    kw = {"n_chains": 8, "n_draws": 10, "n_warmup": 10, "n_predictive": 10}
+    assert plan(cp, "chees", seed=seeded(2), **kw).posterior.info["transform"] == (
+        "probit"
+    )
+    logit = plan(cp, "chees", seed=seeded(2), transform="logit", **kw)
+    assert logit.posterior.info["transform"] == "logit"
+    assert plan(cp, "lm_ies", seed=0, n_members=20).posterior.problem.transform == (
+        "logit"
+    )
+    with pytest.raises(ValueError, match=r"transform must be one of.*'tanh'"):
+        plan(cp, "chees", transform="tanh", **kw)
