@@ -395,3 +395,39 @@ def test_predict_dist_is_one_type_for_every_calibration() -> None:
         d = est.predict_dist(X[:10])
         assert type(d) is MixturePredictive, cal
         assert d.sample(2, seed=0).shape == (2, 10)
+
+
+def test_blocked_cv_conformal_factor_covers_new_rows_and_uncalibrated_fails():
+    """``fit_blocked_cv(level=...)``'s ``coverage_scale`` on out-of-fold rows
+    of an overconfident two-component mixture (true spread twice the
+    predicted one, heavier tails on one component): at least ⌈(n + 1)·0.9⌉
+    of the n calibration rows are covered (the split-conformal guarantee,
+    exact), and new rows from the same law are covered within a binomial
+    tolerance, where the uncalibrated mixture (c = 1) fails the same check."""
+    from bayes_ccr.ccr.structure import fit_blocked_cv
+    from tests.tolerance import fitted_coverage_sd, z_crit
+
+    def draw(n: int, seed: int):
+        rng = np.random.default_rng(seeded(seed))
+        g = rng.random(n)
+        G = np.column_stack([g, 1.0 - g])
+        M = np.column_stack([np.zeros(n), np.full(n, 3.0)])
+        V = np.full((n, 2), 0.25)
+        comp = rng.random(n) < g
+        noise = np.where(comp, rng.standard_normal(n), rng.standard_t(4, n))
+        return G, M, V, np.where(comp, 0.0, 3.0) + noise
+
+    G, M, V, y = draw(400, 61)
+    r = fit_blocked_cv(G, M, V, y, level=0.9)
+    c = r.coverage_scale
+    lo, hi = MixturePredictive(G, M, V * c).interval(0.9)
+    assert np.sum((y >= lo) & (y <= hi)) >= int(np.ceil(401 * 0.9))
+    G2, M2, V2, y2 = draw(2000, 62)
+    tol = z_crit(2) * fitted_coverage_sd(0.9, y2.size, y.size)
+    lo, hi = MixturePredictive(G2, M2, V2 * c).interval(0.9)
+    assert abs(np.mean((y2 >= lo) & (y2 <= hi)) - 0.9) <= tol
+    # Negative control: the mixture as predicted (c = 1) under-covers.
+    lo, hi = MixturePredictive(G2, M2, V2).interval(0.9)
+    assert abs(np.mean((y2 >= lo) & (y2 <= hi)) - 0.9) > tol
+    # Without a level there is no conformal factor.
+    assert np.isnan(fit_blocked_cv(G, M, V, y).coverage_scale)
