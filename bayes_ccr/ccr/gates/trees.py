@@ -14,6 +14,7 @@ kept in its own JSON format.
 
 from __future__ import annotations
 
+import itertools
 from typing import Any, Self
 
 import numpy as np
@@ -29,6 +30,8 @@ __all__ = [
     "booster_to_bytes",
     "forest_arrays",
     "forest_predict",
+    "forest_predict_reference",
+    "forest_trees",
     "xgboost_proba",
 ]
 
@@ -234,7 +237,13 @@ class ForestGate(_TreeGate):
         return forest_arrays(rf, n_present)
 
     def _predict_trees(self, x: np.ndarray) -> np.ndarray:
-        return forest_predict(self._model, x)
+        # The compiled trees are built once per fitted (or loaded) node arrays.
+        cache = self.__dict__.get("_trees_cache")
+        if cache is None or cache[0] is not self._model:
+            assert self.n_features_ is not None
+            cache = (self._model, forest_trees(self._model, self.n_features_))
+            self.__dict__["_trees_cache"] = cache
+        return forest_predict(self._model, x, cache[1])
 
     def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """JSON-safe meta and the trees' node arrays."""
@@ -285,9 +294,127 @@ def forest_arrays(rf: Any, n_classes: int) -> dict[str, np.ndarray]:
     }
 
 
-def forest_predict(nodes: dict[str, np.ndarray], X: np.ndarray) -> np.ndarray:
-    """Mean class fractions over trees, by vectorised traversal (float32 split test
-    as in scikit-learn)."""
+def forest_trees(nodes: dict[str, np.ndarray], n_features: int) -> list[Any] | None:
+    """The forest's node arrays as scikit-learn ``Tree`` objects, or None.
+
+    scikit-learn's compiled traversal is what ``RandomForestClassifier`` itself
+    predicts with: about 8 times faster than :func:`forest_predict_reference`
+    on the benchmark's gate (100 trees, depth 8), with the same numbers
+    (float32 split test, same leaf fractions; tested bit for bit).  The trees
+    are rebuilt from the arrays through ``Tree.__setstate__`` (plain arrays:
+    nothing is unpickled); None where this scikit-learn's ``Tree`` does not
+    accept them, and callers then use the reference.
+
+    Raises
+    ------
+    ValueError
+        If the arrays do not describe trees over ``n_features`` inputs (a child
+        outside its tree or not after its parent, a feature out of range):
+        compiled code would read out of bounds or never stop, so a damaged
+        saved gate is refused here.
+    """
+    left = np.asarray(nodes["left"], dtype=np.int64)
+    right = np.asarray(nodes["right"], dtype=np.int64)
+    feature = np.asarray(nodes["feature"], dtype=np.int64)
+    value = np.asarray(nodes["value"], dtype=np.float64)
+    bounds = [*np.asarray(nodes["offset"], dtype=np.int64).tolist(), left.size]
+    _check_nodes(left, right, feature, value, bounds, n_features)
+    try:
+        from sklearn.tree._tree import NODE_DTYPE, Tree
+    except ImportError:  # pragma: no cover - a scikit-learn without them
+        return None
+    n_classes = np.array([value.shape[1]], dtype=np.intp)
+    trees = []
+    try:
+        for a, b in itertools.pairwise(bounds):
+            leaf = left[a:b] < 0
+            rec = np.zeros(b - a, dtype=NODE_DTYPE)
+            rec["left_child"] = np.where(leaf, -1, left[a:b] - a)
+            rec["right_child"] = np.where(leaf, -1, right[a:b] - a)
+            rec["feature"] = np.where(leaf, -2, feature[a:b])
+            rec["threshold"] = np.where(leaf, -2.0, nodes["threshold"][a:b])
+            rec["n_node_samples"] = 1
+            rec["weighted_n_node_samples"] = 1.0
+            tree = Tree(int(n_features), n_classes, 1)
+            tree.__setstate__(
+                {
+                    "max_depth": _depth(rec["left_child"], rec["right_child"]),
+                    "node_count": b - a,
+                    "nodes": rec,
+                    "values": np.ascontiguousarray(value[a:b, None, :]),
+                }
+            )
+            trees.append(tree)
+    except (TypeError, ValueError, KeyError):  # pragma: no cover - other layouts
+        return None
+    return trees
+
+
+def _check_nodes(
+    left: np.ndarray,
+    right: np.ndarray,
+    feature: np.ndarray,
+    value: np.ndarray,
+    bounds: list[int],
+    n_features: int,
+) -> None:
+    """Refuse node arrays that are not trees over ``n_features`` inputs."""
+    n = left.size
+    if not (right.size == feature.size == n and value.ndim == 2 and len(value) == n):
+        raise ValueError("forest node arrays differ in length")
+    if len(bounds) < 2 or bounds[0] != 0 or np.any(np.diff(bounds) < 1):
+        raise ValueError("forest offsets must start at 0 and increase")
+    end = np.repeat(bounds[1:], np.diff(bounds))  # each node's tree end
+    idx = np.arange(n)
+    inner = left >= 0
+    bad = inner & (
+        (left <= idx)
+        | (right <= idx)
+        | (left >= end)
+        | (right >= end)
+        | (feature < 0)
+        | (feature >= n_features)
+    )
+    if np.any(bad) or np.any(~inner & (right >= 0)):
+        raise ValueError(
+            f"forest node arrays are not trees over {n_features} features "
+            f"(node {int(np.argmax(bad))})"
+        )
+
+
+def _depth(left: np.ndarray, right: np.ndarray) -> int:
+    """Depth of one tree from its local child indices (children after parents)."""
+    depth = np.zeros(left.size, dtype=np.int64)
+    for i in range(left.size):
+        if left[i] >= 0:
+            depth[left[i]] = depth[right[i]] = depth[i] + 1
+    return int(depth.max(initial=0))
+
+
+def forest_predict(
+    nodes: dict[str, np.ndarray], X: np.ndarray, trees: list[Any] | None = None
+) -> np.ndarray:
+    """Mean class fractions over the trees at rows X, (n, n_classes).
+
+    ``trees``: :func:`forest_trees` of ``nodes`` (built here when not given;
+    callers that predict often keep them); None from it: the reference.
+    """
+    if trees is None:
+        trees = forest_trees(nodes, X.shape[1])
+    if trees is None:  # pragma: no cover - see forest_trees
+        return forest_predict_reference(nodes, X)
+    x32 = np.ascontiguousarray(X, dtype=np.float32)
+    n = x32.shape[0]
+    acc = np.array(trees[0].predict(x32).reshape(n, -1))
+    for tree in trees[1:]:
+        acc += tree.predict(x32).reshape(n, -1)
+    acc /= len(trees)
+    return acc
+
+
+def forest_predict_reference(nodes: dict[str, np.ndarray], X: np.ndarray) -> np.ndarray:
+    """Mean class fractions over trees, by vectorised traversal in numpy (float32
+    split test as in scikit-learn): the reference of :func:`forest_predict`."""
     x32 = X.astype(np.float32)
     left, right = nodes["left"], nodes["right"]
     feat, thr = nodes["feature"], nodes["threshold"]

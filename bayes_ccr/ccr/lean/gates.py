@@ -23,6 +23,7 @@ from bayes_ccr.ccr.gates.trees import (
     booster_from_bytes,
     booster_to_bytes,
     forest_predict,
+    forest_trees,
     xgboost_proba,
 )
 from bayes_ccr.ccr.lean.ops import NP, to_torch
@@ -69,7 +70,8 @@ class LeanGate:
     """Mixture weights of a lean predictor (see the module docstring).
 
     ``arrays`` are :func:`gate_arrays`' for ``kind``; ``gating`` is "soft" or
-    "hard" (one-hot on the argmax); ``temperature`` is τ.
+    "hard" (one-hot on the argmax); ``temperature`` is τ; ``n_features`` the
+    inputs per row.
     """
 
     kind: str
@@ -77,6 +79,7 @@ class LeanGate:
     temperature: float
     arrays: dict[str, np.ndarray]
     n_components: int
+    n_features: int
 
     @functools.cached_property
     def tensors(self) -> dict[str, Any]:
@@ -85,6 +88,10 @@ class LeanGate:
     @functools.cached_property
     def _booster(self) -> Any:
         return booster_from_bytes(self.arrays["xgboost_json"])
+
+    @functools.cached_property
+    def _forest(self) -> Any:
+        return forest_trees(self.arrays, self.n_features)
 
     @property
     def smooth(self) -> bool:
@@ -117,7 +124,7 @@ class LeanGate:
             return constant_proba(n, classes, self.n_components, Xs.dtype)
         x = np.asarray(Xs, dtype=np.float64)
         if self.kind == "forest":
-            P = forest_predict(g, x)
+            P = forest_predict(g, x, self._forest)
         else:
             P = xgboost_proba(self._booster, x)
         return spread_proba(P, classes, self.n_components, Xs.dtype)

@@ -1,0 +1,131 @@
+"""The fast paths of ``predict_dist`` give the numbers of the paths they replace.
+
+- The forest gate predicts through scikit-learn's compiled trees rebuilt from
+  its node arrays: equal bit for bit to the numpy traversal kept as the
+  reference, and damaged node arrays are refused rather than read out of
+  bounds.
+- The experts are evaluated in row blocks: ``predict_dist`` equals the mixture
+  built by hand from unblocked expert calls, for every gate and gating.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sklearn.ensemble import RandomForestClassifier
+
+from bayes_ccr.ccr import BayesianCCR
+from bayes_ccr.ccr.gates import gate_from_state, make_gate
+from bayes_ccr.ccr.gates.trees import (
+    forest_arrays,
+    forest_predict,
+    forest_predict_reference,
+    forest_trees,
+)
+from bayes_ccr.ccr.predicting import BLOCK_ROWS
+from bayes_ccr.ccr.predictive import MixturePredictive
+from bayes_ccr.ccr.structure import tempered
+from tests.seeds import seeded
+
+
+def _forest(seed: int, n_classes: int = 3) -> tuple[dict, np.ndarray, object]:
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-1.0, 2.0, size=(400, 4))
+    lab = (X[:, 0] > 0.5).astype(int) + (X[:, 1] * X[:, 2] > 0.3).astype(int)
+    lab = lab % n_classes
+    rf = RandomForestClassifier(
+        n_estimators=12, max_depth=6, random_state=seed % 1000, n_jobs=1
+    ).fit(X, lab)
+    return forest_arrays(rf, n_classes), rng.uniform(-1.5, 2.5, size=(300, 4)), rf
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_compiled_forest_equals_reference_bit_for_bit(seed):
+    nodes, Xt, rf = _forest(seeded(seed))
+    # Rows on the thresholds too: the float32 split test decides them.
+    Xt[:40, 0] = nodes["threshold"][nodes["feature"] == 0][:1]
+    fast = forest_predict(nodes, Xt, forest_trees(nodes, Xt.shape[1]))
+    np.testing.assert_array_equal(fast, forest_predict_reference(nodes, Xt))
+    np.testing.assert_allclose(fast, rf.predict_proba(Xt), atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("feature", 4), ("feature", -1), ("left", 0), ("right", 10**6)],
+)
+def test_damaged_forest_arrays_are_refused(field, value):
+    nodes, Xt, _ = _forest(seeded(3))
+    bad = {k: v.copy() for k, v in nodes.items()}
+    inner = np.flatnonzero(bad["left"] >= 0)
+    bad[field][inner[1]] = value  # not the root: child 0 would also be "before"
+    with pytest.raises(ValueError, match="not trees"):
+        forest_trees(bad, Xt.shape[1])
+
+
+def test_forest_gate_recompiles_after_refit():
+    rng = np.random.default_rng(seeded(4))
+    X = rng.uniform(size=(300, 3))
+    gate = make_gate("forest", random_state=0, n_estimators=10)
+    gate.fit(X, (X[:, 0] > 0.5).astype(int), n_classes=2)
+    first = gate.predict_proba(X)
+    gate.fit(X, (X[:, 1] > 0.5).astype(int), n_classes=2)
+    fresh = gate_from_state(*gate.get_state())  # compiles its own trees
+    np.testing.assert_array_equal(gate.predict_proba(X), fresh.predict_proba(X))
+    assert not np.array_equal(first, gate.predict_proba(X))
+
+
+def _by_hand(model: BayesianCCR, X: np.ndarray, calibrated: bool) -> MixturePredictive:
+    """The mixture of the experts called once on all rows (no row blocks)."""
+    Xs = model.scaler_.transform(X)
+    G = model.gate_.predict_proba(Xs)
+    tau = model.gate_temperature_ if calibrated else 1.0
+    if model.gating == "hard":
+        W = np.eye(G.shape[1])[np.argmax(G, axis=1)]
+    elif model.gate_name_ == "softmax":
+        W = model.gate_.predict_proba(Xs, temperature=tau)
+    else:
+        W = tempered(G, tau) if tau != 1.0 else G
+    mv = [e.predict_moments(Xs) for e in model.experts_]
+    M = np.column_stack([m for m, _ in mv])
+    V = np.column_stack([v for _, v in mv])
+    return MixturePredictive(W, M, V * model.variance_scales_ if calibrated else V)
+
+
+@pytest.fixture(scope="module")
+def data():
+    rng = np.random.default_rng(seeded(6))
+    X = rng.uniform(size=(260, 3))
+    y = np.where(X[:, 0] > 0.5, 2.0, 0.0) + np.sin(3 * X[:, 1])
+    y = y + 0.1 * rng.standard_normal(260)
+    # More rows than one block, and a ragged last block.
+    Xt = rng.uniform(size=(BLOCK_ROWS + 77, 3))
+    return X, y, Xt
+
+
+@pytest.mark.parametrize(
+    ("gate", "gating"),
+    [("softmax", "soft"), ("forest", "soft"), ("xgboost", "soft"), ("forest", "hard")],
+)
+def test_predict_dist_equals_unblocked_mixture(data, gate, gating):
+    X, y, Xt = data
+    model = BayesianCCR(
+        expert="poly",
+        gate=gate,
+        gating=gating,
+        n_clusters=2,
+        calibration="blocked_cv",
+        random_state=0,
+    ).fit(X, y)
+    # A gate temperature away from 1 exercises the tempered weights.
+    model.gate_temperature_ = 0.7
+    for calibrated in (True, False):
+        d, ref = (
+            model.predict_dist(Xt, calibrated=calibrated),
+            _by_hand(model, Xt, calibrated),
+        )
+        for a, b in ((d.weights, ref.weights), (d.means, ref.means)):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(d.variances, ref.variances, rtol=1e-12)
+    np.testing.assert_allclose(
+        model.predict(Xt), model.predict_dist(Xt).mean, rtol=0, atol=1e-12
+    )
