@@ -24,8 +24,9 @@ time; the rest is vectorised over members and steps.
 
 numpy calls per step, all on (n_members,) or (n_members, n_features) arrays:
 forward, one lag assignment, one ``mean_and_grad``, one gradient store and
-five for the divergence guard; backward, three for K >= 2 lags (two for K =
-1). The control columns' L + 1 shifted sums, the cotangents of the lagged
+two for the divergence guard (minimum and maximum; five more from a step
+where a member leaves the range); backward, three for K >= 2 lags (two for
+K = 1). The control columns' L + 1 shifted sums, the cotangents of the lagged
 features and the gradient coefficients are vectorised over the horizon. Kept
 for the backward pass: the gradients at every step (horizon × n_members ×
 n_features).
@@ -177,10 +178,12 @@ def rollout_mean_vjp(
                 m[alive], grads[t, alive] = predictor.mean_and_grad(x[alive])
         if innov is not None:
             m = m + innov[:, t]
-        alive &= np.isfinite(m) & (m >= lo) & (m <= hi)
-        if not alive.all():
-            dead_any = True
-            m = np.where(alive, m, np.nan)
+        # Two reductions decide the common case (NaN fails both comparisons).
+        if dead_any or not (lo <= m.min() and m.max() <= hi):
+            alive &= np.isfinite(m) & (m >= lo) & (m <= hi)
+            if not alive.all():
+                dead_any = True
+                m = np.where(alive, m, np.nan)
         out[t] = m
         if K:
             y_all[K + t] = np.where(alive, m, fallback) if dead_any else m

@@ -129,14 +129,20 @@ class GPBlock(ArrayBlock):
         aug[:, d] = 1.0
         aug[:, d + 1] = np.einsum("gmd,gmd->gm", B, B)
         w = (p["os"][:, None] * p["alpha"])[..., None]  # (G, M, 1)
+        ys = p["y_scale"][:, None, None]
+        # mean_grad's constants, in y units: [w f b | w] (G, M, d + 1) gives
+        # Σ_m q_m w_m f b_m and Σ_m q_m w_m in one product; the Matérn's
+        # r² e^{−r} / 3 term; the gradient's factor c / (ℓ f), c = −5/3 or −1.
+        c = -5.0 / 3.0 if self.kernel == "matern52" else -1.0
         return {
             "aug": aug,
             "inv_ls": (f / p["ls"])[:, None],
             "center": p["center"][:, None],
             "weights": w,
-            # [w b | w] (G, M, d + 1), b unscaled by f: one product gives
-            # Σ_m q_m w_m b_m and Σ_m q_m w_m for the gradient (mean_grad).
-            "wb": np.concatenate([w * p["B"], w], axis=-1),
+            "wb_y": ys * np.concatenate([w * B, w], axis=-1),
+            "w3_y": ys * w / 3.0,
+            "mu0": (p["y_mean"] + p["y_scale"] * p["const"])[:, None],
+            "gcoef": (c / f) / p["ls"][:, None],
         }
 
     def _distances(self, Xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -186,17 +192,15 @@ class GPBlock(ArrayBlock):
         Σ (q + r² e^{−r}/3) w (r² = 5|a − b|²); RBF with q = e^{−|a−b|²/2}:
         ∂μ_z/∂a = −(a Σ q w − Σ q w b), μ_z = const + Σ q w.
         """
-        q, p = self._fast, self.arrays
-        D, af = self._distances(Xs)
+        q = self._fast
+        D, af = self._distances(Xs)  # D = |f a − f b|², af = f a
         d = Xs.shape[1]
         if self.kernel == "rbf":
             D *= -0.5
             np.minimum(D, 0.0, out=D)
             Q = np.exp(D, out=D)
-            S = Q @ q["wb"]  # (G, n, d + 1): [Σ q w b | Σ q w]
-            mean_z = S[..., d].copy()
-            scale = -1.0
-            a = af
+            S = Q @ q["wb_y"]  # (G, n, d + 1): y_scale [Σ q w b | Σ q w]
+            mean = S[..., d] + q["mu0"]
         else:
             np.maximum(D, 0.0, out=D)
             r = np.sqrt(D)
@@ -205,18 +209,15 @@ class GPBlock(ArrayBlock):
             D *= e  # r² e^{−r}
             r += 1.0
             r *= e  # q = e^{−r}(1 + r)
-            S = r @ q["wb"]
-            mean_z = (D @ q["weights"])[..., 0]
-            mean_z *= 1.0 / 3.0
-            mean_z += S[..., d]
-            scale = -5.0 / 3.0
-            a = af * (1.0 / _SQRT5)
-        mean_z += p["const"][:, None]
-        mu = (p["y_mean"][:, None] + p["y_scale"][:, None] * mean_z).T
-        dA = a * S[..., d : d + 1]
+            S = r @ q["wb_y"]
+            mean = (D @ q["w3_y"])[..., 0]
+            mean += S[..., d]
+            mean += q["mu0"]
+        # y_scale ∂μ_z/∂x = c/(ℓ f) (f a Σ q w − Σ q w f b), per scaled input.
+        dA = af * S[..., d : d + 1]
         dA -= S[..., :d]
-        dA *= (scale * p["y_scale"][:, None, None]) / p["ls"][:, None]
-        return mu, dA.transpose(1, 0, 2)
+        dA *= q["gcoef"]
+        return mean.T, dA.transpose(1, 0, 2)
 
     def mean_grad_reference(self, Xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`mean_grad` by the shared kernel formula (the reference for tests)."""
