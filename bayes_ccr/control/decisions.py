@@ -30,8 +30,10 @@ if TYPE_CHECKING:
     from bayes_ccr.control.problem import ControlProblem
 
 __all__ = [
+    "LeadErrorCalibration",
     "choose_draw",
     "promise_check",
+    "promised_probability",
     "scenario_fan",
     "violation_frequency",
     "violation_probability",
@@ -166,6 +168,30 @@ def scenario_fan(
     }
 
 
+def promised_probability(
+    T: npt.ArrayLike, lower: npt.ArrayLike, upper: npt.ArrayLike, risk: RiskSpec
+) -> tuple[np.ndarray, np.ndarray]:
+    """What a chance constraint promises per step: P(too cold), P(too warm).
+
+    From scenario temperatures ``T`` (S, L) of the applied controls, as the
+    constraint reads them (:func:`bayes_ccr.control.risk.risk_residuals`):
+    the Student-t predictive of a new draw, mean μ_t + bias_t, scale
+    sqrt(s_t² + extra_t) sqrt(1 + 1/S) with the sensor's variance off s_t².
+    Where the constraint binds these are ε; elsewhere below it.
+    """
+    from scipy import stats
+
+    a = np.asarray(T, dtype=float)
+    S, L = a.shape
+    bias, extra = risk.correction(L)
+    var = np.maximum(a.var(0, ddof=1) - risk.sensor_noise_std**2, 0.0) + extra
+    scale = np.sqrt(var + 1e-12) * math.sqrt(1.0 + 1.0 / S)
+    mu = a.mean(0) + bias
+    p_lo = stats.t.cdf((np.asarray(lower, dtype=float) - mu) / scale, S - 1)
+    p_hi = stats.t.sf((np.asarray(upper, dtype=float) - mu) / scale, S - 1)
+    return p_lo, p_hi
+
+
 def violation_frequency(
     room: npt.ArrayLike,
     lower: npt.ArrayLike,
@@ -225,3 +251,115 @@ def promise_check(frequency: float, epsilon: float, n_eff: float) -> dict[str, f
     """
     tol = max(0.02, 2.0 * math.sqrt(epsilon * (1 - epsilon) / max(n_eff, 1.0)))
     return {"tolerance": tol, "calibrated": float(abs(frequency - epsilon) <= tol)}
+
+
+class LeadErrorCalibration:
+    """The chance constraint's online correction from the controller's own errors.
+
+    The model was fitted on data that need not be this room's (a mismatched
+    house, another season), so its scenarios can be off: on the campaign's
+    mismatched houses the room sat 0.1 K from the scenario mean one step
+    ahead and 0.6-0.8 K eight steps ahead (biased, and the spread too narrow,
+    measured), and the constraint promised ε where the room left the band far
+    more or less often. A closed loop sees those errors as it goes: each plan
+    predicts the scenario mean μ_t and variance at its leads t = 1..L under
+    the controls it applies, and the measurement t steps later gives the error
+    e_t = y_{k+t} - μ_t. From the errors of the last ``window`` plans whose
+    lead t has been measured (n_t of them, only past data), the next plan's
+    constraint takes
+
+        bias_t = mean(e_t),
+        extra_t = max(var(e_t) (1 + 1/n_t) - mean(v_t), 0),
+
+    with v_t the scenario variance (sensor included: e_t is measured) each of
+    those plans predicted, so the bound becomes μ_t + bias_t ∓ k_ε
+    sqrt(s_t² + extra_t): the scenarios' own spread, widened by what the past
+    errors showed beyond it (the 1 + 1/n_t of a prediction interval for one
+    new error when the bias is estimated from n_t). Before ``min_plans`` (3)
+    errors at a lead there is no correction at it.
+
+    Used by :class:`~bayes_ccr.control.mpc.CCRMPC` when its risk term is a
+    chance constraint with ``calibrate=True``: :meth:`observe` every
+    measurement, :meth:`record` every plan, :meth:`apply` to the next
+    problem's risk term.
+    """
+
+    def __init__(self, lead_steps: int, window: int = 24, min_plans: int = 3):
+        if not 2 <= min_plans <= window or lead_steps < 1:
+            raise ValueError(
+                "need lead_steps >= 1 and 2 <= min_plans <= window (a spread needs "
+                f"two errors), got {lead_steps}, {min_plans}, {window}"
+            )
+        self.lead_steps = int(lead_steps)
+        self.window = int(window)
+        self.min_plans = int(min_plans)
+        self._plans: list[tuple[int, np.ndarray, np.ndarray]] = []
+        self._y: dict[int, float] = {}
+        #: (k, P(too cold), P(too warm), corrected) at leads 1..L of every
+        #: recorded plan: what its constraint promised for the controls it
+        #: applied, and at which leads the correction was in force.
+        self.promised: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
+
+    @classmethod
+    def for_risk(cls, risk: Any, horizon: int) -> LeadErrorCalibration | None:
+        """A calibrator for ``risk`` (None: no risk term, CVaR, or calibrate off)."""
+        if risk is None or risk.objective != "chance" or not risk.calibrate:
+            return None
+        return cls(risk.leads(horizon), window=risk.calibration_window)
+
+    def observe(self, k: int, y: float) -> None:
+        """The measurement at step ``k``."""
+        self._y[int(k)] = float(y)
+
+    def record(self, k: int, plan: Any, summary: str | None = None) -> None:
+        """Plan made at step ``k``: its scenario mean and variance at leads 1..L."""
+        fan = scenario_fan(plan, summary=summary)
+        T = np.asarray(fan["temperature"])[:, : self.lead_steps]
+        self.record_moments(k, T.mean(0), T.var(0, ddof=1))
+        risk = plan.problem.risk
+        if risk is not None and risk.objective == "chance":
+            L = self.lead_steps
+            lo, hi = fan["lower"][:L], fan["upper"][:L]
+            p_lo, p_hi = promised_probability(T, lo, hi, risk)
+            active = self.correction(k)[2] >= self.min_plans
+            self.promised.append((int(k), p_lo, p_hi, active))
+
+    def record_moments(self, k: int, mean: npt.ArrayLike, var: npt.ArrayLike) -> None:
+        """What :meth:`record` keeps: the predicted mean and variance at leads 1..L."""
+        mu, v = np.asarray(mean, dtype=float), np.asarray(var, dtype=float)
+        if mu.shape != (self.lead_steps,) or v.shape != (self.lead_steps,):
+            raise ValueError(
+                f"mean and var must have shape ({self.lead_steps},), "
+                f"got {mu.shape} and {v.shape}"
+            )
+        self._plans.append((int(k), mu, v))
+        # Older plans than the window (plus the L still unmeasured) are not used.
+        del self._plans[: -self.window - self.lead_steps]
+
+    def correction(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(bias, extra variance, n) per lead for a plan made at step ``k``."""
+        L = self.lead_steps
+        bias, extra, n = np.zeros(L), np.zeros(L), np.zeros(L, dtype=int)
+        for t in range(1, L + 1):
+            e, v = [], []
+            for k0, mu, var in reversed(self._plans):
+                y = self._y.get(k0 + t)
+                if k0 + t > k or y is None:
+                    continue
+                e.append(y - mu[t - 1])
+                v.append(var[t - 1])
+                if len(e) == self.window:
+                    break
+            n[t - 1] = len(e)
+            if len(e) >= self.min_plans:
+                ea = np.asarray(e)
+                bias[t - 1] = ea.mean()
+                spread = ea.var(ddof=1) * (1 + 1 / len(e))
+                extra[t - 1] = max(spread - float(np.mean(v)), 0.0)
+        return bias, extra, n
+
+    def apply(self, problem: ControlProblem, k: int) -> ControlProblem:
+        """``problem`` with its risk term corrected from the errors before ``k``."""
+        assert problem.risk is not None
+        bias, extra, _ = self.correction(k)
+        return dataclasses.replace(problem, risk=problem.risk.corrected(bias, extra))

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from bayes_ccr.control.decisions import LeadErrorCalibration
 from bayes_ccr.control.methods import METHODS, POINT_INIT_METHODS, method_parameters
 from bayes_ccr.control.objective import ControlWeights
 from bayes_ccr.control.planning import Plan, plan
@@ -228,6 +229,10 @@ class CCRMPC:
         self.records: list[dict[str, Any]] = []
         self.plans: list[Plan] = []
         self._method_takes_init = self._takes_init()
+        # The chance constraint's online correction from past errors (decisions).
+        self.calibration = LeadErrorCalibration.for_risk(
+            self.settings.risk, self.settings.horizon
+        )
 
     def _takes_init(self) -> bool:
         return "init" in method_parameters(self.settings.method)
@@ -303,6 +308,8 @@ class CCRMPC:
         if not np.isfinite(y):
             raise ValueError(f"measurement must be finite, got {y}")
         self._y.append(float(y))
+        if self.calibration is not None:
+            self.calibration.observe(self.k, y)
         spec = self.model.spec
         t0 = time.perf_counter()
         if len(self._y) < max(spec.y_lags, 1) or len(self._u) < spec.u_lags:
@@ -337,6 +344,8 @@ class CCRMPC:
             # The fallback runs every step to keep its clock and state in step.
             fb = None if self.fallback is None else self.fallback.make_step(y)
             problem = self.build_problem()
+            if self.calibration is not None:
+                problem = self.calibration.apply(problem, self.k)
             settings = dict(self.settings.method_settings)
             init = self._warm_init(problem)
             if init is not None:
@@ -369,6 +378,8 @@ class CCRMPC:
                 u = self._admit(p.first_control(self.settings.summary))
                 self._last = p
                 self._last_k = self.k
+                if self.calibration is not None:
+                    self.calibration.record(self.k, p, self.settings.summary)
                 self._keep(p)
                 self.records.append(self._record(p, u, time.perf_counter() - t0))
         self._u.append(u)

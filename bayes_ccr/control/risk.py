@@ -87,6 +87,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import numpy.typing as npt
 
 from bayes_ccr.control.methods import method_parameters
 from bayes_ccr.control.objective import NP, TorchOps, band_excess, band_slope
@@ -167,6 +168,10 @@ class RiskSpec:
     softness: float = 0.02
     seed: int = 0
     max_candidates: int = 100
+    calibrate: bool = True
+    calibration_window: int = 24
+    lead_bias: tuple[float, ...] | None = None
+    lead_extra_var: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.objective not in RISK_OBJECTIVES:
@@ -198,6 +203,27 @@ class RiskSpec:
             isinstance(L, bool) or not isinstance(L, int | np.integer) or L < 1
         ):
             raise ValueError(f"lead_steps must be an integer >= 1 or None, got {L!r}")
+        if not isinstance(self.calibrate, bool):
+            raise ValueError(f"calibrate must be True or False, got {self.calibrate!r}")
+        w = self.calibration_window
+        if isinstance(w, bool) or not isinstance(w, int | np.integer) or w < 2:
+            raise ValueError(f"calibration_window must be an integer >= 2, got {w!r}")
+        for name in ("lead_bias", "lead_extra_var"):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            a = np.asarray(v, dtype=float)
+            if a.ndim != 1 or a.size < 1 or not np.isfinite(a).all():
+                raise ValueError(f"{name} must be a finite 1-d sequence, got {v!r}")
+            if name == "lead_extra_var" and (a < 0).any():
+                raise ValueError(f"lead_extra_var must be >= 0, got {v!r}")
+        if (self.lead_bias is None) != (self.lead_extra_var is None) or (
+            self.lead_bias is not None
+            and len(self.lead_bias) != len(self.lead_extra_var or ())
+        ):
+            raise ValueError(
+                "lead_bias and lead_extra_var come together, one value per lead"
+            )
 
     def leads(self, horizon: int) -> int:
         """L cut to the horizon."""
@@ -206,6 +232,27 @@ class RiskSpec:
     def reseeded(self, seed: int) -> RiskSpec:
         """The same risk term with other scenarios."""
         return dataclasses.replace(self, seed=int(seed))
+
+    def corrected(self, bias: npt.ArrayLike, extra_var: npt.ArrayLike) -> RiskSpec:
+        """The same risk term with a per-lead error correction (module docstring)."""
+        return dataclasses.replace(
+            self,
+            lead_bias=tuple(float(b) for b in np.ravel(bias)),
+            lead_extra_var=tuple(float(v) for v in np.ravel(extra_var)),
+        )
+
+    def correction(self, n_leads: int) -> tuple[np.ndarray, np.ndarray]:
+        """(bias, extra variance) over the first ``n_leads`` leads, zeros if none.
+
+        A correction shorter than ``n_leads`` repeats its last lead's values.
+        """
+        if self.lead_bias is None or self.lead_extra_var is None:
+            return np.zeros(n_leads), np.zeros(n_leads)
+        idx = np.minimum(np.arange(n_leads), len(self.lead_bias) - 1)
+        return (
+            np.asarray(self.lead_bias, dtype=float)[idx],
+            np.asarray(self.lead_extra_var, dtype=float)[idx],
+        )
 
     def layout(self, horizon: int) -> list[tuple[str, int]]:
         """Names and sizes of the risk rows of the forward output."""
@@ -341,20 +388,22 @@ def _cvar_weights(alpha: float, n: int) -> np.ndarray:
     return w
 
 
-def _moments(T: Any, noise_var: float = 0.0) -> tuple[Any, Any]:
+def _moments(T: Any, noise_var: float = 0.0, extra_var: Any = 0.0) -> tuple[Any, Any]:
     """Scenario mean and std (ddof 1, floored) over axis 1 of (n, S, h).
 
-    ``noise_var`` (the sensor's) comes off the variance first, at least to 0.
+    ``noise_var`` (the sensor's) comes off the variance first, at least to 0;
+    ``extra_var`` (per step, the online correction's) is added after.
     """
     S = T.shape[1]
     mu = T.mean(1)
     d = T - mu[:, None]
     var = (d * d).sum(1) / (S - 1) - noise_var
     if _is_numpy(T):
-        return mu, np.sqrt(np.maximum(var, 0.0) + 1e-12)
+        return mu, np.sqrt(np.maximum(var, 0.0) + extra_var + 1e-12)
     import torch
 
-    return mu, (torch.clamp(var, min=0.0) + 1e-12).sqrt()
+    extra = torch.as_tensor(extra_var, dtype=T.dtype)
+    return mu, (torch.clamp(var, min=0.0) + extra + 1e-12).sqrt()
 
 
 def _band(problem: ControlProblem) -> tuple[np.ndarray, np.ndarray]:
@@ -391,8 +440,10 @@ def risk_residuals(problem: ControlProblem, T: Any) -> Any:
     S = T.shape[1]
     if risk.objective == "chance":
         k = prediction_factor(risk.epsilon, S)
-        mu, sd = _moments(T[..., : len(lo)], risk.sensor_noise_std**2)
+        bias, extra = risk.correction(len(lo))
+        mu, sd = _moments(T[..., : len(lo)], risk.sensor_noise_std**2, extra)
         xp = _ops(T)
+        mu = mu + xp.asarray(bias)
         r_lo = xp.relu(xp.asarray(lo) - (mu - k * sd))
         r_hi = xp.relu(mu + k * sd - xp.asarray(hi))
         return xp.cat([r_lo, r_hi], 1)
@@ -423,11 +474,13 @@ def risk_vjp(problem: ControlProblem, T: np.ndarray, G: np.ndarray) -> np.ndarra
     if risk.objective == "chance":
         k = prediction_factor(risk.epsilon, S)
         nv = risk.sensor_noise_std**2
-        mu, sd = _moments(TL, nv)
+        bias, extra = risk.correction(L)
+        mu, sd = _moments(TL, nv, extra)
+        mu = mu + bias
         # relu'(0) = 0, as torch's; clamp passes var = noise_var, as torch's.
         a_lo = -G[:, :L] * ((lo - (mu - k * sd)) > 0)  # dL/dq_lo
         a_hi = G[:, L:] * ((mu + k * sd - hi) > 0)  # dL/dq_hi
-        d = TL - mu[:, None]
+        d = TL - (mu - bias)[:, None]
         live = ((d * d).sum(1) / (S - 1) - nv) >= 0
         z = d * live[:, None] / ((S - 1) * sd[:, None])  # ds/dT_s
         out[..., :L] = (a_lo + a_hi)[:, None] / S + (a_hi - a_lo)[:, None] * k * z

@@ -431,3 +431,137 @@ def test_violation_frequency_and_its_tolerance():
     # negative control: a controller that leaves the band 3 times as often
     bad = np.where(rng.random(n) < 0.15, -1.0, 5.0)
     assert violation_frequency(bad, lo, hi, 0.05)["calibrated"] == 0.0
+
+
+# ---------------------------------------- the online correction from past errors
+def test_corrected_chance_rows_shift_the_bound_and_keep_their_adjoint():
+    spec = _spec(2, 2, 1)
+    risk = RiskSpec(n_scenarios=7, lead_steps=6, seed=seeded(4), sensor_noise_std=0.05)
+    bias = np.linspace(-0.3, 0.2, 6)
+    extra = np.linspace(0.0, 0.05, 6)
+    cp = _risk_problem(spec, risk.corrected(bias, extra))
+    plain = _risk_problem(spec, risk)
+    theta = np.random.default_rng(seeded(5)).uniform(0.0, 2.0, (5, cp.n_params))
+    lay = cp.residual_layout()
+    Y, vjp = cp.forward_vjp(theta)
+    Y0 = plain.forward(theta)
+    assert not np.allclose(Y[:, lay["risk_lower"]], Y0[:, lay["risk_lower"]])
+    np.testing.assert_array_equal(Y[:, lay["band"]], Y0[:, lay["band"]])
+    tt = torch.tensor(theta, requires_grad=True)
+    Yt = cp.torch_forward(tt)
+    np.testing.assert_allclose(Yt.detach().numpy(), Y, rtol=0, atol=1e-9)
+    G = np.zeros_like(Y)
+    G[:, lay["risk_lower"]] = 1.0
+    G[:, lay["risk_upper"]] = -0.5
+    (Yt * torch.tensor(G)).sum().backward()
+    ref = tt.grad.numpy()
+    assert np.abs(ref).max() > 1e-6
+    assert _rel_err(vjp(G), ref) < 1e-8
+    # a zero correction is no correction
+    zero = _risk_problem(spec, risk.corrected(np.zeros(6), np.zeros(6)))
+    np.testing.assert_array_equal(zero.forward(theta), Y0)
+
+
+def test_corrected_bound_by_hand():
+    from bayes_ccr.control.risk import risk_residuals
+
+    spec = _spec(2, 2, 1)
+    bias, extra = np.array([0.4, -0.2, 0.1]), np.array([0.01, 0.0, 0.09])
+    risk = RiskSpec(n_scenarios=5, lead_steps=3, epsilon=0.1).corrected(bias, extra)
+    cp = _risk_problem(spec, risk)
+    T = np.random.default_rng(seeded(9)).normal(0.0, 0.3, (2, 5, 32))
+    r = risk_residuals(cp, T)
+    k = prediction_factor(0.1, 5)
+    mu, sd = T[..., :3].mean(1), T[..., :3].std(1, ddof=1)
+    q_lo = mu + bias - k * np.sqrt(sd**2 + extra + 1e-12)
+    q_hi = mu + bias + k * np.sqrt(sd**2 + extra + 1e-12)
+    lo, hi = cp.band_path
+    np.testing.assert_allclose(r[:, :3], np.maximum(lo[:3] - q_lo, 0), atol=1e-12)
+    np.testing.assert_allclose(r[:, 3:], np.maximum(q_hi - hi[:3], 0), atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"lead_bias": (0.1,)}, "come together"),
+        ({"lead_bias": (0.1,), "lead_extra_var": (0.1, 0.2)}, "come together"),
+        ({"lead_bias": (np.nan,), "lead_extra_var": (0.1,)}, "finite 1-d"),
+        ({"lead_bias": (0.0,), "lead_extra_var": (-0.1,)}, "must be >= 0"),
+        ({"calibration_window": 1}, "calibration_window must be an integer >= 2"),
+        ({"calibrate": 1}, "calibrate must be True or False"),
+    ],
+)
+def test_bad_correction(kw, match):
+    with pytest.raises(ValueError, match=match):
+        RiskSpec(**kw)
+
+
+def _calibrator_errors(bias, sd, *, n_plans, L, seed):
+    """Plans every L steps (each measured step used once): errors ~ N(bias, sd²)."""
+    from bayes_ccr.control.decisions import LeadErrorCalibration
+
+    cal = LeadErrorCalibration(L, window=n_plans)
+    rng = np.random.default_rng(seed)
+    for i in range(n_plans):
+        k = i * L
+        y = rng.normal(20.0, 1.0, L)
+        e = rng.normal(bias, sd)
+        cal.record_moments(k, y - e, np.full(L, 0.04))
+        for t in range(L):
+            cal.observe(k + t + 1, y[t])
+    return cal, n_plans * L
+
+
+def test_lead_error_calibration_recovers_bias_and_excess_spread():
+    from tests.tolerance import z_crit
+
+    L, n = 4, 400
+    bias = np.array([-0.1, -0.25, -0.4, -0.6])
+    sd = np.array([0.2, 0.3, 0.4, 0.5])  # wider than the predicted 0.2
+    cal, k_end = _calibrator_errors(bias, sd, n_plans=n, L=L, seed=seeded(11))
+    b, extra, cnt = cal.correction(k_end)
+    assert (cnt == n).all()
+    z = z_crit(2 * L)
+    assert np.all(np.abs(b - bias) <= z * sd / math.sqrt(n))
+    want = sd**2 * (1 + 1 / n) - 0.04
+    se_var = sd**2 * math.sqrt(2 / (n - 1))
+    assert np.all(np.abs(extra - np.maximum(want, 0)) <= z * se_var)
+    # negative control: the uncorrected constraint (bias 0) fails the same check
+    assert np.all(np.abs(0.0 - b) > z * sd / math.sqrt(n))
+    # a model whose scenarios were right needs (about) no correction
+    cal0, k0 = _calibrator_errors(
+        np.zeros(L), np.full(L, 0.2), n_plans=n, L=L, seed=seeded(12)
+    )
+    b0, extra0, _ = cal0.correction(k0)
+    assert np.all(np.abs(b0) <= z * 0.2 / math.sqrt(n))
+    assert np.all(extra0 <= z * 0.04 * math.sqrt(2 / (n - 1)))
+
+
+def test_lead_error_calibration_uses_only_past_measurements():
+    from bayes_ccr.control.decisions import LeadErrorCalibration
+
+    cal = LeadErrorCalibration(2, window=10, min_plans=2)
+    cal.record_moments(0, [20.0, 20.0], [0.01, 0.01])
+    cal.record_moments(1, [20.0, 20.0], [0.01, 0.01])
+    for k, y in ((1, 21.0), (2, 19.0), (3, 23.0)):
+        cal.observe(k, y)
+    # a plan made at step 2 has seen leads 1 of both plans, lead 2 of the first
+    b, extra, n = cal.correction(2)
+    np.testing.assert_array_equal(n, [2, 1])
+    np.testing.assert_allclose(b, [0.0, 0.0])  # one error is too few at lead 2
+    np.testing.assert_allclose(extra[0], 2.0 * 1.5 - 0.01)  # var (1 + 1/2) - v
+    b, _, n = cal.correction(3)
+    np.testing.assert_array_equal(n, [2, 2])
+    np.testing.assert_allclose(b, [0.0, 1.0])
+    with pytest.raises(ValueError, match="min_plans"):
+        LeadErrorCalibration(2, window=10, min_plans=1)
+    # fewer errors than min_plans: no correction
+    few = LeadErrorCalibration(2, window=10, min_plans=4)
+    few.record_moments(0, [20.0, 20.0], [0.01, 0.01])
+    few.observe(1, 25.0)
+    np.testing.assert_array_equal(few.correction(5)[0], [0.0, 0.0])
+    with pytest.raises(ValueError, match="shape"):
+        few.record_moments(2, [20.0], [0.01])
+    assert LeadErrorCalibration.for_risk(RiskSpec(calibrate=False), 16) is None
+    assert LeadErrorCalibration.for_risk(RiskSpec(objective="cvar"), 16) is None
+    assert LeadErrorCalibration.for_risk(RiskSpec(lead_steps=8), 4).lead_steps == 4
