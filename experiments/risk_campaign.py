@@ -113,7 +113,7 @@ QUICK = CampaignSettings(
     max_iter=3,
     n_scenarios=6,
     nm_evals=100,
-    risk_draws=8,
+    risk_draws=12,  # Laplace needs >= 10 proposals (8 failed every plan)
     train_days=7.0,
     expert="poly",
     forecast="persistence",
@@ -295,11 +295,40 @@ def shared_forecasts() -> Iterator[dict[str, int]]:
             src.n_samples = n
         return src
 
-    closed_loop.make_forecast_source = make  # type: ignore[assignment]
+    closed_loop.make_forecast_source = make
     try:
         yield count
     finally:
-        closed_loop.make_forecast_source = fit  # type: ignore[assignment]
+        closed_loop.make_forecast_source = fit
+
+
+def step_record(keep: dict[str, Any], replan_every: int) -> dict[str, list[float]]:
+    """Per-step room temperature, band and (chance constraints) the promise.
+
+    ``p_cold`` / ``p_warm``: what the plan in force promised for that step,
+    P(below the band) and P(above it) at the step's lead under the controls it
+    applied (:attr:`~bayes_ccr.control.decisions.LeadErrorCalibration.promised`);
+    NaN where no chance-constrained plan was in force (the first steps).
+    """
+    hist = keep["history"]
+    out = {
+        "room": hist["room_temperature"].to_list(),
+        "lower": hist["comfort_lower"].to_list(),
+        "upper": hist["comfort_upper"].to_list(),
+    }
+    cal = getattr(keep.get("controller"), "calibration", None)
+    if cal is not None:
+        n = len(hist)
+        p_cold, p_warm = np.full(n, np.nan), np.full(n, np.nan)
+        for k, p_lo, p_hi in cal.promised:
+            # Plan k's lead t is the room at row k + t; it is in force for
+            # replan_every steps (the next plan takes over after).
+            for t in range(1, min(replan_every, len(p_lo)) + 1):
+                if k + t < n:
+                    p_cold[k + t], p_warm[k + t] = p_lo[t - 1], p_hi[t - 1]
+        out["p_cold"] = p_cold.tolist()
+        out["p_warm"] = p_warm.tolist()
+    return out
 
 
 def run_task(task: CampaignTask) -> dict[str, Any]:
@@ -311,6 +340,7 @@ def run_task(task: CampaignTask) -> dict[str, Any]:
         run_closed_loop_experiment,
         start_time,
     )
+    from bayes_ccr.control.decisions import violation_frequency
     from bayes_ccr.data.weather import load_weather
 
     s = task.settings
@@ -342,10 +372,13 @@ def run_task(task: CampaignTask) -> dict[str, Any]:
     with shared_forecasts() as forecasts:
         for label, cfg in configs.items():
             tic, cpu = time.perf_counter(), time.process_time()
+            keep: dict[str, Any] = {}
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 res = run_closed_loop_experiment(
-                    cfg, model=model if cfg.controller.startswith("ccr") else None
+                    cfg,
+                    model=model if cfg.controller.startswith("ccr") else None,
+                    keep=keep,
                 )
             runs[label] = {k: res[k] for k in (*KPIS, "n_plan_failures", "n_steps")} | {
                 "violation": res["violation"],
@@ -353,7 +386,15 @@ def run_task(task: CampaignTask) -> dict[str, Any]:
                 "step_time_median_s": res["step_time_median_s"],
                 "wall_s": time.perf_counter() - tic,
                 "cpu_s": time.process_time() - cpu,
+                "steps": step_record(keep, cfg.replan_every),
             }
+            hist = keep["history"]
+            runs[label]["violation_cold"] = violation_frequency(
+                hist["room_temperature"].to_numpy(),
+                hist["comfort_lower"].to_numpy(),
+                np.full(len(hist), np.inf),
+                cfg.epsilon,
+            )
             timing[label] = runs[label]["wall_s"]
     timing["forecaster_fits"] = forecasts["fits"]
     return {"task": task.identity(), "runs": runs, "timing_s": timing}
@@ -398,6 +439,62 @@ def pooled_violation(
     return out
 
 
+def promise_summary(
+    runs: list[dict[str, Any]], epsilon: float | None
+) -> dict[str, Any] | None:
+    """The chance constraint's promise per step against what the room did.
+
+    Pooled over the runs' steps that a chance-constrained plan covered:
+    ``promised`` the mean promised P(too cold) and ``realised`` the frequency
+    of too-cold steps (their difference is the constraint's calibration,
+    whether it binds or not), both also over the ``binding`` steps, where the
+    promise lay within a factor 2 of ε (ε/2 <= p <= 2ε: the constraint held
+    the plan there), with that subset's binomial tolerance at its mean
+    promise (its effective steps: the run's n_eff/n times its count).
+    """
+    if epsilon is None:
+        return None
+    p_all, v_all, w_all = [], [], []
+    for r in runs:
+        st = r.get("steps") or {}
+        if "p_cold" not in st:
+            continue
+        p = np.asarray(st["p_cold"], dtype=float)
+        v = np.asarray(st["room"], dtype=float) < np.asarray(st["lower"], dtype=float)
+        ok = np.isfinite(p)
+        viol = r.get("violation_cold") or r["violation"]
+        ratio = float(viol["n_eff"]) / max(float(viol["n_steps"]), 1.0)
+        p_all.append(p[ok])
+        v_all.append(v[ok])
+        w_all.append(np.full(int(ok.sum()), ratio))
+    if not p_all:
+        return None
+    p, v, w = np.concatenate(p_all), np.concatenate(v_all), np.concatenate(w_all)
+    b = (p >= 0.5 * epsilon) & (p <= 2.0 * epsilon)
+    out: dict[str, Any] = {
+        "n_steps": int(p.size),
+        "promised": float(p.mean()) if p.size else None,
+        "realised": float(v.mean()) if p.size else None,
+        "n_binding": int(b.sum()),
+        "binding_fraction": float(b.mean()) if p.size else None,
+    }
+    if b.any():
+        pb = float(p[b].mean())
+        n_eff = float(w[b].sum())
+        out.update(
+            promised_binding=pb,
+            realised_binding=float(v[b].mean()),
+            n_eff_binding=n_eff,
+        )
+        from bayes_ccr.control.decisions import promise_check
+
+        chk = promise_check(float(v[b].mean()), pb, n_eff)
+        out.update(
+            tolerance_binding=chk["tolerance"], calibrated_binding=chk["calibrated"]
+        )
+    return out
+
+
 def summarize(results: list[dict[str, Any]], labels: list[str]) -> dict[str, Any]:
     """Per-controller KPI distributions, pooled violation, and the targets."""
     per: dict[str, Any] = {}
@@ -406,8 +503,15 @@ def summarize(results: list[dict[str, Any]], labels: list[str]) -> dict[str, Any
         runs = [r["runs"][lab] for r in results if lab in r["runs"]]
         values[lab] = {k: [r[k] for r in runs] for k in KPIS}
         eps = runs[0]["epsilon"] if runs else None
+        cold = [r["violation_cold"] | {} for r in runs if "violation_cold" in r]
         per[lab] = {k: _dist(values[lab][k]) for k in KPIS} | {
             "violation": pooled_violation(runs, eps) if runs else None,
+            "violation_cold": (
+                pooled_violation([{"violation": c} for c in cold], eps)
+                if cold
+                else None
+            ),
+            "promise": promise_summary(runs, eps),
             "n_house_windows": len(runs),
             "n_plan_failures": int(sum(r["n_plan_failures"] for r in runs)),
         }
@@ -437,6 +541,30 @@ def targets(per: dict[str, Any]) -> list[dict[str, Any]]:
                     "value": v["frequency"],
                     "bound": f"{v['epsilon']:g} ± {v['tolerance']:.3f}",
                     "met": bool(v["calibrated"]),
+                }
+            )
+        c = row.get("violation_cold") or {}
+        if c.get("epsilon") is not None:
+            out.append(
+                {
+                    "target": f"{lab}: too-cold steps (P(T < lower) <= ε) "
+                    "within tolerance of ε",
+                    "value": c["frequency"],
+                    "bound": f"{c['epsilon']:g} ± {c['tolerance']:.3f}",
+                    "met": bool(c["calibrated"]),
+                }
+            )
+        pr = row.get("promise") or {}
+        if pr.get("promised_binding") is not None:
+            out.append(
+                {
+                    "target": f"{lab}: too-cold where the constraint binds, "
+                    "within tolerance of the promise there",
+                    "value": pr["realised_binding"],
+                    "bound": f"{pr['promised_binding']:.3f} ± "
+                    f"{pr['tolerance_binding']:.3f} "
+                    f"({pr['n_binding']} steps)",
+                    "met": bool(pr["calibrated_binding"]),
                 }
             )
     if risk in per and "ccr-mean" in per:
@@ -502,8 +630,8 @@ def markdown(summary: dict[str, Any], labels: list[str]) -> str:
     lines = [
         "| controller | K·h median / p90 / mean | kWh median / p90 / mean | "
         "energy cost median / p90 / mean | total cost median / p90 / mean | "
-        "outside band (ε) |",
-        "|---|---|---|---|---|---|",
+        "outside band (ε) | too cold | promised / realised too cold |",
+        "|---|---|---|---|---|---|---|---|",
     ]
 
     def cell(d: dict[str, Any], fmt: str) -> str:
@@ -519,10 +647,21 @@ def markdown(summary: dict[str, Any], labels: list[str]) -> str:
             viol = f"{v['frequency']:.3f}"
             if v.get("epsilon") is not None:
                 viol += f" ({v['epsilon']:g} ± {v['tolerance']:.3f})"
+        c = row.get("violation_cold")
+        cold = "-" if c is None else f"{c['frequency']:.3f}"
+        pr = row.get("promise")
+        prom = "-"
+        if pr is not None and pr.get("promised") is not None:
+            prom = f"{pr['promised']:.3f} / {pr['realised']:.3f}"
+            if pr.get("promised_binding") is not None:
+                prom += (
+                    f"; binding ({pr['binding_fraction']:.0%} of steps) "
+                    f"{pr['promised_binding']:.3f} / {pr['realised_binding']:.3f}"
+                )
         lines.append(
             f"| {lab} | {cell(row['discomfort_kh'], '.2f')} | "
             f"{cell(row['energy_kwh'], '.1f')} | {cell(row['energy_cost'], '.2f')} | "
-            f"{cell(row['total_cost'], '.2f')} | {viol} |"
+            f"{cell(row['total_cost'], '.2f')} | {viol} | {cold} | {prom} |"
         )
     lines += ["", "| target | value | bound | met |", "|---|---|---|---|"]
     for t in summary["targets"]:
