@@ -39,6 +39,9 @@ PREDICT_TARGET_ROWS_S = 200_000.0
 N_ROWS = 10_000
 N_LARGE = 100_000
 N_INPUTS = 7
+N_REPEATS = 5
+#: (name, fitted model, predict_dist rows/s, rows/s of the pre-change path).
+RATES: list[tuple[str, object, float, float]] = []
 
 
 def _data(n: int, seed: int):  # type: ignore[no-untyped-def]
@@ -57,6 +60,49 @@ def _data(n: int, seed: int):  # type: ignore[no-untyped-def]
     return X, y
 
 
+def _rate(predict, Xt) -> float:  # type: ignore[no-untyped-def]
+    """Rows per CPU second of ``predict(Xt)``, best of ``N_REPEATS`` (warmed up)."""
+    predict(Xt[:10])  # warm-up (lazy imports, compiled trees, caches)
+    best = float("inf")
+    for _ in range(N_REPEATS):  # CPU time, best of several: the machine is shared
+        t0 = time.process_time()
+        predict(Xt)
+        best = min(best, time.process_time() - t0)
+    return Xt.shape[0] / best
+
+
+def _before(model, Xt):  # type: ignore[no-untyped-def]
+    """``predict_dist`` as it was computed before the fast paths, for the ratio.
+
+    The forest gate by the numpy traversal (``forest_predict_reference``), each
+    expert called once on all rows, the gate probabilities computed again for
+    the tempered weights: the same mixture to 1e-12 (tested in
+    ``tests/ccr/test_predict_speed_path.py``).
+    """
+    import numpy as np
+
+    from bayes_ccr.ccr.gates.trees import forest_predict_reference
+    from bayes_ccr.ccr.predictive import MixturePredictive
+    from bayes_ccr.ccr.structure import tempered
+
+    Xs = model._scaled(Xt)
+    gate, tau = model.gate_, model.gate_temperature_
+    if gate.name == "forest" and gate._model is not None:
+        G = gate._expand(forest_predict_reference(gate._model, Xs))
+    else:
+        G = gate.predict_proba(Xs)
+    if model.gating == "hard" or tau == 1.0:
+        W = model._weights(G)
+    elif gate.name == "softmax":
+        W = gate.predict_proba(Xs, temperature=tau)
+    else:
+        W = tempered(G, tau)
+    mv = [e.predict_moments(Xs) for e in model.experts_]
+    M = np.column_stack([m for m, _ in mv])
+    V = np.column_stack([v for _, v in mv])
+    return MixturePredictive(W, M, V * model.variance_scales_)
+
+
 def _row(name: str, model, X, y, Xt, yt) -> tuple[float, float]:  # type: ignore[no-untyped-def]
     import numpy as np
 
@@ -65,13 +111,9 @@ def _row(name: str, model, X, y, Xt, yt) -> tuple[float, float]:  # type: ignore
         t0 = time.perf_counter()
         model.fit(X, y)
         fit_s = time.perf_counter() - t0
-    model.predict_dist(Xt[:10])  # warm-up (lazy imports)
-    best = np.inf
-    for _ in range(3):  # CPU time, best of 3: the machine may be shared
-        t0 = time.process_time()
-        d = model.predict_dist(Xt)
-        best = min(best, time.process_time() - t0)
-    rate = Xt.shape[0] / best
+    rate = _rate(model.predict_dist, Xt)
+    RATES.append((name, model, rate, _rate(lambda x: _before(model, x), Xt)))
+    d = model.predict_dist(Xt)
     lo, hi = d.interval(0.9)
     cov = float(np.mean((yt >= lo) & (yt <= hi)))
     s = model.structure_
@@ -130,14 +172,15 @@ def main(argv: list[str] | None = None) -> None:
     _row("defaults (BayesianCCR())", BayesianCCR(random_state=0), X, y, Xt, yt)
     # A tree gate's predict_proba walks every tree in numpy; the softmax gate
     # (the closed loop's) costs almost nothing beside the experts.
-    _row(
-        "gp experts, softmax gate",
-        BayesianCCR(expert="gp", gate="softmax", random_state=0),
-        X,
-        y,
-        Xt,
-        yt,
-    )
+    for gate in ("softmax", "forest", "xgboost"):
+        _row(
+            f"gp experts, {gate} gate",
+            BayesianCCR(expert="gp", gate=gate, random_state=0),
+            X,
+            y,
+            Xt,
+            yt,
+        )
     _row(
         "poly (degree 3) experts",
         BayesianCCR(expert="poly", expert_params={"degree": 3}, random_state=0),
@@ -153,7 +196,22 @@ def main(argv: list[str] | None = None) -> None:
         )
         ok = fit_l <= FIT_LARGE_TARGET_S and rate_l >= PREDICT_TARGET_ROWS_S
         print(f"  {'ok' if ok else 'MISSED'} (fit {fit_l:.1f} s at {N_LARGE} rows)")
+    _predict_table(Xt.shape[0])
     _sparse_methods(X, y, Xt, yt)
+
+
+def _predict_table(n: int) -> None:
+    print(
+        f"\npredict_dist on {n} rows, CPU time, best of {N_REPEATS}; 'before': the "
+        "pre-change path (_before) timed in the same run:"
+    )
+    print(f"{'model':28s} {'gate':8s} {'rows/s':>9s} {'before':>9s} {'ratio':>6s}")
+    for name, model, rate, before in RATES:
+        flag = "ok" if rate >= PREDICT_TARGET_ROWS_S else "MISSED"
+        print(
+            f"{name:28s} {model.gate_name_:8s} {rate:9.0f} {before:9.0f} "  # type: ignore[attr-defined]
+            f"{rate / before:6.2f} {flag}"
+        )
 
 
 if __name__ == "__main__":

@@ -11,6 +11,15 @@ probabilities are computed in numpy and enter as constants: gradients then flow
 only through the experts' means and variances.  That is still the exact
 gradient almost everywhere (the gate's derivative is zero between tree
 splits), which is what a gradient sampler needs inside a regime.
+
+Speed (issue 15, ``benchmarks/bench_ccr.py``): the experts' numpy moments are
+evaluated in blocks of :data:`BLOCK_ROWS` rows, the gate once on all rows (the
+forest through scikit-learn's compiled trees,
+:func:`~bayes_ccr.ccr.gates.trees.forest_trees`).
+The lean form (:mod:`bayes_ccr.ccr.lean`) gives the same numbers and is the
+faster one for the small batches of a rollout, but on 10,000 rows its stacked
+expert blocks took about twice the CPU time of the experts' own blocked calls
+(measured on the benchmark's model), so ``predict_dist`` keeps the latter.
 """
 
 from __future__ import annotations
