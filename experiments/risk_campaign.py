@@ -28,17 +28,34 @@ Controllers, on the same plant, noise and prices per house-window:
 ``ccr-risk-<ε>``
     The risk-aware CCR-MPC: S = 12 scenario rollouts, a chance constraint
     P(outside the band) <= ε at each of the first 2 h, energy weight 30,
-    planned by Laplace (L-BFGS mode on the numpy adjoint, IMH-corrected draws)
-    and the MAP applied; ε in 0.01, 0.05, 0.2 (0.05 is the one the targets
-    name). LM-IES with the ``risk`` rule is the cheaper option
-    (``--risk-method lm_ies``); on the default house its ensemble stayed
-    warmer than the constraint asks (no step outside the band at ε = 0.05,
-    3-5 % more energy than the MAP), the RML perturbation of the energy
-    residual keeping members off the cheap side.
+    planned by Laplace (L-BFGS mode on the numpy adjoint to a Newton
+    decrement of 1e-2, i.e. within 0.1 posterior sd of the mode,
+    IMH-corrected draws) and the MAP applied; ε in 0.01, 0.05, 0.2 (0.05 is
+    the one the targets name). Its constraint is corrected online from its
+    own past errors at each lead (:class:`bayes_ccr.control.decisions.
+    LeadErrorCalibration`: bias and excess spread over the last 24 plans,
+    from the third plan on). LM-IES with the ``risk`` rule is the cheaper
+    option (``--risk-method lm_ies``); on the default house its ensemble
+    stayed warmer than the constraint asks (no step outside the band at
+    ε = 0.05, 3-5 % more energy than the MAP), the RML perturbation of the
+    energy residual keeping members off the cheap side.
 
 Every CCR controller plans ``--horizon`` steps ahead (default 48 = 12 h),
-blocks of 4 steps, and replans every ``--replan-every`` steps (default 4 =
-1 h), so that the campaign stays within its budget.
+blocks of 4 steps, and replans every ``--replan-every`` steps (default 8 =
+2 h, the risk term's span), so that a 40-house-window campaign costs about
+150 CPU-s per house-window (measured; 4 steps cost ~425). A house-window's
+controllers share one fit of the weather forecaster (:func:`shared_forecasts`;
+the same fit each would make).
+
+Scoring. Each run keeps per step the room temperature, the band and, for a
+chance constraint, the plan's promise for that step (P(too cold), P(too
+warm) at its lead under the controls it applied). The summary gives the
+realised frequency of steps outside the band (both sides) and of too-cold
+steps (the issue's P(T < lower) <= ε) against ε, and the promise against
+the room: the mean promised P(too cold) against the realised frequency over
+all steps a plan covered, and over the steps where the constraint binds
+(ε/2 <= promise <= 2ε). Where it does not bind (heating is cheap, or the
+sun warms the room) the promise, and the room's frequency, lie below ε.
 
 Writes ``OUT/tasks/<i>.json`` (each house-window as it finishes; a rerun with
 the same options skips those), ``OUT/campaign.json`` (every run's KPIs),

@@ -116,3 +116,37 @@ def test_quick_campaign_writes_its_outputs(tmp_path):
     before = (out / "tasks" / "0000.json").stat().st_mtime_ns
     assert rc.main(["--quick", "--out", str(out), *prices]) == 0
     assert (out / "tasks" / "0000.json").stat().st_mtime_ns == before
+
+
+def test_promise_summary_pools_promise_against_the_room():
+    from tests.seeds import seeded
+
+    rng = np.random.default_rng(seeded(3))
+    eps, n = 0.05, 4000
+
+    def run(shift):
+        # promise p per step; the room is too cold with probability p + shift
+        p = np.where(rng.random(n) < 0.5, eps, 0.001)
+        cold = rng.random(n) < np.clip(p + shift, 0, 1)
+        room = np.where(cold, 19.0, 21.0)
+        return {
+            "steps": {
+                "room": room.tolist(),
+                "lower": [20.0] * n,
+                "upper": [24.0] * n,
+                "p_cold": [float("nan"), *p[1:].tolist()],
+            },
+            "violation": {"n_steps": n, "n_eff": float(n)},
+        }
+
+    good = rc.promise_summary([run(0.0)], eps)
+    assert good["n_steps"] == n - 1  # the first step had no plan
+    assert good["binding_fraction"] == pytest.approx(0.5, abs=0.05)
+    assert good["promised_binding"] == pytest.approx(eps)
+    assert good["calibrated_binding"] == 1.0
+    assert abs(good["realised"] - good["promised"]) < 4 * math.sqrt(eps / n)
+    # negative control: a room too cold 5 points more often than promised
+    bad = rc.promise_summary([run(0.05)], eps)
+    assert bad["calibrated_binding"] == 0.0
+    assert rc.promise_summary([run(0.0)], None) is None
+    assert rc.promise_summary([{"violation": {}}], eps) is None

@@ -70,6 +70,22 @@ worst (1 - α) S scenarios (the sorted form, exact for the empirical
 distribution, so no Rockafellar-Uryasev auxiliary variable enters the
 posterior). Its residual is sqrt(2 w_D CVaR_α), like the energy term's.
 
+**Online correction** (chance constraint, ``calibrate=True``, in a closed
+loop). The model may have been fitted on another room (the campaign's
+mismatched houses): its scenarios were then off the room by far more than
+their spread, biased by 0.1 K one step ahead and 0.6-0.8 K eight steps
+ahead (measured), and the constraint promised ε where the room left the band
+on 4 % of steps (ε = 0.01) or on 64 % of the steps where it bound
+(ε = 0.2). The loop sees those errors: with bias_t and extra_t, the mean and
+excess variance of its past errors y_{k+t} - μ_t at lead t beyond the
+spread the scenarios predicted
+(:class:`~bayes_ccr.control.decisions.LeadErrorCalibration`, past data
+only), the bound becomes
+
+    q^lo_t = μ_t + bias_t - k_ε sqrt(s_t² + extra_t),
+
+(q^hi_t likewise), through the same hinge rows and adjoint.
+
 Both are residuals with unit (or σ_c) pseudo-observations, so the ensemble
 smoothers (residuals), the samplers (the potential) and the optimisers target
 the same posterior. A Laplace approximation *without* a correction cannot
@@ -155,6 +171,17 @@ class RiskSpec:
         Draws the scenarios (which weather paths, the noise z).
     max_candidates : int >= 1
         Posterior draws the ``"risk"`` decision rule scores.
+    calibrate : bool
+        In a closed loop, correct the chance constraint from the controller's
+        own past errors at each lead
+        (:class:`~bayes_ccr.control.decisions.LeadErrorCalibration`).
+    calibration_window : int >= 2
+        Plans whose errors that correction uses (the most recent).
+    lead_bias, lead_extra_var : tuple of float or None
+        The correction in force, per lead (set by the loop, or by hand): the
+        scenario mean is shifted by ``lead_bias`` and ``lead_extra_var`` is
+        added to the scenario variance before the bound is taken (module
+        docstring). None: no correction.
     """
 
     objective: str = "chance"

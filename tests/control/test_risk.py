@@ -565,3 +565,24 @@ def test_lead_error_calibration_uses_only_past_measurements():
     assert LeadErrorCalibration.for_risk(RiskSpec(calibrate=False), 16) is None
     assert LeadErrorCalibration.for_risk(RiskSpec(objective="cvar"), 16) is None
     assert LeadErrorCalibration.for_risk(RiskSpec(lead_steps=8), 4).lead_steps == 4
+
+
+def test_promised_probability_is_epsilon_on_the_bound():
+    from bayes_ccr.control.decisions import promised_probability
+
+    rng = np.random.default_rng(seeded(13))
+    T = rng.normal(20.0, 0.4, (12, 5))
+    risk = RiskSpec(n_scenarios=12, epsilon=0.05, sensor_noise_std=0.1).corrected(
+        np.full(5, -0.2), np.full(5, 0.03)
+    )
+    k = prediction_factor(0.05, 12)
+    mu = T.mean(0) - 0.2
+    sd = np.sqrt(T.var(0, ddof=1) - 0.01 + 0.03)
+    p_lo, p_hi = promised_probability(T, mu - k * sd, mu + k * sd, risk)
+    np.testing.assert_allclose(p_lo, 0.05, atol=1e-9)
+    np.testing.assert_allclose(p_hi, 0.05, atol=1e-9)
+    # negative control: without the correction the same bounds promise otherwise
+    q_lo, _ = promised_probability(
+        T, mu - k * sd, mu + k * sd, RiskSpec(n_scenarios=12)
+    )
+    assert np.all(np.abs(q_lo - 0.05) > 0.01)
