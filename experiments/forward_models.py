@@ -55,16 +55,25 @@ def _models(quick: bool) -> dict[str, Callable[[], Any]]:
 
     # ccr_default is what BayesianCCR() does; ccr_gp the paper's configuration
     # (XGBoost gate, GP experts; L still chosen by blocked CV); the others are
-    # variants reported next to them (uncalibrated, conformal, hard gating).
+    # variants reported next to them (uncalibrated, conformal, hard gating,
+    # trend_gp experts).
     models: dict[str, Callable[[], Any]] = {
         "ccr_default": ccr(),
         "ccr_uncalibrated": ccr(calibration=None),
         "ccr_conformal": ccr(calibration="conformal"),
         "ccr_gp": ccr(gate="xgboost", expert="gp"),
         "ccr_gp_hard": ccr(gate="xgboost", expert="gp", gating="hard"),
+        # GP experts on a Bayesian quadratic's residuals (one on all rows).
+        "ccr_trend_gp": ccr(expert="trend_gp", n_clusters=1),
     }
     if quick:
-        for k in ("ccr_uncalibrated", "ccr_conformal", "ccr_gp", "ccr_gp_hard"):
+        for k in (
+            "ccr_uncalibrated",
+            "ccr_conformal",
+            "ccr_gp",
+            "ccr_gp_hard",
+            "ccr_trend_gp",
+        ):
             models.pop(k)
     names = ("gp", "poly2") if quick else BASELINES
     for name in names:
