@@ -129,3 +129,37 @@ def test_predict_dist_equals_unblocked_mixture(data, gate, gating):
     np.testing.assert_allclose(
         model.predict(Xt), model.predict_dist(Xt).mean, rtol=0, atol=1e-12
     )
+
+
+def test_lean_row_blocks_equal_small_batches(data):
+    """The lean numpy twin's row blocks (``lean.predictor.BLOCK_ROWS``) give the
+    numbers of batches below one block, and ``predict_dist``'s."""
+    from bayes_ccr.ccr.lean.predictor import BLOCK_ROWS as LEAN_ROWS
+
+    X, y, _ = data
+    model = BayesianCCR(expert="gp", gate="softmax", n_clusters=2, random_state=0).fit(
+        X, y
+    )
+    lean = model.lean()
+    rng = np.random.default_rng(seeded(7))
+    Xt = rng.uniform(size=(2 * LEAN_ROWS + 31, 3))
+    small = [Xt[s : s + 97] for s in range(0, Xt.shape[0], 97)]
+    W, M, V = lean.components(Xt)
+    parts = [lean.components(x) for x in small]
+    for got, k in ((W, 0), (M, 1), (V, 2)):
+        want = np.concatenate([p[k] for p in parts])
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    mean, grad = lean.mean_and_grad(Xt)
+    np.testing.assert_allclose(
+        mean, np.concatenate([lean.mean(x) for x in small]), rtol=0, atol=1e-12
+    )
+    np.testing.assert_allclose(
+        grad,
+        np.concatenate([lean.mean_and_grad(x)[1] for x in small]),
+        rtol=1e-10,
+        atol=1e-10,
+    )
+    d = model.predict_dist(Xt)
+    np.testing.assert_allclose(M, d.means, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(V, d.variances, rtol=1e-8)
+    np.testing.assert_allclose(lean.mean(Xt), d.mean, rtol=0, atol=1e-8)

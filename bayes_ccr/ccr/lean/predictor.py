@@ -33,10 +33,17 @@ if TYPE_CHECKING:
 
     from bayes_ccr.ccr.estimator import BayesianCCR
 
-__all__ = ["DTYPES", "LeanCCR", "lean_ccr"]
+__all__ = ["BLOCK_ROWS", "DTYPES", "LeanCCR", "lean_ccr"]
 
 #: Values of ``dtype``.
 DTYPES = ("float64", "float32")
+#: Rows per block in which the numpy twin evaluates its experts (the gate sees
+#: all rows at once).  Two stacked 128-point GP experts then make (2, 256, 128)
+#: float64 kernel matrices, 512 KiB, that stay in cache: on the benchmark's
+#: model (``benchmarks/bench_ccr.py``) 10,000 rows went from 109k to 202k rows
+#: per CPU second (512-row blocks: 136k).  Smaller batches (a rollout's
+#: members) are one block, as before.
+BLOCK_ROWS = 256
 
 
 @dataclass(frozen=True, eq=False)
@@ -139,6 +146,14 @@ class LeanCCR:
     def _experts(
         self, Xs: Any, xp: Any, want_var: bool, torch_side: bool
     ) -> tuple[Any, Any]:
+        n = Xs.shape[0]
+        if not torch_side and n > BLOCK_ROWS:
+            parts = [
+                self._experts(Xs[s : s + BLOCK_ROWS], xp, want_var, False)
+                for s in range(0, n, BLOCK_ROWS)
+            ]
+            M = np.concatenate([m for m, _ in parts])
+            return M, np.concatenate([v for _, v in parts]) if want_var else None
         mus, vs = [], []
         for b in self.blocks:
             p = b.tensors if torch_side else b.arrays
@@ -194,6 +209,18 @@ class LeanCCR:
         """
         Xs, lead = self._scaled(X)
         W, _ = self._gate.weights(Xs)
+        return (W * self._means_np(Xs)).sum(-1).reshape(lead)
+
+    def _means_np(self, Xs: np.ndarray) -> np.ndarray:
+        """Component means (n, L) by the numpy-only routes, in row blocks."""
+        n = Xs.shape[0]
+        if n > BLOCK_ROWS:
+            return np.concatenate(
+                [
+                    self._means_np(Xs[s : s + BLOCK_ROWS])
+                    for s in range(0, n, BLOCK_ROWS)
+                ]
+            )
         mus = [
             b.mean_np(Xs)
             if isinstance(b, GPBlock)
@@ -201,9 +228,7 @@ class LeanCCR:
             for b in self.blocks
         ]
         M = NP.cat(mus)
-        if not self._identity_order:
-            M = M[:, self.order]
-        return (W * M).sum(-1).reshape(lead)
+        return M if self._identity_order else M[:, self.order]
 
     def mean_and_grad(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Mixture mean (...) and its gradient in the raw inputs (..., n_features).
@@ -217,6 +242,27 @@ class LeanCCR:
         """
         Xs, lead = self._scaled(X)
         W, hidden = self._gate.weights(Xs)
+        M, dM = self._mean_grads(Xs)
+        mean = (W * M).sum(-1)
+        grad = np.matmul(W[:, None, :], dM)[:, 0]  # Σ_l w_l ∂μ_l/∂x_s
+        gate_grad = self._gate.mean_grad(W, M, mean, hidden)
+        if gate_grad is not None:
+            grad += gate_grad
+        grad /= self.x_scale
+        return mean.reshape(lead), grad.reshape(*lead, self.n_features)
+
+    def _mean_grads(self, Xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Component means (n, L) and their gradients (n, L, d), in row blocks."""
+        n = Xs.shape[0]
+        if n > BLOCK_ROWS:
+            parts = [
+                self._mean_grads(Xs[s : s + BLOCK_ROWS])
+                for s in range(0, n, BLOCK_ROWS)
+            ]
+            return (
+                np.concatenate([m for m, _ in parts]),
+                np.concatenate([g for _, g in parts]),
+            )
         mus, dmus = [], []
         for b in self.blocks:
             m, dm = b.mean_grad(Xs)
@@ -226,13 +272,7 @@ class LeanCCR:
         dM = dmus[0] if len(dmus) == 1 else np.concatenate(dmus, axis=1)
         if not self._identity_order:
             M, dM = M[:, self.order], dM[:, self.order]
-        mean = (W * M).sum(-1)
-        grad = np.matmul(W[:, None, :], dM)[:, 0]  # Σ_l w_l ∂μ_l/∂x_s
-        gate_grad = self._gate.mean_grad(W, M, mean, hidden)
-        if gate_grad is not None:
-            grad += gate_grad
-        grad /= self.x_scale
-        return mean.reshape(lead), grad.reshape(*lead, self.n_features)
+        return M, dM
 
     # ----------------------------------------------------------- torch twin
     def moments_torch(self, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
