@@ -337,14 +337,17 @@ def step_record(keep: dict[str, Any], replan_every: int) -> dict[str, list[float
     if cal is not None:
         n = len(hist)
         p_cold, p_warm = np.full(n, np.nan), np.full(n, np.nan)
-        for k, p_lo, p_hi in cal.promised:
+        corrected = np.zeros(n)
+        for k, p_lo, p_hi, active in cal.promised:
             # Plan k's lead t is the room at row k + t; it is in force for
             # replan_every steps (the next plan takes over after).
             for t in range(1, min(replan_every, len(p_lo)) + 1):
                 if k + t < n:
                     p_cold[k + t], p_warm[k + t] = p_lo[t - 1], p_hi[t - 1]
+                    corrected[k + t] = float(active[t - 1])
         out["p_cold"] = p_cold.tolist()
         out["p_warm"] = p_warm.tolist()
+        out["corrected"] = corrected.tolist()
     return out
 
 
