@@ -12,27 +12,39 @@ fewer draws, ``--part a`` or ``--part b`` for one half).
     forward (autograd) and on a numpy ``forward_vjp`` (``x @ G.T``, adjoint
     ``g @ G``).
 (b) The 24 h control problem on the default closed-loop model (96 steps of 15
-    min, blocking 4, so 24 block controls; built as ``bench_control`` does):
-    CPU and wall time until every control has rank-normalised R-hat < 1.01 and
-    bulk ESS >= 400 (target <= 10 s), for 16, 32 and 64 chains and 100 warm-up
-    iterations: each run ends by ``chees``'s stop rule (checked every 10 kept
-    draws, the checks' cost included). Each gradient path the problem provides
-    is timed per call (torch autograd; the numpy adjoint ``forward_vjp`` when
-    ``ControlProblem`` has one); the sampler runs on the faster one and the
-    other's time is estimated from the same number of gradient calls.
+    min, blocking 4, so 24 block controls; built as ``bench_control`` does).
+    First the CPU time of one gradient call for 16, 32 and 64 chains on each
+    path, in the same process: the default numpy adjoint (``forward_vjp``), the
+    same with the lean GP gradient before its fusion
+    (``GPBlock.mean_grad_reference``), with the float32 lean form, and torch
+    autograd; and the float32 lean form's lp error at LM-IES members. Then CPU
+    and wall time until every control has rank-normalised R-hat < 1.01 and bulk
+    ESS >= 400 (target <= 10 s), for 16, 32 and 64 chains, 100 warm-up
+    iterations, on the logit and on the probit map of the control box
+    (``InverseProblem(transform=)``) side by side: each run ends by ``chees``'s
+    stop rule (checked every 10 kept draws, the checks' cost included).
 
-Measured (2 cores shared with other jobs, load about 5, so absolute times are
+Measured (2 cores shared with other jobs, load about 5-6, so absolute times are
 inflated; the ratios hold): (a) ChEES 64 x 500 with the numpy adjoint 4.1 s,
 relative error 0.011, sd ratios 0.985-1.020, max R-hat 1.005, 3383 bulk ESS/s
 (torch gradients: 7.2 s, 1941 ESS/s, the same draws); NUTS 4 x 250 from the MAP
-80 s, 0.028, 0.91-1.07, 1.018, 19.8 ESS/s. (b) re-measured with the stop rule
-(one thread, CPU time; wall on a shared machine): one gradient call for 16 / 32 /
-64 chains 8.2 / 10.7 / 16.9 ms CPU; to max R-hat < 1.01 and min ESS >= 400: 16
-chains 23.7 s CPU (390 draws, 2624 gradient calls), 32 chains 35.4 s (180 draws,
-3075 calls), 64 chains 70 s (170 draws, 3890 calls). The folded (tail) R-hat of
-the controls near a bound passes last; even a fixed kernel tuned on a long run,
-started at stationarity, needed 220-280 draws per chain (see inference.chees), so
-the 10 s target needs a cheaper gradient call rather than a different warm-up.
+80 s, 0.028, 0.91-1.07, 1.018, 19.8 ESS/s. (b) one gradient call, CPU, for 16 /
+32 / 64 chains: 5.6 / 7.0 / 10.7 ms (the GP gradient before its fusion, same run:
+7.5 / 10.0 / 15.4 ms; last session's 8.2 / 10.7 / 16.9 ms); float32 lean 5.2 /
+6.0 / 7.7 ms, but its lp is off by 0.09 nats (sd; up to 0.35) at posterior
+points and rough at 1e-4 steps, a bias of the target a Metropolis step would
+take in, for 7 % at 16 chains, so it stays off; torch 62 / 76 / 102 ms. To max
+R-hat < 1.01 and min ESS >= 400 (seed 0): 16 chains logit 15.6 s CPU (290
+draws, 2,496 gradient calls), probit 13.8 s (220 draws, 1,990 calls); 32 chains
+logit 28.6 s (3,475 calls), probit 18.3 s (2,149 calls); 64 chains logit 48.8
+s (3,433 calls), probit 31.4 s (2,306 calls). In all 7 pairs measured (these
+and seeds 0-1 at 16 and 32 chains before the fusion) the probit needed 9-38 %
+fewer gradient calls than the logit. The
+10 s target is missed by about 1.4x: the folded (tail) R-hat passes last, after
+about 200 kept draws per chain whatever the chain count (the bulk R-hat by
+about 80), and a gradient call at 16 chains is about 60 us per rollout step,
+half of it the GP gradient's ~20 numpy calls on (16 x 128) arrays, i.e. call
+overhead rather than arithmetic.
 """
 
 from __future__ import annotations
@@ -114,79 +126,116 @@ def part_a(quick: bool) -> None:
             )
 
 
-def _control_problem() -> InverseProblem:
+def _control_problem() -> tuple[Any, InverseProblem]:
     from benchmarks.bench_control import _problem
 
     cp, _ = _problem(96, 4)
-    return cp.to_inverse_problem()
+    return cp, cp.to_inverse_problem()
+
+
+def _cpu_ms(fn: Any, reps: int = 5) -> float:
+    """CPU milliseconds per call of ``fn()`` (one warm-up call first)."""
+    fn()
+    cpu = time.process_time()
+    for _ in range(reps):
+        fn()
+    return (time.process_time() - cpu) / reps * 1e3
+
+
+def _gradient_paths(cp: Any, pb: InverseProblem) -> dict[str, InverseProblem]:
+    """The gradient paths timed per call, the default first."""
+    from bayes_ccr.ccr.lean.experts import GPBlock
+
+    paths: dict[str, InverseProblem] = {}
+    if pb.forward_vjp is None:
+        print("ControlProblem gives no forward_vjp here: torch path only\n")
+    else:
+        paths["numpy vjp"] = pb
+
+        def reference(x: Any) -> Any:  # the lean GP gradient before the fusion
+            old = GPBlock.mean_grad
+            GPBlock.mean_grad = GPBlock.mean_grad_reference  # type: ignore[method-assign]
+            try:
+                return cp.forward_vjp(x)
+            finally:
+                GPBlock.mean_grad = old  # type: ignore[method-assign]
+
+        paths["numpy vjp, unfused GP gradient"] = dataclasses.replace(
+            pb, forward_vjp=reference
+        )
+        p32 = cp.model.lean(dtype="float32")
+        paths["numpy vjp, float32 lean"] = dataclasses.replace(
+            pb, forward_vjp=lambda x: cp.forward_vjp(x, predictor=p32)
+        )
+    paths["torch"] = dataclasses.replace(pb, forward_vjp=None)
+    return paths
 
 
 def part_b(quick: bool) -> None:
     t0 = time.perf_counter()
-    pb = _control_problem()
+    cp, pb = _control_problem()
     print(
         f"\n(b) 24 h control problem: {pb.n_params} block controls, {pb.n_obs} "
         f"residuals (model and problem built in {time.perf_counter() - t0:.1f} s)\n"
     )
-    routes = {"torch": dataclasses.replace(pb, forward_vjp=None)}
-    if pb.forward_vjp is not None:
-        routes = {"numpy vjp": pb, **routes}
-    else:
-        print("ControlProblem gives no forward_vjp here: torch path only\n")
     chains = (16, 32, 64)
-    per_call: dict[tuple[str, int], float] = {}
-    per_cpu: dict[tuple[str, int], float] = {}
-    for name, p in routes.items():
+    paths = _gradient_paths(cp, pb)
+    print("one gradient call, CPU ms (same process):\n")
+    print("| gradient | " + " | ".join(f"{c} chains" for c in chains) + " |")
+    print("|---|" + "---:|" * len(chains))
+    for name, p in paths.items():
+        ms = []
         for c in chains:
             z = p.to_free(p.sample_prior(c, np.random.default_rng(0)))
-            log_density_and_grad(p, z)
-            t, cpu = time.perf_counter(), time.process_time()
-            for _ in range(3):
-                log_density_and_grad(p, z)
-            per_call[name, c] = (time.perf_counter() - t) / 3
-            per_cpu[name, c] = (time.process_time() - cpu) / 3
-        ms = ", ".join(
-            f"{c} chains {per_call[name, c] * 1e3:.1f} ms "
-            f"(CPU {per_cpu[name, c] * 1e3:.1f})"
-            for c in chains
+            ms.append(_cpu_ms(lambda p=p, z=z: log_density_and_grad(p, z)))
+        print(f"| {name} | " + " | ".join(f"{m:.1f}" for m in ms) + " |", flush=True)
+    if "numpy vjp, float32 lean" in paths:
+        # The float32 lean form's lp at posterior-like points (LM-IES members):
+        # its error against float64 is what a Metropolis step would see.
+        from inference import lm_ies
+
+        ens = lm_ies(pb, n_members=64, seed=0).flat_draws()
+        lo, hi = pb.bounds
+        z = pb.to_free(np.clip(ens, lo + 1e-6 * (hi - lo), hi - 1e-6 * (hi - lo)))
+        lp64 = log_density_and_grad(pb, z)[0]
+        lp32 = log_density_and_grad(paths["numpy vjp, float32 lean"], z)[0]
+        err = lp32 - lp64
+        print(
+            f"\nfloat32 lean, lp error at 64 LM-IES members (lp {lp64.min():.0f} to "
+            f"{lp64.max():.0f}): mean {err.mean():+.3f}, sd {err.std():.3f}, max "
+            f"|err| {np.abs(err).max():.3f} nats"
         )
-        print(f"one gradient call, {name}, wall: {ms}")
     print(
-        "\n| gradient | chains | warm-up | draws kept | CPU s | wall s "
-        "| max R-hat | min bulk ESS | gradient calls | step size | T | "
-        "leapfrog / iter |"
+        "\n| transform | chains | warm-up | draws kept | CPU s | wall s "
+        "| max R-hat | min bulk ESS | gradient calls (warm-up + kept) | "
+        "CPU ms / call | step size | T |"
     )
     print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
-    # Sampling runs on the fastest path with the stop rule (R-hat < 1.01 and
-    # ESS >= 400, checked every 10 kept draws); a slower path's time is estimated
-    # as the same gradient calls at its measured cost per call.
-    name, p = next(iter(routes.items()))
+    # Real runs on the default gradient path, each ended by the stop rule
+    # (R-hat < 1.01 and ESS >= 400, checked every 10 kept draws, its cost
+    # included), both free-space transforms of the control box per chain count.
     n_max = 600
     for c in chains[:1] if quick else chains:
-        t, cpu = time.perf_counter(), time.process_time()
-        post = chees(p, n_chains=c, n_draws=n_max, n_warmup=100, seed=0, stop_rhat=1.01)
-        cpu, wall = time.process_time() - cpu, time.perf_counter() - t
-        d = mcmc_diagnostics(post.draws)
-        calls = int(post.iterations["n_steps"].sum()) + int(
-            post.sample_stats["n_steps"][0].sum()
-        )
-        i = post.info
-        kept = post.n_draws if i["stopped_early"] else f"{n_max} (not reached)"
-        print(
-            f"| {name} | {c} | 100 | {kept} | {cpu:.1f} | {wall:.1f} | "
-            f"{np.max(d['r_hat']):.4f} | {np.min(d['ess_bulk']):.0f} | {calls} | "
-            f"{i['step_size']:.3f} | {i['trajectory_length']:.2f} | "
-            f"{post.sample_stats['n_steps'][0].mean():.1f} |",
-            flush=True,
-        )
-        for other in routes:
-            if other != name:
-                est = calls * per_call[other, c]
-                print(
-                    f"| {other} (estimated: {calls} calls x "
-                    f"{per_call[other, c] * 1e3:.0f} ms) | {c} | 100 | - | - | "
-                    f"~{est:.0f} | - | - | {calls} | - | - | - |"
-                )
+        for transform in ("logit", "probit"):
+            p = dataclasses.replace(pb, transform=transform)
+            t, cpu = time.perf_counter(), time.process_time()
+            post = chees(
+                p, n_chains=c, n_draws=n_max, n_warmup=100, seed=0, stop_rhat=1.01
+            )
+            cpu, wall = time.process_time() - cpu, time.perf_counter() - t
+            d = mcmc_diagnostics(post.draws)
+            warm = int(post.iterations["n_steps"].sum())
+            kept_calls = int(post.sample_stats["n_steps"][0].sum())
+            i = post.info
+            kept = post.n_draws if i["stopped_early"] else f"{n_max} (not reached)"
+            print(
+                f"| {transform} | {c} | 100 | {kept} | {cpu:.1f} | {wall:.1f} | "
+                f"{np.max(d['r_hat']):.4f} | {np.min(d['ess_bulk']):.0f} | "
+                f"{warm + kept_calls} ({warm} + {kept_calls}) | "
+                f"{cpu / (warm + kept_calls) * 1e3:.2f} | {i['step_size']:.3f} | "
+                f"{i['trajectory_length']:.2f} |",
+                flush=True,
+            )
 
 
 def main(argv: list[str] | None = None) -> None:

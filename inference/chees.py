@@ -76,15 +76,18 @@ operations); with ``stop_rhat``, every ``stop_every`` kept iterations the stop r
 loop and the starting points), :mod:`inference.hmc` (metric and leapfrog) and
 :mod:`inference.chees_adapt` (the adaptation rules and the stop rule).
 
-Where the time goes (24 h control problem, 24 block controls, 32 chains, 100
+Where the time goes (24 h control problem, 24 block controls, 16-32 chains, 100
 warm-up iterations; ``benchmarks/bench_sampler.py --part b``): nearly all of it in
-the batched gradient calls (about 11 ms each, the numpy rollout and its adjoint),
-about 1000 of them in warm-up and 11-12 per kept iteration. The free-space marginals
-of controls near a bound are skewed and heavy-tailed (excess kurtosis up to 9), and
-the folded (tail) R-hat is the last to pass 1.01: even with a fixed kernel tuned on
-a long run and started at stationarity it needed 220-280 kept iterations per chain,
-whatever the chain count (16, 32, 64) and trajectory length (3 to 14). The stop
-rule ends a run there instead of at ``n_draws``.
+the batched gradient calls (6-8 ms each, the numpy rollout and its adjoint), 600-1000
+of them in warm-up and 6-13 per kept iteration. The free-space shape depends on the
+problem's ``transform``: under the logit, the marginals of controls near a bound are
+skewed and heavy-tailed (excess kurtosis 6-22 measured); the probit makes those
+tails Gaussian (kurtosis 3-8), allows a 15-35 % longer step and reached the stop
+rule in 9-38 % fewer gradient calls (``plan(problem, "chees")`` uses it). Either
+way the folded (tail) R-hat is the last check to pass 1.01, after about 200 kept
+iterations per chain, and it is not only the blocks at a bound that hold it up:
+the bulk R-hat passes by about 80. The stop rule ends a run there instead of at
+``n_draws``.
 """
 
 from __future__ import annotations

@@ -24,9 +24,11 @@ QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
 #: The free-space map of the block controls' box per method, where it is not the
 #: logit (``inference.transforms``; the posterior over controls is the same). ChEES
 #: on the probit: on the 24 h problem (``benchmarks.bench_sampler --part b``) it
-#: reached R-hat < 1.01 and ESS >= 400 in 10-35 % fewer gradient calls than on
+#: reached R-hat < 1.01 and ESS >= 400 in 9-38 % fewer gradient calls than on
 #: the logit (the free-space tails at P = 0 and P_max are Gaussian, not
-#: exponential). The other methods keep the logit, as their numbers were measured.
+#: exponential). The other methods keep the logit, as their numbers were measured;
+#: Laplace on the probit was measured too and stayed untrusted (PSIS k-hat 0.96-0.98,
+#: logit 0.91-0.96, same problem), so it gained nothing from a change.
 TRANSFORMS: dict[str, str] = {"chees": "probit"}
 
 
