@@ -21,6 +21,29 @@ to another machine.  Torch and BLAS use ``OMP_NUM_THREADS`` threads (2 when
 unset, the target machine; on a machine shared with other jobs run it with
 ``OMP_NUM_THREADS=1``: two threads on busy cores spin and slow the fit down
 several times, measured).
+
+The last table times ``predict_dist`` for every fitted model beside the path it
+replaced (``_before``: the forest gate by numpy traversal, each expert called
+once on all rows), in the same run.  Measured on the 2 shared cores (load
+average 4-6 from other jobs, ``OMP_NUM_THREADS=MKL_NUM_THREADS=
+OPENBLAS_NUM_THREADS=1``, two runs), rows per CPU second on 10,000 rows::
+
+    model                         gate     now          before      ratio
+    defaults (BayesianCCR())      forest   146k-147k    37k-41k     3.6-4.0
+    GP experts                    softmax  172k-197k    108k-147k   1.3-1.6
+    GP experts                    xgboost  163k-165k    116k-118k   1.4
+    poly (degree 3) experts       forest   161k-163k    41k-45k     3.6-4.0
+    GP experts, 100k-row fit      forest   138k         29k         4.8
+
+The 200,000 rows/s target is missed with every gate.  Where the default
+model's CPU time goes per 10,000 rows: the forest gate 17 ms (scikit-learn's
+compiled traversal of its 100 trees; 146 ms by the numpy traversal), its two
+128-point sparse-GP experts about 22 ms each (two (rows, 128) x (128, 128)
+products per expert at the BLAS's peak make 13 ms of it), mixture and
+validation about 3 ms.  Writing the sparse GP's variance as one product
+(k C kᵀ with C = L⁻ᵀ(S − I)L⁻¹) would save about 8 ms per expert but moved the
+variances by 2e-6 relative (measured), far beyond the rounding the predictive
+keeps.
 """
 
 from __future__ import annotations
@@ -195,7 +218,10 @@ def main(argv: list[str] | None = None) -> None:
             "gp experts", BayesianCCR(expert="gp", random_state=0), XL, yL, Xt, yt
         )
         ok = fit_l <= FIT_LARGE_TARGET_S and rate_l >= PREDICT_TARGET_ROWS_S
-        print(f"  {'ok' if ok else 'MISSED'} (fit {fit_l:.1f} s at {N_LARGE} rows)")
+        print(
+            f"  {'ok' if ok else 'MISSED'} (fit {fit_l:.1f} s at {N_LARGE} rows, "
+            f"{rate_l:.0f} rows/s)"
+        )
     _predict_table(Xt.shape[0])
     _sparse_methods(X, y, Xt, yt)
 

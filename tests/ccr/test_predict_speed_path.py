@@ -44,7 +44,9 @@ def test_compiled_forest_equals_reference_bit_for_bit(seed):
     nodes, Xt, rf = _forest(seeded(seed))
     # Rows on the thresholds too: the float32 split test decides them.
     Xt[:40, 0] = nodes["threshold"][nodes["feature"] == 0][:1]
-    fast = forest_predict(nodes, Xt, forest_trees(nodes, Xt.shape[1]))
+    trees = forest_trees(nodes, Xt.shape[1])
+    assert [t.max_depth for t in trees] == [e.tree_.max_depth for e in rf.estimators_]
+    fast = forest_predict(nodes, Xt, trees)
     np.testing.assert_array_equal(fast, forest_predict_reference(nodes, Xt))
     np.testing.assert_allclose(fast, rf.predict_proba(Xt), atol=1e-12)
 

@@ -383,12 +383,14 @@ def _check_nodes(
 
 
 def _depth(left: np.ndarray, right: np.ndarray) -> int:
-    """Depth of one tree from its local child indices (children after parents)."""
-    depth = np.zeros(left.size, dtype=np.int64)
-    for i in range(left.size):
-        if left[i] >= 0:
-            depth[left[i]] = depth[right[i]] = depth[i] + 1
-    return int(depth.max(initial=0))
+    """Depth of one tree from its local child indices, level by level (children
+    come after their parents, so this ends)."""
+    level, depth = np.zeros(1, dtype=np.int64), -1
+    while level.size:
+        depth += 1
+        inner = level[left[level] >= 0]
+        level = np.concatenate([left[inner], right[inner]])
+    return depth
 
 
 def forest_predict(
