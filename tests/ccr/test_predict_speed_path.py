@@ -64,6 +64,17 @@ def test_damaged_forest_arrays_are_refused(field, value):
         forest_trees(bad, Xt.shape[1])
 
 
+def test_damaged_saved_forest_gate_is_refused_on_load():
+    rng = np.random.default_rng(seeded(8))
+    X = rng.uniform(size=(200, 3))
+    gate = make_gate("forest", random_state=0, n_estimators=5)
+    meta, arrays = gate.fit(X, (X[:, 0] > 0.5).astype(int), n_classes=2).get_state()
+    arrays = {k: v.copy() for k, v in arrays.items()}
+    arrays["feature"][arrays["left"] >= 0] = 3  # X has 3 features: 0..2
+    with pytest.raises(ValueError, match="not trees over 3 features"):
+        gate_from_state(meta, arrays)
+
+
 def test_forest_gate_recompiles_after_refit():
     rng = np.random.default_rng(seeded(4))
     X = rng.uniform(size=(300, 3))

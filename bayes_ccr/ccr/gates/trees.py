@@ -237,13 +237,16 @@ class ForestGate(_TreeGate):
         return forest_arrays(rf, n_present)
 
     def _predict_trees(self, x: np.ndarray) -> np.ndarray:
-        # The compiled trees are built once per fitted (or loaded) node arrays.
+        return forest_predict(self._model, x, self._compiled())
+
+    def _compiled(self) -> list[Any] | None:
+        """:func:`forest_trees` of the node arrays, built once per fit or load."""
         cache = self.__dict__.get("_trees_cache")
         if cache is None or cache[0] is not self._model:
             assert self.n_features_ is not None
             cache = (self._model, forest_trees(self._model, self.n_features_))
             self.__dict__["_trees_cache"] = cache
-        return forest_predict(self._model, x, cache[1])
+        return cache[1]
 
     def get_state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """JSON-safe meta and the trees' node arrays."""
@@ -261,6 +264,8 @@ class ForestGate(_TreeGate):
             if missing:
                 raise ValueError(f"forest gate state lacks arrays {missing}")
             gate._model = {k: np.asarray(arrays[k]) for k in FOREST_KEYS}
+            # Damaged node arrays are refused on load (forest_trees checks them).
+            gate._compiled()
         return gate
 
 
