@@ -431,3 +431,30 @@ def test_blocked_cv_conformal_factor_covers_new_rows_and_uncalibrated_fails():
     assert abs(np.mean((y2 >= lo) & (y2 <= hi)) - 0.9) > tol
     # Without a level there is no conformal factor.
     assert np.isnan(fit_blocked_cv(G, M, V, y).coverage_scale)
+
+
+def test_blocked_cv_factor_is_the_conformal_one_of_the_chosen_out_of_fold_rows():
+    """The estimator's c under ``calibration="blocked_cv"`` is the split-
+    conformal factor of the chosen structure's out-of-fold predictive,
+    recomputed here by hand (contiguous folds, one quadratic each); the
+    record says so and names the level."""
+    from sklearn.model_selection import KFold
+
+    from bayes_ccr.ccr.structure import conformal_scale
+    from bayes_ccr.data.scaling import RangeScaler
+
+    X, y = _smooth(300, seeded(71))
+    est = BayesianCCR(expert="poly", expert_params={"degree": 2}, n_clusters=1)
+    est.fit(X, y)
+    Xs = RangeScaler().fit(X).transform(X)
+    M, V, Y = [], [], []
+    for tr, te in KFold(est.cv_folds, shuffle=False).split(Xs):
+        m, v = PolyExpert(degree=2).fit(Xs[tr], y[tr]).predict_moments(Xs[te])
+        M.append(m)
+        V.append(v)
+        Y.append(y[te])
+    M1, V1 = np.concatenate(M)[:, None], np.concatenate(V)[:, None]
+    c = conformal_scale(np.ones_like(M1), M1, V1, np.concatenate(Y), 0.9)
+    assert est.variance_scale_ == pytest.approx(c, rel=1e-12)
+    assert est.calibration_["level"] == 0.9
+    assert "split-conformal" in est.calibration_["note"]
