@@ -68,21 +68,24 @@ def _per_param(draws: Array, stats: dict[str, Any]) -> dict[str, Array]:
         return {name: f(ds)["theta"].values for name, f in stats.items()}
 
 
-def mcmc_diagnostics(draws: Array) -> dict[str, Array]:
+_MCMC_STATS: dict[str, Any] = {
+    "r_hat": az.rhat,
+    "ess_bulk": lambda ds: az.ess(ds, method="bulk"),
+    "ess_tail": lambda ds: az.ess(ds, method="tail"),
+}
+
+
+def mcmc_diagnostics(
+    draws: Array, which: tuple[str, ...] = ("r_hat", "ess_bulk", "ess_tail")
+) -> dict[str, Array]:
     """Rank-normalised split R-hat and bulk / tail ESS per parameter (arviz).
 
     Parameters
     ----------
     draws : array, shape (n_chains, n_draws, n_params)
+    which : names of the statistics to compute (a subset of the default)
     """
-    return _per_param(
-        draws,
-        {
-            "r_hat": az.rhat,
-            "ess_bulk": lambda ds: az.ess(ds, method="bulk"),
-            "ess_tail": lambda ds: az.ess(ds, method="tail"),
-        },
-    )
+    return _per_param(draws, {k: _MCMC_STATS[k] for k in which})
 
 
 def mcse_mean_sd(draws: Array) -> dict[str, Array]:

@@ -144,8 +144,11 @@ def converged(draws: Array, rhat: float, ess: float) -> bool:
     least ``ess`` over the parameters of ``draws`` (n_chains, n_draws, n_params)."""
     from inference.arviz_io import mcmc_diagnostics
 
-    d = mcmc_diagnostics(draws)
-    return bool(np.max(d["r_hat"]) < rhat and np.min(d["ess_bulk"]) >= ess)
+    # R-hat first: it fails most checks, and then the ESS is not needed (each
+    # arviz statistic costs about 20-35 ms on 16 x 220 x 24 draws).
+    if not np.max(mcmc_diagnostics(draws, ("r_hat",))["r_hat"]) < rhat:
+        return False
+    return bool(np.min(mcmc_diagnostics(draws, ("ess_bulk",))["ess_bulk"]) >= ess)
 
 
 def halton(n: int, base: int = 2) -> float:
