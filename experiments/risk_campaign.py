@@ -70,6 +70,7 @@ the number of failed house-windows (at most 125).
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import os
@@ -459,21 +460,12 @@ def pooled_violation(
     return out
 
 
-def promise_summary(
-    runs: list[dict[str, Any]], epsilon: float | None
-) -> dict[str, Any] | None:
-    """The chance constraint's promise per step against what the room did.
-
-    Pooled over the runs' steps that a chance-constrained plan covered:
-    ``promised`` the mean promised P(too cold) and ``realised`` the frequency
-    of too-cold steps (their difference is the constraint's calibration,
-    whether it binds or not), both also over the ``binding`` steps, where the
-    promise lay within a factor 2 of ε (ε/2 <= p <= 2ε: the constraint held
-    the plan there), with that subset's binomial tolerance at its mean
-    promise (its effective steps: the run's n_eff/n times its count).
-    """
-    if epsilon is None:
-        return None
+def _pooled_promises(
+    runs: list[dict[str, Any]],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Over the steps a chance-constrained plan covered, pooled over runs: the
+    promised P(too cold), whether the room was too cold, and each step's
+    weight in effective independent steps (its run's n_eff / n)."""
     p_all, v_all, w_all = [], [], []
     for r in runs:
         st = r.get("steps") or {}
@@ -489,7 +481,28 @@ def promise_summary(
         w_all.append(np.full(int(ok.sum()), ratio))
     if not p_all:
         return None
-    p, v, w = np.concatenate(p_all), np.concatenate(v_all), np.concatenate(w_all)
+    return np.concatenate(p_all), np.concatenate(v_all), np.concatenate(w_all)
+
+
+def promise_summary(
+    runs: list[dict[str, Any]], epsilon: float | None
+) -> dict[str, Any] | None:
+    """The chance constraint's promise per step against what the room did.
+
+    Pooled over the runs' steps that a chance-constrained plan covered:
+    ``promised`` the mean promised P(too cold) and ``realised`` the frequency
+    of too-cold steps (their difference is the constraint's calibration,
+    whether it binds or not), both also over the ``binding`` steps, where the
+    promise lay within a factor 2 of ε (ε/2 <= p <= 2ε: the constraint held
+    the plan there), with that subset's binomial tolerance at its mean
+    promise (its effective steps: the run's n_eff/n times its count).
+    """
+    if epsilon is None:
+        return None
+    pooled = _pooled_promises(runs)
+    if pooled is None:
+        return None
+    p, v, w = pooled
     b = (p >= 0.5 * epsilon) & (p <= 2.0 * epsilon)
     out: dict[str, Any] = {
         "n_steps": int(p.size),
@@ -697,6 +710,134 @@ def markdown(summary: dict[str, Any], labels: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
+RELIABILITY_EDGES = (0.0, 0.002, 0.01, 0.03, 0.07, 0.15, 0.3, 1.0)
+
+
+def reliability(
+    runs: list[dict[str, Any]], edges: tuple[float, ...] = RELIABILITY_EDGES
+) -> list[dict[str, float]]:
+    """Promised P(too cold) in bins against the realised frequency in each.
+
+    Per bin: ``promised`` (mean), ``realised``, ``n`` steps and ``tolerance``
+    (two binomial standard errors at the mean promise over the bin's
+    effective steps: each run's n_eff/n times its count).
+    """
+    pooled = _pooled_promises(runs)
+    if pooled is None:
+        return []
+    p, v, w = pooled
+    out = []
+    for a, b in itertools.pairwise(edges):
+        m = (p >= a) & (p < b) if b < 1.0 else (p >= a)
+        if not m.any():
+            continue
+        pm = float(p[m].mean())
+        n_eff = max(float(w[m].sum()), 1.0)
+        out.append(
+            {
+                "promised": pm,
+                "realised": float(v[m].mean()),
+                "n": int(m.sum()),
+                "tolerance": 2.0 * math.sqrt(max(pm * (1 - pm), 1e-12) / n_eff),
+            }
+        )
+    return out
+
+
+def plot_promise(
+    summary: dict[str, Any],
+    results: list[dict[str, Any]],
+    epsilons: tuple[float, ...],
+    path: Path,
+) -> Path:
+    """Left: realised frequency against ε (all steps, too cold, where binding).
+    Right: promised P(too cold) per step against the realised frequency."""
+    from bayes_ccr.report.canvas import new_figure, save_png
+
+    fig, ax = new_figure(1, 2, (10.0, 4.5))
+    a, b = ax[0, 0], ax[0, 1]
+    per = summary["controllers"]
+    top = 1.3 * max(epsilons)
+    a.plot([0, top], [0, top], color="k", lw=1, label="realised = promised")
+    for i, e in enumerate(epsilons):
+        row = per.get(risk_label(e)) or {}
+        v, c, pr = row.get("violation"), row.get("violation_cold"), row.get("promise")
+        if v is None:
+            continue
+        a.errorbar(
+            [e],
+            [e],
+            yerr=[v["tolerance"]],
+            fmt="none",
+            ecolor="tab:gray",
+            capsize=6,
+            label="tolerance at ε" if i == 0 else None,
+        )
+        a.plot(
+            [e],
+            [v["frequency"]],
+            "o",
+            color="tab:red",
+            label="outside the band, all steps" if i == 0 else None,
+        )
+        if c is not None:
+            a.plot(
+                [e],
+                [c["frequency"]],
+                "s",
+                color="tab:blue",
+                mfc="none",
+                label="too cold, all steps" if i == 0 else None,
+            )
+        if pr and pr.get("promised_binding") is not None:
+            a.errorbar(
+                [pr["promised_binding"]],
+                [pr["realised_binding"]],
+                yerr=[pr["tolerance_binding"]],
+                fmt="D",
+                color="tab:green",
+                capsize=3,
+                label="too cold where it binds (x: promise)" if i == 0 else None,
+            )
+        top = max(top, 1.1 * v["frequency"])
+    a.set_xlim(0, top)
+    a.set_ylim(0, top)
+    a.set_xlabel("promised ε (or the mean promise where the constraint binds)")
+    a.set_ylabel("realised frequency of steps")
+    a.legend(fontsize=7, loc="upper left")
+    a.grid(alpha=0.3)
+    b.plot([1e-4, 1], [1e-4, 1], color="k", lw=1)
+    for e, col in zip(
+        epsilons, ("tab:purple", "tab:orange", "tab:green"), strict=False
+    ):
+        runs = [r["runs"][risk_label(e)] for r in results if risk_label(e) in r["runs"]]
+        rel = reliability(runs)
+        if not rel:
+            continue
+        x = np.array([q["promised"] for q in rel])
+        y = np.array([q["realised"] for q in rel])
+        t = np.array([q["tolerance"] for q in rel])
+        b.errorbar(
+            x,
+            np.maximum(y, 1e-4),
+            yerr=[np.clip(np.minimum(t, y - 1e-4), 0.0, None), t],
+            fmt="o-",
+            color=col,
+            capsize=3,
+            label=f"ε = {e:g}",
+        )
+        b.axvline(e, color=col, lw=0.8, ls=":")
+    b.set_xscale("log")
+    b.set_yscale("log")
+    b.set_xlim(1e-4, 1)
+    b.set_ylim(1e-4, 1)
+    b.set_xlabel("promised P(too cold) at the step (binned)")
+    b.set_ylabel("realised frequency of too-cold steps")
+    b.legend(fontsize=7, loc="upper left")
+    b.grid(alpha=0.3, which="both")
+    return save_png(fig, path)
+
+
 # --------------------------------------------------------------------- main
 def main(argv: list[str] | None = None) -> int:
     from bayes_ccr.fleet import make_engine
@@ -788,6 +929,10 @@ def main(argv: list[str] | None = None) -> int:
             results.append(done)
         elif not args.summarize_only:
             todo.append(t)
+    # Every site x window x slice for one house before the next house, so that
+    # a campaign stopped early has covered both sites and both windows.
+    n_starts = max(len({(t.site, t.window, t.start) for t in tasks}), 1)
+    todo.sort(key=lambda t: (t.index % max(len(tasks) // n_starts, 1), t.index))
     print(
         f"{len(tasks)} house-windows ({len(results)} done before), "
         f"{len(settings.labels())} controllers each, engine {engine.scheduler}",
@@ -846,6 +991,7 @@ def main(argv: list[str] | None = None) -> int:
             if summary["controllers"][risk_label(e)]["violation"] is not None
         ]
         plot_calibration(rows, out / "calibration.png")
+        plot_promise(summary, results, settings.epsilons, out / "promise.png")
     print(md)
     print(f"{len(results)} house-windows in {wall:.0f} s; wrote {out}")
     return min(len(failures), 125)

@@ -139,6 +139,12 @@ def test_promise_summary_pools_promise_against_the_room():
             "violation": {"n_steps": n, "n_eff": float(n)},
         }
 
+    rel = rc.reliability([run(0.0)])
+    assert sum(b["n"] for b in rel) == n - 1
+    for b in rel:  # each bin's realised frequency matches its promise
+        assert abs(b["realised"] - b["promised"]) <= 2 * b["tolerance"]
+    shifted = rc.reliability([run(0.05)])
+    assert any(abs(b["realised"] - b["promised"]) > 2 * b["tolerance"] for b in shifted)
     good = rc.promise_summary([run(0.0)], eps)
     assert good["n_steps"] == n - 1  # the first step had no plan
     assert good["binding_fraction"] == pytest.approx(0.5, abs=0.05)
@@ -150,3 +156,28 @@ def test_promise_summary_pools_promise_against_the_room():
     assert bad["calibrated_binding"] == 0.0
     assert rc.promise_summary([run(0.0)], None) is None
     assert rc.promise_summary([{"violation": {}}], eps) is None
+
+
+def test_promise_figure(tmp_path):
+    labels = rc.CampaignSettings().labels()
+    n = 200
+    steps = {
+        "room": [21.0] * n,
+        "lower": [20.0] * n,
+        "upper": [24.0] * n,
+        "p_cold": [0.01] * n,
+    }
+    runs = {
+        lab: _run(0.1, 20.0, 5.0, 4, n=n, eps=float(lab.split("-")[-1]))
+        | {
+            "steps": steps,
+            "violation_cold": {"n_steps": n, "n_violations": 0, "n_eff": 100.0},
+        }
+        if lab.startswith("ccr-risk")
+        else _run(1.0, 20.0, 5.0, 4, n=n)
+        for lab in labels
+    }
+    results = [{"runs": runs}]
+    s = rc.summarize(results, labels)
+    path = rc.plot_promise(s, results, rc.EPSILONS, tmp_path / "promise.png")
+    assert path.stat().st_size > 1000
