@@ -33,7 +33,7 @@ METHODS: dict[str, Callable[..., Posterior]] = {
 }
 
 
-def bounded_nonlinear() -> InverseProblem:
+def bounded_nonlinear(transform: str = "logit") -> InverseProblem:
     g = np.array([[1.0, 0.5, 0.0], [0.0, 1.0, -0.5], [0.3, 0.0, 1.0], [1.0, 1.0, 1.0]])
     gt = torch.as_tensor(g)
     return InverseProblem(
@@ -45,6 +45,7 @@ def bounded_nonlinear() -> InverseProblem:
         lower=[-0.5, 0.0, -np.inf],
         upper=[0.5, np.inf, 0.3],
         torch_forward=lambda x: torch.tanh(x) @ gt.T,
+        transform=transform,
     )
 
 
@@ -70,9 +71,10 @@ def check_inverse_method(
     post.to_arviz()
 
 
+@pytest.mark.parametrize("transform", ["logit", "probit"])
 @pytest.mark.parametrize("name", METHODS)
-def test_contract(name: str) -> None:
-    check_inverse_method(METHODS[name], bounded_nonlinear())
+def test_contract(name: str, transform: str) -> None:
+    check_inverse_method(METHODS[name], bounded_nonlinear(transform))
 
 
 def test_seed_type_is_checked() -> None:
