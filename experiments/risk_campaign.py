@@ -566,27 +566,20 @@ def targets(per: dict[str, Any]) -> list[dict[str, Any]]:
     out: list[dict[str, Any]] = []
     risk = risk_label(PRIMARY_EPSILON)
     for lab, row in per.items():
-        v = row.get("violation") or {}
-        if v.get("epsilon") is not None:
-            out.append(
-                {
-                    "target": f"{lab}: realised violation within tolerance of ε",
-                    "value": v["frequency"],
-                    "bound": f"{v['epsilon']:g} ± {v['tolerance']:.3f}",
-                    "met": bool(v["calibrated"]),
-                }
-            )
-        c = row.get("violation_cold") or {}
-        if c.get("epsilon") is not None:
-            out.append(
-                {
-                    "target": f"{lab}: too-cold steps (P(T < lower) <= ε) "
-                    "within tolerance of ε",
-                    "value": c["frequency"],
-                    "bound": f"{c['epsilon']:g} ± {c['tolerance']:.3f}",
-                    "met": bool(c["calibrated"]),
-                }
-            )
+        for key, what in (
+            ("violation", "realised violation"),
+            ("violation_cold", "too-cold steps (P(T < lower) <= ε)"),
+        ):
+            v = row.get(key) or {}
+            if v.get("epsilon") is not None:
+                out.append(
+                    {
+                        "target": f"{lab}: {what} within tolerance of ε",
+                        "value": v["frequency"],
+                        "bound": f"{v['epsilon']:g} ± {v['tolerance']:.3f}",
+                        "met": bool(v["calibrated"]),
+                    }
+                )
         pr = row.get("promise") or {}
         if pr.get("promised_binding") is not None:
             out.append(
