@@ -12,7 +12,7 @@ stages):
    default) fitted on the rows;
 2. the residual GP is a :class:`~bayes_ccr.ccr.experts.gp.GPExpert` fitted on
    the in-sample residuals (y − h(x)ᵀβ̂)/√(1 − h_i) (h_i the trend's hat
-   values, capped at 0.9: internally studentised, so their variance is the
+   values, capped at 0.5: internally studentised, so their variance is the
    noise's, not σ²(1 − h_i)), hyper-parameters by marginal likelihood as that
    expert does (it carries the observation noise).
 
@@ -139,9 +139,12 @@ class TrendGPExpert(Expert):
         # Hat values h_i = w_i·φ_iᵀΛ⁻¹φ_i: in-sample residuals have variance
         # σ²(1 − h_i), so the residual GP would under-estimate the noise by
         # the trend's p/n (a third on 13 inputs and 300 rows); dividing by
-        # √(1 − h_i) (internally studentised residuals) undoes it.
+        # √(1 − h_i) (internally studentised residuals) undoes it.  The cap
+        # (0.5: a residual at most √2 times its raw value) keeps a few rows
+        # of high leverage from dominating the GP; with a cap of 0.9 the
+        # residual GP's fit failed (NotPSDError) on a blocked fold of GSHP.csv.
         lev = (scale / t.y_scale_) ** 2 / (t.b_n_ / t.a_n_) - 1.0
-        hat = np.clip(w * np.maximum(lev, 0.0), 0.0, 0.9)
+        hat = np.clip(w * np.maximum(lev, 0.0), 0.0, 0.5)
         resid = (ya - loc) / np.sqrt(1.0 - hat)
         self.residual_ = self._new_residual().fit(Xa, resid, w)
 
