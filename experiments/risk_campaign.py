@@ -138,6 +138,16 @@ QUICK = CampaignSettings(
 )
 
 
+#: Laplace's largest relative jitter for a Hessian that is not positive
+#: definite at the mode (its default 1e-6 raised a house-window's plan, where
+#: the smallest eigenvalue was -0.34 at a mean diagonal of 299). The Hessian
+#: only shapes the IMH proposal (whose median starts the next plan); the
+#: plan's MAP does not depend on it, and
+#: plans whose Hessian was positive definite within 1e-6 are unchanged (the
+#: jitter ladder stops at the first that works).
+RISK_MAX_JITTER = 1e-2
+
+
 def risk_label(epsilon: float) -> str:
     """``ccr-risk-0.05``."""
     return f"ccr-risk-{epsilon:g}"
@@ -262,7 +272,12 @@ def _configs(task: CampaignTask) -> dict[str, Any]:
     risk_settings = (
         dict(ies)
         if s.risk_controller == "ccr-ies"
-        else {"n_draws": s.risk_draws, "n_chains": 4, "tol": s.risk_mode_tol}
+        else {
+            "n_draws": s.risk_draws,
+            "n_chains": 4,
+            "tol": s.risk_mode_tol,
+            "max_jitter": RISK_MAX_JITTER,
+        }
     )
     for eps in s.epsilons:
         out[risk_label(eps)] = ClosedLoopConfig(
@@ -966,7 +981,7 @@ def main(argv: list[str] | None = None) -> int:
     summary["cpu_s_per_house_window"] = (
         float(np.mean([r.get("cpu_s", np.nan) for r in results])) if results else None
     )
-    summary["settings"] = asdict(settings)
+    summary["settings"] = asdict(settings) | {"risk_max_jitter": RISK_MAX_JITTER}
     summary["failures"] = failures
     summary["command"] = (
         "OMP_NUM_THREADS=1 python -m experiments.risk_campaign "
