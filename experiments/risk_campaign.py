@@ -139,13 +139,14 @@ QUICK = CampaignSettings(
 
 
 #: Laplace's largest relative jitter for a Hessian that is not positive
-#: definite at the mode (its default 1e-6 raised a house-window's plan, where
+#: definite at the mode, up to the mean diagonal itself (its default 1e-6
+#: raised a house-window's plan, where
 #: the smallest eigenvalue was -0.34 at a mean diagonal of 299). The Hessian
 #: only shapes the IMH proposal (whose median starts the next plan); the
 #: plan's MAP does not depend on it, and
 #: plans whose Hessian was positive definite within 1e-6 are unchanged (the
 #: jitter ladder stops at the first that works).
-RISK_MAX_JITTER = 1e-2
+RISK_MAX_JITTER = 1.0
 
 
 def risk_label(epsilon: float) -> str:
