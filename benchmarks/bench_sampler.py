@@ -28,23 +28,23 @@ Measured (2 cores shared with other jobs, load about 5-6, so absolute times are
 inflated; the ratios hold): (a) ChEES 64 x 500 with the numpy adjoint 4.1 s,
 relative error 0.011, sd ratios 0.985-1.020, max R-hat 1.005, 3383 bulk ESS/s
 (torch gradients: 7.2 s, 1941 ESS/s, the same draws); NUTS 4 x 250 from the MAP
-80 s, 0.028, 0.91-1.07, 1.018, 19.8 ESS/s. (b) one gradient call, CPU, for 16 /
-32 / 64 chains: 5.6 / 7.0 / 10.7 ms (the GP gradient before its fusion, same run:
-7.5 / 10.0 / 15.4 ms; last session's 8.2 / 10.7 / 16.9 ms); float32 lean 5.2 /
-6.0 / 7.7 ms, but its lp is off by 0.09 nats (sd; up to 0.35) at posterior
-points and rough at 1e-4 steps, a bias of the target a Metropolis step would
-take in, for 7 % at 16 chains, so it stays off; torch 62 / 76 / 102 ms. To max
-R-hat < 1.01 and min ESS >= 400 (seed 0): 16 chains logit 15.6 s CPU (290
-draws, 2,496 gradient calls), probit 13.8 s (220 draws, 1,990 calls); 32 chains
-logit 28.6 s (3,475 calls), probit 18.3 s (2,149 calls); 64 chains logit 48.8
-s (3,433 calls), probit 31.4 s (2,306 calls). In all 7 pairs measured (these
-and seeds 0-1 at 16 and 32 chains before the fusion) the probit needed 9-38 %
-fewer gradient calls than the logit. The
-10 s target is missed by about 1.4x: the folded (tail) R-hat passes last, after
-about 200 kept draws per chain whatever the chain count (the bulk R-hat by
-about 80), and a gradient call at 16 chains is about 60 us per rollout step,
-half of it the GP gradient's ~20 numpy calls on (16 x 128) arrays, i.e. call
-overhead rather than arithmetic.
+80 s, 0.028, 0.91-1.07, 1.018, 19.8 ESS/s. (b), two runs: one gradient call,
+CPU, for 16 / 32 / 64 chains 5.6-8.0 / 7.0-8.3 / 10.7-13.6 ms (the GP gradient
+before its fusion, same runs: 7.5-9.6 / 10.0-11.4 / 15.4-15.6 ms; last
+session's 8.2 / 10.7 / 16.9 ms); float32 lean 5.2-5.4 / 6.0-7.3 / 7.7-12.4 ms,
+but its lp is off by 0.09 nats (sd; up to 0.35) at posterior points and rough at
+1e-4 steps, a bias of the target a Metropolis step would take in, so it stays
+off; torch 62-68 / 76-83 / 102-130 ms. To max R-hat < 1.01 and min ESS >= 400
+(seed 0, CPU): 16 chains logit 15.6-16.0 s (290 draws, 2,496 gradient calls),
+probit 13.2-13.8 s (220 draws, 1,990 calls); 32 chains logit 28.6-28.9 s (3,475
+calls), probit 18.3-19.8 s (2,149 calls); 64 chains logit 43.1-48.8 s (3,433
+calls), probit 28.1-31.4 s (2,306 calls). In all 7 pairs measured (these and
+seeds 0-1 at 16 and 32 chains before the fusion) the probit needed 9-38 % fewer
+gradient calls than the logit. The 10 s target is missed by about 1.3x: the
+folded (tail) R-hat passes last, after about 200 kept draws per chain whatever
+the chain count (the bulk R-hat by about 80), and a gradient call at 16 chains
+is about 60 us per rollout step, half of it the GP gradient's ~20 numpy calls
+on (16 x 128) arrays, i.e. call overhead rather than arithmetic.
 """
 
 from __future__ import annotations
