@@ -163,7 +163,7 @@ class BayesianCCR(_Calibrating, _Fitting, RegressorMixin, BaseEstimator):
     gate : {"auto", "softmax", "forest", "xgboost"}
         Classifier giving g_l(x); ``"auto"`` chooses among the three by
         out-of-fold skill (the paper used XGBoost).
-    expert : {"auto", "gp", "sparse_gp", "bnn", "poly"} or callable
+    expert : {"auto", "gp", "sparse_gp", "bnn", "poly", "trend_gp"} or callable
         Expert per cluster; ``"auto"`` chooses between GP experts (exact,
         sparse above 500 rows; any L) and one Bayesian-ridge quadratic on all
         rows by out-of-fold skill (``AUTO_EXPERTS``, ``AUTO_SINGLE``).  A

@@ -28,7 +28,7 @@ __all__ = ["EXPERTS", "EXPERT_NAMES", "GATE_NAMES", "fit"]
 
 #: The expert and gate registries' names (tests keep them equal), known here
 #: without importing torch, so that a bad name fails at once.
-EXPERT_NAMES = ("gp", "sparse_gp", "bnn", "poly")
+EXPERT_NAMES = ("gp", "sparse_gp", "bnn", "poly", "trend_gp")
 GATE_NAMES = ("xgboost", "forest", "softmax")
 #: What ``--expert`` takes (fit, closed-loop, fleet): auto picks by blocked CV.
 EXPERTS = ("auto", *EXPERT_NAMES)
