@@ -483,3 +483,53 @@ def test_fewer_inducing_points_keep_the_twins_consistent(mixed):
     assert 0 < np.abs(lean.mean(X) - full).max() < 0.5 * np.ptp(full)
     with pytest.raises(ValueError, match="n_inducing"):
         mixed.lean(n_inducing=0)
+
+
+# ------------------------------------------------- one-component direct path
+def test_one_component_direct_path_equals_the_general_path(data):
+    """One sparse GP behind a constant gate (the default closed-loop model's
+    form) skips the gate and mixture in ``mean_and_grad``; it equals the
+    general path to 1e-12. Negative control: a two-expert model takes the
+    general path and still agrees with ``predict_dist``."""
+    X, y = data
+    one = BayesianCCR(
+        gate="softmax",
+        expert="sparse_gp",
+        n_clusters=1,
+        random_state=0,
+        expert_params=EXPERTS["sparse_gp"],
+    ).fit(X, y)
+    lean = one.lean()
+    assert lean.gate_kind == "constant"
+    assert lean._direct_block is not None
+    rng = np.random.default_rng(seeded(3))
+    # A rollout's step rows, more rows than one block, and leading dimensions.
+    for Xt in (_points(16), _points(300, seed=8), _points(24).reshape(2, 12, 2)):
+        mean, grad = lean.mean_and_grad(Xt)
+        ref_mean, ref_grad = lean._general_mean_and_grad(Xt)
+        assert mean.shape == ref_mean.shape
+        assert grad.shape == ref_grad.shape
+        np.testing.assert_allclose(mean, ref_mean, atol=1e-12, rtol=0)
+        np.testing.assert_allclose(grad, ref_grad, atol=1e-12, rtol=0)
+        flat = Xt.reshape(-1, 2)
+        np.testing.assert_allclose(
+            mean.reshape(-1), one.predict_dist(flat).mean, atol=1e-8, rtol=0
+        )
+    _check_grad(lean, _points(16) + rng.normal(0.0, 1e-3, (16, 2)))
+
+    two = BayesianCCR(
+        gate="softmax",
+        expert="sparse_gp",
+        n_clusters=2,
+        random_state=0,
+        gate_params={"max_iter": 50},
+        expert_params=EXPERTS["sparse_gp"],
+    ).fit(X, y)
+    lean2 = two.lean()
+    assert lean2.n_components == 2
+    assert lean2._direct_block is None
+    Xt = _points(16)
+    mean, grad = lean2.mean_and_grad(Xt)
+    np.testing.assert_allclose(mean, two.predict_dist(Xt).mean, atol=1e-8, rtol=0)
+    np.testing.assert_array_equal(grad, lean2._general_mean_and_grad(Xt)[1])
+    _check_grad(lean2, Xt)

@@ -239,7 +239,44 @@ class LeanCCR:
         (piecewise constant); a gate temperature τ divides the logits, so
         ∂z_l/∂x_s carries 1/τ.  Equal to autograd of :meth:`mean_torch`
         (tested).
+
+        One component in one block (the default closed-loop model: one sparse
+        GP, a constant gate) takes :meth:`_direct_mean_and_grad`: its weight is
+        1 and its gate term 0 for every gate, so the block's own mean and
+        gradient are the result, bit for bit, without the gate's and the
+        mixture's calls (a rollout calls this once per step).
         """
+        if self._direct_block is not None:
+            return self._direct_mean_and_grad(X)
+        return self._general_mean_and_grad(X)
+
+    @functools.cached_property
+    def _direct_block(self) -> Block | None:
+        """The only block where the mixture is one component, else None."""
+        if self.n_components == 1 and len(self.blocks) == 1:
+            return self.blocks[0]
+        return None
+
+    def _direct_mean_and_grad(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`mean_and_grad` of a one-component model: the block alone."""
+        if (
+            type(X) is np.ndarray
+            and X.ndim == 2
+            and X.dtype == self.dtype
+            and X.shape[1] == self.n_features
+        ):  # a rollout's step rows: no copy, no reshape
+            Xs = (X - self.x_min) / self.x_scale
+            if Xs.shape[0] <= BLOCK_ROWS:
+                block = self._direct_block
+                assert block is not None
+                m, dm = block.mean_grad(Xs)
+            else:
+                m, dm = self._mean_grads(Xs)
+            return m[:, 0], dm[:, 0] / self.x_scale
+        return self._general_mean_and_grad(X)
+
+    def _general_mean_and_grad(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`mean_and_grad` through the gate and the mixture (any model)."""
         Xs, lead = self._scaled(X)
         W, hidden = self._gate.weights(Xs)
         M, dM = self._mean_grads(Xs)
