@@ -24,8 +24,9 @@ time; the rest is vectorised over members and steps.
 
 numpy calls per step, all on (n_members,) or (n_members, n_features) arrays:
 forward, one lag assignment, one ``mean_and_grad``, one gradient store and
-two for the divergence guard (minimum and maximum; five more from a step
-where a member leaves the range); backward, three for K >= 2 lags (two for
+two for the divergence guard every ``CHECK_EVERY`` steps (minimum and maximum
+over the block; a block where a member leaves the range is redone step by
+step, with five more calls from that step); backward, three for K >= 2 lags (two for
 K = 1). The control columns' L + 1 shifted sums, the cotangents of the lagged
 features and the gradient coefficients are vectorised over the horizon. Kept
 for the backward pass: the gradients at every step (horizon × n_members ×
@@ -59,6 +60,11 @@ if TYPE_CHECKING:
     from bayes_ccr.control.problem import ControlProblem
 
 __all__ = ["MeanGradPredictor", "TorchMeanGrad", "problem_vjp", "rollout_mean_vjp"]
+
+#: Forward steps between two range checks of the divergence guard: a block
+#: whose temperatures all lie in range was what the step-by-step guard would
+#: have computed; a block where one leaves is redone guarded from its start.
+CHECK_EVERY = 8
 
 
 class MeanGradPredictor(Protocol):
@@ -165,10 +171,30 @@ def rollout_mean_vjp(
     out = np.empty((h, n))
     alive = np.ones(n, dtype=bool)
     dead_any = False
-    for t in range(h):
+    t, guard_until = 0, 0
+    while t < h:
+        if not dead_any and t >= guard_until:
+            # The common case: CHECK_EVERY steps unguarded, then two reductions
+            # over the block (NaN fails both comparisons). Up to a member's
+            # first step out of range nothing differs from the guarded steps,
+            # so a failed block is redone from its start, step by step.
+            t1 = min(t + CHECK_EVERY, h)
+            for s in range(t, t1):
+                x = X[s]
+                if K:
+                    x[:, yc:] = y_all[s : s + K][::-1].T  # lag 1 (newest) first
+                m, grads[s] = predictor.mean_and_grad(x)
+                out[s] = m if innov is None else m + innov[:, s]
+                if K:
+                    y_all[K + s] = out[s]
+            block = out[t:t1]
+            if lo <= block.min() and block.max() <= hi:
+                t = t1
+                continue
+            guard_until = t1
         x = X[t]
         if K:
-            x[:, yc:] = y_all[t : t + K][::-1].T  # lag 1 (newest) first
+            x[:, yc:] = y_all[t : t + K][::-1].T
         if not dead_any:
             m, grads[t] = predictor.mean_and_grad(x)
             m = np.asarray(m, dtype=float)
@@ -178,7 +204,6 @@ def rollout_mean_vjp(
                 m[alive], grads[t, alive] = predictor.mean_and_grad(x[alive])
         if innov is not None:
             m = m + innov[:, t]
-        # Two reductions decide the common case (NaN fails both comparisons).
         if dead_any or not (lo <= m.min() and m.max() <= hi):
             alive &= np.isfinite(m) & (m >= lo) & (m <= hi)
             if not alive.all():
@@ -187,6 +212,7 @@ def rollout_mean_vjp(
         out[t] = m
         if K:
             y_all[K + t] = np.where(alive, m, fallback) if dead_any else m
+        t += 1
     dead = ~alive
     T = np.ascontiguousarray(out.T)
     feats = np.ascontiguousarray(X.transpose(1, 0, 2))

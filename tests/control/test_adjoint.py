@@ -458,3 +458,40 @@ def test_to_inverse_problem_without_lean_predictor_has_no_vjp(room, history, for
     assert cp.to_inverse_problem().forward_vjp is None
     with pytest.raises(ValueError, match="mean_and_grad"):
         cp.forward_vjp(np.ones((1, cp.n_params)))
+
+
+@pytest.mark.parametrize("with_innovations", [False, True])
+def test_blockwise_range_check_equals_the_step_by_step_guard(
+    monkeypatch, with_innovations
+):
+    """The guard checks the range every ``CHECK_EVERY`` steps and redoes a block
+    where a member leaves it: temperatures, features and gradients equal the
+    step-by-step guard's (``CHECK_EVERY = 1``), members dying at several steps,
+    inside blocks and at none of their boundaries alike."""
+    import bayes_ccr.control.adjoint as adjoint
+
+    spec = _spec(2, 2, 1)
+    model = ToyRoom(spec, "linear", seed=seeded(6), gain=3.0)
+    model.w[-2:] = [-0.01, -0.005]
+    hist, exog, U, gT, gf = _inputs(spec, n=8, h=60, seed=seeded(7))
+    U[:] = np.linspace(0.01, 2.0, 8)[:, None, None]  # from cool to overheated
+    innov = (
+        np.random.default_rng(seeded(8)).normal(0.0, 0.05, (8, 60))
+        if with_innovations
+        else None
+    )
+
+    def run(every: int):
+        monkeypatch.setattr(adjoint, "CHECK_EVERY", every)
+        T, feats, vjp = rollout_mean_vjp(model, spec, hist, exog, U, innovations=innov)
+        return T, feats, vjp(gT, gf)
+
+    T, feats, gU = run(adjoint.CHECK_EVERY)
+    T1, feats1, gU1 = run(1)
+    died = np.isnan(T).argmax(1)[np.isnan(T).any(1)]
+    assert len(set(died)) >= 2  # several deaths, at different steps
+    assert np.any(died % 8 != 0)  # some inside a block
+    assert np.isfinite(T).all(1).sum() >= 2  # and survivors
+    for a, b in ((T, T1), (feats, feats1), (gU, gU1)):
+        np.testing.assert_allclose(a, b, atol=1e-12, rtol=0)
+    np.testing.assert_array_equal(np.isnan(gU), np.isnan(gU1))
