@@ -826,21 +826,31 @@ def plot_promise(
         x = np.array([q["promised"] for q in rel])
         y = np.array([q["realised"] for q in rel])
         t = np.array([q["tolerance"] for q in rel])
+        hit = y > 0
         b.errorbar(
-            x,
-            np.maximum(y, 1e-4),
-            yerr=[np.clip(np.minimum(t, y - 1e-4), 0.0, None), t],
+            x[hit],
+            y[hit],
+            yerr=[np.minimum(t[hit], 0.9 * y[hit]), t[hit]],
             fmt="o-",
             color=col,
             capsize=3,
             label=f"ε = {e:g}",
+        )
+        # bins without a too-cold step: a marker on the floor, upper error bar
+        b.errorbar(
+            x[~hit],
+            np.full(int((~hit).sum()), 1.2e-4),
+            yerr=[np.zeros(int((~hit).sum())), t[~hit]],
+            fmt="v",
+            color=col,
+            capsize=3,
         )
         b.axvline(e, color=col, lw=0.8, ls=":")
     b.set_xscale("log")
     b.set_yscale("log")
     b.set_xlim(1e-4, 1)
     b.set_ylim(1e-4, 1)
-    b.set_xlabel("promised P(too cold) at the step (binned)")
+    b.set_xlabel("promised P(too cold) at the step (binned; ▼: none too cold)")
     b.set_ylabel("realised frequency of too-cold steps")
     b.legend(fontsize=7, loc="upper left")
     b.grid(alpha=0.3, which="both")
