@@ -16,7 +16,10 @@ fewer draws, ``--part a`` or ``--part b`` for one half).
     First the CPU time of one gradient call for 16, 32 and 64 chains on each
     path, in the same process: the default numpy adjoint (``forward_vjp``), the
     same with the lean GP gradient before its fusion
-    (``GPBlock.mean_grad_reference``), with the float32 lean form, and torch
+    (``GPBlock.mean_grad_reference``), the same through the lean model's
+    gate-and-mixture path with the divergence guard's range checked at every
+    step (before the one-block path of ``LeanCCR.mean_and_grad`` and the
+    adjoint's block-wise check), with the float32 lean form, and torch
     autograd; and the float32 lean form's lp error at LM-IES members. Then CPU
     and wall time until every control has rank-normalised R-hat < 1.01 and bulk
     ESS >= 400 (target <= 10 s), for 16, 32 and 64 chains, 100 warm-up
@@ -24,27 +27,40 @@ fewer draws, ``--part a`` or ``--part b`` for one half).
     (``InverseProblem(transform=)``) side by side: each run ends by ``chees``'s
     stop rule (checked every 10 kept draws, the checks' cost included).
 
-Measured (2 cores shared with other jobs, load about 5-6, so absolute times are
+Measured (2 cores shared with other jobs, load about 5-7, so absolute times are
 inflated; the ratios hold): (a) ChEES 64 x 500 with the numpy adjoint 4.1 s,
 relative error 0.011, sd ratios 0.985-1.020, max R-hat 1.005, 3383 bulk ESS/s
 (torch gradients: 7.2 s, 1941 ESS/s, the same draws); NUTS 4 x 250 from the MAP
-80 s, 0.028, 0.91-1.07, 1.018, 19.8 ESS/s. (b), two runs: one gradient call,
-CPU, for 16 / 32 / 64 chains 5.6-8.0 / 7.0-8.3 / 10.7-13.6 ms (the GP gradient
-before its fusion, same runs: 7.5-9.6 / 10.0-11.4 / 15.4-15.6 ms; last
-session's 8.2 / 10.7 / 16.9 ms); float32 lean 5.2-5.4 / 6.0-7.3 / 7.7-12.4 ms,
-but its lp is off by 0.09 nats (sd; up to 0.35) at posterior points and rough at
+80 s, 0.028, 0.91-1.07, 1.018, 19.8 ESS/s. (b), ``--part b --quick`` twice at
+load 6-7: one gradient call, CPU, for 16 / 32 / 64 chains 4.9-7.5 / 6.3-9.5 /
+10.1-14.1 ms; the mixture path with the range checked per step (the previous
+default), same runs, 6.6-10.1 / 8.1-12.8 / 11.8-19.2 ms, i.e. 15-27 % more
+(both changes give the same numbers to the bit, so the same draws); quieter,
+interleaved, 16 chains: 6.11 ms before, 5.21 ms with the one-block path, 4.88
+ms with the block-wise check too. GP gradient before its fusion 7.6-10.5 /
+10.5-13.1 / 15.2-16.1 ms; float32 lean 5.3-9.8 / 6.5-11.7 / 11.2-15.8 ms, but
+its lp is off by 0.09 nats (sd; up to 0.35) at posterior points and rough at
 1e-4 steps, a bias of the target a Metropolis step would take in, so it stays
-off; torch 62-68 / 76-83 / 102-130 ms. To max R-hat < 1.01 and min ESS >= 400
-(seed 0, CPU): 16 chains logit 15.6-16.0 s (290 draws, 2,496 gradient calls),
-probit 13.2-13.8 s (220 draws, 1,990 calls); 32 chains logit 28.6-28.9 s (3,475
-calls), probit 18.3-19.8 s (2,149 calls); 64 chains logit 43.1-48.8 s (3,433
-calls), probit 28.1-31.4 s (2,306 calls). In all 7 pairs measured (these and
-seeds 0-1 at 16 and 32 chains before the fusion) the probit needed 9-38 % fewer
-gradient calls than the logit. The 10 s target is missed by about 1.3x: the
-folded (tail) R-hat passes last, after about 200 kept draws per chain whatever
-the chain count (the bulk R-hat by about 80), and a gradient call at 16 chains
-is about 60 us per rollout step, half of it the GP gradient's ~20 numpy calls
-on (16 x 128) arrays, i.e. call overhead rather than arithmetic.
+off; torch 94-147 / 129-134 / 144-163 ms. To max R-hat < 1.01 and min ESS >= 400
+(seed 0, CPU): 16 chains probit 10.6-12.2 s (220 draws, 1,990 gradient calls,
+as before: last session 13.2-13.8 s), logit 16.2 s (290 draws, 2,496 calls);
+last session's full run: 32 chains logit 28.6-28.9 s (3,475 calls), probit
+18.3-19.8 s (2,149 calls); 64 chains logit 43.1-48.8 s (3,433 calls), probit
+28.1-31.4 s (2,306 calls). In all 7 pairs measured the probit needed 9-38 %
+fewer gradient calls than the logit. Fewer chains (probit, stop rule as above,
+seeds 0-2, before the two changes): 8 chains 12.7 / 14.3 / 13.1 s CPU (340 /
+280 / 280 draws, 2,471 / 2,556 / 2,425 calls, 5.1-5.6 ms a call), 12 chains
+20.2 / 13.1 / 11.9 s (330 / 210 / 230 draws, 2,899 / 2,084 / 2,197 calls), 16
+chains 12.9 / 12.3 / 15.9 s (220 / 240 / 260 draws, 1,990 / 1,926 / 2,406
+calls), in the same process: neither 8 nor 12 is faster in every seed (8 needs
+more calls in all three, as its tail R-hat needs 280-340 draws), so the chain
+list stays 16 / 32 / 64. Against a 32 x 800 reference (seed 123, max R-hat
+1.002), the nine stopped runs' means and sds agree within MCSE: the largest
+|z| over 24 controls is 1.4-2.2 for 12 and 16 chains and 1.7-3.05 for 8
+chains (two |z| > 3 among its 144, against 0.4 expected), sd ratios
+0.94-1.06. The 10 s target is still missed, by 1.06-1.2x: the folded (tail)
+R-hat passes last, after about 200 kept draws per chain, and what is left of a
+gradient call is mostly the GP gradient's numpy calls on (16 x 128) arrays.
 """
 
 from __future__ import annotations
@@ -162,6 +178,22 @@ def _gradient_paths(cp: Any, pb: InverseProblem) -> dict[str, InverseProblem]:
 
         paths["numpy vjp, unfused GP gradient"] = dataclasses.replace(
             pb, forward_vjp=reference
+        )
+
+        def general(x: Any) -> Any:  # before the one-block path and block check
+            from bayes_ccr.control import adjoint
+
+            pred, every = cp.lean_predictor(), adjoint.CHECK_EVERY
+            pred.__dict__["_direct_block"] = None
+            adjoint.CHECK_EVERY = 1
+            try:
+                return cp.forward_vjp(x)
+            finally:
+                pred.__dict__.pop("_direct_block", None)
+                adjoint.CHECK_EVERY = every
+
+        paths["numpy vjp, mixture path, range checked per step"] = dataclasses.replace(
+            pb, forward_vjp=general
         )
         p32 = cp.model.lean(dtype="float32")
         paths["numpy vjp, float32 lean"] = dataclasses.replace(
