@@ -31,36 +31,40 @@ Measured (2 cores shared with other jobs, load about 5-7, so absolute times are
 inflated; the ratios hold): (a) ChEES 64 x 500 with the numpy adjoint 4.1 s,
 relative error 0.011, sd ratios 0.985-1.020, max R-hat 1.005, 3383 bulk ESS/s
 (torch gradients: 7.2 s, 1941 ESS/s, the same draws); NUTS 4 x 250 from the MAP
-80 s, 0.028, 0.91-1.07, 1.018, 19.8 ESS/s. (b), ``--part b --quick`` twice at
-load 6-7: one gradient call, CPU, for 16 / 32 / 64 chains 4.9-7.5 / 6.3-9.5 /
-10.1-14.1 ms; the mixture path with the range checked per step (the previous
-default), same runs, 6.6-10.1 / 8.1-12.8 / 11.8-19.2 ms, i.e. 15-27 % more
-(both changes give the same numbers to the bit, so the same draws); quieter,
-interleaved, 16 chains: 6.11 ms before, 5.21 ms with the one-block path, 4.88
-ms with the block-wise check too. GP gradient before its fusion 7.6-10.5 /
-10.5-13.1 / 15.2-16.1 ms; float32 lean 5.3-9.8 / 6.5-11.7 / 11.2-15.8 ms, but
-its lp is off by 0.09 nats (sd; up to 0.35) at posterior points and rough at
-1e-4 steps, a bias of the target a Metropolis step would take in, so it stays
-off; torch 94-147 / 129-134 / 144-163 ms. To max R-hat < 1.01 and min ESS >= 400
-(seed 0, CPU): 16 chains probit 10.6-12.2 s (220 draws, 1,990 gradient calls,
-as before: last session 13.2-13.8 s), logit 16.2 s (290 draws, 2,496 calls);
-last session's full run: 32 chains logit 28.6-28.9 s (3,475 calls), probit
-18.3-19.8 s (2,149 calls); 64 chains logit 43.1-48.8 s (3,433 calls), probit
-28.1-31.4 s (2,306 calls). In all 7 pairs measured the probit needed 9-38 %
-fewer gradient calls than the logit. Fewer chains (probit, stop rule as above,
-seeds 0-2, before the two changes): 8 chains 12.7 / 14.3 / 13.1 s CPU (340 /
-280 / 280 draws, 2,471 / 2,556 / 2,425 calls, 5.1-5.6 ms a call), 12 chains
-20.2 / 13.1 / 11.9 s (330 / 210 / 230 draws, 2,899 / 2,084 / 2,197 calls), 16
-chains 12.9 / 12.3 / 15.9 s (220 / 240 / 260 draws, 1,990 / 1,926 / 2,406
-calls), in the same process: neither 8 nor 12 is faster in every seed (8 needs
-more calls in all three, as its tail R-hat needs 280-340 draws), so the chain
-list stays 16 / 32 / 64. Against a 32 x 800 reference (seed 123, max R-hat
-1.002), the nine stopped runs' means and sds agree within MCSE: the largest
-|z| over 24 controls is 1.4-2.2 for 12 and 16 chains and 1.7-3.05 for 8
-chains (two |z| > 3 among its 144, against 0.4 expected), sd ratios
-0.94-1.06. The 10 s target is still missed, by 1.06-1.2x: the folded (tail)
-R-hat passes last, after about 200 kept draws per chain, and what is left of a
-gradient call is mostly the GP gradient's numpy calls on (16 x 128) arrays.
+80 s, 0.028, 0.91-1.07, 1.018, 19.8 ESS/s. (b), ``--part b --quick`` three
+times at load 4.5-7: one gradient call, CPU, for 16 / 32 / 64 chains 4.9-7.5 /
+6.3-9.5 / 10.1-14.1 ms; the mixture path with the range checked per step (the
+previous default), same runs, 6.6-10.1 / 8.1-12.8 / 11.8-19.2 ms, i.e. 11-36 %
+more (both changes give the same numbers to the bit, so the same draws);
+quieter, interleaved, 16 chains: 6.11 ms before, 5.21 ms with the one-block
+path, 4.88 ms with the block-wise check too. GP gradient before its fusion
+7.6-10.5 / 10.5-13.1 / 15.2-18.3 ms; float32 lean 5.3-9.8 / 6.5-11.7 /
+10.8-15.8 ms, but its lp is off by 0.09 nats (sd; up to 0.35) at posterior
+points and rough at 1e-4 steps, a bias of the target a Metropolis step would
+take in, so it stays off; torch 94-147 / 119-134 / 138-163 ms. To max R-hat <
+1.01 and min ESS >= 400 (seed 0, CPU): 16 chains probit 10.6 / 12.2 / 10.6 s
+(wall 17.5 / 36.6 / 11.0 s; 220 draws, 1,990 gradient calls, the same draws as
+last session's 13.2-13.8 s; 12.8 s in a fourth run beside another job), logit
+14.6-16.2 s (290 draws, 2,496 calls); last session's full run: 32 chains logit
+28.6-28.9 s (3,475 calls), probit 18.3-19.8 s (2,149 calls); 64 chains logit
+43.1-48.8 s (3,433 calls), probit 28.1-31.4 s (2,306 calls). In all 7 pairs
+measured the probit needed 9-38 % fewer gradient calls than the logit. Fewer
+chains (probit, stop rule as above, seeds 0-2, before the two changes): 8
+chains 12.7 / 14.3 / 13.1 s CPU (340 / 280 / 280 draws, 2,471 / 2,556 / 2,425
+calls, 5.1-5.6 ms a call), 12 chains 20.2 / 13.1 / 11.9 s (330 / 210 / 230
+draws, 2,899 / 2,084 / 2,197 calls), 16 chains 12.9 / 12.3 / 15.9 s (220 / 240
+/ 260 draws, 1,990 / 1,926 / 2,406 calls), in the same process: neither 8 nor
+12 is faster in every seed (8 needs more calls in all three, as its tail R-hat
+needs 280-340 draws), so the chain list stays 16 / 32 / 64. Against a 32 x 800
+reference (seed 123, max R-hat 1.002), the nine stopped runs' means and sds
+agree within MCSE: the largest |z| over 24 controls is 1.4-2.2 for 12 and 16
+chains and 1.7-3.05 for 8 chains (two |z| > 3 among its 144, against 0.4
+expected), sd ratios 0.94-1.06; after the two changes 12 and 16 chains give the
+same draws (12 chains 16.4 / 10.1 / 12.1 s, 16 chains 12.8 / 12.6 / 13.8 s
+beside other jobs, the per-call cost moving with the load). The 10 s target is
+still missed, by 1.06x at best: the folded (tail) R-hat passes last, after
+about 200 kept draws per chain, and what is left of a gradient call is mostly
+the GP gradient's numpy calls on (16 x 128) arrays.
 """
 
 from __future__ import annotations
