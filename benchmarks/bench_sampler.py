@@ -64,13 +64,19 @@ same draws (12 chains 16.4 / 10.1 / 12.1 s, 16 chains 12.8 / 12.6 / 13.8 s
 beside other jobs, the per-call cost moving with the load). The 10 s target is
 still missed, by 1.06x at best: the folded (tail) R-hat passes last, after
 about 200 kept draws per chain, and what is left of a gradient call is mostly
-the GP gradient's numpy calls on (16 x 128) arrays.
+the GP gradient's numpy calls on (16 x 128) arrays. Over seeds, on a quiet
+machine (load < 1.5), ``--part b --quick --seeds 0,1,2,3,4``: 16 chains probit
+14.8 / 10.4 / 12.2 / 13.4 / 13.6 s CPU, median 13.4 s (220-280 draws, 1,926-2,418
+calls, 5.1-7.4 ms each); logit 13.4 / 21.8 / 17.7 / 15.0 / 17.8 s, median
+17.7 s; so one seed's figure is not the target's measure, and the median misses
+10 s by 1.34x.
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import time
 from typing import Any
 
@@ -207,7 +213,7 @@ def _gradient_paths(cp: Any, pb: InverseProblem) -> dict[str, InverseProblem]:
     return paths
 
 
-def part_b(quick: bool) -> None:
+def part_b(quick: bool, seeds: tuple[int, ...] = (0,)) -> None:
     t0 = time.perf_counter()
     cp, pb = _control_problem()
     print(
@@ -242,42 +248,55 @@ def part_b(quick: bool) -> None:
             f"|err| {np.abs(err).max():.3f} nats"
         )
     print(
-        "\n| transform | chains | warm-up | draws kept | CPU s | wall s "
+        "\n| transform | chains | seed | warm-up | draws kept | CPU s | wall s "
         "| max R-hat | min bulk ESS | gradient calls (warm-up + kept) | "
         "CPU ms / call | step size | T |"
     )
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     # Real runs on the default gradient path, each ended by the stop rule
     # (R-hat < 1.01 and ESS >= 400, checked every 10 kept draws, its cost
     # included), both free-space transforms of the control box per chain count.
+    # One seed's run-to-convergence time is noisy (220-280 draws per chain for
+    # seeds 0-4), so --seeds gives the spread and the median per setting.
     n_max = 600
-    for c in chains[:1] if quick else chains:
-        for transform in ("logit", "probit"):
-            p = dataclasses.replace(pb, transform=transform)
-            t, cpu = time.perf_counter(), time.process_time()
-            post = chees(
-                p, n_chains=c, n_draws=n_max, n_warmup=100, seed=0, stop_rhat=1.01
-            )
-            cpu, wall = time.process_time() - cpu, time.perf_counter() - t
-            d = mcmc_diagnostics(post.draws)
-            warm = int(post.iterations["n_steps"].sum())
-            kept_calls = int(post.sample_stats["n_steps"][0].sum())
-            i = post.info
-            kept = post.n_draws if i["stopped_early"] else f"{n_max} (not reached)"
-            print(
-                f"| {transform} | {c} | 100 | {kept} | {cpu:.1f} | {wall:.1f} | "
-                f"{np.max(d['r_hat']):.4f} | {np.min(d['ess_bulk']):.0f} | "
-                f"{warm + kept_calls} ({warm} + {kept_calls}) | "
-                f"{cpu / (warm + kept_calls) * 1e3:.2f} | {i['step_size']:.3f} | "
-                f"{i['trajectory_length']:.2f} |",
-                flush=True,
-            )
+    cpu_s: dict[tuple[str, int], list[float]] = {}
+    for c, transform, seed in itertools.product(
+        chains[:1] if quick else chains, ("logit", "probit"), seeds
+    ):
+        p = dataclasses.replace(pb, transform=transform)
+        t, cpu = time.perf_counter(), time.process_time()
+        post = chees(
+            p, n_chains=c, n_draws=n_max, n_warmup=100, seed=seed, stop_rhat=1.01
+        )
+        cpu, wall = time.process_time() - cpu, time.perf_counter() - t
+        d = mcmc_diagnostics(post.draws)
+        warm = int(post.iterations["n_steps"].sum())
+        kept_calls = int(post.sample_stats["n_steps"][0].sum())
+        i = post.info
+        kept = post.n_draws if i["stopped_early"] else f"{n_max} (not reached)"
+        print(
+            f"| {transform} | {c} | {seed} | 100 | {kept} | {cpu:.1f} | {wall:.1f} | "
+            f"{np.max(d['r_hat']):.4f} | {np.min(d['ess_bulk']):.0f} | "
+            f"{warm + kept_calls} ({warm} + {kept_calls}) | "
+            f"{cpu / (warm + kept_calls) * 1e3:.2f} | {i['step_size']:.3f} | "
+            f"{i['trajectory_length']:.2f} |",
+            flush=True,
+        )
+        if i["stopped_early"]:
+            cpu_s.setdefault((transform, c), []).append(cpu)
+    if len(seeds) > 1:
+        print("\nmedian CPU s to convergence over seeds (runs that converged):")
+        for (transform, c), v in cpu_s.items():
+            print(f"  {transform}, {c} chains: {np.median(v):.1f} s ({len(v)} runs)")
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer draws")
     parser.add_argument("--part", choices=["a", "b", "both"], default="both")
+    parser.add_argument(
+        "--seeds", default="0", help="part b: comma-separated seeds (e.g. 0,1,2,3,4)"
+    )
     # parse_known_args: `python -m benchmarks sampler` leaves its own argv.
     args, _ = parser.parse_known_args(argv)
     import torch
@@ -287,7 +306,11 @@ def main(argv: list[str] | None = None) -> None:
         if args.part in ("a", "both"):
             part_a(args.quick)
         if args.part in ("b", "both"):
-            part_b(args.quick)
+            try:
+                seeds = tuple(int(x) for x in args.seeds.split(","))
+            except ValueError:
+                parser.error(f"--seeds: comma-separated integers, got {args.seeds!r}")
+            part_b(args.quick, seeds)
 
 
 if __name__ == "__main__":
