@@ -189,3 +189,7 @@ def test_loop_commands_and_the_experiment_share_one_per_step_setting():
     assert method_settings("chees", **kw) == SAMPLER_DEFAULTS["chees"]
     given = method_settings("chees", per_step=True, **{**kw, "draws": 20, "chains": 8})
     assert given == {"n_chains": 8, "n_warmup": 20, "n_draws": 20}
+    # One plan: ChEES stops on its own rule unless the user fixes the draws.
+    assert SAMPLER_DEFAULTS["chees"]["stop_rhat"] == 1.01
+    fixed = method_settings("chees", **{**kw, "draws": 20})
+    assert fixed == {"n_chains": 16, "n_warmup": 20, "n_draws": 20}

@@ -257,11 +257,14 @@ def control(
     members: Members = 100,
     draws: Annotated[
         int | None,
-        typer.Option(help="Draws per chain (samplers; default: the method's own)."),
+        typer.Option(
+            help="Draws per chain (samplers; default: the method's own; chees "
+            "stops at R-hat < 1.01 and ESS >= 400, at most 400, unless given)."
+        ),
     ] = None,
     chains: Annotated[
         int | None,
-        typer.Option(help="Chains (chees 64, nuts 2, random walk 4 unless given)."),
+        typer.Option(help="Chains (chees 16, nuts 2, random walk 4 unless given)."),
     ] = None,
     compare: Annotated[
         str | None,
