@@ -95,7 +95,7 @@ def check_run_options(
 #: max R-hat < 1.01 and every bulk ESS >= 400 (its stop rule), at most 400 draws:
 #: on the 24 h problem 16 chains converged in 12.7 s CPU (290 draws, R-hat
 #: 1.0085), where 64 x 50 fixed draws took 11.9 s and stayed at R-hat 1.035.
-SAMPLER_DEFAULTS = {
+SAMPLER_DEFAULTS: dict[str, dict[str, Any]] = {
     "chees": {"n_chains": 16, "n_draws": 400, "n_warmup": 100, "stop_rhat": 1.01},
     "nuts": {"n_chains": 2, "n_draws": 200, "n_warmup": 200},
     "random_walk": {"n_chains": 4, "n_draws": 2000, "n_warmup": 2000},
