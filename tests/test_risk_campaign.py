@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from experiments import risk_campaign as rc
+from experiments import risk_scoring as rs
 
 
 def test_tasks_cover_sites_windows_slices_houses_with_mismatched_models():
@@ -53,7 +54,7 @@ def test_summary_distributions_pooled_violation_and_targets():
         }
         for i in range(10)
     ]
-    s = rc.summarize(results, labels)
+    s = rs.summarize(results, labels)
     kh = s["controllers"]["ccr-mean"]["discomfort_kh"]
     a = 0.5 * np.arange(10)
     assert kh["median"] == pytest.approx(np.median(a))
@@ -72,12 +73,12 @@ def test_summary_distributions_pooled_violation_and_targets():
         "at no more mean K·h"
     )
     assert met[name] is True
-    md = rc.markdown(s, labels)
+    md = rs.markdown(s, labels)
     assert "| ccr-risk-0.05 |" in md
     assert md.count("| yes |") == sum(met.values())
     # negative control: a controller leaving the band 3 times too often
     bad = [{"runs": {"ccr-risk-0.05": _run(0, 1, 1, 30, eps=0.05)}} for _ in range(10)]
-    vb = rc.summarize(bad, ["ccr-risk-0.05"])["controllers"]["ccr-risk-0.05"]
+    vb = rs.summarize(bad, ["ccr-risk-0.05"])["controllers"]["ccr-risk-0.05"]
     assert vb["violation"]["calibrated"] == 0.0
 
 
@@ -107,8 +108,8 @@ def test_quick_campaign_writes_its_outputs(tmp_path):
         # the fallback then acts and the run goes on
         assert isinstance(row["n_plan_failures"], int)
         assert row["discomfort_kh"]["median"] is not None
-    for e in rc.EPSILONS:
-        assert summary["controllers"][rc.risk_label(e)]["violation"]["epsilon"] == e
+    for e in rs.EPSILONS:
+        assert summary["controllers"][rs.risk_label(e)]["violation"]["epsilon"] == e
     for name in ("kpi_distributions.png", "calibration.png", "summary.md"):
         assert (out / name).stat().st_size > 0
     assert len(list((out / "tasks").glob("*.json"))) == 1
@@ -139,23 +140,23 @@ def test_promise_summary_pools_promise_against_the_room():
             "violation": {"n_steps": n, "n_eff": float(n)},
         }
 
-    rel = rc.reliability([run(0.0)])
+    rel = rs.reliability([run(0.0)])
     assert sum(b["n"] for b in rel) == n - 1
     for b in rel:  # each bin's realised frequency matches its promise
         assert abs(b["realised"] - b["promised"]) <= 2 * b["tolerance"]
-    shifted = rc.reliability([run(0.05)])
+    shifted = rs.reliability([run(0.05)])
     assert any(abs(b["realised"] - b["promised"]) > 2 * b["tolerance"] for b in shifted)
-    good = rc.promise_summary([run(0.0)], eps)
+    good = rs.promise_summary([run(0.0)], eps)
     assert good["n_steps"] == n - 1  # the first step had no plan
     assert good["binding_fraction"] == pytest.approx(0.5, abs=0.05)
     assert good["promised_binding"] == pytest.approx(eps)
     assert good["calibrated_binding"] == 1.0
     assert abs(good["realised"] - good["promised"]) < 4 * math.sqrt(eps / n)
     # negative control: a room too cold 5 points more often than promised
-    bad = rc.promise_summary([run(0.05)], eps)
+    bad = rs.promise_summary([run(0.05)], eps)
     assert bad["calibrated_binding"] == 0.0
-    assert rc.promise_summary([run(0.0)], None) is None
-    assert rc.promise_summary([{"violation": {}}], eps) is None
+    assert rs.promise_summary([run(0.0)], None) is None
+    assert rs.promise_summary([{"violation": {}}], eps) is None
 
 
 def test_promise_figure(tmp_path):
@@ -178,6 +179,6 @@ def test_promise_figure(tmp_path):
         for lab in labels
     }
     results = [{"runs": runs}]
-    s = rc.summarize(results, labels)
-    path = rc.plot_promise(s, results, rc.EPSILONS, tmp_path / "promise.png")
+    s = rs.summarize(results, labels)
+    path = rs.plot_promise(s, results, rs.EPSILONS, tmp_path / "promise.png")
     assert path.stat().st_size > 1000
