@@ -193,3 +193,20 @@ def test_loop_commands_and_the_experiment_share_one_per_step_setting():
     assert SAMPLER_DEFAULTS["chees"]["stop_rhat"] == 1.01
     fixed = method_settings("chees", **{**kw, "draws": 20})
     assert fixed == {"n_chains": 16, "n_warmup": 20, "n_draws": 20}
+
+
+def test_step_sampler_help_names_the_loop_settings():
+    """closed-loop and fleet share one --draws/--chains (commands.options), and
+    its help states the per-step defaults LOOP_SETTINGS really has."""
+    import typing
+
+    from bayes_ccr.commands.options import StepChains, StepDraws
+    from bayes_ccr.control.methods import LOOP_SETTINGS
+
+    c, n = LOOP_SETTINGS["chees"], LOOP_SETTINGS["nuts"]
+    draws_help = typing.get_args(StepDraws)[1].help
+    chains_help = typing.get_args(StepChains)[1].help
+    assert f"{c['n_warmup']} + {c['n_draws']}" in draws_help
+    assert f"{n['n_warmup']} + {n['n_draws']}" in draws_help
+    assert f"ccr-chees {c['n_chains']}" in chains_help
+    assert f"ccr-nuts {n['n_chains']}" in chains_help

@@ -20,6 +20,8 @@ from bayes_ccr.commands.options import (
     MaxIter,
     Members,
     OutDir,
+    StepChains,
+    StepDraws,
     Weather,
     WindowDays,
     WindowStart,
@@ -113,17 +115,8 @@ def fleet(
     blocking: Blocking = 4,
     members: Members = 100,
     max_iter: MaxIter = 10,
-    draws: Annotated[
-        int | None,
-        typer.Option(
-            help="Draws (and warm-up) per chain of ccr-chees / ccr-nuts "
-            "(default: their per-step settings, 30 + 10 and 50 + 50)."
-        ),
-    ] = None,
-    chains: Annotated[
-        int | None,
-        typer.Option(help="Chains (ccr-chees 32, ccr-nuts 1 unless given)."),
-    ] = None,
+    draws: StepDraws = None,
+    chains: StepChains = None,
     forecast: Forecast = "xgboost",
     expert: Annotated[
         str, typer.Option(help="Expert of each house's model (auto: by blocked CV).")

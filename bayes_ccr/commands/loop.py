@@ -28,6 +28,8 @@ from bayes_ccr.commands.options import (
     Members,
     OutDir,
     SavedModel,
+    StepChains,
+    StepDraws,
     Weather,
     WindowDays,
     WindowStart,
@@ -71,17 +73,8 @@ def closed_loop(
     blocking: Blocking = 4,
     members: Members = 100,
     max_iter: MaxIter = 10,
-    draws: Annotated[
-        int | None,
-        typer.Option(
-            help="Draws (and warm-up) per chain of ccr-chees / ccr-nuts "
-            "(default: their per-step settings, 30 + 10 and 50 + 50)."
-        ),
-    ] = None,
-    chains: Annotated[
-        int | None,
-        typer.Option(help="Chains (ccr-chees 32, ccr-nuts 1 unless given)."),
-    ] = None,
+    draws: StepDraws = None,
+    chains: StepChains = None,
     forecast: Forecast = "xgboost",
     expert: Annotated[
         str, typer.Option(help="Expert of a model fitted here (auto: by blocked CV).")

@@ -2,8 +2,8 @@
 
 Each alias is a parameter type for a command's signature; the default stays
 with the command (``days: WindowDays = 2.0``), so commands can differ there.
-Options whose help differs between commands (``--draws``, ``--seed``) stay
-with each command.
+Options whose help differs between commands (``--seed``, the one-plan
+``--draws`` of ``control``) stay with each command.
 """
 
 from __future__ import annotations
@@ -21,6 +21,8 @@ __all__ = [
     "Members",
     "OutDir",
     "SavedModel",
+    "StepChains",
+    "StepDraws",
     "Weather",
     "WindowDays",
     "WindowStart",
@@ -41,4 +43,17 @@ Horizon = Annotated[int, typer.Option(help="Planning horizon in steps.")]
 Blocking = Annotated[int, typer.Option(help="Steps per control block.")]
 Members = Annotated[int, typer.Option(help="Ensemble size (ES-MDA, LM-IES).")]
 MaxIter = Annotated[int, typer.Option(help="LM-IES iterations per step.")]
+#: The per-step sampler overrides of ``closed-loop`` and ``fleet`` (defaults:
+#: ``control.methods.LOOP_SETTINGS``, named in the help).
+StepDraws = Annotated[
+    int | None,
+    typer.Option(
+        help="Draws (and warm-up) per chain of ccr-chees / ccr-nuts "
+        "(default: their per-step settings, 30 + 10 and 50 + 50)."
+    ),
+]
+StepChains = Annotated[
+    int | None,
+    typer.Option(help="Chains (ccr-chees 32, ccr-nuts 1 unless given)."),
+]
 Forecast = Annotated[str, typer.Option(help="xgboost | persistence | perfect.")]
