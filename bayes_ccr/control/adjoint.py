@@ -178,15 +178,18 @@ def rollout_mean_vjp(
             # over the block (NaN fails both comparisons). Up to a member's
             # first step out of range nothing differs from the guarded steps,
             # so a failed block is redone from its start, step by step.
+            # A member that diverges inside the block runs on unguarded until the
+            # check: its overflow is discarded by the redo, so it warns nobody.
             t1 = min(t + CHECK_EVERY, h)
-            for s in range(t, t1):
-                x = X[s]
-                if K:
-                    x[:, yc:] = y_all[s : s + K][::-1].T  # lag 1 (newest) first
-                m, grads[s] = predictor.mean_and_grad(x)
-                out[s] = m if innov is None else m + innov[:, s]
-                if K:
-                    y_all[K + s] = out[s]
+            with np.errstate(over="ignore", invalid="ignore"):
+                for s in range(t, t1):
+                    x = X[s]
+                    if K:
+                        x[:, yc:] = y_all[s : s + K][::-1].T  # lag 1 (newest) first
+                    m, grads[s] = predictor.mean_and_grad(x)
+                    out[s] = m if innov is None else m + innov[:, s]
+                    if K:
+                        y_all[K + s] = out[s]
             block = out[t:t1]
             if lo <= block.min() and block.max() <= hi:
                 t = t1
