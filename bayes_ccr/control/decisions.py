@@ -32,6 +32,8 @@ if TYPE_CHECKING:
 __all__ = [
     "LeadErrorCalibration",
     "choose_draw",
+    "conformal_promise",
+    "conformal_rank",
     "promise_check",
     "promised_probability",
     "scenario_fan",
@@ -177,10 +179,16 @@ def promised_probability(
     constraint reads them (:func:`bayes_ccr.control.risk.risk_residuals`):
     the Student-t predictive of a new draw, mean μ_t + bias_t, scale
     sqrt(s_t² + extra_t) sqrt(1 + 1/S) with the sensor's variance off s_t².
-    Where the constraint binds these are ε; elsewhere below it.
+    Where the constraint binds these are ε; elsewhere below it. A term
+    with conformal margins promises by its scores (:func:`conformal_promise`).
     """
     from scipy import stats
 
+    if risk.lead_k_lower is not None:
+        raise ValueError(
+            "a risk term with conformal margins promises by its past errors: "
+            "use conformal_promise(T, lower, upper, risk, scores)"
+        )
     a = np.asarray(T, dtype=float)
     S, L = a.shape
     bias, extra = risk.correction(L)
@@ -264,9 +272,11 @@ class LeadErrorCalibration:
     more or less often. A closed loop sees those errors as it goes: each plan
     predicts the scenario mean μ_t and variance at its leads t = 1..L under
     the controls it applies, and the measurement t steps later gives the error
-    e_t = y_{k+t} - μ_t. From the errors of the last ``window`` plans whose
-    lead t has been measured (n_t of them, only past data), the next plan's
-    constraint takes
+    e_t = y_{k+t} - μ_t. Only errors already measured enter: a plan made at
+    step k uses lead t of an earlier plan k0 only when k0 + t <= k.
+
+    **Gaussian** (``method="gaussian"``). From the errors of the last
+    ``window`` plans at lead t (n_t of them), the next plan's constraint takes
 
         bias_t = mean(e_t),
         extra_t = max(var(e_t) (1 + 1/n_t) - mean(v_t), 0),
@@ -278,26 +288,77 @@ class LeadErrorCalibration:
     new error when the bias is estimated from n_t). Before ``min_plans`` (3)
     errors at a lead there is no correction at it.
 
+    **Conformal** (``method="conformal"``: no shape assumed). Each measured
+    error is standardised by the prediction that was in force for it (the
+    Gaussian correction of its plan, made from the errors before that plan),
+
+        z = (y_{k0+t} - μ_t - bias_t) / sqrt(v_t + extra_t),
+
+    and the z of the last ``window`` plans are pooled over the leads (n of
+    them: L per plan, so a small ε gets enough). With z_(1) <= ... <= z_(n)
+    and j = floor(ε (n + 1)), the margins are c^lo = z_(j) and
+    c^hi = z_(n+1-j), and the next plan's bound is μ_t + bias_t +
+    c^lo sqrt(s_t² + extra_t) (c^hi above), s_t² the scenario variance with
+    the sensor's. For a new error exchangeable with the past ones the rank
+    argument of split-conformal prediction gives P(z < z_(j)) = j/(n + 1)
+    <= ε, whatever the errors' distribution (heavy tails, skew); the room
+    itself lacks the sensor's noise, so it is slightly safer than that.
+    This needs j >= 1, i.e. n >= ceil(1/ε) - 1 errors (99 for ε = 0.01, 19
+    for 0.05, 4 for 0.2), and at least ``min_plans`` plans' worth (min_plans
+    L). **Before that** the plan uses the Gaussian correction (or none, the
+    model's own Student-t bound, before ``min_plans`` errors), and its
+    promise is that correction's, which is then *not* calibrated in the
+    tails: :attr:`promised` records which correction each lead was under.
+    The errors of one plan are correlated and the stream drifts, so
+    exchangeability is an approximation; a window of recent plans is what
+    keeps it close.
+
     Used by :class:`~bayes_ccr.control.mpc.CCRMPC` when its risk term is a
     chance constraint with ``calibrate=True``: :meth:`observe` every
     measurement, :meth:`record` every plan, :meth:`apply` to the next
     problem's risk term.
     """
 
-    def __init__(self, lead_steps: int, window: int = 24, min_plans: int = 3):
+    #: :attr:`promised` codes of the correction in force at a lead.
+    NONE, GAUSSIAN, CONFORMAL = 0, 1, 2
+
+    def __init__(
+        self,
+        lead_steps: int,
+        window: int = 24,
+        min_plans: int = 3,
+        *,
+        method: str = "gaussian",
+        epsilon: float | None = None,
+    ):
+        from bayes_ccr.control.risk import CALIBRATIONS
+
         if not 2 <= min_plans <= window or lead_steps < 1:
             raise ValueError(
                 "need lead_steps >= 1 and 2 <= min_plans <= window (a spread needs "
                 f"two errors), got {lead_steps}, {min_plans}, {window}"
             )
+        if method not in CALIBRATIONS:
+            raise ValueError(
+                f"method must be one of {', '.join(CALIBRATIONS)}, got {method!r}"
+            )
+        if method == "conformal" and (epsilon is None or not 0 < epsilon < 1):
+            raise ValueError(
+                f"a conformal correction needs epsilon in (0, 1), got {epsilon!r}"
+            )
         self.lead_steps = int(lead_steps)
         self.window = int(window)
         self.min_plans = int(min_plans)
-        self._plans: list[tuple[int, np.ndarray, np.ndarray]] = []
+        self.method = method
+        self.epsilon = epsilon
+        #: (k, mean, var, bias, extra in force) of the recent plans, leads 1..L.
+        self._plans: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
+        self._plans = []
         self._y: dict[int, float] = {}
-        #: (k, P(too cold), P(too warm), corrected) at leads 1..L of every
+        #: (k, P(too cold), P(too warm), mode) at leads 1..L of every
         #: recorded plan: what its constraint promised for the controls it
-        #: applied, and at which leads the correction was in force.
+        #: applied, and which correction was in force at each lead
+        #: (:attr:`NONE`, :attr:`GAUSSIAN`, :attr:`CONFORMAL`).
         self.promised: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
 
     @classmethod
@@ -305,7 +366,12 @@ class LeadErrorCalibration:
         """A calibrator for ``risk`` (None: no risk term, CVaR, or calibrate off)."""
         if risk is None or risk.objective != "chance" or not risk.calibrate:
             return None
-        return cls(risk.leads(horizon), window=risk.calibration_window)
+        return cls(
+            risk.leads(horizon),
+            window=risk.calibration_window,
+            method=risk.calibration,
+            epsilon=risk.epsilon,
+        )
 
     def observe(self, k: int, y: float) -> None:
         """The measurement at step ``k``."""
@@ -315,26 +381,49 @@ class LeadErrorCalibration:
         """Plan made at step ``k``: its scenario mean and variance at leads 1..L."""
         fan = scenario_fan(plan, summary=summary)
         T = np.asarray(fan["temperature"])[:, : self.lead_steps]
-        self.record_moments(k, T.mean(0), T.var(0, ddof=1))
         risk = plan.problem.risk
         if risk is not None and risk.objective == "chance":
             L = self.lead_steps
             lo, hi = fan["lower"][:L], fan["upper"][:L]
-            p_lo, p_hi = promised_probability(T, lo, hi, risk)
-            active = self.correction(k)[2] >= self.min_plans
-            self.promised.append((int(k), p_lo, p_hi, active))
+            z = self.scores(k)
+            if self.conformal_ready(z.size):
+                p_lo, p_hi = conformal_promise(T, lo, hi, risk, z)
+                mode = np.full(L, self.CONFORMAL)
+            else:
+                p_lo, p_hi = promised_probability(T, lo, hi, risk)
+                mode = np.where(
+                    self.correction(k)[2] >= self.min_plans, self.GAUSSIAN, self.NONE
+                )
+            self.promised.append((int(k), p_lo, p_hi, mode))
+        self.record_moments(k, T.mean(0), T.var(0, ddof=1))
 
     def record_moments(self, k: int, mean: npt.ArrayLike, var: npt.ArrayLike) -> None:
-        """What :meth:`record` keeps: the predicted mean and variance at leads 1..L."""
+        """What :meth:`record` keeps: the predicted mean and variance at leads 1..L.
+
+        With the Gaussian correction in force at ``k`` (from the errors
+        before it), which standardises the plan's errors for the conformal
+        margins.
+        """
         mu, v = np.asarray(mean, dtype=float), np.asarray(var, dtype=float)
         if mu.shape != (self.lead_steps,) or v.shape != (self.lead_steps,):
             raise ValueError(
                 f"mean and var must have shape ({self.lead_steps},), "
                 f"got {mu.shape} and {v.shape}"
             )
-        self._plans.append((int(k), mu, v))
+        bias, extra, _ = self.correction(k)
+        self._plans.append((int(k), mu, v, bias, extra))
         # Older plans than the window (plus the L still unmeasured) are not used.
         del self._plans[: -self.window - self.lead_steps]
+
+    def _measured(self, k: int) -> list[tuple[int, int, float]]:
+        """(plan index, lead, measurement) of the errors measured by step ``k``."""
+        out = []
+        for i, (k0, *_rest) in enumerate(self._plans):
+            for t in range(1, self.lead_steps + 1):
+                y = self._y.get(k0 + t)
+                if k0 + t <= k and y is not None:
+                    out.append((i, t, y))
+        return out
 
     def correction(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(bias, extra variance, n) per lead for a plan made at step ``k``."""
@@ -342,7 +431,7 @@ class LeadErrorCalibration:
         bias, extra, n = np.zeros(L), np.zeros(L), np.zeros(L, dtype=int)
         for t in range(1, L + 1):
             e, v = [], []
-            for k0, mu, var in reversed(self._plans):
+            for k0, mu, var, _b, _x in reversed(self._plans):
                 y = self._y.get(k0 + t)
                 if k0 + t > k or y is None:
                     continue
@@ -358,8 +447,87 @@ class LeadErrorCalibration:
                 extra[t - 1] = max(spread - float(np.mean(v)), 0.0)
         return bias, extra, n
 
+    def scores(self, k: int) -> np.ndarray:
+        """Sorted standardised errors (class doc) measured by step ``k``, pooled.
+
+        Of the last ``window`` plans with a measured lead.
+        """
+        got = self._measured(k)
+        first = min(sorted({i for i, _, _ in got})[-self.window :], default=0)
+        z = []
+        for i, t, y in got:
+            if i < first:
+                continue
+            _k0, mu, var, b, x = self._plans[i]
+            z.append(
+                (y - mu[t - 1] - b[t - 1]) / math.sqrt(var[t - 1] + x[t - 1] + 1e-12)
+            )
+        return np.sort(np.asarray(z, dtype=float))
+
+    def conformal_ready(self, n: int) -> bool:
+        """Enough errors for the conformal margins at ε (class doc)?"""
+        if self.method != "conformal":
+            return False
+        assert self.epsilon is not None
+        return (
+            n >= self.min_plans * self.lead_steps
+            and conformal_rank(self.epsilon, n) >= 1
+        )
+
+    def margins(self, k: int) -> tuple[float, float, int] | None:
+        """(c^lo, c^hi, n) for a plan made at ``k``, or None before they apply."""
+        z = self.scores(k)
+        if not self.conformal_ready(z.size):
+            return None
+        assert self.epsilon is not None
+        j = conformal_rank(self.epsilon, z.size)
+        return float(z[j - 1]), float(z[z.size - j]), int(z.size)
+
     def apply(self, problem: ControlProblem, k: int) -> ControlProblem:
         """``problem`` with its risk term corrected from the errors before ``k``."""
         assert problem.risk is not None
         bias, extra, _ = self.correction(k)
-        return dataclasses.replace(problem, risk=problem.risk.corrected(bias, extra))
+        risk = problem.risk.corrected(bias, extra)
+        m = self.margins(k)
+        if m is not None:
+            L = self.lead_steps
+            risk = risk.with_margins(np.full(L, -m[0]), np.full(L, m[1]))
+        return dataclasses.replace(problem, risk=risk)
+
+
+def conformal_rank(epsilon: float, n: int) -> int:
+    """j = floor(ε (n + 1)): the order statistic of n scores that bounds at ε.
+
+    P(a new exchangeable score < z_(j)) = j / (n + 1) <= ε; 0 means too few.
+    """
+    return math.floor(epsilon * (n + 1) + 1e-9)
+
+
+def conformal_promise(
+    T: npt.ArrayLike,
+    lower: npt.ArrayLike,
+    upper: npt.ArrayLike,
+    risk: RiskSpec,
+    scores: npt.ArrayLike,
+) -> tuple[np.ndarray, np.ndarray]:
+    """What a conformally corrected constraint promises per step (class doc).
+
+    From scenario temperatures ``T`` (S, L) of the applied controls and the
+    past standardised errors ``scores`` (n,): the rank of the band's edge
+    among them, P(too cold) = #{z_i <= (lower - μ - bias)/sd} / (n + 1) and
+    P(too warm) = #{z_i >= (upper - μ - bias)/sd} / (n + 1), with
+    sd = sqrt(s² + extra) (the sensor's variance kept, as the margins).
+    On the bound this is j/(n + 1), the margins' own level.
+    """
+    a = np.asarray(T, dtype=float)
+    z = np.sort(np.asarray(scores, dtype=float))
+    bias, extra = risk.correction(a.shape[1])
+    sd = np.sqrt(a.var(0, ddof=1) + extra + 1e-12)
+    mu = a.mean(0) + bias
+    c_lo = (np.asarray(lower, dtype=float) - mu) / sd
+    c_hi = (np.asarray(upper, dtype=float) - mu) / sd
+    n1 = z.size + 1
+    # An edge on the bound counts its order statistic (rounding aside: 1e-9 sd).
+    p_lo = np.searchsorted(z, c_lo + 1e-9, side="right") / n1
+    p_hi = (z.size - np.searchsorted(z, c_hi - 1e-9, side="left")) / n1
+    return p_lo, p_hi

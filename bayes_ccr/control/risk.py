@@ -86,6 +86,25 @@ only), the bound becomes
 
 (q^hi_t likewise), through the same hinge rows and adjoint.
 
+That correction assumes the errors are Gaussian in shape, and they are not:
+on the campaign's 40 house-windows its constraint realised 0.033 too-cold
+where it promised 0.010 and 0.057 where it promised 0.178 (heavy tails:
+too many violations at small ε, too few at large). ``calibration=
+"conformal"`` takes the margin from the errors themselves: the
+(finite-sample) ε and 1 - ε order statistics c^lo, c^hi of the past
+standardised errors, pooled over the leads,
+(:class:`~bayes_ccr.control.decisions.LeadErrorCalibration`), and the bound
+
+    q^lo_t = μ_t + bias_t + c^lo sqrt(v_t + extra_t),
+
+(q^hi_t with c^hi), with v_t the scenario variance *with* the sensor's (the
+errors are measured, so the margin is one for the measurement: slightly
+wider than the room's needs). Until there are enough past errors for the
+requested ε, the Gaussian correction stands in. The margins enter as
+per-lead factors (``lead_k_lower``, ``lead_k_upper``: q^lo = μ + bias -
+k^lo sd, q^hi = μ + bias + k^hi sd), through the same hinge rows and
+adjoint.
+
 Both are residuals with unit (or σ_c) pseudo-observations, so the ensemble
 smoothers (residuals), the samplers (the potential) and the optimisers target
 the same posterior. A Laplace approximation *without* a correction cannot
@@ -112,6 +131,7 @@ if TYPE_CHECKING:
     from bayes_ccr.control.problem import ControlProblem
 
 __all__ = [
+    "CALIBRATIONS",
     "DECISIONS",
     "RISK_OBJECTIVES",
     "RISK_REFUSED",
@@ -131,6 +151,9 @@ DECISIONS = ("median", "mean", "map", "risk")
 
 #: Risk terms a RiskSpec may put in the objective.
 RISK_OBJECTIVES = ("chance", "cvar")
+
+#: Shapes the online correction of a chance constraint may assume (module doc).
+CALIBRATIONS = ("gaussian", "conformal")
 
 #: (method, setting, value) combinations that cannot honour a risk term.
 RISK_REFUSED = (("laplace", "correction", None),)
@@ -177,11 +200,22 @@ class RiskSpec:
         (:class:`~bayes_ccr.control.decisions.LeadErrorCalibration`).
     calibration_window : int >= 2
         Plans whose errors that correction uses (the most recent).
+    calibration : {"gaussian", "conformal"}
+        The shape that correction assumes: a Gaussian of the errors' mean and
+        variance at each lead, or none (the empirical quantile of the past
+        standardised errors, pooled over the leads; the Gaussian until there
+        are enough of them for ε). Module docstring.
     lead_bias, lead_extra_var : tuple of float or None
         The correction in force, per lead (set by the loop, or by hand): the
         scenario mean is shifted by ``lead_bias`` and ``lead_extra_var`` is
         added to the scenario variance before the bound is taken (module
         docstring). None: no correction.
+    lead_k_lower, lead_k_upper : tuple of float or None
+        Distribution-free margins in force, per lead (set by the loop's
+        conformal correction): the bound is μ + bias - k^lo sd and
+        μ + bias + k^hi sd with sd the scenario spread *with* the sensor's
+        variance, in place of the Student-t factor k_ε. They need
+        ``lead_bias`` / ``lead_extra_var`` of the same length. None: k_ε.
     """
 
     objective: str = "chance"
@@ -199,6 +233,9 @@ class RiskSpec:
     calibration_window: int = 24
     lead_bias: tuple[float, ...] | None = None
     lead_extra_var: tuple[float, ...] | None = None
+    calibration: str = "gaussian"
+    lead_k_lower: tuple[float, ...] | None = None
+    lead_k_upper: tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if self.objective not in RISK_OBJECTIVES:
@@ -251,6 +288,26 @@ class RiskSpec:
             raise ValueError(
                 "lead_bias and lead_extra_var come together, one value per lead"
             )
+        if self.calibration not in CALIBRATIONS:
+            raise ValueError(
+                f"calibration must be one of {', '.join(CALIBRATIONS)}, "
+                f"got {self.calibration!r}"
+            )
+        ks = (self.lead_k_lower, self.lead_k_upper)
+        for name, v in zip(("lead_k_lower", "lead_k_upper"), ks, strict=True):
+            if v is None:
+                continue
+            a = np.asarray(v, dtype=float)
+            if a.ndim != 1 or a.size < 1 or not np.isfinite(a).all():
+                raise ValueError(f"{name} must be a finite 1-d sequence, got {v!r}")
+        if (ks[0] is None) != (ks[1] is None) or (
+            ks[0] is not None
+            and not (len(ks[0]) == len(ks[1] or ()) == len(self.lead_bias or ()))
+        ):
+            raise ValueError(
+                "lead_k_lower and lead_k_upper come together, with lead_bias and "
+                "lead_extra_var, one value per lead"
+            )
 
     def leads(self, horizon: int) -> int:
         """L cut to the horizon."""
@@ -266,6 +323,32 @@ class RiskSpec:
             self,
             lead_bias=tuple(float(b) for b in np.ravel(bias)),
             lead_extra_var=tuple(float(v) for v in np.ravel(extra_var)),
+        )
+
+    def with_margins(self, k_lower: npt.ArrayLike, k_upper: npt.ArrayLike) -> RiskSpec:
+        """A corrected term with distribution-free margins (module docstring)."""
+        return dataclasses.replace(
+            self,
+            lead_k_lower=tuple(float(v) for v in np.ravel(k_lower)),
+            lead_k_upper=tuple(float(v) for v in np.ravel(k_upper)),
+        )
+
+    def bound_factors(
+        self, n_scenarios: int, n_leads: int
+    ) -> tuple[np.ndarray, np.ndarray, float]:
+        """(k^lo, k^hi per lead, the variance taken off the scenario spread).
+
+        The Student-t factor k_ε and the sensor's variance, or the margins in
+        force and 0 (they were measured against measured errors).
+        """
+        if self.lead_k_lower is None or self.lead_k_upper is None:
+            k = prediction_factor(self.epsilon, n_scenarios)
+            return np.full(n_leads, k), np.full(n_leads, k), self.sensor_noise_std**2
+        idx = np.minimum(np.arange(n_leads), len(self.lead_k_lower) - 1)
+        return (
+            np.asarray(self.lead_k_lower, dtype=float)[idx],
+            np.asarray(self.lead_k_upper, dtype=float)[idx],
+            0.0,
         )
 
     def correction(self, n_leads: int) -> tuple[np.ndarray, np.ndarray]:
@@ -466,13 +549,13 @@ def risk_residuals(problem: ControlProblem, T: Any) -> Any:
     lo, hi = _band(problem)
     S = T.shape[1]
     if risk.objective == "chance":
-        k = prediction_factor(risk.epsilon, S)
+        k_lo, k_hi, nv = risk.bound_factors(S, len(lo))
         bias, extra = risk.correction(len(lo))
-        mu, sd = _moments(T[..., : len(lo)], risk.sensor_noise_std**2, extra)
+        mu, sd = _moments(T[..., : len(lo)], nv, extra)
         xp = _ops(T)
         mu = mu + xp.asarray(bias)
-        r_lo = xp.relu(xp.asarray(lo) - (mu - k * sd))
-        r_hi = xp.relu(mu + k * sd - xp.asarray(hi))
+        r_lo = xp.relu(xp.asarray(lo) - (mu - xp.asarray(k_lo) * sd))
+        r_hi = xp.relu(mu + xp.asarray(k_hi) * sd - xp.asarray(hi))
         return xp.cat([r_lo, r_hi], 1)
     D = _discomfort(problem, T)
     w = _cvar_weights(risk.alpha, S)
@@ -499,18 +582,18 @@ def risk_vjp(problem: ControlProblem, T: np.ndarray, G: np.ndarray) -> np.ndarra
     out = np.zeros((n, S, h))
     TL = T[..., :L]
     if risk.objective == "chance":
-        k = prediction_factor(risk.epsilon, S)
-        nv = risk.sensor_noise_std**2
+        k_lo, k_hi, nv = risk.bound_factors(S, L)
         bias, extra = risk.correction(L)
         mu, sd = _moments(TL, nv, extra)
         mu = mu + bias
         # relu'(0) = 0, as torch's; clamp passes var = noise_var, as torch's.
-        a_lo = -G[:, :L] * ((lo - (mu - k * sd)) > 0)  # dL/dq_lo
-        a_hi = G[:, L:] * ((mu + k * sd - hi) > 0)  # dL/dq_hi
+        a_lo = -G[:, :L] * ((lo - (mu - k_lo * sd)) > 0)  # dL/dq_lo
+        a_hi = G[:, L:] * ((mu + k_hi * sd - hi) > 0)  # dL/dq_hi
         d = TL - (mu - bias)[:, None]
         live = ((d * d).sum(1) / (S - 1) - nv) >= 0
         z = d * live[:, None] / ((S - 1) * sd[:, None])  # ds/dT_s
-        out[..., :L] = (a_lo + a_hi)[:, None] / S + (a_hi - a_lo)[:, None] * k * z
+        slope = a_hi * k_hi - a_lo * k_lo
+        out[..., :L] = (a_lo + a_hi)[:, None] / S + slope[:, None] * z
         return out
     D = _discomfort(problem, T)
     w = _cvar_weights(risk.alpha, S)

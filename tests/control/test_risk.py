@@ -586,3 +586,220 @@ def test_promised_probability_is_epsilon_on_the_bound():
         T, mu - k * sd, mu + k * sd, RiskSpec(n_scenarios=12)
     )
     assert np.all(np.abs(q_lo - 0.05) > 0.01)
+
+
+# ---------------------------------------------- distribution-free correction
+def test_margins_enter_the_bound_and_keep_their_adjoint():
+    from bayes_ccr.control.risk import risk_residuals
+
+    spec = _spec(2, 2, 1)
+    bias, extra = np.array([0.4, -0.2, 0.1]), np.array([0.01, 0.0, 0.09])
+    k_lo, k_hi = np.array([1.5, 2.0, 0.7]), np.array([-0.3, 1.1, 2.5])
+    risk = RiskSpec(
+        n_scenarios=5, lead_steps=3, epsilon=0.1, sensor_noise_std=0.1
+    ).corrected(bias, extra)
+    cp = _risk_problem(spec, risk.with_margins(k_lo, k_hi))
+    T = np.random.default_rng(seeded(9)).normal(0.0, 0.3, (2, 5, 32))
+    r = risk_residuals(cp, T)
+    # the margins replace k_eps, and the sensor's variance stays in (module doc)
+    mu, sd = T[..., :3].mean(1), T[..., :3].std(1, ddof=1)
+    q_lo = mu + bias - k_lo * np.sqrt(sd**2 + extra + 1e-12)
+    q_hi = mu + bias + k_hi * np.sqrt(sd**2 + extra + 1e-12)
+    lo, hi = cp.band_path
+    np.testing.assert_allclose(r[:, :3], np.maximum(lo[:3] - q_lo, 0), atol=1e-12)
+    np.testing.assert_allclose(r[:, 3:], np.maximum(q_hi - hi[:3], 0), atol=1e-12)
+    # negative control: without margins the same rows differ
+    assert not np.allclose(r, risk_residuals(_risk_problem(spec, risk), T))
+    # the adjoint, against autograd
+    big = RiskSpec(n_scenarios=7, lead_steps=6, seed=seeded(4)).corrected(
+        np.linspace(-0.3, 0.2, 6), np.linspace(0.0, 0.05, 6)
+    )
+    cp = _risk_problem(
+        spec, big.with_margins(np.linspace(0.5, 3.0, 6), np.linspace(3.0, -0.5, 6))
+    )
+    theta = np.random.default_rng(seeded(5)).uniform(0.0, 2.0, (5, cp.n_params))
+    lay = cp.residual_layout()
+    Y, vjp = cp.forward_vjp(theta)
+    tt = torch.tensor(theta, requires_grad=True)
+    Yt = cp.torch_forward(tt)
+    np.testing.assert_allclose(Yt.detach().numpy(), Y, rtol=0, atol=1e-9)
+    G = np.zeros_like(Y)
+    G[:, lay["risk_lower"]] = 1.0
+    G[:, lay["risk_upper"]] = -0.5
+    (Yt * torch.tensor(G)).sum().backward()
+    ref = tt.grad.numpy()
+    assert np.abs(ref).max() > 1e-6
+    assert _rel_err(vjp(G), ref) < 1e-8
+
+
+@pytest.mark.parametrize(
+    ("kw", "match"),
+    [
+        ({"calibration": "student"}, "calibration must be one of"),
+        (
+            {"lead_bias": (0.0,), "lead_extra_var": (0.0,), "lead_k_lower": (1.0,)},
+            "lead_k_lower and lead_k_upper come together",
+        ),
+        (
+            {"lead_k_lower": (1.0,), "lead_k_upper": (1.0,)},
+            "with lead_bias and lead_extra_var",
+        ),
+        (
+            {
+                "lead_bias": (0.0,),
+                "lead_extra_var": (0.0,),
+                "lead_k_lower": (np.inf,),
+                "lead_k_upper": (1.0,),
+            },
+            "lead_k_lower must be a finite 1-d",
+        ),
+    ],
+)
+def test_bad_margins(kw, match):
+    with pytest.raises(ValueError, match=match):
+        RiskSpec(**kw)
+
+
+def _heavy_tailed_stream(method, eps, *, seed, n_plans=400, L=8, window=24):
+    """A closed loop's error stream, plans every L steps, Student-t(3) errors.
+
+    The scenarios predict sd 0.2 at every lead; the room is biased and wider
+    by lead (0.1-0.6 K, 1-2.5x) with t(3) tails. Each plan's bound at every
+    lead is the calibrator's: ``method`` "conformal" its margins, "gaussian"
+    its Gaussian correction with the Student-t factor of 12 scenarios (what
+    the loop used before). Counted only where the margins are in force.
+    Returns (too-cold indicators, the promised probability of each).
+    """
+    from bayes_ccr.control.decisions import LeadErrorCalibration, conformal_rank
+
+    rng = np.random.default_rng(seed)
+    cal = LeadErrorCalibration(L, window=window, method="conformal", epsilon=eps)
+    k_eps = prediction_factor(eps, 12)
+    bias, scale = np.linspace(-0.1, -0.6, L), np.linspace(1.0, 2.5, L)
+    viol, prom = [], []
+    for i in range(n_plans):
+        k = i * L
+        mu, v = rng.normal(20.0, 1.0, L), np.full(L, 0.04)
+        b, x, _ = cal.correction(k)
+        m = cal.margins(k)
+        y = mu + bias + 0.2 * scale * rng.standard_t(3, L)
+        if m is not None:
+            c_lo = m[0] if method == "conformal" else -k_eps
+            viol.append(y < mu + b + c_lo * np.sqrt(v + x))
+            p = conformal_rank(eps, m[2]) / (m[2] + 1) if method == "conformal" else eps
+            prom.append(np.full(L, p))
+        cal.record_moments(k, mu, v)
+        for t in range(L):
+            cal.observe(k + t + 1, y[t])
+    return np.concatenate(viol), np.concatenate(prom)
+
+
+def test_conformal_margins_cover_heavy_tailed_errors_at_every_epsilon():
+    """Realised too-cold frequency = the promise j/(n+1) <= eps, each eps, within
+    the binomial tolerance (conservative here: a margin and the errors it is
+    later scored on are negatively correlated); the Gaussian-shape correction
+    on the same stream fails the same check (negative control)."""
+    from tests.tolerance import z_crit
+
+    eps_all = (0.01, 0.05, 0.2)
+    z = z_crit(len(eps_all))
+
+    def check(method):
+        ok = []
+        for i, eps in enumerate(eps_all):
+            v, p = _heavy_tailed_stream(method, eps, seed=seeded(40 + i))
+            pm = float(p.mean())
+            assert v.size >= 2000
+            assert pm <= eps
+            ok.append(abs(v.mean() - pm) <= z * math.sqrt(pm * (1 - pm) / v.size))
+        return ok
+
+    assert all(check("conformal"))
+    assert not all(check("gaussian"))
+
+
+def test_conformal_margin_sees_no_future_error():
+    from bayes_ccr.control.decisions import LeadErrorCalibration
+
+    L = 4
+    rng = np.random.default_rng(seeded(41))
+    cal = LeadErrorCalibration(L, window=24, method="conformal", epsilon=0.2)
+    for i in range(6):
+        cal.record_moments(i * L, np.full(L, 20.0), np.full(L, 0.04))
+        for t in range(1, L + 1):
+            cal.observe(i * L + t, 20.0 + rng.standard_t(3))
+    k = 5 * L + 2  # plan 5's leads 3 and 4 are not measured yet
+    before = cal.margins(k)
+    assert before is not None
+    z_before = cal.scores(k)
+    # the future (steps after k) changes wildly, and a later plan is recorded
+    for step in (k + 1, k + 2):
+        cal.observe(step, 1e3)
+    cal.record_moments(k + 1, np.full(L, -50.0), np.full(L, 0.04))
+    cal.observe(k + 3, -1e3)
+    assert cal.margins(k) == before
+    np.testing.assert_array_equal(cal.scores(k), z_before)
+    # ... while the same errors, once in the past, do change it (the test can fail)
+    assert cal.margins(k + 3) != before
+
+
+def test_conformal_waits_for_enough_errors_and_falls_back():
+    from bayes_ccr.control.decisions import LeadErrorCalibration, conformal_rank
+
+    assert [conformal_rank(e, n) for e, n in ((0.01, 98), (0.01, 99))] == [0, 1]
+    assert [conformal_rank(e, n) for e, n in ((0.05, 18), (0.05, 19))] == [0, 1]
+    assert [conformal_rank(e, n) for e, n in ((0.2, 3), (0.2, 4))] == [0, 1]
+    L = 8
+    cal = LeadErrorCalibration(L, window=24, method="conformal", epsilon=0.01)
+    rng = np.random.default_rng(seeded(42))
+    ready = []
+    for i in range(16):
+        k = i * L
+        ready.append(cal.margins(k) is not None)
+        cal.record_moments(k, np.full(L, 20.0), np.full(L, 0.04))
+        for t in range(1, L + 1):
+            cal.observe(k + t, 20.0 + rng.normal(0, 0.2))
+    # 99 errors for eps = 0.01: 12 plans (96) are too few, 13 (104) enough
+    assert ready.index(True) == 13
+    assert all(ready[13:])
+    # eps = 0.2 needs 4, but at least min_plans (3) plans' worth: 24
+    cal2 = LeadErrorCalibration(L, window=24, method="conformal", epsilon=0.2)
+    cal2._plans, cal2._y = cal._plans[:3], cal._y
+    assert cal2.margins(2 * L) is None
+    assert cal2.margins(3 * L) is not None
+    # the Gaussian method never gives margins
+    cal3 = LeadErrorCalibration(L, window=24, epsilon=0.2)
+    cal3._plans, cal3._y = cal._plans, cal._y
+    assert cal3.margins(16 * L) is None
+    with pytest.raises(ValueError, match="needs epsilon"):
+        LeadErrorCalibration(L, method="conformal")
+    with pytest.raises(ValueError, match="method must be one of"):
+        LeadErrorCalibration(L, method="t")
+    r = RiskSpec(calibration="conformal", epsilon=0.05, lead_steps=6)
+    c = LeadErrorCalibration.for_risk(r, 48)
+    assert (c.method, c.epsilon, c.lead_steps) == ("conformal", 0.05, 6)
+
+
+def test_conformal_promise_is_the_rank_level_on_the_bound():
+    from bayes_ccr.control.decisions import conformal_promise, promised_probability
+
+    rng = np.random.default_rng(seeded(43))
+    T = rng.normal(20.0, 0.4, (12, 5))
+    z = np.sort(rng.standard_t(3, 150))
+    j = 7
+    bias, extra = np.full(5, -0.2), np.full(5, 0.03)
+    risk = (
+        RiskSpec(n_scenarios=12, epsilon=0.05, sensor_noise_std=0.1)
+        .corrected(bias, extra)
+        .with_margins(np.full(5, -z[j - 1]), np.full(5, z[-j]))
+    )
+    mu = T.mean(0) + bias
+    sd = np.sqrt(T.var(0, ddof=1) + extra + 1e-12)
+    p_lo, p_hi = conformal_promise(T, mu + z[j - 1] * sd, mu + z[-j] * sd, risk, z)
+    np.testing.assert_allclose(p_lo, j / 151, atol=1e-12)
+    np.testing.assert_allclose(p_hi, j / 151, atol=1e-12)
+    # a band 1 sd wider promises less: the ranks of the edges move
+    w_lo, _ = conformal_promise(T, mu + (z[j - 1] - 1) * sd, mu + z[-j] * sd, risk, z)
+    assert np.all(w_lo < j / 151)
+    with pytest.raises(ValueError, match="conformal_promise"):
+        promised_probability(T, mu, mu, risk)
