@@ -343,6 +343,9 @@ def step_record(keep: dict[str, Any], replan_every: int) -> dict[str, list[float
     P(below the band) and P(above it) at the step's lead under the controls it
     applied (:attr:`~bayes_ccr.control.decisions.LeadErrorCalibration.promised`);
     NaN where no chance-constrained plan was in force (the first steps).
+    ``corrected``: the online correction that plan was under at that lead,
+    0 none, 1 Gaussian, 2 conformal margins
+    (:attr:`~bayes_ccr.control.decisions.LeadErrorCalibration.promised`).
     """
     hist = keep["history"]
     out = {
@@ -439,6 +442,7 @@ def run_task(task: CampaignTask) -> dict[str, Any]:
 
 # --------------------------------------------------------------------- main
 def main(argv: list[str] | None = None) -> int:
+    from bayes_ccr.control.risk import RiskSpec
     from bayes_ccr.fleet import make_engine
     from bayes_ccr.jsonsafe import jsonable
     from bayes_ccr.report.risk_figures import plot_calibration, plot_kpi_distributions
@@ -572,7 +576,11 @@ def main(argv: list[str] | None = None) -> int:
     summary["cpu_s_per_house_window"] = (
         float(np.mean([r.get("cpu_s", np.nan) for r in results])) if results else None
     )
-    summary["settings"] = asdict(settings) | {"risk_max_jitter": RISK_MAX_JITTER}
+    summary["settings"] = asdict(settings) | {
+        "risk_max_jitter": RISK_MAX_JITTER,
+        "risk_calibration": RiskSpec().calibration,
+        "risk_calibration_window": RiskSpec().calibration_window,
+    }
     summary["failures"] = failures
     summary["command"] = (
         "OMP_NUM_THREADS=1 python -m experiments.risk_campaign "

@@ -62,12 +62,19 @@ def pooled_violation(
     return out
 
 
+#: ``steps["corrected"]`` code of a step under the conformal margins
+#: (:attr:`bayes_ccr.control.decisions.LeadErrorCalibration.CONFORMAL`).
+CONFORMAL = 2
+
+
 def _pooled_promises(
-    runs: list[dict[str, Any]],
+    runs: list[dict[str, Any]], *, conformal_only: bool = False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """Over the steps a chance-constrained plan covered, pooled over runs: the
     promised P(too cold), whether the room was too cold, and each step's
-    weight in effective independent steps (its run's n_eff / n)."""
+    weight in effective independent steps (its run's n_eff / n).
+    ``conformal_only``: only the steps whose plan had its conformal margins
+    in force (not the fallback before there were enough past errors)."""
     p_all, v_all, w_all = [], [], []
     for r in runs:
         st = r.get("steps") or {}
@@ -76,6 +83,8 @@ def _pooled_promises(
         p = np.asarray(st["p_cold"], dtype=float)
         v = np.asarray(st["room"], dtype=float) < np.asarray(st["lower"], dtype=float)
         ok = np.isfinite(p)
+        if conformal_only:
+            ok &= np.asarray(st.get("corrected", np.zeros(p.size))) == CONFORMAL
         viol = r.get("violation_cold") or r["violation"]
         ratio = float(viol["n_eff"]) / max(float(viol["n_steps"]), 1.0)
         p_all.append(p[ok])
@@ -98,11 +107,24 @@ def promise_summary(
     promise lay within a factor 2 of ε (ε/2 <= p <= 2ε: the constraint held
     the plan there), with that subset's binomial tolerance at its mean
     promise (its effective steps: the run's n_eff/n times its count).
+    ``conformal``: the same over the steps whose plan had the conformal
+    margins in force (absent when none had).
     """
     if epsilon is None:
         return None
-    pooled = _pooled_promises(runs)
-    if pooled is None:
+    out = _promise_stats(_pooled_promises(runs), epsilon)
+    if out is not None:
+        conf = _promise_stats(_pooled_promises(runs, conformal_only=True), epsilon)
+        if conf is not None:
+            out["conformal"] = conf
+    return out
+
+
+def _promise_stats(
+    pooled: tuple[np.ndarray, np.ndarray, np.ndarray] | None, epsilon: float
+) -> dict[str, Any] | None:
+    """:func:`promise_summary` of one pooled set of steps."""
+    if pooled is None or pooled[0].size == 0:
         return None
     p, v, w = pooled
     b = (p >= 0.5 * epsilon) & (p <= 2.0 * epsilon)
@@ -183,16 +205,18 @@ def targets(per: dict[str, Any]) -> list[dict[str, Any]]:
                     }
                 )
         pr = row.get("promise") or {}
-        if pr.get("promised_binding") is not None:
+        for sub, where in ((pr, ""), (pr.get("conformal") or {}, " (conformal)")):
+            if sub.get("promised_binding") is None:
+                continue
             out.append(
                 {
-                    "target": f"{lab}: too-cold where the constraint binds, "
+                    "target": f"{lab}: too-cold where the constraint binds{where}, "
                     "within tolerance of the promise there",
-                    "value": pr["realised_binding"],
-                    "bound": f"{pr['promised_binding']:.3f} ± "
-                    f"{pr['tolerance_binding']:.3f} "
-                    f"({pr['n_binding']} steps)",
-                    "met": bool(pr["calibrated_binding"]),
+                    "value": sub["realised_binding"],
+                    "bound": f"{sub['promised_binding']:.3f} ± "
+                    f"{sub['tolerance_binding']:.3f} "
+                    f"({sub['n_binding']} steps)",
+                    "met": bool(sub["calibrated_binding"]),
                 }
             )
     if risk in per and "ccr-mean" in per:
@@ -285,6 +309,12 @@ def markdown(summary: dict[str, Any], labels: list[str]) -> str:
                 prom += (
                     f"; binding ({pr['binding_fraction']:.0%} of steps) "
                     f"{pr['promised_binding']:.3f} / {pr['realised_binding']:.3f}"
+                )
+            cf = pr.get("conformal")
+            if cf is not None and cf.get("promised_binding") is not None:
+                prom += (
+                    f"; conformal binding ({cf['n_binding']} steps) "
+                    f"{cf['promised_binding']:.3f} / {cf['realised_binding']:.3f}"
                 )
         lines.append(
             f"| {lab} | {cell(row['discomfort_kh'], '.2f')} | "

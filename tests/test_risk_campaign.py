@@ -182,3 +182,36 @@ def test_promise_figure(tmp_path):
     s = rs.summarize(results, labels)
     path = rs.plot_promise(s, results, rs.EPSILONS, tmp_path / "promise.png")
     assert path.stat().st_size > 1000
+
+
+def test_promise_summary_scores_the_conformal_steps_apart():
+    """Steps under the fallback (code 1) are miscalibrated, those under the
+    conformal margins (code 2) are not: the conformal subset says so, the pool
+    of all steps does not (its negative control)."""
+    from tests.seeds import seeded
+
+    rng = np.random.default_rng(seeded(4))
+    eps, n = 0.05, 6000
+    mode = np.where(np.arange(n) < n // 2, 1, 2)
+    p = np.full(n, eps)
+    cold = rng.random(n) < np.where(mode == 1, 0.2, eps)
+    run = {
+        "steps": {
+            "room": np.where(cold, 19.0, 21.0).tolist(),
+            "lower": [20.0] * n,
+            "upper": [24.0] * n,
+            "p_cold": p.tolist(),
+            "corrected": mode.astype(float).tolist(),
+        },
+        "violation": {"n_steps": n, "n_eff": float(n)},
+    }
+    out = rs.promise_summary([run], eps)
+    assert out["calibrated_binding"] == 0.0
+    conf = out["conformal"]
+    assert conf["n_steps"] == n - n // 2
+    assert conf["calibrated_binding"] == 1.0
+    # steps recorded before the conformal codes existed (0/1) have no subset
+    old = run | {"steps": run["steps"] | {"corrected": [1.0] * n}}
+    assert "conformal" not in rs.promise_summary([old], eps)
+    rows = [t["target"] for t in rs.targets({"ccr-risk-0.05": {"promise": out}})]
+    assert any("(conformal)" in r for r in rows)

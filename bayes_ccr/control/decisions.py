@@ -290,7 +290,10 @@ class LeadErrorCalibration:
 
     **Conformal** (``method="conformal"``: no shape assumed). Each measured
     error is standardised by the prediction that was in force for it (the
-    Gaussian correction of its plan, made from the errors before that plan),
+    Gaussian correction of its plan, made from the errors before that plan;
+    errors of leads no correction was in force for are left out: the first
+    plans' raw errors, biased by several spreads on a mismatched model,
+    would widen the margins for the rest of the window),
 
         z = (y_{k0+t} - μ_t - bias_t) / sqrt(v_t + extra_t),
 
@@ -351,9 +354,9 @@ class LeadErrorCalibration:
         self.min_plans = int(min_plans)
         self.method = method
         self.epsilon = epsilon
-        #: (k, mean, var, bias, extra in force) of the recent plans, leads 1..L.
-        self._plans: list[tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
-        self._plans = []
+        #: (k, mean, var, bias, extra, corrected) of the recent plans, leads
+        #: 1..L: the Gaussian correction in force, and where it was.
+        self._plans: list[tuple[Any, ...]] = []
         self._y: dict[int, float] = {}
         #: (k, P(too cold), P(too warm), mode) at leads 1..L of every
         #: recorded plan: what its constraint promised for the controls it
@@ -410,8 +413,8 @@ class LeadErrorCalibration:
                 f"mean and var must have shape ({self.lead_steps},), "
                 f"got {mu.shape} and {v.shape}"
             )
-        bias, extra, _ = self.correction(k)
-        self._plans.append((int(k), mu, v, bias, extra))
+        bias, extra, n = self.correction(k)
+        self._plans.append((int(k), mu, v, bias, extra, n >= self.min_plans))
         # Older plans than the window (plus the L still unmeasured) are not used.
         del self._plans[: -self.window - self.lead_steps]
 
@@ -431,7 +434,7 @@ class LeadErrorCalibration:
         bias, extra, n = np.zeros(L), np.zeros(L), np.zeros(L, dtype=int)
         for t in range(1, L + 1):
             e, v = [], []
-            for k0, mu, var, _b, _x in reversed(self._plans):
+            for k0, mu, var, *_ in reversed(self._plans):
                 y = self._y.get(k0 + t)
                 if k0 + t > k or y is None:
                     continue
@@ -456,9 +459,9 @@ class LeadErrorCalibration:
         first = min(sorted({i for i, _, _ in got})[-self.window :], default=0)
         z = []
         for i, t, y in got:
-            if i < first:
+            _k0, mu, var, b, x, on = self._plans[i]
+            if i < first or not on[t - 1]:
                 continue
-            _k0, mu, var, b, x = self._plans[i]
             z.append(
                 (y - mu[t - 1] - b[t - 1]) / math.sqrt(var[t - 1] + x[t - 1] + 1e-12)
             )

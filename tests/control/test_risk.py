@@ -710,7 +710,7 @@ def test_conformal_margins_cover_heavy_tailed_errors_at_every_epsilon():
             v, p = _heavy_tailed_stream(method, eps, seed=seeded(40 + i))
             pm = float(p.mean())
             assert v.size >= 2000
-            assert pm <= eps
+            assert pm <= eps + 1e-12
             ok.append(abs(v.mean() - pm) <= z * math.sqrt(pm * (1 - pm) / v.size))
         return ok
 
@@ -724,11 +724,11 @@ def test_conformal_margin_sees_no_future_error():
     L = 4
     rng = np.random.default_rng(seeded(41))
     cal = LeadErrorCalibration(L, window=24, method="conformal", epsilon=0.2)
-    for i in range(6):
+    for i in range(10):
         cal.record_moments(i * L, np.full(L, 20.0), np.full(L, 0.04))
         for t in range(1, L + 1):
             cal.observe(i * L + t, 20.0 + rng.standard_t(3))
-    k = 5 * L + 2  # plan 5's leads 3 and 4 are not measured yet
+    k = 9 * L + 2  # plan 9's leads 3 and 4 are not measured yet
     before = cal.margins(k)
     assert before is not None
     z_before = cal.scores(k)
@@ -753,24 +753,25 @@ def test_conformal_waits_for_enough_errors_and_falls_back():
     cal = LeadErrorCalibration(L, window=24, method="conformal", epsilon=0.01)
     rng = np.random.default_rng(seeded(42))
     ready = []
-    for i in range(16):
+    for i in range(20):
         k = i * L
         ready.append(cal.margins(k) is not None)
         cal.record_moments(k, np.full(L, 20.0), np.full(L, 0.04))
         for t in range(1, L + 1):
             cal.observe(k + t, 20.0 + rng.normal(0, 0.2))
-    # 99 errors for eps = 0.01: 12 plans (96) are too few, 13 (104) enough
-    assert ready.index(True) == 13
-    assert all(ready[13:])
+    # 99 errors for eps = 0.01, of plans under a correction (from the 4th,
+    # min_plans = 3): 12 such plans (96) are too few, 13 (104) enough
+    assert ready.index(True) == 16
+    assert all(ready[16:])
     # eps = 0.2 needs 4, but at least min_plans (3) plans' worth: 24
     cal2 = LeadErrorCalibration(L, window=24, method="conformal", epsilon=0.2)
-    cal2._plans, cal2._y = cal._plans[:3], cal._y
-    assert cal2.margins(2 * L) is None
-    assert cal2.margins(3 * L) is not None
+    cal2._plans, cal2._y = cal._plans[:6], cal._y
+    assert cal2.margins(5 * L) is None
+    assert cal2.margins(6 * L) is not None
     # the Gaussian method never gives margins
     cal3 = LeadErrorCalibration(L, window=24, epsilon=0.2)
     cal3._plans, cal3._y = cal._plans, cal._y
-    assert cal3.margins(16 * L) is None
+    assert cal3.margins(20 * L) is None
     with pytest.raises(ValueError, match="needs epsilon"):
         LeadErrorCalibration(L, method="conformal")
     with pytest.raises(ValueError, match="method must be one of"):
