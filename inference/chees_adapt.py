@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from inference.diagnostics import rank_rhat
 from inference.hmc import Metric
 
 Array = npt.NDArray[np.floating[Any]]
@@ -144,9 +145,12 @@ def converged(draws: Array, rhat: float, ess: float) -> bool:
     least ``ess`` over the parameters of ``draws`` (n_chains, n_draws, n_params)."""
     from inference.arviz_io import mcmc_diagnostics
 
-    # R-hat first: it fails most checks, and then the ESS is not needed (each
-    # arviz statistic costs about 20-35 ms on 16 x 220 x 24 draws).
-    if not np.max(mcmc_diagnostics(draws, ("r_hat",))["r_hat"]) < rhat:
+    # R-hat first, vectorised (:func:`rank_rhat`, arviz's to rounding, about
+    # 14 ms on 16 x 220 x 24 draws against arviz's 30-50 ms): it fails most
+    # checks, and then the ESS (arviz, per parameter) is not needed.
+    if draws.shape[0] < 2 or draws.shape[1] < 4:  # R-hat is not defined yet
+        return False
+    if not np.max(rank_rhat(draws)) < rhat:
         return False
     return bool(np.min(mcmc_diagnostics(draws, ("ess_bulk",))["ess_bulk"]) >= ess)
 

@@ -24,6 +24,7 @@ from inference import (
     nested_rhat,
     sbc,
 )
+from inference.diagnostics import rank_rhat
 from inference.testing import banana_problem, linear_gaussian_case, moment_check
 from tests.inference.problems import (
     assert_recovers_linear_gaussian,
@@ -299,6 +300,37 @@ def test_nested_rhat_by_hand() -> None:
         nested_rhat(x, 3)
     with pytest.raises(ValueError, match=">= 2"):
         nested_rhat(x, 1)
+
+
+@pytest.mark.parametrize("n_draws", [4, 57, 220])
+def test_rank_rhat_equals_arviz(n_draws: int) -> None:
+    """The stop rule's vectorised R-hat is arviz's, bulk and tail, with ties
+    (rejections repeat a state), odd draw counts and one chain stuck apart."""
+    import arviz as az
+
+    rng = np.random.default_rng(seeded(5))
+    x = rng.standard_t(3, size=(16, n_draws, 6))
+    x[:, n_draws // 3 : n_draws // 2] = x[:, n_draws // 3 - 1 : n_draws // 3]
+    x[3, :, 0] += 10.0  # bulk R-hat large on parameter 0
+    x[5, :, 1] *= 20.0  # same median, wider: the tail R-hat is the larger one
+    x[:, :, 2] = np.round(x[:, :, 2])  # heavy ties across chains
+    ours = rank_rhat(x)
+    theirs = np.array([float(az.rhat(x[:, :, j])) for j in range(x.shape[2])])
+    np.testing.assert_allclose(ours, theirs, rtol=1e-12)
+    assert ours[0] > 1.05
+    assert ours[1] > 1.05
+
+
+def test_rank_rhat_nan_and_bad_shape() -> None:
+    x = np.random.default_rng(seeded(6)).standard_normal((4, 20, 3))
+    x[1, 7, 2] = np.nan
+    out = rank_rhat(x)
+    assert np.isnan(out[2])
+    assert np.all(np.isfinite(out[:2]))
+    with pytest.raises(ValueError, match="n_chains >= 2"):
+        rank_rhat(x[:1])
+    with pytest.raises(ValueError, match="n_draws >= 4"):
+        rank_rhat(x[:, :3])
 
 
 # -------------------------------------------------------------------- SBC
