@@ -276,6 +276,45 @@ def test_fused_gp_gradient_equals_the_shared_formula(mixed):
         assert np.abs(grad_off - grad).max() > 1e-4
 
 
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_gp_step_equals_the_block_in_raw_units(mixed, dtype):
+    """GPStep (the input scaling folded into the kernel, work arrays reused)
+    equals the block's mean_grad chained through the scaling, for every GP of
+    the mixed model (exact Matérn, RBF sparse); a second call leaves the first
+    call's results alone (only intermediates are reused); a wrong scaling does
+    not pass (negative control)."""
+    from bayes_ccr.ccr.lean.experts import GPBlock, expert_spec, gp_block
+    from bayes_ccr.ccr.lean.step import GPStep
+
+    lean = mixed.lean()
+    tol = 1e-10 if dtype == "float64" else 2e-4
+    gps = [e for e in mixed.experts_ if expert_spec(e)[0] == "gp"]
+    assert {expert_spec(e)[1] for e in gps} == {"matern52", "rbf"}
+    for e in gps:
+        _, kernel, sparse, arrays = expert_spec(e)
+        block = gp_block(kernel, sparse, [(0, arrays)], dtype)
+        step = GPStep(block, lean.x_min, lean.x_scale)
+        X = _points(16).astype(dtype)
+        mu_ref, grad_ref = block.mean_grad((X - lean.x_min) / lean.x_scale)
+        mu_ref, grad_ref = mu_ref[:, 0], grad_ref[:, 0] / lean.x_scale
+        mu, grad = step.mean_grad(X)
+        assert mu.dtype == np.dtype(dtype)
+        assert grad.shape == (16, 2)
+        scale = np.abs(grad_ref).max()
+        assert scale > 0.01  # not vacuous
+        np.testing.assert_allclose(mu, mu_ref, atol=tol * np.abs(mu_ref).max())
+        np.testing.assert_allclose(grad, grad_ref, atol=tol * scale)
+        kept = mu.copy(), grad.copy()
+        step.mean_grad(X[::-1] + 1)
+        np.testing.assert_array_equal(mu, kept[0])
+        np.testing.assert_array_equal(grad, kept[1])
+        wrong = GPStep(block, lean.x_min, 1.1 * lean.x_scale)
+        assert np.abs(wrong.mean_grad(X)[1] - grad_ref).max() > 10 * tol * scale
+    pair = [b for b in lean.blocks if isinstance(b, GPBlock) and len(b.cols) == 2]
+    with pytest.raises(ValueError, match="one GP"):
+        GPStep(pair[0], 0, 1)
+
+
 # ------------------------------------------------------------ options and caching
 def test_cache_follows_refit_and_options(data):
     X, y = data
@@ -502,6 +541,7 @@ def test_one_component_direct_path_equals_the_general_path(data):
     lean = one.lean()
     assert lean.gate_kind == "constant"
     assert lean._direct_block is not None
+    assert lean._direct_step is not None  # the step kernel is what runs
     rng = np.random.default_rng(seeded(3))
     # A rollout's step rows, more rows than one block, and leading dimensions.
     for Xt in (_points(16), _points(300, seed=8), _points(24).reshape(2, 12, 2)):

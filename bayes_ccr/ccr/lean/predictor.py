@@ -24,6 +24,7 @@ from bayes_ccr.ccr.lean.experts import (
 from bayes_ccr.ccr.lean.gates import NETWORK_KINDS, LeanGate, gate_arrays
 from bayes_ccr.ccr.lean.ops import NP, cast, to_torch, torch_ops
 from bayes_ccr.ccr.lean.reduce import reduce_gp
+from bayes_ccr.ccr.lean.step import GPStep
 from bayes_ccr.ccr.lean.trend_gp import trend_gp_block
 from bayes_ccr.ccr.predictive import mixture_moments
 
@@ -243,8 +244,10 @@ class LeanCCR:
         One component in one block (the default closed-loop model: one sparse
         GP, a constant gate) takes :meth:`_direct_mean_and_grad`: its weight is
         1 and its gate term 0 for every gate, so the block's own mean and
-        gradient are the result, bit for bit, without the gate's and the
-        mixture's calls (a rollout calls this once per step).
+        gradient are the result, without the gate's and the mixture's calls (a
+        rollout calls this once per step). A GP block takes
+        :class:`~bayes_ccr.ccr.lean.step.GPStep` on up to ``BLOCK_ROWS`` rows:
+        the input scaling folded into the kernel, equal to rounding (tested).
         """
         if self._direct_block is not None:
             return self._direct_mean_and_grad(X)
@@ -265,15 +268,24 @@ class LeanCCR:
             and X.dtype == self.dtype
             and X.shape[1] == self.n_features
         ):  # a rollout's step rows: no copy, no reshape
-            Xs = (X - self.x_min) / self.x_scale
-            if Xs.shape[0] <= BLOCK_ROWS:
+            if X.shape[0] <= BLOCK_ROWS:
+                if self._direct_step is not None:
+                    return self._direct_step.mean_grad(X)
                 block = self._direct_block
                 assert block is not None
-                m, dm = block.mean_grad(Xs)
+                m, dm = block.mean_grad((X - self.x_min) / self.x_scale)
             else:
-                m, dm = self._mean_grads(Xs)
+                m, dm = self._mean_grads((X - self.x_min) / self.x_scale)
             return m[:, 0], dm[:, 0] / self.x_scale
         return self._general_mean_and_grad(X)
+
+    @functools.cached_property
+    def _direct_step(self) -> GPStep | None:
+        """The one-GP block's step kernel in raw inputs (a GP of one expert)."""
+        b = self._direct_block
+        if isinstance(b, GPBlock) and b.arrays["center"].shape[0] == 1:
+            return GPStep(b, self.x_min, self.x_scale)
+        return None
 
     def _general_mean_and_grad(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`mean_and_grad` through the gate and the mixture (any model)."""
