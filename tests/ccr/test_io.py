@@ -118,14 +118,16 @@ FORMAT3 = Path(__file__).parent / "data" / "format3"
 )
 def test_format_3_models_load_with_the_same_mixture(name) -> None:  # type: ignore[no-untyped-def]
     """Models written by the code before ``state()`` (data/format3/make_format3.py)
-    give bit for bit the mixture they gave when saved."""
+    give the mixture they gave when saved (the weights bit for bit)."""
     path = FORMAT3 / f"v3_{name}"
     est = BayesianCCR.load(path)
     ref = np.load(path / "expected.npz")
     d = est.predict_dist(ref["X"])
     np.testing.assert_array_equal(d.weights, ref["weights"])
-    np.testing.assert_array_equal(d.means, ref["means"])
-    np.testing.assert_array_equal(d.variances, ref["variances"])
+    # To rounding: the sparse GP's numpy path reorders its arithmetic (issue 15,
+    # 2e-13 relative); a parameter loaded wrongly moves them far more.
+    np.testing.assert_allclose(d.means, ref["means"], rtol=1e-11, atol=0)
+    np.testing.assert_allclose(d.variances, ref["variances"], rtol=1e-11, atol=0)
 
 
 def test_format_1_model_loads_like_its_format_2_twin(tmp_path) -> None:  # type: ignore[no-untyped-def]

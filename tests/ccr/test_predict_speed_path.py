@@ -4,8 +4,13 @@
   its node arrays: equal bit for bit to the numpy traversal kept as the
   reference, and damaged node arrays are refused rather than read out of
   bounds.
+- The forest traverses its rows in the order of its most used feature and
+  puts them back: every row's probabilities are those of any other order.
 - The experts are evaluated in row blocks: ``predict_dist`` equals the mixture
   built by hand from unblocked expert calls, for every gate and gating.
+- The sparse GP's numpy path (one product for the squared distances, two
+  triangular products, S = R Rᵀ) equals the textbook formulas with two full
+  products, for both kernels; dropping a term fails the same check.
 """
 
 from __future__ import annotations
@@ -15,6 +20,12 @@ import pytest
 from sklearn.ensemble import RandomForestClassifier
 
 from bayes_ccr.ccr import BayesianCCR
+from bayes_ccr.ccr.experts import make_expert
+from bayes_ccr.ccr.experts.kernels import (
+    cross_kernel_points,
+    kernel_numpy,
+    unit_cross_kernel,
+)
 from bayes_ccr.ccr.gates import gate_from_state, make_gate
 from bayes_ccr.ccr.gates.trees import (
     forest_arrays,
@@ -176,3 +187,77 @@ def test_lean_row_blocks_equal_small_batches(data):
     np.testing.assert_allclose(M, d.means, rtol=0, atol=1e-8)
     np.testing.assert_allclose(V, d.variances, rtol=1e-8)
     np.testing.assert_allclose(lean.mean(Xt), d.mean, rtol=0, atol=1e-8)
+
+
+def test_forest_rows_in_any_order_give_the_same_probabilities():
+    nodes, Xt, _ = _forest(seeded(9))
+    trees = forest_trees(nodes, Xt.shape[1])
+    assert trees is not None
+    perm = np.random.default_rng(seeded(10)).permutation(Xt.shape[0])
+    P = forest_predict(nodes, Xt, trees)
+    np.testing.assert_array_equal(forest_predict(nodes, Xt[perm], trees), P[perm])
+    # One row at a time: no other row enters a row's result.
+    np.testing.assert_array_equal(
+        np.vstack([forest_predict(nodes, Xt[i : i + 1], trees) for i in range(5)]),
+        P[:5],
+    )
+
+
+def test_forest_sort_feature_is_the_most_used_split():
+    rng = np.random.default_rng(seeded(11))
+    X = rng.uniform(size=(500, 4))
+    # Only feature 2 carries the label: the trees split on it first and most.
+    rf = RandomForestClassifier(n_estimators=8, max_depth=4, random_state=0).fit(
+        X, (X[:, 2] > 0.4).astype(int)
+    )
+    trees = forest_trees(forest_arrays(rf, 2), 4)
+    assert trees is not None
+    assert trees.sort_feature == 2
+    assert len(trees) == 8
+
+
+@pytest.mark.parametrize("kernel", ["matern52", "rbf"])
+def test_unit_cross_kernel_equals_the_kernel(kernel):
+    rng = np.random.default_rng(seeded(12))
+    X, Z = rng.uniform(size=(70, 3)), rng.uniform(size=(20, 3))
+    ls, os_, c = rng.uniform(0.2, 2.0, size=3), 1.7, Z.mean(axis=0)
+    K = unit_cross_kernel(kernel, X, cross_kernel_points(kernel, Z, ls, c), ls, c)
+    assert K.shape == (70, 20)
+    assert K.flags.f_contiguous  # what dtrmm(side=1) takes without a copy
+    np.testing.assert_allclose(
+        os_ * K, kernel_numpy(kernel, X, Z, ls, os_, c), rtol=1e-13, atol=1e-15
+    )
+    # A point on itself: distance zero (clamped at 0, never a NaN from sqrt).
+    K0 = unit_cross_kernel(kernel, Z, cross_kernel_points(kernel, Z, ls, c), ls, c)
+    np.testing.assert_allclose(np.diag(K0), 1.0, rtol=0, atol=1e-12)
+
+
+def _sparse_textbook(e, X: np.ndarray, *, drop_s: bool = False):
+    """mean = c + T m, var = os + jitter + rowsum((T S) ∘ T) − rowsum(T ∘ T) + σ²,
+    T = K_xu L⁻ᵀ: the two full products the fast path replaced."""
+    c = e._np
+    K = kernel_numpy(
+        e.kernel, X, c["inducing"], c["lengthscale"], c["outputscale"], c["center"]
+    )
+    T = K @ c["L_inv_T"]
+    TS = T @ (np.zeros_like(c["S"]) if drop_s else c["S"])
+    quad = np.sum(TS * T, axis=1) - np.sum(T * T, axis=1)
+    var = c["outputscale"] + c["jitter"] + quad + c["noise"]
+    return e.y_mean_ + e.y_scale_ * (c["const"] + T @ c["m"]), e.y_scale_**2 * var
+
+
+@pytest.mark.parametrize("kernel", ["matern52", "rbf"])
+def test_sparse_gp_fast_path_equals_the_textbook_formulas(kernel):
+    rng = np.random.default_rng(seeded(13))
+    X = rng.uniform(size=(300, 3))
+    y = np.sin(4 * X[:, 0]) + X[:, 1] ** 2 + 0.05 * rng.standard_normal(300)
+    e = make_expert("sparse_gp", kernel=kernel, n_inducing=24, random_state=0)
+    e.fit(X, y)
+    Xt = rng.uniform(-0.2, 1.2, size=(150, 3))
+    mean, var = e.predict_moments(Xt)
+    ref_m, ref_v = _sparse_textbook(e, Xt)
+    np.testing.assert_allclose(mean, ref_m, rtol=0, atol=1e-10 * np.abs(ref_m).max())
+    np.testing.assert_allclose(var, ref_v, rtol=1e-10)
+    # Negative control: the same check fails without the q(u) covariance term.
+    _, wrong_v = _sparse_textbook(e, Xt, drop_s=True)
+    assert not np.allclose(var, wrong_v, rtol=1e-6)

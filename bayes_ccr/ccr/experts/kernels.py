@@ -15,10 +15,23 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["KERNELS", "build_kernel", "check_kernel", "kernel_numpy", "kernel_scaled"]
+__all__ = [
+    "KERNELS",
+    "build_kernel",
+    "check_kernel",
+    "cross_kernel_points",
+    "kernel_numpy",
+    "kernel_scaled",
+    "unit_cross_kernel",
+]
 
 #: Kernel names the GP experts accept.
 KERNELS = ("matern52", "rbf")
+
+#: Input scale s of :func:`unit_cross_kernel`: with a = s (x − c)/ℓ the squared
+#: distance D = |a − b|² gives the kernel without a further product: Matérn 5/2
+#: (1 + √D + D/3) e^{−√D} (D = 5 r²), RBF e^{−D} (D = r²/2).
+_DISTANCE_SCALE = {"matern52": math.sqrt(5.0), "rbf": math.sqrt(0.5)}
 
 
 def check_kernel(kernel: str) -> None:
@@ -126,3 +139,63 @@ def kernel_scaled(
     out *= d2
     out *= outputscale
     return out
+
+
+def cross_kernel_points(
+    kernel: str, Z: np.ndarray, lengthscale: np.ndarray, center: np.ndarray
+) -> np.ndarray:
+    """Fixed points Z prepared for :func:`unit_cross_kernel`, shape (M, d + 2).
+
+    Rows [−2 b, |b|², 1] with b = s (z − c)/ℓ (s of ``_DISTANCE_SCALE``), so
+    that one product with the rows [a, 1, |a|²] of the inputs gives the squared
+    distances |a|² + |b|² − 2 a·b.
+    """
+    B = (np.asarray(Z, dtype=np.float64) - center) * (
+        _DISTANCE_SCALE[kernel] / lengthscale
+    )
+    d = B.shape[1]
+    P = np.empty((B.shape[0], d + 2))
+    P[:, :d] = -2.0 * B
+    P[:, d] = np.einsum("ij,ij->i", B, B)
+    P[:, d + 1] = 1.0
+    return P
+
+
+def unit_cross_kernel(
+    kernel: str,
+    X: np.ndarray,
+    points: np.ndarray,
+    lengthscale: np.ndarray,
+    center: np.ndarray,
+) -> np.ndarray:
+    """K(X, Z) / outputscale, shape (n, M), Fortran-ordered (Kᵀ is C-contiguous).
+
+    ``points`` from :func:`cross_kernel_points` with the same ``lengthscale``
+    and ``center``.  The squared distances come from one (M, d + 2) x (d + 2, n)
+    product and the kernel from few elementwise passes (the scale of
+    ``_DISTANCE_SCALE`` is folded into the inputs), written into that product's
+    output: about half the time of :func:`kernel_numpy`, equal to it to
+    rounding (the distances summed in another order).  Fortran order is what a
+    BLAS product from the right (``dtrmm(side=1)``) takes without a copy.
+    """
+    n, d = X.shape
+    Aug = np.empty((n, d + 2))
+    A = Aug[:, :d]
+    np.subtract(X, center, out=A)
+    A *= _DISTANCE_SCALE[kernel] / lengthscale
+    Aug[:, d] = 1.0
+    Aug[:, d + 1] = np.einsum("ij,ij->i", A, A)
+    D = points @ Aug.T  # (M, n): D[j, i] = |a_i − b_j|²
+    np.maximum(D, 0.0, out=D)
+    if kernel == "rbf":
+        np.negative(D, out=D)
+        np.exp(D, out=D)
+        return D.T
+    r = np.sqrt(D)
+    out = np.negative(r)
+    np.exp(out, out=out)
+    D *= 1.0 / 3.0
+    D += r
+    D += 1.0
+    out *= D
+    return out.T

@@ -39,8 +39,18 @@ strategy, L = chol(K_uu + jitter)): with T = K_xu L⁻ᵀ (n, M),
     mean = c + T m,   latent var = k(x, x) + jitter + rowsum((T S) ∘ T) − rowsum(T ∘ T),
 
 m, S the whitened variational mean and covariance; L⁻¹, m and S are cached
-at fit / ``from_state``, so a call costs two (n, M) x (M, M) products. The
-two paths agree to about 1e-10 (tested).
+at fit / ``from_state``.  The two paths agree to about 1e-10 (tested).
+
+Speed of the numpy path (issue 15): L⁻ᵀ is upper triangular and S = R Rᵀ is
+kept by gpytorch as its lower Cholesky factor R, so T and T R are two
+triangular products (BLAS ``dtrmm``, half the flops of a full product each),
+rowsum((T S) ∘ T) is computed as rowsum((T R)²), the kernel's outputscale is
+folded into L⁻ᵀ, and K_xu comes from
+:func:`~bayes_ccr.ccr.experts.kernels.unit_cross_kernel` in the layout dtrmm
+takes.  Same mathematics, other rounding: against the two full products the
+moments moved by 2e-11 relative on the benchmark's 128-point experts, the
+size of either form's own error against an 80-bit evaluation (1.7e-11 and
+2.4e-11); 23 -> 15 ms of CPU per 10,000 rows and expert.
 """
 
 from __future__ import annotations
@@ -51,6 +61,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Self
 
 import numpy as np
 from scipy.linalg import solve_triangular
+from scipy.linalg.blas import dtrmm
 
 from bayes_ccr.ccr.experts.base import (
     Expert,
@@ -69,7 +80,11 @@ from bayes_ccr.ccr.experts.gp_prior import (
     training_tensors,
     weighted_likelihood,
 )
-from bayes_ccr.ccr.experts.kernels import kernel_numpy
+from bayes_ccr.ccr.experts.kernels import (
+    cross_kernel_points,
+    kernel_numpy,
+    unit_cross_kernel,
+)
 from bayes_ccr.ccr.experts.sparse_fit import (
     fit_sgpr,
     fit_svgp,
@@ -274,6 +289,10 @@ class SparseGPExpert(Expert):
         L_inv_T = solve_triangular(L, np.eye(L.shape[0]), lower=True).T.copy()
         m = dist.mean.detach().numpy().astype(np.float64, copy=True)
         S = dist.covariance_matrix.detach().numpy().astype(np.float64, copy=True)
+        # S = R Rᵀ with R the distribution's own lower Cholesky factor (what
+        # gpytorch multiplies out for covariance_matrix).
+        chol = strategy._variational_distribution.chol_variational_covar
+        R = np.tril(chol.detach().numpy().astype(np.float64))
         self._np = {
             "center": center,
             "inducing": Z,
@@ -285,6 +304,11 @@ class SparseGPExpert(Expert):
             "S": S,
             "const": float(model.mean_module.constant.reshape(())),
             "noise": float(self.likelihood_.noise.reshape(())),
+            # The fast numpy path's forms (module docstring), Fortran order
+            # for dtrmm.
+            "points": cross_kernel_points(self.kernel, Z, lengthscale, center),
+            "U_os": np.asfortranarray(outputscale * L_inv_T),
+            "R": np.asfortranarray(R),
         }
 
     def predict_moments_torch(
@@ -331,20 +355,20 @@ class SparseGPExpert(Expert):
         c = self._np
         means, variances = [], []
         for start in range(0, max(Xa.shape[0], 1), 4096):
-            K_xu = kernel_numpy(
+            # K_xu / outputscale, (n, M) in Fortran order.
+            K = unit_cross_kernel(
                 self.kernel,
                 Xa[start : start + 4096],
-                c["inducing"],
+                c["points"],
                 c["lengthscale"],
-                c["outputscale"],
                 c["center"],
             )
-            # The lean form's formulas, in its order of operations (rollouts
-            # through either agree to 1e-10 after 24 fed-back steps).
-            T = K_xu @ c["L_inv_T"]  # (K_uu^{-1/2} K_ux)ᵀ, (n, M)
+            # T = K_xu L⁻ᵀ = (K_xu / os)(os L⁻ᵀ), (K_uu^{-1/2} K_ux)ᵀ, in place.
+            T = dtrmm(1.0, c["U_os"], K, side=1, lower=0, overwrite_b=1)
             mean_z = c["const"] + T @ c["m"]
-            TS = T @ c["S"]
-            quad = np.einsum("ij,ij->i", TS, T) - np.einsum("ij,ij->i", T, T)
+            tt = np.einsum("ij,ij->i", T, T)
+            TR = dtrmm(1.0, c["R"], T, side=1, lower=1, overwrite_b=1)  # T R
+            quad = np.einsum("ij,ij->i", TR, TR) - tt  # rowsum((T S) ∘ T − T ∘ T)
             var_z = c["outputscale"] + c["jitter"] + quad + c["noise"]
             means.append(self.y_mean_ + self.y_scale_ * mean_z)
             variances.append(self.y_scale_**2 * var_z)
