@@ -15,7 +15,8 @@ fewer draws, ``--part a`` or ``--part b`` for one half).
     min, blocking 4, so 24 block controls; built as ``bench_control`` does).
     First the CPU time of one gradient call for 16, 32 and 64 chains on each
     path, in the same process: the default numpy adjoint (``forward_vjp``), the
-    same with the lean GP gradient before its fusion
+    same before its step kernel (``GPStep``: ``GPBlock.mean_grad`` on scaled
+    inputs), the same with the lean GP gradient before its fusion
     (``GPBlock.mean_grad_reference``), the same through the lean model's
     gate-and-mixture path with the divergence guard's range checked at every
     step (before the one-block path of ``LeanCCR.mean_and_grad`` and the
@@ -27,8 +28,18 @@ fewer draws, ``--part a`` or ``--part b`` for one half).
     (``InverseProblem(transform=)``) side by side: each run ends by ``chees``'s
     stop rule (checked every 10 kept draws, the checks' cost included).
 
-Measured (2 cores shared with other jobs, load about 5-7, so absolute times are
-inflated; the ratios hold): (a) ChEES 64 x 500 with the numpy adjoint 4.1 s,
+Measured with the step kernel and the vectorised stop-rule R-hat
+(``--part b --quick --seeds 0,1,2,3,4``, load 2-4.5 from two other jobs, CPU
+time): one gradient call at 16 / 32 / 64 chains 3.9 / 5.3 / 8.7 ms, against
+4.7 / 6.0 / 9.3 ms on the block path in the same run; to max R-hat < 1.01 and
+min ESS >= 400 at 16 chains, probit 7.6 / 7.8 / 9.5 / 10.8 / 10.3 s (median
+9.5 s; 200-280 draws, 1,832-2,418 calls), logit median 12.6 s; in a separate
+run of the same five probit seeds at load about 2: 7.6-9.4 s, median 8.8 s.
+Before these two changes the same five seeds took a median 13.4 s (quiet).
+
+Earlier measurements (2 cores shared with other jobs, load about 5-7, so
+absolute times are inflated; the ratios hold): (a) ChEES 64 x 500 with the numpy
+adjoint 4.1 s,
 relative error 0.011, sd ratios 0.985-1.020, max R-hat 1.005, 3383 bulk ESS/s
 (torch gradients: 7.2 s, 1941 ESS/s, the same draws); NUTS 4 x 250 from the MAP
 80 s, 0.028, 0.91-1.07, 1.018, 19.8 ESS/s. (b), ``--part b --quick`` three
@@ -177,12 +188,24 @@ def _gradient_paths(cp: Any, pb: InverseProblem) -> dict[str, InverseProblem]:
         print("ControlProblem gives no forward_vjp here: torch path only\n")
     else:
         paths["numpy vjp"] = pb
+        pred = cp.lean_predictor()
+
+        def block_path(x: Any) -> Any:  # before the step kernel (GPStep)
+            pred.__dict__["_direct_step"] = None
+            try:
+                return cp.forward_vjp(x)
+            finally:
+                pred.__dict__.pop("_direct_step", None)
+
+        paths["numpy vjp, block path (before GPStep)"] = dataclasses.replace(
+            pb, forward_vjp=block_path
+        )
 
         def reference(x: Any) -> Any:  # the lean GP gradient before the fusion
             old = GPBlock.mean_grad
             GPBlock.mean_grad = GPBlock.mean_grad_reference  # type: ignore[method-assign]
             try:
-                return cp.forward_vjp(x)
+                return block_path(x)
             finally:
                 GPBlock.mean_grad = old  # type: ignore[method-assign]
 
@@ -193,7 +216,7 @@ def _gradient_paths(cp: Any, pb: InverseProblem) -> dict[str, InverseProblem]:
         def general(x: Any) -> Any:  # before the one-block path and block check
             from bayes_ccr.control import adjoint
 
-            pred, every = cp.lean_predictor(), adjoint.CHECK_EVERY
+            every = adjoint.CHECK_EVERY
             pred.__dict__["_direct_block"] = None
             adjoint.CHECK_EVERY = 1
             try:

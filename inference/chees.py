@@ -78,8 +78,10 @@ loop and the starting points), :mod:`inference.hmc` (metric and leapfrog) and
 
 Where the time goes (24 h control problem, 24 block controls, 16-32 chains, 100
 warm-up iterations; ``benchmarks/bench_sampler.py --part b``): nearly all of it in
-the batched gradient calls (6-8 ms each, the numpy rollout and its adjoint), 600-1000
-of them in warm-up and 6-13 per kept iteration. The free-space shape depends on the
+the batched gradient calls (about 4 ms each at 16 chains, the numpy rollout and
+its adjoint), 550-1000 of them in warm-up and 5-13 per kept iteration; the stop
+rule's checks (:func:`inference.diagnostics.rank_rhat`) about 3 %. The free-space
+shape depends on the
 problem's ``transform``: under the logit, the marginals of controls near a bound are
 skewed and heavy-tailed (excess kurtosis 6-22 measured); the probit makes those
 tails Gaussian (kurtosis 3-8), allows a 15-35 % longer step and reached the stop
