@@ -250,13 +250,14 @@ class MixturePredictive(_RowPredictive):
             raise ValueError("weights must have at least one component")
         if not np.all(np.isfinite(w)) or np.any(w < 0):
             raise ValueError("weights must be finite and non-negative")
-        if not np.allclose(w.sum(axis=1), 1.0, rtol=0.0, atol=1e-6):
+        total = w.sum(axis=1, keepdims=True)  # once: the check and the division
+        if not np.all(np.abs(total - 1.0) <= 1e-6):
             raise ValueError("weights must sum to one in every row")
         if not np.all(np.isfinite(m)):
             raise ValueError("means must be finite")
         if not np.all(np.isfinite(v)) or np.any(v <= 0):
             raise ValueError("variances must be finite and strictly positive")
-        w = w / w.sum(axis=1, keepdims=True)
+        w = w / total
         self._w, self._m, self._v = w, m, v
         mean, var = mixture_moments(w, m, v)
         self._mean, self._var = mean, var

@@ -192,10 +192,10 @@ def unit_cross_kernel(
         np.exp(D, out=D)
         return D.T
     r = np.sqrt(D)
-    out = np.negative(r)
-    np.exp(out, out=out)
     D *= 1.0 / 3.0
     D += r
-    D += 1.0
-    out *= D
-    return out.T
+    D += 1.0  # 1 + r + r²/3
+    np.negative(r, out=r)
+    np.exp(r, out=r)
+    r *= D  # two (M, n) buffers in all: a block stays in cache
+    return r.T
