@@ -168,7 +168,12 @@ class CampaignTask:
     settings: CampaignSettings = field(default_factory=CampaignSettings)
 
     def identity(self) -> dict[str, Any]:
-        """Plain JSON of the task (what resume compares)."""
+        """Plain JSON of the task (what resume compares).
+
+        With the risk controllers' online correction (RiskSpec's default), so
+        a rerun after it changed runs again.
+        """
+        from bayes_ccr.control.risk import RiskSpec
         from bayes_ccr.jsonsafe import jsonable
 
         return jsonable(
@@ -181,6 +186,7 @@ class CampaignTask:
                 "model_house": self.model_house.to_dict(),
                 "seed": self.seed,
                 "settings": asdict(self.settings),
+                "risk_calibration": RiskSpec().calibration,
             }
         )
 

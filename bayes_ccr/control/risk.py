@@ -200,11 +200,11 @@ class RiskSpec:
         (:class:`~bayes_ccr.control.decisions.LeadErrorCalibration`).
     calibration_window : int >= 2
         Plans whose errors that correction uses (the most recent).
-    calibration : {"gaussian", "conformal"}
-        The shape that correction assumes: a Gaussian of the errors' mean and
-        variance at each lead, or none (the empirical quantile of the past
-        standardised errors, pooled over the leads; the Gaussian until there
-        are enough of them for ε). Module docstring.
+    calibration : {"conformal", "gaussian"}
+        The shape that correction assumes: none (the default: the empirical
+        quantile of the past standardised errors, pooled over the leads; the
+        Gaussian until there are enough of them for ε), or a Gaussian of the
+        errors' mean and variance at each lead. Module docstring.
     lead_bias, lead_extra_var : tuple of float or None
         The correction in force, per lead (set by the loop, or by hand): the
         scenario mean is shifted by ``lead_bias`` and ``lead_extra_var`` is
@@ -233,7 +233,7 @@ class RiskSpec:
     calibration_window: int = 24
     lead_bias: tuple[float, ...] | None = None
     lead_extra_var: tuple[float, ...] | None = None
-    calibration: str = "gaussian"
+    calibration: str = "conformal"
     lead_k_lower: tuple[float, ...] | None = None
     lead_k_upper: tuple[float, ...] | None = None
 
