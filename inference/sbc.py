@@ -157,6 +157,7 @@ def stack_problems(
         torch_forward=torch_forward,
         forward_vjp=forward_vjp,
         log_penalty=log_penalty,
+        transform=problem.transform,
     )
 
 

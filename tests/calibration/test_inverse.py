@@ -37,6 +37,7 @@ family-wise false-alarm rate of 1e-3 (``tests.tolerance``).
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 
 import numpy as np
@@ -275,12 +276,15 @@ def test_sbc_all_four_methods_on_a_tiny_control_problem(ccr_dynamic, capsys) -> 
 # ---------------------------------------- ChEES-HMC, 2 and 8 parameters
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    ("horizon", "blocking", "n_chains"), [(4, 2, 8), (16, 2, 4)], ids=["2p", "8p"]
+    ("horizon", "blocking", "n_chains", "transform"),
+    [(4, 2, 8, "logit"), (16, 2, 4, "logit"), (16, 2, 4, "probit")],
+    ids=["2p", "8p", "8p-probit"],
 )
 def test_sbc_chees_on_control_problems(  # type: ignore[no-untyped-def]
-    ccr_dynamic, capsys, horizon, blocking, n_chains
+    ccr_dynamic, capsys, horizon, blocking, n_chains, transform
 ) -> None:
-    """ChEES-HMC (``inference.chees``) on the 2- and 8-parameter problems above.
+    """ChEES-HMC (``inference.chees``) on the 2- and 8-parameter problems above,
+    on the logit and (8 parameters) on the probit map that ``plan`` uses.
 
     One run on the stacked product of 30 simulations (60 or 240 parameters,
     all chains in lock-step; a torch gradient through the rollouts of all of
@@ -291,7 +295,8 @@ def test_sbc_chees_on_control_problems(  # type: ignore[no-untyped-def]
     test's n_checks = 2 + n_params checks at a family-wise rate of 1e-3.
     Measured (seed 11, torch gradients): 2 parameters, 90 % coverage 0.92,
     50 % 0.53; 8 parameters 0.89 and 0.49 (0.88 and 0.48 with the numpy
-    adjoint; 8-parameter ensembles 0.83). Negative control: the same draws
+    adjoint; 8-parameter ensembles 0.83); on the probit, base seeds 0-2, 0.83-0.89
+    and 0.47-0.55. Negative control: the same draws
     shrunk to half their spread per simulation fail the same checks (8
     parameters: 0.53 and 0.23).
     """
@@ -300,7 +305,9 @@ def test_sbc_chees_on_control_problems(  # type: ignore[no-untyped-def]
     from inference import chees
     from tests.seeds import seeded
 
-    problem = _problem(ccr_dynamic, horizon=horizon, blocking=blocking)
+    problem = dataclasses.replace(
+        _problem(ccr_dynamic, horizon=horizon, blocking=blocking), transform=transform
+    )
     n_sims, p = 30, problem.n_params
     kept: dict[bytes, Posterior] = {}
 
@@ -329,7 +336,10 @@ def test_sbc_chees_on_control_problems(  # type: ignore[no-untyped-def]
         ) and bool(res.min_p_value > 1e-3 / n_checks)
         rows[name] = (cov, res.min_p_value, ok)
     with capsys.disabled():
-        print(f"\nSBC of ChEES, {p} parameters, {n_sims} stacked simulations:")
+        print(
+            f"\nSBC of ChEES, {p} parameters ({transform}), {n_sims} stacked "
+            "simulations:"
+        )
         for name, (cov, p_min, ok) in rows.items():
             print(
                 f"  {name:12s} 50 % coverage {cov[0.5]:.3f}, 90 % {cov[0.9]:.3f} "

@@ -13,6 +13,7 @@ shared by its checks (two parameters' rank tests, their coverages).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 
 import numpy as np
@@ -119,6 +120,22 @@ def test_sbc_stacked_equals_per_simulation_for_a_blockwise_method(problem) -> No
     )
     assert res.ranks.shape == (200, 2)
     assert res.min_p_value > P_RANKS
+
+
+@pytest.mark.parametrize("transform", ["logit", "probit"])
+def test_stacked_problem_keeps_the_transform(problem, transform) -> None:  # type: ignore[no-untyped-def]
+    """The stacked problem's free space is the copies' (it once fell back to the
+    logit, so an SBC of a probit sampler tested the logit one)."""
+    from inference.sbc import stack_problems
+
+    one = dataclasses.replace(problem, transform=transform)
+    data = np.stack([one.observations, one.observations])
+    stacked = stack_problems(one, data)
+    assert stacked.transform == transform
+    x = one.sample_prior(5, np.random.default_rng(seeded(4)))
+    np.testing.assert_allclose(
+        stacked.to_free(np.tile(x, 2)), np.tile(one.to_free(x), 2), rtol=1e-12
+    )
 
 
 @pytest.mark.slow
