@@ -375,8 +375,9 @@ def plot_promise(
     epsilons: tuple[float, ...],
     path: Path,
 ) -> Path:
-    """Left: realised frequency against ε (all steps, too cold, where binding).
-    Right: promised P(too cold) per step against the realised frequency."""
+    """Left: realised frequency against ε (all steps, too cold, where binding,
+    and where binding under the conformal margins). Right: promised P(too
+    cold) per step against the realised frequency."""
     from bayes_ccr.report.canvas import new_figure, save_png
 
     fig, ax = new_figure(1, 2, (10.0, 4.5))
@@ -423,6 +424,18 @@ def plot_promise(
                 color="tab:green",
                 capsize=3,
                 label="too cold where it binds (x: promise)" if i == 0 else None,
+            )
+        cf = (pr or {}).get("conformal") or {}
+        if cf.get("promised_binding") is not None:
+            a.errorbar(
+                [cf["promised_binding"]],
+                [cf["realised_binding"]],
+                yerr=[cf["tolerance_binding"]],
+                fmt="^",
+                color="tab:purple",
+                mfc="none",
+                capsize=3,
+                label="same, under the conformal margins" if i == 0 else None,
             )
         top = max(top, 1.1 * v["frequency"])
     a.set_xlim(0, top)

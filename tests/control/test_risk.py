@@ -434,6 +434,21 @@ def test_violation_frequency_and_its_tolerance():
 
 
 # ---------------------------------------- the online correction from past errors
+def _assert_chance_adjoint(cp, theta, Y, vjp):
+    """Torch forward equals numpy's, and the chance rows' vjp equals autograd."""
+    lay = cp.residual_layout()
+    tt = torch.tensor(theta, requires_grad=True)
+    Yt = cp.torch_forward(tt)
+    np.testing.assert_allclose(Yt.detach().numpy(), Y, rtol=0, atol=1e-9)
+    G = np.zeros_like(Y)
+    G[:, lay["risk_lower"]] = 1.0
+    G[:, lay["risk_upper"]] = -0.5
+    (Yt * torch.tensor(G)).sum().backward()
+    ref = tt.grad.numpy()
+    assert np.abs(ref).max() > 1e-6
+    assert _rel_err(vjp(G), ref) < 1e-8
+
+
 def test_corrected_chance_rows_shift_the_bound_and_keep_their_adjoint():
     spec = _spec(2, 2, 1)
     risk = RiskSpec(n_scenarios=7, lead_steps=6, seed=seeded(4), sensor_noise_std=0.05)
@@ -447,16 +462,7 @@ def test_corrected_chance_rows_shift_the_bound_and_keep_their_adjoint():
     Y0 = plain.forward(theta)
     assert not np.allclose(Y[:, lay["risk_lower"]], Y0[:, lay["risk_lower"]])
     np.testing.assert_array_equal(Y[:, lay["band"]], Y0[:, lay["band"]])
-    tt = torch.tensor(theta, requires_grad=True)
-    Yt = cp.torch_forward(tt)
-    np.testing.assert_allclose(Yt.detach().numpy(), Y, rtol=0, atol=1e-9)
-    G = np.zeros_like(Y)
-    G[:, lay["risk_lower"]] = 1.0
-    G[:, lay["risk_upper"]] = -0.5
-    (Yt * torch.tensor(G)).sum().backward()
-    ref = tt.grad.numpy()
-    assert np.abs(ref).max() > 1e-6
-    assert _rel_err(vjp(G), ref) < 1e-8
+    _assert_chance_adjoint(cp, theta, Y, vjp)
     # a zero correction is no correction
     zero = _risk_problem(spec, risk.corrected(np.zeros(6), np.zeros(6)))
     np.testing.assert_array_equal(zero.forward(theta), Y0)
@@ -618,18 +624,8 @@ def test_margins_enter_the_bound_and_keep_their_adjoint():
         spec, big.with_margins(np.linspace(0.5, 3.0, 6), np.linspace(3.0, -0.5, 6))
     )
     theta = np.random.default_rng(seeded(5)).uniform(0.0, 2.0, (5, cp.n_params))
-    lay = cp.residual_layout()
     Y, vjp = cp.forward_vjp(theta)
-    tt = torch.tensor(theta, requires_grad=True)
-    Yt = cp.torch_forward(tt)
-    np.testing.assert_allclose(Yt.detach().numpy(), Y, rtol=0, atol=1e-9)
-    G = np.zeros_like(Y)
-    G[:, lay["risk_lower"]] = 1.0
-    G[:, lay["risk_upper"]] = -0.5
-    (Yt * torch.tensor(G)).sum().backward()
-    ref = tt.grad.numpy()
-    assert np.abs(ref).max() > 1e-6
-    assert _rel_err(vjp(G), ref) < 1e-8
+    _assert_chance_adjoint(cp, theta, Y, vjp)
 
 
 @pytest.mark.parametrize(
