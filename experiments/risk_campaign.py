@@ -32,13 +32,17 @@ Controllers, on the same plant, noise and prices per house-window:
     decrement of 1e-2, i.e. within 0.1 posterior sd of the mode,
     IMH-corrected draws) and the MAP applied; ε in 0.01, 0.05, 0.2 (0.05 is
     the one the targets name). Its constraint is corrected online from its
-    own past errors at each lead (:class:`bayes_ccr.control.decisions.
-    LeadErrorCalibration`: bias and excess spread over the last 24 plans,
-    from the third plan on). LM-IES with the ``risk`` rule is the cheaper
-    option (``--risk-method lm_ies``); on the default house its ensemble
-    stayed warmer than the constraint asks (no step outside the band at
-    ε = 0.05, 3-5 % more energy than the MAP), the RML perturbation of the
-    energy residual keeping members off the cheap side.
+    own past errors (:class:`bayes_ccr.control.decisions.
+    LeadErrorCalibration`, RiskSpec's default ``calibration="conformal"``:
+    the ε and 1 - ε order statistics of the standardised errors of the last
+    24 plans, pooled over the 8 leads, from the 7th plan on (12 h) at
+    ε = 0.05 and 0.2 and from the 17th (32 h; 99 errors) at ε = 0.01; before
+    that the Gaussian correction, bias and excess spread per lead, from the
+    4th plan on). LM-IES with the ``risk`` rule is the cheaper option
+    (``--risk-method lm_ies``); on the default house its ensemble stayed
+    warmer than the constraint asks (no step outside the band at ε = 0.05,
+    3-5 % more energy than the MAP), the RML perturbation of the energy
+    residual keeping members off the cheap side.
 
 Every CCR controller plans ``--horizon`` steps ahead (default 48 = 12 h),
 blocks of 4 steps, and replans every ``--replan-every`` steps (default 8 =
