@@ -308,6 +308,10 @@ def test_gp_step_equals_the_block_in_raw_units(mixed, dtype):
         step.mean_grad(X[::-1] + 1)
         np.testing.assert_array_equal(mu, kept[0])
         np.testing.assert_array_equal(grad, kept[1])
+        for n in range(1, 12):  # many row counts: the cache stays small
+            step.mean_grad(X[:n])
+        assert len(step._local.by_rows) <= 4
+        np.testing.assert_allclose(step.mean_grad(X)[0], mu, rtol=0, atol=0)
         wrong = GPStep(block, lean.x_min, 1.1 * lean.x_scale)
         assert np.abs(wrong.mean_grad(X)[1] - grad_ref).max() > 10 * tol * scale
     pair = [b for b in lean.blocks if isinstance(b, GPBlock) and len(b.cols) == 2]

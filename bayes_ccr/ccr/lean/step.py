@@ -21,6 +21,9 @@ import numpy as np
 
 __all__ = ["GPStep"]
 
+#: Row counts whose work arrays a thread keeps (oldest dropped first).
+_KEEP = 4
+
 
 class GPStep:
     """Mean (n,) and gradient (n, d) in raw inputs of a one-GP lean block.
@@ -54,10 +57,13 @@ class GPStep:
         self._local = threading.local()
 
     def _work(self, n: int) -> dict[str, np.ndarray]:
-        """This thread's work arrays for n rows (made once per row count)."""
+        """This thread's work arrays for n rows (the last few row counts kept:
+        a rollout's dead members change n, which must not grow the cache)."""
         cache = self._local.__dict__.setdefault("by_rows", {})
         w = cache.get(n)
         if w is None:
+            if len(cache) >= _KEEP:
+                del cache[next(iter(cache))]  # the oldest row count
             d, m, dt = self.d, self.m, self.dtype
             w = {
                 "A": np.empty((n, d + 2), dtype=dt),
