@@ -10,6 +10,9 @@ padding and ordering of experts.
 
 from __future__ import annotations
 
+import copy
+import pickle
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -312,6 +315,8 @@ def test_gp_step_equals_the_block_in_raw_units(mixed, dtype):
             step.mean_grad(X[:n])
         assert len(step._local.by_rows) <= 4
         np.testing.assert_allclose(step.mean_grad(X)[0], mu, rtol=0, atol=0)
+        for twin in (copy.deepcopy(step), pickle.loads(pickle.dumps(step))):
+            np.testing.assert_array_equal(twin.mean_grad(X)[1], grad)
         wrong = GPStep(block, lean.x_min, 1.1 * lean.x_scale)
         assert np.abs(wrong.mean_grad(X)[1] - grad_ref).max() > 10 * tol * scale
     pair = [b for b in lean.blocks if isinstance(b, GPBlock) and len(b.cols) == 2]

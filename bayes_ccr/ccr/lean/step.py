@@ -56,6 +56,14 @@ class GPStep:
         self.d, self.m = self.aug.shape[0] - 2, self.aug.shape[1]
         self._local = threading.local()
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickle and copy the constants, not the work arrays."""
+        return {k: v for k, v in self.__dict__.items() if k != "_local"}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._local = threading.local()
+
     def _work(self, n: int) -> dict[str, np.ndarray]:
         """This thread's work arrays for n rows (the last few row counts kept:
         a rollout's dead members change n, which must not grow the cache)."""
