@@ -429,7 +429,7 @@ class BayesianCCR(_Calibrating, _Fitting, RegressorMixin, BaseEstimator):
             c = chosen.coverage_scale
             cal_note = (
                 f"c: split-conformal factor at level {self.calibration_level} "
-                f"of the {cv_rows} out-of-fold rows of {best.key}; "
+                f"(at least 1) of the {cv_rows} out-of-fold rows of {best.key}; "
                 f"tau: lowest out-of-fold CRPS (CRPS-optimal c was "
                 f"{chosen.variance_scale:.4g})"
             )

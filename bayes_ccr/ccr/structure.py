@@ -22,7 +22,14 @@ of arrays:
   coarse grid: it widens, never narrows, see :data:`C_GRID`); the score of a
   candidate is that minimum (or the CRPS at c = τ = 1 when the model is not
   calibrated).  It also gives the split-conformal factor of those OOF rows
-  at the chosen τ (``coverage_scale``), the c the estimator applies.
+  at the chosen τ (``coverage_scale``), the c the estimator applies, with the
+  same floor of 1: the OOF models are fitted on fewer rows than the model it
+  calibrates, so their predictive variances carry more parameter uncertainty
+  (measured on the 15-min emulator: median OOF sd 0.20-0.24 K against the
+  refitted model's 0.17-0.18 K, at the same RMSE), and a factor below 1 from
+  them does not carry over: over 30 seeds of the emulator test
+  (``tests/calibration/test_forward.py``, poly experts), the 16 with ĉ < 1
+  covered 0.915 of a later block with c = 1 and 0.879 with ĉ.
 * :func:`conformal_scale` — split conformal prediction of one variance factor:
   the score of a held-out row is the smallest c (on a fine log grid, taken
   where the row enters the central ``level`` interval for good) at which the
@@ -115,8 +122,9 @@ class CVResult:
         Per-row OOF CRPS at the chosen (c, τ) (for paired comparisons).
     coverage_scale : float
         The split-conformal variance factor at ``level`` of the OOF rows at
-        the chosen τ (:func:`conformal_scale`; NaN when not asked for or too
-        few rows): the factor ``calibration="blocked_cv"`` applies.
+        the chosen τ (:func:`conformal_scale`), at least ``C_GRID[0]`` = 1
+        (module docstring; NaN when not asked for or too few rows): the factor
+        ``calibration="blocked_cv"`` applies.
     """
 
     score: float
@@ -209,7 +217,8 @@ def fit_blocked_cv(
     rows = crps_mixture(y, W, M, V * c)
     cover = math.nan
     if level is not None and y.size >= min_calibration_size(level):
-        cover = conformal_scale(W, M, V, y, level)
+        # Never below 1, as c (module docstring: OOF models know less).
+        cover = max(conformal_scale(W, M, V, y, level), float(C_GRID[0]))
     return CVResult(s, c, tau, base, rows, cover)
 
 

@@ -455,6 +455,7 @@ def test_blocked_cv_factor_is_the_conformal_one_of_the_chosen_out_of_fold_rows()
         Y.append(y[te])
     M1, V1 = np.concatenate(M)[:, None], np.concatenate(V)[:, None]
     c = conformal_scale(np.ones_like(M1), M1, V1, np.concatenate(Y), 0.9)
-    assert est.variance_scale_ == pytest.approx(c, rel=1e-12)
+    # Floored at 1, as the CRPS factor (structure's module docstring).
+    assert est.variance_scale_ == pytest.approx(max(c, 1.0), rel=1e-12)
     assert est.calibration_["level"] == 0.9
     assert "split-conformal" in est.calibration_["note"]
