@@ -6,7 +6,7 @@ Targets (issue 15), on 2 cores:
   the gate chosen by blocked CV, blocked-CV calibration) on 10,000 rows x 7
   inputs in at most 30 s, and on 100,000 rows in at most 5 min (``--large``);
 - ``predict_dist`` at least 200,000 rows/s on the fitted model (CPU time, best
-  of 3);
+  of ``N_REPEATS``);
 - the defaults (``BayesianCCR()``, expert family chosen too) reported beside.
 
 The data is a synthetic regime-switching function (a heat-pump on/off step in
@@ -23,27 +23,33 @@ unset, the target machine; on a machine shared with other jobs run it with
 several times, measured).
 
 The last table times ``predict_dist`` for every fitted model beside the path it
-replaced (``_before``: the forest gate by numpy traversal, each expert called
-once on all rows), in the same run.  Measured on the 2 shared cores (load
-average 4-6 from other jobs, ``OMP_NUM_THREADS=MKL_NUM_THREADS=
-OPENBLAS_NUM_THREADS=1``, two runs), rows per CPU second on 10,000 rows::
+replaced (``_before``: the forest's compiled trees on the rows in their given
+order, the sparse GP by two full (n, M) x (M, M) products), in the same run.
+Measured on the 2 shared cores (load average 4-5 from other jobs,
+``OMP_NUM_THREADS=MKL_NUM_THREADS=OPENBLAS_NUM_THREADS=1``), rows per CPU
+second on 10,000 rows, best of 9 (``--large`` run, then three runs of the
+saved default, softmax and xgboost models)::
 
-    model                         gate     now          before      ratio
-    defaults (BayesianCCR())      forest   146k-147k    37k-41k     3.6-4.0
-    GP experts                    softmax  172k-197k    108k-147k   1.3-1.6
-    GP experts                    xgboost  163k-165k    116k-118k   1.4
-    poly (degree 3) experts       forest   161k-163k    41k-45k     3.6-4.0
-    GP experts, 100k-row fit      forest   138k         29k         4.8
+    model                         gate     now          before       ratio
+    defaults (BayesianCCR())      forest   193k-224k    136k-149k    1.41-1.51
+    GP experts                    softmax  248k-288k    149k-187k    1.39-1.66
+    GP experts                    xgboost  222k-232k    158k-165k    1.36-1.41
+    poly (degree 3) experts       forest   174k         159k         1.09
+    GP experts, 100k-row fit      forest   250k         163k         1.53
 
-The 200,000 rows/s target is missed with every gate.  Where the default
-model's CPU time goes per 10,000 rows: the forest gate 17 ms (scikit-learn's
-compiled traversal of its 100 trees; 146 ms by the numpy traversal), its two
-128-point sparse-GP experts about 22 ms each (two (rows, 128) x (128, 128)
-products per expert at the BLAS's peak make 13 ms of it), mixture and
-validation about 3 ms.  Writing the sparse GP's variance as one product
-(k C kᵀ with C = L⁻ᵀ(S − I)L⁻¹) would save about 8 ms per expert but moved the
-variances by 2e-6 relative (measured), far beyond the rounding the predictive
-keeps.
+The same model gave 168k-250k in one run under that load (CPU time inflates
+when other jobs share the caches): the ratio is the stable figure, and the
+200,000 rows/s target holds for the default model at load 5 in 3 of 4 runs.
+Where the default model's CPU time goes per 10,000 rows (load 0.6): the forest
+gate 13 ms (scikit-learn's compiled traversal of its 100 trees, the rows
+ordered by the feature the trees split on most so the branches predict: 18 ms
+in random order), its two 128-point sparse-GP experts 14-15 ms each (the
+kernel from one distance product, then two triangular products, ``dtrmm``:
+23 ms with two full products), tempering, mixture and validation about 3 ms.
+Writing the sparse GP's variance as one product (k C kᵀ with
+C = L⁻ᵀ(S − I)L⁻¹) would now save nothing (one full product has the flops of
+the two triangular ones) and moves the variances by 1.4e-6 to 2.6e-6 relative
+on this model (8e-10 on sparse GPs fitted to GSHP.csv), so it is not used.
 """
 
 from __future__ import annotations
@@ -62,7 +68,7 @@ PREDICT_TARGET_ROWS_S = 200_000.0
 N_ROWS = 10_000
 N_LARGE = 100_000
 N_INPUTS = 7
-N_REPEATS = 5
+N_REPEATS = 9
 #: (name, fitted model, predict_dist rows/s, rows/s of the pre-change path).
 RATES: list[tuple[str, object, float, float]] = []
 
@@ -94,35 +100,57 @@ def _rate(predict, Xt) -> float:  # type: ignore[no-untyped-def]
     return Xt.shape[0] / best
 
 
-def _before(model, Xt):  # type: ignore[no-untyped-def]
-    """``predict_dist`` as it was computed before the fast paths, for the ratio.
+def _sparse_two_products(e, X):  # type: ignore[no-untyped-def]
+    """A sparse GP's moments by the two full (n, M) x (M, M) products of before."""
+    import numpy as np
 
-    The forest gate by the numpy traversal (``forest_predict_reference``), each
-    expert called once on all rows, the gate probabilities computed again for
-    the tempered weights: the same mixture to 1e-12 (tested in
-    ``tests/ccr/test_predict_speed_path.py``).
+    from bayes_ccr.ccr.experts.kernels import kernel_numpy
+
+    c = e._np
+    K = kernel_numpy(
+        e.kernel, X, c["inducing"], c["lengthscale"], c["outputscale"], c["center"]
+    )
+    T = K @ c["L_inv_T"]
+    quad = np.einsum("ij,ij->i", T @ c["S"], T) - np.einsum("ij,ij->i", T, T)
+    var_z = c["outputscale"] + c["jitter"] + quad + c["noise"]
+    return e.y_mean_ + e.y_scale_ * (c["const"] + T @ c["m"]), e.y_scale_**2 * var_z
+
+
+def _before(model, Xt):  # type: ignore[no-untyped-def]
+    """``predict_dist`` as it was computed before the last speed step, for the ratio.
+
+    The forest's compiled trees on the rows in their given order, the sparse GP
+    by two full products (:func:`_sparse_two_products`), the experts in
+    ``BLOCK_ROWS`` blocks: the same mixture to 1e-10 (the sparse GP's forms
+    are tested against each other in ``tests/ccr/test_predict_speed_path.py``).
     """
     import numpy as np
 
-    from bayes_ccr.ccr.gates.trees import forest_predict_reference
+    from bayes_ccr.ccr.experts.sparse_gp import SparseGPExpert
+    from bayes_ccr.ccr.predicting import BLOCK_ROWS
     from bayes_ccr.ccr.predictive import MixturePredictive
-    from bayes_ccr.ccr.structure import tempered
 
     Xs = model._scaled(Xt)
-    gate, tau = model.gate_, model.gate_temperature_
-    if gate.name == "forest" and gate._model is not None:
-        G = gate._expand(forest_predict_reference(gate._model, Xs))
+    gate = model.gate_
+    if gate.name == "forest" and gate._compiled() is not None:
+        x32 = np.ascontiguousarray(Xs, dtype=np.float32)
+        trees = gate._compiled().trees
+        acc = np.array(trees[0].predict(x32).reshape(len(Xs), -1))
+        for tree in trees[1:]:
+            acc += tree.predict(x32).reshape(len(Xs), -1)
+        G = gate._expand(acc / len(trees))
     else:
         G = gate.predict_proba(Xs)
-    if model.gating == "hard" or tau == 1.0:
-        W = model._weights(G)
-    elif gate.name == "softmax":
-        W = gate.predict_proba(Xs, temperature=tau)
-    else:
-        W = tempered(G, tau)
-    mv = [e.predict_moments(Xs) for e in model.experts_]
-    M = np.column_stack([m for m, _ in mv])
-    V = np.column_stack([v for _, v in mv])
+    W = model._mixture_weights(Xs, calibrated=True, proba=G)
+    experts = [getattr(e, "delegate_", None) or e for e in model.experts_]
+    M, V = np.empty((len(Xs), len(experts))), np.empty((len(Xs), len(experts)))
+    for start in range(0, len(Xs), BLOCK_ROWS):
+        rows = slice(start, start + BLOCK_ROWS)
+        for col, e in enumerate(experts):
+            if isinstance(e, SparseGPExpert):
+                M[rows, col], V[rows, col] = _sparse_two_products(e, Xs[rows])
+            else:
+                M[rows, col], V[rows, col] = e.predict_moments(Xs[rows])
     return MixturePredictive(W, M, V * model.variance_scales_)
 
 
