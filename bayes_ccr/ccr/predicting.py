@@ -13,9 +13,15 @@ gradient almost everywhere (the gate's derivative is zero between tree
 splits), which is what a gradient sampler needs inside a regime.
 
 Speed (issue 15, ``benchmarks/bench_ccr.py``): the experts' numpy moments are
-evaluated in blocks of :data:`BLOCK_ROWS` rows, the gate once on all rows (the
-forest through scikit-learn's compiled trees,
-:func:`~bayes_ccr.ccr.gates.trees.forest_trees`).
+evaluated in blocks of :data:`BLOCK_ROWS` rows (the sparse GP by two
+triangular products, :mod:`~bayes_ccr.ccr.experts.sparse_gp`), the gate once
+on all rows (the forest through scikit-learn's compiled trees, the rows
+ordered by its most used split feature,
+:func:`~bayes_ccr.ccr.gates.trees.forest_predict`).  Rows whose gate weight is
+exactly 0 still get every expert's moments: ``predict_dist`` keeps all
+components (consumers read them, and the lean form is compared with them), and
+the default model's tempered forest weights are never exactly 0 (smallest
+0.004 on the benchmark), so skipping them would save nothing there.
 The lean form (:mod:`bayes_ccr.ccr.lean`) gives the same numbers and is the
 faster one for the small batches of a rollout, but on 10,000 rows its stacked
 expert blocks took about twice the CPU time of the experts' own blocked calls
