@@ -25,27 +25,31 @@ several times, measured).
 The last table times ``predict_dist`` for every fitted model beside the path it
 replaced (``_before``: the forest's compiled trees on the rows in their given
 order, the sparse GP by two full (n, M) x (M, M) products), in the same run.
-Measured on the 2 shared cores (load average 4-5 from other jobs,
-``OMP_NUM_THREADS=MKL_NUM_THREADS=OPENBLAS_NUM_THREADS=1``), rows per CPU
-second on 10,000 rows, best of 9 (``--large`` run, then three runs of the
-saved default, softmax and xgboost models)::
+Measured on the 2 shared cores (``OMP_NUM_THREADS=MKL_NUM_THREADS=
+OPENBLAS_NUM_THREADS=1``), rows per CPU second on 10,000 rows; ``--large`` at
+load average 5, best of 9::
 
-    model                         gate     now          before       ratio
-    defaults (BayesianCCR())      forest   193k-224k    136k-149k    1.41-1.51
-    GP experts                    softmax  248k-288k    149k-187k    1.39-1.66
-    GP experts                    xgboost  222k-232k    158k-165k    1.36-1.41
-    poly (degree 3) experts       forest   174k         159k         1.09
-    GP experts, 100k-row fit      forest   250k         163k         1.53
+    model                         gate     now     before   ratio
+    defaults (BayesianCCR())      forest   197k    131k     1.50
+    GP experts (same structure)   forest   208k    135k     1.54
+    GP experts                    softmax  294k    185k     1.59
+    GP experts                    xgboost  214k    154k     1.39
+    poly (degree 3) experts       forest   163k    163k     1.00
+    GP experts, 100k-row fit      forest   243k    157k     1.54
 
-The same model gave 168k-250k in one run under that load (CPU time inflates
-when other jobs share the caches): the ratio is the stable figure, and the
-200,000 rows/s target holds for the default model at load 5 in 3 of 4 runs.
-Where the default model's CPU time goes per 10,000 rows (load 0.6): the forest
-gate 13 ms (scikit-learn's compiled traversal of its 100 trees, the rows
-ordered by the feature the trees split on most so the branches predict: 18 ms
-in random order), its two 128-point sparse-GP experts 14-15 ms each (the
-kernel from one distance product, then two triangular products, ``dtrmm``:
-23 ms with two full products), tempering, mixture and validation about 3 ms.
+The default model's structure (two sparse GPs, forest gate) was fitted three
+times in that run and measured 197k, 208k and 221k: under load the CPU time
+inflates (other jobs share the caches) and the ratio, 1.50-1.54, is the stable
+figure.  The saved default model, timed alone (best of 5): 210k-224k at load
+5 (3 runs), 227k at load 2.5; softmax gate 259k-308k, xgboost gate 222k-228k.
+
+Where the default model's CPU time goes per 10,000 rows (load 2.5, 43 ms in
+all): the forest gate 13 ms (scikit-learn's compiled traversal of its 100
+trees, the rows ordered by the feature the trees split on most so that the
+branches predict: 18 ms in random order), its two 128-point sparse-GP experts
+14 ms each (the kernel from one distance product, then two triangular
+products, ``dtrmm``: 23 ms with two full products), tempering, validation and
+the mixture (``MixturePredictive``, 0.5 ms) about 2 ms.
 Writing the sparse GP's variance as one product (k C kᵀ with
 C = L⁻ᵀ(S − I)L⁻¹) would now save nothing (one full product has the flops of
 the two triangular ones) and moves the variances by 1.4e-6 to 2.6e-6 relative
@@ -221,8 +225,8 @@ def main(argv: list[str] | None = None) -> None:
     ok = fit_s <= FIT_TARGET_S and rate >= PREDICT_TARGET_ROWS_S
     print(f"  {'ok' if ok else 'MISSED'} (fit {fit_s:.1f} s, {rate:.0f} rows/s)")
     _row("defaults (BayesianCCR())", BayesianCCR(random_state=0), X, y, Xt, yt)
-    # A tree gate's predict_proba walks every tree in numpy; the softmax gate
-    # (the closed loop's) costs almost nothing beside the experts.
+    # A tree gate's traversal is a third of the default's predict_dist; the
+    # softmax gate (the closed loop's) costs almost nothing beside the experts.
     for gate in ("softmax", "forest", "xgboost"):
         _row(
             f"gp experts, {gate} gate",
