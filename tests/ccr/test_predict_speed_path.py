@@ -28,6 +28,7 @@ from bayes_ccr.ccr.experts.kernels import (
 )
 from bayes_ccr.ccr.gates import gate_from_state, make_gate
 from bayes_ccr.ccr.gates.trees import (
+    SORTED_TRAVERSAL_ROWS,
     forest_arrays,
     forest_predict,
     forest_predict_reference,
@@ -196,11 +197,15 @@ def test_forest_rows_in_any_order_give_the_same_probabilities():
     perm = np.random.default_rng(seeded(10)).permutation(Xt.shape[0])
     P = forest_predict(nodes, Xt, trees)
     np.testing.assert_array_equal(forest_predict(nodes, Xt[perm], trees), P[perm])
-    # One row at a time: no other row enters a row's result.
+    # One row at a time, and a batch below the sorting threshold (traversed in
+    # the given order): no other row enters a row's result.
     np.testing.assert_array_equal(
         np.vstack([forest_predict(nodes, Xt[i : i + 1], trees) for i in range(5)]),
         P[:5],
     )
+    small = SORTED_TRAVERSAL_ROWS - 1
+    assert Xt.shape[0] >= SORTED_TRAVERSAL_ROWS  # the full batch is sorted
+    np.testing.assert_array_equal(forest_predict(nodes, Xt[:small], trees), P[:small])
 
 
 def test_forest_sort_feature_is_the_most_used_split():

@@ -25,6 +25,7 @@ from bayes_ccr.ccr.gates.base import Gate, check_X
 
 __all__ = [
     "FOREST_KEYS",
+    "SORTED_TRAVERSAL_ROWS",
     "CompiledForest",
     "ForestGate",
     "XGBoostGate",
@@ -39,6 +40,9 @@ __all__ = [
 
 #: The node arrays of a forest gate (its saved state and its lean form).
 FOREST_KEYS = ("offset", "left", "right", "feature", "threshold", "value")
+#: From this many rows on :func:`forest_predict` sorts them before the traversal
+#: (on the benchmark's gate the sort paid from 128 rows on and cost 2-4 % below).
+SORTED_TRAVERSAL_ROWS = 128
 
 
 def _duplicate(
@@ -461,24 +465,30 @@ def forest_predict(
     ``trees``: :func:`forest_trees` of ``nodes`` (built here when not given;
     callers that predict often keep them); None from it: the reference.
 
-    The rows are traversed in the order of their ``sort_feature`` and put back
-    in place: each row's result is the same bit for bit, but the branches of
-    the splits on that feature become predictable for the CPU (on the
-    benchmark's 100-tree gate and 10,000 rows in random order, 18 -> 13 ms of
-    CPU; rows that are already ordered, such as a time series, gain less).
+    From :data:`SORTED_TRAVERSAL_ROWS` rows on, the rows are traversed in the
+    order of their ``sort_feature`` and put back in place: each row's result is
+    the same bit for bit, but the branches of the splits on that feature become
+    predictable for the CPU (on the benchmark's 100-tree gate and 10,000 rows
+    in random order, 18 -> 13 ms of CPU; rows already close to that order, such
+    as a time series, should gain less: not measured).
     """
     if trees is None:
         trees = forest_trees(nodes, X.shape[1])
     if trees is None:  # pragma: no cover - see forest_trees
         return forest_predict_reference(nodes, X)
-    # Any order gives the same rows; the default (vectorised) sort is the fast one.
-    order = np.argsort(X[:, trees.sort_feature])
-    x32 = np.ascontiguousarray(np.take(X, order, axis=0), dtype=np.float32)
-    n = x32.shape[0]
+    n = X.shape[0]
+    order = None
+    if n >= SORTED_TRAVERSAL_ROWS:
+        # Any order gives the same rows; the default (vectorised) sort is fast.
+        order = np.argsort(X[:, trees.sort_feature])
+        X = np.take(X, order, axis=0)
+    x32 = np.ascontiguousarray(X, dtype=np.float32)
     acc = np.array(trees[0].predict(x32).reshape(n, -1))
     for tree in trees.trees[1:]:
         acc += tree.predict(x32).reshape(n, -1)
     acc /= len(trees)
+    if order is None:
+        return acc
     out = np.empty_like(acc)
     out[order] = acc
     return out
