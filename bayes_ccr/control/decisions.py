@@ -465,7 +465,9 @@ class LeadErrorCalibration:
             z.append(
                 (y - mu[t - 1] - b[t - 1]) / math.sqrt(var[t - 1] + x[t - 1] + 1e-12)
             )
-        return np.sort(np.asarray(z, dtype=float))
+        za = np.asarray(z, dtype=float)
+        # A diverged prediction (non-finite moments) has no score.
+        return np.sort(za[np.isfinite(za)])
 
     def conformal_ready(self, n: int) -> bool:
         """Enough errors for the conformal margins at ε (class doc)?"""

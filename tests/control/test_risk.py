@@ -737,6 +737,13 @@ def test_conformal_margin_sees_no_future_error():
     np.testing.assert_array_equal(cal.scores(k), z_before)
     # ... while the same errors, once in the past, do change it (the test can fail)
     assert cal.margins(k + 3) != before
+    # a diverged prediction gives no score (and no non-finite margin)
+    for t in range(1, L + 1):
+        cal.observe(10 * L + t, 20.0)
+    n0 = cal.scores(11 * L).size
+    cal.record_moments(10 * L, np.full(L, np.nan), np.full(L, 0.04))
+    assert cal.scores(11 * L).size == n0
+    assert np.isfinite(cal.margins(11 * L)[:2]).all()
 
 
 def test_conformal_waits_for_enough_errors_and_falls_back():
