@@ -33,8 +33,9 @@ Measured with the step kernel and the vectorised stop-rule R-hat
 time): one gradient call at 16 / 32 / 64 chains 3.9 / 5.3 / 8.7 ms, against
 4.7 / 6.0 / 9.3 ms on the block path in the same run; to max R-hat < 1.01 and
 min ESS >= 400 at 16 chains, probit 7.6 / 7.8 / 9.5 / 10.8 / 10.3 s (median
-9.5 s; 200-280 draws, 1,832-2,418 calls), logit median 12.6 s; in a separate
-run of the same five probit seeds at load about 2: 7.6-9.4 s, median 8.8 s.
+9.5 s; 200-280 draws, 1,832-2,418 calls), logit median 12.6 s; rerun at load
+0.6-2.4: probit 7.4 / 7.8 / 8.6 / 9.8 / 9.9 s (wall 7.5-10.1 s), median 8.6 s,
+logit median 12.1 s.
 Before these two changes the same five seeds took a median 13.4 s (quiet).
 
 Earlier measurements (2 cores shared with other jobs, load about 5-7, so
