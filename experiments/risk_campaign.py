@@ -381,35 +381,27 @@ def step_record(keep: dict[str, Any], replan_every: int) -> dict[str, list[float
     return out
 
 
-def run_task(task: CampaignTask) -> dict[str, Any]:
-    """Fit the mismatched model, run every controller, return plain results."""
+def fit_model(task: CampaignTask) -> Any:
+    """The mismatched model of a house-window: fitted on its model house's data."""
     import warnings
 
-    from bayes_ccr.control.closed_loop import (
-        fit_default_model,
-        run_closed_loop_experiment,
-        start_time,
-    )
-    from bayes_ccr.control.decisions import violation_frequency
+    from bayes_ccr.control.closed_loop import fit_default_model, start_time
     from bayes_ccr.data.weather import load_weather
 
     s = task.settings
     wx = load_weather(task.site)
-    t0 = start_time(task.start, wx)
-    configs = _configs(task)
     mh = task.model_house
     model_cfg = replace(
-        configs["ccr-mean"],
+        _configs(task)["ccr-mean"],
         building=dict(mh.building) or None,
         heat_pump=mh.heat_pump,
         heat_pump_size=mh.heat_pump_size,
     )
-    tic = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         model, _ = fit_default_model(
             wx,
-            t0,
+            start_time(task.start, wx),
             s.train_days,
             heat_pump=model_cfg.make_heat_pump(),
             building=model_cfg.make_building(),
@@ -417,6 +409,79 @@ def run_task(task: CampaignTask) -> dict[str, Any]:
             n_clusters=s.n_clusters,
             seed=task.seed,
         )
+    return model
+
+
+def replay_calibration(task: CampaignTask, epsilon: float) -> dict[str, Any]:
+    """Rerun one house-window's ``ccr-risk-<epsilon>`` keeping its calibrator's state.
+
+    Per measured (plan, lead): ``k0``, ``lead``, the measurement ``y`` and the
+    ``room``, the plan's scenario ``mean`` / ``var`` and the Gaussian
+    correction in force (``bias``, ``extra``, ``corrected``), its promised
+    P(too cold) ``p_cold`` and ``mode`` (the correction code), and the
+    standardised errors ``z`` (as the margins use them) and ``z_room`` (the
+    room's, without the sensor's noise). ``discomfort_kh`` of the run.
+    """
+    import warnings
+
+    from bayes_ccr.control.closed_loop import run_closed_loop_experiment
+
+    model = fit_model(task)
+    keep: dict[str, Any] = {}
+    with warnings.catch_warnings(), shared_forecasts():
+        warnings.simplefilter("ignore")
+        res = run_closed_loop_experiment(
+            _configs(task)[risk_label(epsilon)], model=model, keep=keep
+        )
+    cal = keep["controller"].calibration
+    room = keep["history"]["room_temperature"].to_numpy()
+    promised = {k: (p_lo, mode) for k, p_lo, _, mode in cal.promised}
+    names = [
+        "k0",
+        "lead",
+        "y",
+        "room",
+        "mean",
+        "var",
+        "bias",
+        "extra",
+        "corrected",
+        "p_cold",
+        "mode",
+    ]
+    cols: dict[str, list[float]] = {c: [] for c in names}
+    for k0, mu, var, b, x, on in cal._plans:
+        p_lo, mode = promised[k0]
+        for t in range(1, cal.lead_steps + 1):
+            y = cal._y.get(k0 + t)
+            if y is None or k0 + t >= room.size:
+                continue
+            i = t - 1
+            row = [k0, t, y, room[k0 + t], mu[i], var[i], b[i], x[i], on[i]]
+            row += [p_lo[i], mode[i]]
+            for c, v in zip(names, row, strict=True):
+                cols[c].append(float(v))
+    a = {c: np.asarray(v) for c, v in cols.items()}
+    sd = np.sqrt(a["var"] + a["extra"] + 1e-12)
+    a["z"] = (a["y"] - a["mean"] - a["bias"]) / sd
+    a["z_room"] = (a["room"] - a["mean"] - a["bias"]) / sd
+    return {k: v.tolist() for k, v in a.items()} | {
+        "discomfort_kh": res["discomfort_kh"],
+        "epsilon": epsilon,
+        "task": task.identity(),
+    }
+
+
+def run_task(task: CampaignTask) -> dict[str, Any]:
+    """Fit the mismatched model, run every controller, return plain results."""
+    import warnings
+
+    from bayes_ccr.control.closed_loop import run_closed_loop_experiment
+    from bayes_ccr.control.decisions import violation_frequency
+
+    configs = _configs(task)
+    tic = time.perf_counter()
+    model = fit_model(task)
     runs: dict[str, Any] = {}
     timing = {"fit_s": time.perf_counter() - tic}
     with shared_forecasts() as forecasts:
@@ -450,6 +515,36 @@ def run_task(task: CampaignTask) -> dict[str, Any]:
     return {"task": task.identity(), "runs": runs, "timing_s": timing}
 
 
+def _replay(
+    args: Any, tasks: list[CampaignTask], settings: Any, out: Path, jsonable: Any
+) -> int:
+    """``--replay INDEX``: one risk controller's calibrator state, and a summary."""
+    found = [t for t in tasks if t.index == args.replay]
+    if not found:
+        raise SystemExit(f"--replay: no house-window {args.replay} in this campaign")
+    if args.replay_epsilon not in settings.epsilons:
+        raise SystemExit(
+            f"--replay-epsilon must be one of {settings.epsilons}, "
+            f"got {args.replay_epsilon}"
+        )
+    rep = replay_calibration(found[0], args.replay_epsilon)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"replay_{args.replay:04d}_{args.replay_epsilon:g}.json"
+    path.write_text(json.dumps(jsonable(rep)))
+    z, e = np.asarray(rep["z"]), args.replay_epsilon
+    on = np.asarray(rep["corrected"]) > 0
+    p = np.asarray(rep["p_cold"])
+    bind = on & (p >= e / 2) & (p <= 2 * e)
+    for name, m in (("all", on), ("binding", bind)):
+        if m.sum() >= 2:
+            print(
+                f"{name}: {int(m.sum())} errors, standardised median "
+                f"{np.median(z[m]):.2f}, {e:g} quantile {np.quantile(z[m], e):.2f}"
+            )
+    print(f"wrote {path}")
+    return 0
+
+
 # --------------------------------------------------------------------- main
 def main(argv: list[str] | None = None) -> int:
     from bayes_ccr.control.risk import RiskSpec
@@ -480,6 +575,17 @@ def main(argv: list[str] | None = None) -> int:
         choices=("laplace", "lm_ies"),
         default=None,
         help="planner of the risk-aware controller (default laplace)",
+    )
+    ap.add_argument(
+        "--replay",
+        type=int,
+        default=None,
+        metavar="INDEX",
+        help="rerun house-window INDEX's risk controller keeping its calibrator's "
+        "state, write OUT/replay_<INDEX>_<EPS>.json, run nothing else",
+    )
+    ap.add_argument(
+        "--replay-epsilon", type=float, default=PRIMARY_EPSILON, metavar="EPS"
     )
     ap.add_argument("--out", type=Path, default=Path("reports/risk_campaign"))
     args = ap.parse_args(argv)
@@ -529,6 +635,8 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(str(exc))
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     out = args.out
+    if args.replay is not None:
+        return _replay(args, tasks, settings, out, jsonable)
     (out / "tasks").mkdir(parents=True, exist_ok=True)
     results: list[dict[str, Any]] = []
     todo: list[CampaignTask] = []

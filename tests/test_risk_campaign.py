@@ -215,3 +215,38 @@ def test_promise_summary_scores_the_conformal_steps_apart():
     assert "conformal" not in rs.promise_summary([old], eps)
     rows = [t["target"] for t in rs.targets({"ccr-risk-0.05": {"promise": out}})]
     assert any("(conformal)" in r for r in rows)
+
+
+def test_replay_keeps_the_calibrators_state(tmp_path):
+    """--replay reruns one risk controller and writes its per-lead errors.
+
+    The quick model's risk plans all fail (Laplace finds no finite start: the
+    fallback acts), so this checks the command's plumbing; the rows' content
+    was checked against the loop's own numbers on the campaign's windows.
+    """
+    from bayes_ccr.data.errors import DataError
+    from bayes_ccr.plant.prices import boptest_prices_path
+
+    try:
+        boptest_prices_path()
+        prices = []
+    except DataError:
+        csv = tmp_path / "flat.csv"
+        hours = range(365 * 24)
+        csv.write_text("time,price\n" + "\n".join(f"{3600 * h},0.25" for h in hours))
+        prices = ["--prices", str(csv)]
+    args = ["--quick", "--out", str(tmp_path), *prices, "--replay", "0"]
+    assert rc.main([*args, "--replay-epsilon", "0.05"]) == 0
+    rep = json.loads((tmp_path / "replay_0000_0.05.json").read_text())
+    n = len(rep["z"])
+    assert rep["epsilon"] == 0.05
+    assert math.isfinite(rep["discomfort_kh"])
+    assert all(len(rep[c]) == n for c in ("k0", "lead", "room", "z_room", "mode"))
+    # z is the measured error standardised as the margins use it
+    sd = np.sqrt(np.asarray(rep["var"]) + np.asarray(rep["extra"]) + 1e-12)
+    e = np.asarray(rep["y"]) - np.asarray(rep["mean"]) - np.asarray(rep["bias"])
+    np.testing.assert_allclose(rep["z"], e / sd)
+    assert set(np.asarray(rep["lead"]).astype(int)) <= set(range(1, 9))
+    with pytest.raises(SystemExit):
+        rc.main([*args, "--replay-epsilon", "0.3"])
+    assert not (tmp_path / "tasks").exists() or not list((tmp_path / "tasks").iterdir())
