@@ -142,7 +142,9 @@ QUICK = CampaignSettings(
     nm_evals=100,
     risk_draws=12,  # Laplace needs >= 10 proposals (8 failed every plan)
     train_days=7.0,
-    expert="poly",
+    # A cubic polynomial on a week of data diverged in most risk rollouts, so
+    # every risk plan fell back and the quick run never exercised them.
+    expert="gp",
     forecast="persistence",
 )
 

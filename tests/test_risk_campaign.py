@@ -104,10 +104,13 @@ def test_quick_campaign_writes_its_outputs(tmp_path):
     for lab in labels:
         row = summary["controllers"][lab]
         assert row["n_house_windows"] == 1
-        # the quick model (poly experts, a week of data) may diverge in a plan;
-        # the fallback then acts and the run goes on
-        assert isinstance(row["n_plan_failures"], int)
+        # the quick model (one GP on a week of data) plans every step: the risk
+        # controllers are exercised, not their fallback
+        assert row["n_plan_failures"] == 0, lab
         assert row["discomfort_kh"]["median"] is not None
+    task = json.loads((out / "tasks" / "0000.json").read_text())
+    for e in rs.EPSILONS:  # the lead-error correction came into force
+        assert max(task["runs"][rs.risk_label(e)]["steps"]["corrected"]) >= 1
     for e in rs.EPSILONS:
         assert summary["controllers"][rs.risk_label(e)]["violation"]["epsilon"] == e
     for name in ("kpi_distributions.png", "calibration.png", "summary.md"):
@@ -220,9 +223,9 @@ def test_promise_summary_scores_the_conformal_steps_apart():
 def test_replay_keeps_the_calibrators_state(tmp_path):
     """--replay reruns one risk controller and writes its per-lead errors.
 
-    The quick model's risk plans all fail (Laplace finds no finite start: the
-    fallback acts), so this checks the command's plumbing; the rows' content
-    was checked against the loop's own numbers on the campaign's windows.
+    On the quick window (6 h) only the Gaussian correction comes into force;
+    the rows' content was checked against the loop's own numbers on the
+    campaign's windows.
     """
     from bayes_ccr.data.errors import DataError
     from bayes_ccr.plant.prices import boptest_prices_path
@@ -239,6 +242,7 @@ def test_replay_keeps_the_calibrators_state(tmp_path):
     assert rc.main([*args, "--replay-epsilon", "0.05"]) == 0
     rep = json.loads((tmp_path / "replay_0000_0.05.json").read_text())
     n = len(rep["z"])
+    assert n > 0  # the risk plans ran, so errors were measured
     assert rep["epsilon"] == 0.05
     assert math.isfinite(rep["discomfort_kh"])
     assert all(len(rep[c]) == n for c in ("k0", "lead", "room", "z_room", "mode"))
