@@ -32,6 +32,20 @@ def test_bad_risk_options_one_line(command, extra, needle, tmp_path, monkeypatch
     assert needle in res.output
 
 
+@pytest.mark.parametrize(
+    ("extra", "needle"),
+    [
+        (["--risk-calibration", "normal"], "--risk-calibration must be one of"),
+        (["--risk-calibration", "gaussian"], "give --epsilon too"),
+    ],
+)
+def test_bad_risk_calibration_one_line(extra, needle, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    res = runner.invoke(app, ["closed-loop", *extra, "--out", "x"])
+    assert is_one_line_error(res), res.output
+    assert needle in res.output
+
+
 def test_bad_price_csv_names_the_row(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     (tmp_path / "p.csv").write_text("time,price\n0,0.1\n900,0.2\n2700,0.3\n")

@@ -50,7 +50,9 @@ from bayes_ccr.commands.risk_options import (
     EnergyWeight,
     Epsilon,
     Prices,
+    RiskCalibration,
     Scenarios,
+    check_risk_calibration,
     check_risk_options,
 )
 
@@ -87,6 +89,7 @@ def closed_loop(
     ] = 28.0,
     prices: Prices = None,
     epsilon: Epsilon = None,
+    risk_calibration: RiskCalibration = None,
     cvar_alpha: CvarAlpha = None,
     scenarios: Scenarios = 16,
     decision: Decision = "median",
@@ -161,6 +164,7 @@ def closed_loop(
         energy_weight=energy_weight,
         prices=prices,
     )
+    calibration = check_risk_calibration(risk_calibration, epsilon)
     try:
         cfg = ClosedLoopConfig(
             weather=weather,
@@ -181,6 +185,7 @@ def closed_loop(
             epsilon=epsilon,
             cvar_alpha=cvar_alpha,
             n_scenarios=scenarios,
+            risk_calibration=calibration,
         )
     except ValueError as exc:
         fail(str(exc))

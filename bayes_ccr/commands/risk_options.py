@@ -1,6 +1,8 @@
 """The risk options `bayes-ccr control` and `bayes-ccr closed-loop` share.
 
 ``--epsilon`` (a chance constraint), ``--cvar-alpha`` (CVaR of discomfort),
+``--risk-calibration`` (closed loop only: the chance constraint's online
+correction),
 ``--scenarios`` (S), ``--decision`` (median | mean | map | risk),
 ``--energy-weight`` and ``--prices`` (a BOPTEST profile or a CSV), checked
 before any work: an epsilon outside (0, 1), both risk terms at once, the risk
@@ -24,8 +26,10 @@ __all__ = [
     "EnergyWeight",
     "Epsilon",
     "Prices",
+    "RiskCalibration",
     "RiskOptions",
     "Scenarios",
+    "check_risk_calibration",
     "check_risk_options",
 ]
 
@@ -43,6 +47,15 @@ Epsilon = Annotated[
     typer.Option(
         help="Chance constraint: P(outside the comfort band) <= EPSILON at "
         "each step, in (0, 1), in place of setpoint tracking."
+    ),
+]
+RiskCalibration = Annotated[
+    str | None,
+    typer.Option(
+        "--risk-calibration",
+        help="How a closed loop corrects its chance constraint from its own "
+        "past errors: conformal (default; distribution-free margins once "
+        "enough errors exist) | gaussian | off. Needs --epsilon.",
     ),
 ]
 CvarAlpha = Annotated[
@@ -72,6 +85,18 @@ EnergyWeight = Annotated[
 RISK_ENERGY_WEIGHT = 30.0
 
 RiskOptions = dict[str, Any]
+
+
+def check_risk_calibration(value: str | None, epsilon: float | None) -> str:
+    """``--risk-calibration`` checked: a known value, and only with ``--epsilon``."""
+    from bayes_ccr.control.loop_config import RISK_CALIBRATIONS
+
+    if value is None:
+        return "conformal"
+    check_choice("--risk-calibration", value, RISK_CALIBRATIONS)
+    if epsilon is None:
+        fail("--risk-calibration corrects a chance constraint: give --epsilon too")
+    return value
 
 
 def check_risk_options(

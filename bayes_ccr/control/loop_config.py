@@ -18,12 +18,18 @@ import pandas as pd
 from bayes_ccr.control.lags import LagSpec
 from bayes_ccr.control.objective import ControlWeights
 from bayes_ccr.control.records import CONTROL_STEP
-from bayes_ccr.control.risk import RiskSpec, check_decision, check_method
+from bayes_ccr.control.risk import (
+    CALIBRATIONS,
+    RiskSpec,
+    check_decision,
+    check_method,
+)
 
 __all__ = [
     "CONTROLLERS",
     "DISCOMFORT_PRICE",
     "PLANNING_GATE",
+    "RISK_CALIBRATIONS",
     "ClosedLoopConfig",
     "default_spec",
     "start_time",
@@ -62,6 +68,9 @@ _METHOD = {
     "ccr-laplace": "laplace",
     "ccr-nuts": "nuts",
 }
+
+#: ``risk_calibration`` values: the corrections, or none.
+RISK_CALIBRATIONS = (*CALIBRATIONS, "off")
 
 
 def default_spec() -> LagSpec:
@@ -126,6 +135,10 @@ class ClosedLoopConfig:
     cvar_alpha : the CVaR_alpha of discomfort in place of the comfort terms
         (CCR controllers; not with ``epsilon``).
     n_scenarios : scenario rollouts per plan of a risk term.
+    risk_calibration : how a chance constraint corrects itself from the
+        loop's own past errors (:class:`~bayes_ccr.control.decisions.
+        LeadErrorCalibration`): ``conformal`` (the default: distribution-free
+        margins once enough errors exist), ``gaussian`` or ``off``.
     risk_tracking : keep the setpoint-tracking term beside the risk term.
 
     ``ccr-paper`` is the paper's deterministic recipe: the model with hard
@@ -159,6 +172,7 @@ class ClosedLoopConfig:
     epsilon: float | None = None
     cvar_alpha: float | None = None
     n_scenarios: int = 16
+    risk_calibration: str = "conformal"
     risk_tracking: bool = False
 
     def __post_init__(self) -> None:
@@ -186,6 +200,11 @@ class ClosedLoopConfig:
     def _check_risk(self) -> None:
         if self.epsilon is not None and self.cvar_alpha is not None:
             raise ValueError("give epsilon (chance constraint) or cvar_alpha, not both")
+        if self.risk_calibration not in RISK_CALIBRATIONS:
+            raise ValueError(
+                f"risk_calibration must be one of {', '.join(RISK_CALIBRATIONS)}, "
+                f"got {self.risk_calibration!r}"
+            )
         risk = self.risk_spec()
         check_decision(self.decision, risk, needs="epsilon or cvar_alpha")
         if risk is not None and self.controller not in _METHOD:
@@ -203,6 +222,7 @@ class ClosedLoopConfig:
         from bayes_ccr.plant import Scenario
 
         if self.epsilon is not None:
+            off = self.risk_calibration == "off"  # the field is then unused
             # The room is judged without the sensor's noise (Scenario's 0.1 K).
             return RiskSpec(
                 objective="chance",
@@ -210,6 +230,8 @@ class ClosedLoopConfig:
                 n_scenarios=self.n_scenarios,
                 tracking=self.risk_tracking,
                 sensor_noise_std=Scenario().noise_std,
+                calibrate=not off,
+                calibration="conformal" if off else self.risk_calibration,
             )
         if self.cvar_alpha is not None:
             return RiskSpec(

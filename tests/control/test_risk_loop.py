@@ -98,6 +98,7 @@ def test_paper_recipe_runs_with_hard_gating(poly_model):  # type: ignore[no-unty
             "cannot be honoured by laplace",
         ),
         ({"prices": "very_dynamic"}, "neither a BOPTEST profile"),
+        ({"epsilon": 0.1, "risk_calibration": "normal"}, "risk_calibration must be"),
     ],
 )
 def test_bad_risk_options(kw, match):
@@ -119,3 +120,28 @@ def test_price_series_must_cover_the_window(tmp_path):
     cfg = ClosedLoopConfig(controller="thermostat", days=0.1, prices=str(p))
     with pytest.raises(DataError, match="covers"):
         run_closed_loop_experiment(cfg)
+
+
+@pytest.mark.parametrize(
+    ("value", "calibrate", "method"),
+    [
+        ("conformal", True, "conformal"),
+        ("gaussian", True, "gaussian"),
+        ("off", False, None),
+    ],
+)
+def test_risk_calibration_reaches_the_risk_term(value, calibrate, method):
+    """risk_calibration picks the loop's online correction of the chance
+    constraint (and "off" turns it off); the default is the conformal one."""
+    from bayes_ccr.control.decisions import LeadErrorCalibration
+
+    cfg = ClosedLoopConfig(controller="ccr-ies", epsilon=0.1, risk_calibration=value)
+    risk = cfg.risk_spec()
+    assert risk.calibrate is calibrate
+    cal = LeadErrorCalibration.for_risk(risk, horizon=16)
+    assert (cal is None) == (method is None)
+    if cal is not None:
+        assert cal.method == method
+    default = ClosedLoopConfig(controller="ccr-ies", epsilon=0.1).risk_spec()
+    assert default.calibrate
+    assert default.calibration == "conformal"
