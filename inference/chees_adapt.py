@@ -148,7 +148,7 @@ def converged(draws: Array, rhat: float, ess: float) -> bool:
     # R-hat first, vectorised (:func:`rank_rhat`, arviz's to rounding, about
     # 14 ms on 16 x 220 x 24 draws against arviz's 30-50 ms): it fails most
     # checks, and then the ESS (arviz, per parameter) is not needed.
-    if draws.shape[0] < 2 or draws.shape[1] < 4:  # R-hat is not defined yet
+    if draws.shape[1] < 4:  # R-hat is not defined yet (chees has >= 2 chains)
         return False
     if not np.max(rank_rhat(draws)) < rhat:
         return False

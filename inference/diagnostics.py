@@ -115,7 +115,7 @@ def rank_rhat(draws: npt.ArrayLike) -> Array:
             "draws must have shape (n_chains >= 2, n_draws >= 4, n_params); "
             f"got {np.shape(draws)}"
         )
-    _n_chains, n_draws, n_params = x.shape
+    n_draws, n_params = x.shape[1:]
     half = n_draws // 2
     split = np.concatenate([x[:, :half], x[:, n_draws - half :]])  # (2C, half, p)
     flat = split.reshape(-1, n_params)

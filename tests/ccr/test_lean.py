@@ -290,7 +290,7 @@ def test_gp_step_equals_the_block_in_raw_units(mixed, dtype):
     from bayes_ccr.ccr.lean.step import GPStep
 
     lean = mixed.lean()
-    tol = 1e-10 if dtype == "float64" else 2e-4
+    tol = 1e-12 if dtype == "float64" else 5e-5  # measured: <= 1.1e-14, <= 6e-6
     gps = [e for e in mixed.experts_ if expert_spec(e)[0] == "gp"]
     assert {expert_spec(e)[1] for e in gps} == {"matern52", "rbf"}
     for e in gps:

@@ -282,10 +282,8 @@ class LeanCCR:
     @functools.cached_property
     def _direct_step(self) -> GPStep | None:
         """The one-GP block's step kernel in raw inputs (a GP of one expert)."""
-        b = self._direct_block
-        if isinstance(b, GPBlock) and b.arrays["center"].shape[0] == 1:
-            return GPStep(b, self.x_min, self.x_scale)
-        return None
+        b = self._direct_block  # one component: a GP block of one GP
+        return GPStep(b, self.x_min, self.x_scale) if isinstance(b, GPBlock) else None
 
     def _general_mean_and_grad(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`mean_and_grad` through the gate and the mixture (any model)."""
