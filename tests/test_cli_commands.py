@@ -176,8 +176,8 @@ def test_loop_commands_and_the_experiment_share_one_per_step_setting():
     control.methods.LOOP_SETTINGS (the README's closed-loop rows), and the
     sampler options override it; the one-plan `control` keeps its own."""
     from bayes_ccr.commands.fleet import _method_settings
-    from bayes_ccr.commands.planning import SAMPLER_DEFAULTS, method_settings
-    from bayes_ccr.control.methods import LOOP_SETTINGS
+    from bayes_ccr.commands.planning import method_settings
+    from bayes_ccr.control.methods import LOOP_SETTINGS, SAMPLER_DEFAULTS
     from experiments.closed_loop_weeks import SETTINGS
 
     kw = {"members": 100, "draws": None, "chains": None, "max_iter": 10}

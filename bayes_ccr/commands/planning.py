@@ -26,7 +26,6 @@ if TYPE_CHECKING:
 
 __all__ = [
     "FORECASTS",
-    "SAMPLER_DEFAULTS",
     "check_gradients",
     "check_loop_options",
     "check_model_step",
@@ -91,17 +90,6 @@ def check_run_options(
     return start
 
 
-#: Chains and draws of each sampler when the user gives none. ChEES runs until
-#: max R-hat < 1.01 and every bulk ESS >= 400 (its stop rule), at most 400 draws:
-#: on the 24 h problem 16 chains converged in 12.7 s CPU (290 draws, R-hat
-#: 1.0085), where 64 x 50 fixed draws took 11.9 s and stayed at R-hat 1.035.
-SAMPLER_DEFAULTS: dict[str, dict[str, Any]] = {
-    "chees": {"n_chains": 16, "n_draws": 400, "n_warmup": 100, "stop_rhat": 1.01},
-    "nuts": {"n_chains": 2, "n_draws": 200, "n_warmup": 200},
-    "random_walk": {"n_chains": 4, "n_draws": 2000, "n_warmup": 2000},
-}
-
-
 def method_settings(
     method: str,
     *,
@@ -116,9 +104,10 @@ def method_settings(
     ``per_step``: the settings of one receding-horizon step
     (:data:`~bayes_ccr.control.methods.LOOP_SETTINGS`, what ``closed-loop`` and
     ``fleet`` use); otherwise those of one plan (``control``: the samplers get
-    :data:`SAMPLER_DEFAULTS`). ``draws`` / ``chains`` None keep those defaults.
+    :data:`~bayes_ccr.control.methods.SAMPLER_DEFAULTS`). ``draws`` /
+    ``chains`` None keep those defaults.
     """
-    from bayes_ccr.control.methods import LOOP_SETTINGS
+    from bayes_ccr.control.methods import LOOP_SETTINGS, SAMPLER_DEFAULTS
 
     base = LOOP_SETTINGS if per_step else SAMPLER_DEFAULTS
     out: dict[str, Any] = dict(base.get(method, {}))

@@ -10,6 +10,7 @@ import numpy as np
 from bayes_ccr.control.methods import (
     GRADIENT_METHODS,
     METHODS,
+    SAMPLER_DEFAULTS,
     TORCH_METHODS,
     solver,
 )
@@ -173,6 +174,11 @@ def plan(
         for ``method`` (the probit for ChEES), else the logit.
     **settings
         Passed to the method (``n_members``, ``n_draws``, ``max_iter``, ...).
+        A sampler given none of the keywords of its
+        :data:`~bayes_ccr.control.methods.SAMPLER_DEFAULTS` entry runs with
+        that entry (ChEES: 16 chains until R-hat < 1.01 and ESS >= 400, at
+        most 400 draws); given any of them, the method's own defaults fill
+        the rest.
 
     Returns
     -------
@@ -196,6 +202,9 @@ def plan(
         )
     from bayes_ccr.control.risk import check_method
 
+    defaults = SAMPLER_DEFAULTS.get(method, {})
+    if not defaults.keys() & settings.keys():
+        settings = {**defaults, **settings}
     check_method(method, settings, problem.risk)
     run = solver(method)
     rng = np.random.default_rng(seed)

@@ -69,3 +69,19 @@ def test_chees_plans_on_the_probit_unless_told(room, history, forecast):  # type
     )
     with pytest.raises(ValueError, match=r"transform must be one of.*'tanh'"):
         plan(cp, "chees", transform="tanh", **kw)
+
+
+def test_chees_without_sizes_runs_the_plan_defaults(room, history, forecast):  # type: ignore[no-untyped-def]
+    """plan(problem, "chees") given no chain or draw counts runs
+    SAMPLER_DEFAULTS' 16 chains under the stop rule (at most 400 draws), as
+    ``bayes-ccr control`` does; any size given leaves chees's own defaults."""
+    from bayes_ccr.control.methods import SAMPLER_DEFAULTS
+
+    cp = _problem(room, history, forecast)
+    d = SAMPLER_DEFAULTS["chees"]
+    post = plan(cp, "chees", seed=seeded(3), n_predictive=10).posterior
+    assert post.n_draws <= d["n_draws"]
+    assert post.draws.shape[0] == d["n_chains"]
+    given = plan(cp, "chees", seed=seeded(3), n_draws=6, n_warmup=6, n_predictive=5)
+    assert given.posterior.n_draws == 6
+    assert given.posterior.draws.shape[0] != d["n_chains"]  # chees's own default
