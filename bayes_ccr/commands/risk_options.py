@@ -90,9 +90,10 @@ RiskOptions = dict[str, Any]
 def check_risk_calibration(value: str | None, epsilon: float | None) -> str:
     """``--risk-calibration`` checked: a known value, and only with ``--epsilon``."""
     from bayes_ccr.control.loop_config import RISK_CALIBRATIONS
+    from bayes_ccr.control.risk import RiskSpec
 
     if value is None:
-        return "conformal"
+        return RiskSpec.calibration  # the default correction, one home
     check_choice("--risk-calibration", value, RISK_CALIBRATIONS)
     if epsilon is None:
         fail("--risk-calibration corrects a chance constraint: give --epsilon too")

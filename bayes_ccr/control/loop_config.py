@@ -172,7 +172,7 @@ class ClosedLoopConfig:
     epsilon: float | None = None
     cvar_alpha: float | None = None
     n_scenarios: int = 16
-    risk_calibration: str = "conformal"
+    risk_calibration: str = RiskSpec.calibration
     risk_tracking: bool = False
 
     def __post_init__(self) -> None:
@@ -231,7 +231,7 @@ class ClosedLoopConfig:
                 tracking=self.risk_tracking,
                 sensor_noise_std=Scenario().noise_std,
                 calibrate=not off,
-                calibration="conformal" if off else self.risk_calibration,
+                calibration=RiskSpec.calibration if off else self.risk_calibration,
             )
         if self.cvar_alpha is not None:
             return RiskSpec(
