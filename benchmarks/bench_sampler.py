@@ -1,7 +1,7 @@
 """Many-chain ChEES-HMC against pyro NUTS, and on the 24 h control problem.
 
 Run: ``OMP_NUM_THREADS=1 python -m benchmarks.bench_sampler`` (``--quick`` for
-fewer draws, ``--part a`` or ``--part b`` for one half).
+fewer draws, ``--part a``, ``b`` or ``c`` for one part).
 
 (a) The 192-parameter linear-Gaussian problem (``inference.testing``), ChEES and
     pyro NUTS (4 chains from the L-BFGS MAP) in the same process: relative error
@@ -27,6 +27,14 @@ fewer draws, ``--part a`` or ``--part b`` for one half).
     iterations, on the logit and on the probit map of the control box
     (``InverseProblem(transform=)``) side by side: each run ends by ``chees``'s
     stop rule (checked every 10 kept draws, the checks' cost included).
+
+(c) The demo's first plan (``make demo``: Greensboro's peak-heating window,
+    the GSHP house, the closed loop's default model fitted on the 24 days before
+    the 4 calibration days): a second 24 h problem, of the same size as (b) but
+    with several controls against their lower bound, solved as the demo and
+    ``bayes-ccr control`` solve it, ``plan(problem, "chees")`` with the plan
+    defaults (16 chains, stop rule, at most 400 draws) from the LM-IES plan's
+    posterior. The 10 s target is for any such problem, so it is timed on both.
 
 Measured with the step kernel and the vectorised stop-rule R-hat
 (``--part b --quick --seeds 0,1,2,3,4``, load 2-4.5 from two other jobs, CPU
@@ -314,12 +322,111 @@ def part_b(quick: bool, seeds: tuple[int, ...] = (0,)) -> None:
             print(f"  {transform}, {c} chains: {np.median(v):.1f} s ({len(v)} runs)")
 
 
+def _demo_plan_problem(seed: int = 0) -> tuple[Any, Posterior]:
+    """The demo's first plan: its ControlProblem and the LM-IES posterior."""
+    import warnings
+
+    import pandas as pd
+
+    from bayes_ccr.ccr import BayesianCCR
+    from bayes_ccr.ccr.experts.gp import LargeClusterWarning
+    from bayes_ccr.control.closed_loop import (
+        PLANNING_GATE,
+        ClosedLoopConfig,
+        default_spec,
+        run_closed_loop_experiment,
+        start_time,
+        with_previous_year,
+    )
+    from bayes_ccr.control.model import DynamicModel
+    from bayes_ccr.data.weather import load_weather
+    from bayes_ccr.plant import HeatPump, heating_windows
+    from bayes_ccr.plant.generator import generate_dataset
+
+    # The settings of bayes_ccr.demo.run_demo's defaults.
+    wx = load_weather("greensboro")
+    start = f"{heating_windows(wx)['peak_heating'].start:%m-%d}"
+    t0 = start_time(start, wx)
+    data = generate_dataset(
+        with_previous_year(wx),
+        days=28,
+        start=t0 - pd.Timedelta(days=28),
+        heat_pump=HeatPump.gshp(),
+        seed=seed,
+    ).set_index("time")
+    train = data.loc[data.index < t0 - pd.Timedelta(days=4)]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LargeClusterWarning)
+        est = BayesianCCR(gate=PLANNING_GATE, random_state=seed)
+        model = DynamicModel(est, default_spec()).fit(train)
+    cfg = ClosedLoopConfig(
+        weather="greensboro",
+        start=start,
+        days=0.1,
+        controller="ccr-ies",
+        horizon=96,
+        blocking=4,
+        method_settings={"n_members": 100, "max_iter": 10},
+        seed=seed,
+        keep_plans=True,
+    )
+    keep: dict[str, Any] = {}
+    run_closed_loop_experiment(cfg, model=model, keep=keep)
+    first = keep["controller"].plans[0]
+    return first.problem, first.posterior
+
+
+def part_c(seeds: tuple[int, ...] = (0,)) -> None:
+    from bayes_ccr.control import plan
+
+    t0 = time.perf_counter()
+    problem, init = _demo_plan_problem()
+    pb = problem.to_inverse_problem(transform="probit")
+    print(
+        f"\n(c) the demo's first plan: {pb.n_params} block controls, {pb.n_obs} "
+        f"residuals (model, closed loop and problem in "
+        f"{time.perf_counter() - t0:.1f} s)"
+    )
+    z = pb.to_free(pb.sample_prior(16, np.random.default_rng(0)))
+    ms = _cpu_ms(lambda: log_density_and_grad(pb, z), reps=20)
+    print(f"one gradient call at 16 chains: {ms:.2f} ms CPU\n")
+    print(
+        "| seed | draws kept | CPU s | wall s | max R-hat | min bulk ESS | "
+        "gradient calls (warm-up + kept) | CPU ms / call | step size | T |"
+    )
+    print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    cpu_s = []
+    for seed in seeds:
+        t, cpu = time.perf_counter(), time.process_time()
+        post = plan(problem, "chees", seed=seed, init=init).posterior
+        cpu, wall = time.process_time() - cpu, time.perf_counter() - t
+        d = mcmc_diagnostics(post.draws)
+        warm = int(post.iterations["n_steps"].sum())
+        kept_calls = int(post.sample_stats["n_steps"][0].sum())
+        i = post.info
+        kept = post.n_draws if i["stopped_early"] else f"{post.n_draws} (not reached)"
+        print(
+            f"| {seed} | {kept} | {cpu:.1f} | {wall:.1f} | {np.max(d['r_hat']):.4f} "
+            f"| {np.min(d['ess_bulk']):.0f} | {warm + kept_calls} ({warm} + "
+            f"{kept_calls}) | {cpu / (warm + kept_calls) * 1e3:.2f} | "
+            f"{i['step_size']:.3f} | {i['trajectory_length']:.2f} |",
+            flush=True,
+        )
+        if i["stopped_early"]:
+            cpu_s.append(cpu)
+    if cpu_s:
+        print(
+            f"\nmedian CPU s to convergence: {np.median(cpu_s):.1f} s "
+            f"({len(cpu_s)} of {len(seeds)} runs converged)"
+        )
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="fewer draws")
-    parser.add_argument("--part", choices=["a", "b", "both"], default="both")
+    parser.add_argument("--part", choices=["a", "b", "c", "all"], default="all")
     parser.add_argument(
-        "--seeds", default="0", help="part b: comma-separated seeds (e.g. 0,1,2,3,4)"
+        "--seeds", default="0", help="parts b, c: comma-separated seeds (e.g. 0,1,2)"
     )
     # parse_known_args: `python -m benchmarks sampler` leaves its own argv.
     args, _ = parser.parse_known_args(argv)
@@ -327,14 +434,16 @@ def main(argv: list[str] | None = None) -> None:
 
     torch.set_num_threads(1)
     with blas_limit(1):
-        if args.part in ("a", "both"):
+        if args.part in ("a", "all"):
             part_a(args.quick)
-        if args.part in ("b", "both"):
-            try:
-                seeds = tuple(int(x) for x in args.seeds.split(","))
-            except ValueError:
-                parser.error(f"--seeds: comma-separated integers, got {args.seeds!r}")
+        try:
+            seeds = tuple(int(x) for x in args.seeds.split(","))
+        except ValueError:
+            parser.error(f"--seeds: comma-separated integers, got {args.seeds!r}")
+        if args.part in ("b", "all"):
             part_b(args.quick, seeds)
+        if args.part in ("c", "all"):
+            part_c(seeds)
 
 
 if __name__ == "__main__":
