@@ -52,6 +52,17 @@ Where this departs from the paper
   directions (8 members on 240 independent Gaussian parameters: the diagonal metric
   was 1/17 of the posterior sd at the median, and 150 warm-up iterations left max
   R-hat 1.6-1.8; with 241 members 1.1). Its forward calls cost no gradients.
+* Bounds. The paper samples unconstrained targets. A parameter with two finite
+  bounds is sampled either in free space (the problem's ``transform``) or in
+  the bounded space with the trajectory reflected at the walls (Neal 2011,
+  section 5.5.1.5; :mod:`inference.walls`), chosen per parameter from the
+  starting ensemble (``walls="auto"``): reflected where its mass lies away from
+  the walls, mapped where it lies against one. ``ε``, ``T``, the metric and the
+  criterion then live in these mixed coordinates. On the two 24 h control
+  problems of ``benchmarks/bench_sampler.py`` (parts b and c) the mapped
+  posterior's skewed tails held the step size at 0.18-0.19 on one of them;
+  with ``"auto"`` it adapts to 0.24-0.28 there and converges in 2,200-2,900
+  gradient calls instead of 3,100-4,500.
 * Starting trajectory length ``T = 1`` (one standard deviation of the starting ensemble,
   in whitened units) instead of one step, so a short warm-up suffices.
 * Divergences: a chain whose energy error exceeds 1000 (checked at every leapfrog step)
@@ -85,11 +96,12 @@ shape depends on the
 problem's ``transform``: under the logit, the marginals of controls near a bound are
 skewed and heavy-tailed (excess kurtosis 6-22 measured); the probit makes those
 tails Gaussian (kurtosis 3-8), allows a 15-35 % longer step and reached the stop
-rule in 9-38 % fewer gradient calls (``plan(problem, "chees")`` uses it). Either
-way the folded (tail) R-hat is the last check to pass 1.01, after about 200 kept
-iterations per chain, and it is not only the blocks at a bound that hold it up:
-the bulk R-hat passes by about 80. The stop rule ends a run there instead of at
-``n_draws``.
+rule in 9-38 % fewer gradient calls (``plan(problem, "chees")`` uses it). Even
+under the probit, controls whose mass sits one or two sds from a bound keep a
+skewed free-space marginal (skew -1.1 to -1.4, kurtosis 2-6 on the demo's first
+plan); ``walls="auto"`` samples those in the bounded space instead. The folded
+(tail) R-hat is the last check to pass 1.01, after 200-350 kept iterations per
+chain. The stop rule ends a run there instead of at ``n_draws``.
 """
 
 from __future__ import annotations
@@ -121,6 +133,7 @@ from inference.hmc import (
 from inference.posterior import Posterior
 from inference.potential import gradient_route, log_density_and_grad
 from inference.problem import InverseProblem
+from inference.walls import check_mode, choose_walls
 
 Array = npt.NDArray[np.floating[Any]]
 
@@ -145,6 +158,7 @@ def chees(
     stop_rhat: float | None = None,
     stop_ess: float = 400.0,
     stop_every: int = 10,
+    walls: str = "auto",
     blas_threads: int | None = 1,
 ) -> Posterior:
     """Sample with ChEES-HMC, all chains advanced by one batched gradient per step.
@@ -197,6 +211,16 @@ def chees(
         Bulk ESS the stop rule asks of every parameter.
     stop_every : int
         Kept iterations between checks of the stop rule.
+    walls : {"auto", "reflect", "transform"}
+        How coordinates with two finite bounds are sampled
+        (:mod:`inference.walls`): ``"transform"`` in free space through the
+        problem's ``transform``; ``"reflect"`` in the bounded space, the
+        trajectories reflected at the walls; ``"auto"``: reflected where the
+        starting ensemble's mean lies at least ``inference.walls.PIN_SD`` sds
+        from both walls, transformed elsewhere. Reflection needs
+        ``forward_vjp`` and a metric from the ensemble: with only
+        ``torch_forward``, or with ``init_cov`` (a free-space covariance),
+        ``"auto"`` reflects nothing and ``"reflect"`` is an error.
     blas_threads : int or None
         BLAS threads while sampling (None: leave as set).
 
@@ -238,20 +262,31 @@ def chees(
     rng, seed_record = as_rng(seed)
     p = problem.n_params
 
+    check_mode(walls)
+    if walls == "reflect" and init_cov is not None:
+        raise ValueError(
+            "walls='reflect' takes its metric from the starting ensemble; init_cov "
+            "is a free-space covariance: use walls='transform' with init_cov"
+        )
     z0, ensemble, n_super, init_kind, n_init_evals = _starting_points(
         problem, init, n_chains, n_superchains, rng
     )
+    mode = "transform" if init_cov is not None else walls
+    box = choose_walls(problem, ensemble, mode, route)
+    bounded = box.reflected if box.any else None
+    # The sampler's coordinates: bounded where reflected, free elsewhere.
+    z0 = box.to_sampler(problem, z0)
     metric = (
         Metric.from_cov(as_cov(init_cov, p))
         if init_cov is not None
-        else Metric.from_samples(ensemble)
+        else Metric.from_samples(box.to_sampler(problem, ensemble))
     )
     counter = {"grad": 0}
 
     def potential(z: Array) -> tuple[Array, Array, npt.NDArray[np.bool_]]:
         counter["grad"] += z.shape[0]
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-            return log_density_and_grad(problem, z)
+            return log_density_and_grad(problem, z, bounded)
 
     with blas_limit(blas_threads):
         z = z0.copy()
@@ -261,7 +296,7 @@ def chees(
                 "chees: the log density is not finite at the start of chains "
                 f"{np.flatnonzero(bad).tolist()}"
             )
-        eps = initial_step_size(potential, metric, z, lp, grad, rng, target_accept)
+        eps = initial_step_size(potential, metric, z, lp, grad, rng, target_accept, box)
         da = DualAveraging(eps)
         traj = TrajectoryAdam(1.0, learning_rate)
         # Metric windows [start, end) of warm-up iterations; the metric is
@@ -295,7 +330,7 @@ def chees(
             u = halton(it + 1) if jitter == "halton" else float(rng.random())
             n_steps = int(np.clip(np.ceil(u * t_len / eps), 1, max_leapfrog))
             mom = metric.sample_momentum(rng, n_chains)
-            res = trajectory(potential, metric, z, lp, grad, mom, eps, n_steps)
+            res = trajectory(potential, metric, z, lp, grad, mom, eps, n_steps, box)
             log_u = np.log(rng.random(n_chains))
             move = log_u < res.log_accept
             acc = np.exp(res.log_accept)
@@ -334,7 +369,9 @@ def chees(
                     stop_rhat is not None
                     and (k + 1) % stop_every == 0
                     and converged(
-                        problem.to_bounded(draws[:, : k + 1]), stop_rhat, stop_ess
+                        box.to_bounded(problem, draws[:, : k + 1]),
+                        stop_rhat,
+                        stop_ess,
                     )
                 ):
                     n_kept = k + 1
@@ -345,7 +382,7 @@ def chees(
         flags = {k: v[:, :n_kept] for k, v in flags.items()}
     wall = time.perf_counter() - t0
     return Posterior(
-        draws=problem.to_bounded(draws),
+        draws=box.to_bounded(problem, draws),
         method="chees",
         kind="mcmc",
         seed=seed_record,
@@ -373,6 +410,8 @@ def chees(
             "metric": metric.kind,
             "gradient": route,
             "transform": problem.transform,
+            "walls": mode,
+            "reflected": np.flatnonzero(box.reflected).tolist(),
             "init": init_kind,
             "warmup_wall_time_s": float(t_warm - t0),
             "stopped_early": bool(n_kept < n_draws),

@@ -17,6 +17,8 @@ import numpy as np
 import numpy.typing as npt
 from scipy.linalg import solve_triangular
 
+from inference.walls import Walls, reflect_drift
+
 Array = npt.NDArray[np.floating[Any]]
 
 __all__ = [
@@ -152,12 +154,16 @@ def trajectory(
     mom0: Array,
     eps: float,
     n_steps: int,
+    walls: Walls | None = None,
 ) -> Trajectory:
     """``n_steps`` leapfrog steps of every chain, one batched gradient call per step.
 
     A chain whose forward fails or whose energy error passes ``DIVERGENCE`` stops (and
-    leaves the batch); its proposal is rejected.
+    leaves the batch); its proposal is rejected. With ``walls``, the position
+    updates reflect at the walls of its reflected coordinates
+    (:func:`inference.walls.reflect_drift`).
     """
+    reflect = walls if walls is not None and walls.any else None
     n = z0.shape[0]
     h0 = -lp0 + 0.5 * np.sum(mom0 * metric.velocity(mom0), axis=1)
     z, lp, grad = z0.copy(), lp0.copy(), grad0.copy()
@@ -166,8 +172,14 @@ def trajectory(
     diverged = np.zeros(n, dtype=bool)
     alive = np.arange(n)
     for i in range(n_steps):
-        vel = metric.velocity(mom[alive])
-        z[alive] += eps * vel
+        if reflect is None:
+            vel = metric.velocity(mom[alive])
+            z[alive] += eps * vel
+        else:
+            z[alive], mom[alive] = reflect_drift(
+                z[alive], mom[alive], eps, metric, reflect
+            )
+            vel = metric.velocity(mom[alive])  # |p|_Σ unchanged by reflections
         lp_a, g_a, bad_a = potential(z[alive])
         lp[alive], grad[alive] = lp_a, g_a
         # Half-step momentum: a cheap proxy for the energy, enough to catch blow-ups.
@@ -195,6 +207,7 @@ def initial_step_size(
     grad: Array,
     rng: np.random.Generator,
     target: float,
+    walls: Walls | None = None,
 ) -> float:
     """Double or halve ``ε`` until one leapfrog step's harmonic-mean acceptance
     crosses ``target`` (Hoffman & Gelman 2014, Algorithm 4, over all chains)."""
@@ -202,7 +215,7 @@ def initial_step_size(
     direction = 0
     for _ in range(40):
         mom = metric.sample_momentum(rng, z.shape[0])
-        res = trajectory(potential, metric, z, lp, grad, mom, eps, 1)
+        res = trajectory(potential, metric, z, lp, grad, mom, eps, 1, walls)
         ok = ~(res.failed | res.diverged)
         up = harmonic_mean(np.exp(res.log_accept[ok])) > target
         if direction == 0:

@@ -17,6 +17,11 @@ numpy in and out. Two routes, chosen by what the problem provides:
    ``problem.torch_log_density_free(z).sum()``; rows are independent, so the gradient
    of the sum holds every chain's own gradient.
 
+With ``bounded`` (a mask of coordinates), those coordinates of ``z`` are given in
+the bounded space itself, with no Jacobian term: a sampler that reflects at their
+walls (:mod:`inference.walls`) works in such mixed coordinates (``forward_vjp``
+route only).
+
 Rows whose forward (or gradient) is NaN or inf are reported in ``bad``: their log
 density is ``-inf`` and their gradient zero, so a sampler can reject exactly those
 proposals by index and count them; they are never averaged into anything.
@@ -60,7 +65,9 @@ def gradient_route(problem: InverseProblem) -> str:
 
 
 def log_density_and_grad(
-    problem: InverseProblem, z: npt.ArrayLike
+    problem: InverseProblem,
+    z: npt.ArrayLike,
+    bounded: npt.NDArray[np.bool_] | None = None,
 ) -> tuple[Array, Array, BoolArray]:
     """Free-space log posterior and its gradient for a batch, in one forward call.
 
@@ -70,6 +77,11 @@ def log_density_and_grad(
         Needs ``forward_vjp`` (used when given) or ``torch_forward``.
     z : array_like, shape (n_chains, n_params) or (n_params,)
         Points in free space.
+    bounded : bool array (n_params,), optional
+        Coordinates of ``z`` given in the bounded space instead (identity map, no
+        Jacobian term), for a sampler that reflects at their walls
+        (:mod:`inference.walls`); they must lie in the closed box. Needs
+        ``forward_vjp``.
 
     Returns
     -------
@@ -87,8 +99,20 @@ def log_density_and_grad(
         raise ValueError(
             f"z must have shape (n_chains, {problem.n_params}); got {np.shape(z)}"
         )
+    mask = None
+    if bounded is not None and np.any(bounded):
+        mask = np.asarray(bounded, dtype=bool)
+        if mask.shape != (problem.n_params,):
+            raise ValueError(
+                f"bounded must have shape ({problem.n_params},); got {mask.shape}"
+            )
+        if route != "vjp":
+            raise ValueError(
+                "bounded coordinates (reflection at the walls) need the problem's "
+                "forward_vjp; this problem has only torch_forward"
+            )
     if route == "vjp":
-        lp, grad = _vjp_route(problem, zz)
+        lp, grad = _vjp_route(problem, zz, mask)
     else:
         lp, grad = _torch_route(problem, zz)
     bad = ~(np.isfinite(lp) & np.all(np.isfinite(grad), axis=1))
@@ -97,10 +121,14 @@ def log_density_and_grad(
     return lp, grad, bad
 
 
-def _vjp_route(problem: InverseProblem, z: Array) -> tuple[Array, Array]:
+def _vjp_route(
+    problem: InverseProblem, z: Array, bounded: npt.NDArray[np.bool_] | None = None
+) -> tuple[Array, Array]:
     """numpy forward + adjoint, prior, penalty and Jacobian gradients by hand."""
     assert problem.forward_vjp is not None
     x = problem.to_bounded(z)
+    if bounded is not None:
+        x[:, bounded] = z[:, bounded]
     y, vjp = problem.forward_vjp(x)
     y = np.asarray(y, dtype=float)
     if y.shape != (x.shape[0], problem.n_obs):
@@ -137,7 +165,17 @@ def _vjp_route(problem: InverseProblem, z: Array) -> tuple[Array, Array]:
     dxdz, dlogj = transforms.derivatives(
         z, problem._lo, problem._hi, problem._kind, problem.transform
     )
-    return lp + problem.log_det_jacobian(z), gx * dxdz + dlogj
+    if bounded is None:
+        return lp + problem.log_det_jacobian(z), gx * dxdz + dlogj
+    # Bounded coordinates map by the identity: no Jacobian term, dx/dz = 1.
+    free = ~bounded
+    lo, hi, kind = problem._lo[free], problem._hi[free], problem._kind[free]
+    terms = transforms.log_jacobian_terms(
+        z[:, free], transforms.box_constants(lo, hi, kind), NUMPY, problem.transform
+    )
+    g = gx.copy()
+    g[:, free] = gx[:, free] * dxdz[:, free] + dlogj[:, free]
+    return lp + terms.sum(-1), g
 
 
 def _gaussian_prior(problem: InverseProblem, x: Array) -> tuple[Array, Array]:

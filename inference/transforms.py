@@ -61,6 +61,7 @@ __all__ = [
     "derivatives",
     "kinds",
     "log_det_jacobian",
+    "log_jacobian_terms",
     "to_bounded",
     "to_free",
 ]
@@ -125,6 +126,13 @@ def log_det_jacobian(
     z: Any, c: dict[str, Any], xp: Any, transform: str = "logit"
 ) -> Any:
     """``sum_i log |dx_i / dz_i|`` for free ``z`` (..., n_params) -> (...)."""
+    return log_jacobian_terms(z, c, xp, transform).sum(-1)
+
+
+def log_jacobian_terms(
+    z: Any, c: dict[str, Any], xp: Any, transform: str = "logit"
+) -> Any:
+    """Each coordinate's ``log |dx_i / dz_i|`` for free ``z`` (..., n_params)."""
     # A span of 1 where unused keeps its log finite.
     span = xp.where(c["two"], c["hi0"] - c["lo0"], c["ones"])
     if transform == "logit":
@@ -133,7 +141,7 @@ def log_det_jacobian(
     else:  # log phi(z) = -z^2 / 2 - log sqrt(2 pi)
         two = xp.log(span) - 0.5 * z**2 - _HALF_LOG_2PI
     one_sided = xp.where(c["low"], z, xp.where(c["up"], -z, xp.zeros_like(z)))
-    return xp.where(c["two"], two, one_sided).sum(-1)
+    return xp.where(c["two"], two, one_sided)
 
 
 def to_free(

@@ -276,15 +276,22 @@ def test_sbc_all_four_methods_on_a_tiny_control_problem(ccr_dynamic, capsys) -> 
 # ---------------------------------------- ChEES-HMC, 2 and 8 parameters
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    ("horizon", "blocking", "n_chains", "transform"),
-    [(4, 2, 8, "logit"), (16, 2, 4, "logit"), (16, 2, 4, "probit")],
-    ids=["2p", "8p", "8p-probit"],
+    ("horizon", "blocking", "n_chains", "transform", "walls"),
+    [
+        (4, 2, 8, "logit", "auto"),
+        (16, 2, 4, "logit", "auto"),
+        (16, 2, 4, "probit", "auto"),
+        (16, 2, 4, "probit", "reflect"),
+    ],
+    ids=["2p", "8p", "8p-probit", "8p-reflect"],
 )
 def test_sbc_chees_on_control_problems(  # type: ignore[no-untyped-def]
-    ccr_dynamic, capsys, horizon, blocking, n_chains, transform
+    ccr_dynamic, capsys, horizon, blocking, n_chains, transform, walls
 ) -> None:
     """ChEES-HMC (``inference.chees``) on the 2- and 8-parameter problems above,
-    on the logit and (8 parameters) on the probit map that ``plan`` uses.
+    on the logit and (8 parameters) on the probit map that ``plan`` uses, with
+    its default ``walls="auto"`` (controls away from their bounds reflected at
+    the walls, the others mapped) and with every control reflected.
 
     One run on the stacked product of 30 simulations (60 or 240 parameters,
     all chains in lock-step; a torch gradient through the rollouts of all of
@@ -314,7 +321,9 @@ def test_sbc_chees_on_control_problems(  # type: ignore[no-untyped-def]
     def method(pb, rng):  # type: ignore[no-untyped-def]
         key = pb.d.tobytes()
         if key not in kept:
-            kept[key] = chees(pb, n_chains=n_chains, n_draws=50, n_warmup=150, seed=rng)
+            kept[key] = chees(
+                pb, n_chains=n_chains, n_draws=50, n_warmup=150, seed=rng, walls=walls
+            )
         return kept[key]
 
     def shrunk(pb, rng):  # type: ignore[no-untyped-def]
@@ -337,8 +346,10 @@ def test_sbc_chees_on_control_problems(  # type: ignore[no-untyped-def]
         rows[name] = (cov, res.min_p_value, ok)
     with capsys.disabled():
         print(
-            f"\nSBC of ChEES, {p} parameters ({transform}), {n_sims} stacked "
-            "simulations:"
+            f"\nSBC of ChEES, {p} parameters ({transform}, walls {walls}), "
+            f"{n_sims} stacked simulations, "
+            f"{np.mean([len(k.info['reflected']) for k in kept.values()]):.0f} of "
+            f"{n_sims * p} coordinates reflected:"
         )
         for name, (cov, p_min, ok) in rows.items():
             print(
