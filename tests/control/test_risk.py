@@ -269,28 +269,76 @@ def _binding_problem(seed: int, *, eps: float, shrink: float = 1.0):
     return cp, room, hist, fc
 
 
-def _map(cp):
-    """The bounded-space MAP by L-BFGS-B on the numpy adjoint (a tight solve:
-    the check is of the objective, not of an optimiser's defaults)."""
-    from scipy import optimize
+def _map(cp, *, tol=1e-6, max_iter=500):
+    """The bounded-space MAP by projected, damped Newton steps on the numpy adjoint.
 
+    A tight solve: the check is of the objective, not of an optimiser's
+    defaults. L-BFGS-B (from 1.5 kW, as this test had it) does not get there:
+    over base seeds 0-9 none of the 160 solves of this test reached a
+    projected gradient below 1e-5; every shrunk one, and at base seed 5 the
+    first set at ε = 0.2, stopped in the line search at the chance wall's
+    edge, a flat plan with no hinge active (gradient 2.25, the energy's,
+    at every step): the hinge wall (curvature 1/softness²) meets the linear
+    energy term. Here the Hessian is exact where
+    it matters, J^T J of every row but the energy's (a residual sqrt(w P):
+    ½ r² is linear in P, its Hessian 0), with a Levenberg damping μ adapted
+    to the steps accepted. The lower control bound is raised by 1e-8 kW:
+    at P = 0 exactly the energy row's derivative is 0 (the adjoint's sqrt
+    floor, d sqrt(P + 1e-12)), which would hide the energy gradient from
+    the bound test. The solve must converge (projected gradient < ``tol``)
+    or the test fails.
+
+    Returns the block controls (n_params,).
+    """
     d, sd = cp.observations(), cp.noise_std()
+    lo, hi = (float(b[0]) for b in cp.control_bounds)
+    lo += 1e-8
+    n, m = cp.n_params, d.size
+    curved = np.ones(m, dtype=bool)
+    curved[cp.residual_layout()["energy"]] = False
 
-    def f(x):
-        Y, vjp = cp.forward_vjp(x[None])
+    def value(x):
+        r = (cp.forward(x[None])[0] - d) / sd
+        return 0.5 * float(r @ r)
+
+    def value_grad_hess(x):
+        Y, vjp = cp.forward_vjp(np.repeat(x[None], m, axis=0))
         r = (Y[0] - d) / sd
-        return 0.5 * float(r @ r), vjp((r / sd)[None])[0]
+        J = vjp(np.eye(m)) / sd[:, None]  # row i: d r_i / d theta
+        return 0.5 * float(r @ r), J.T @ r, J[curved].T @ J[curved]
 
-    lo, hi = cp.control_bounds
-    res = optimize.minimize(
-        f,
-        np.full(cp.n_params, 1.5),
-        jac=True,
-        method="L-BFGS-B",
-        bounds=[(lo[0], hi[0])] * cp.n_params,
-        options={"maxiter": 2000, "ftol": 1e-14, "gtol": 1e-10},
-    )
-    return cp.expand(res.x)[0]
+    x, mu = np.full(n, 0.5 * (lo + hi)), 1.0
+    f, g, H = value_grad_hess(x)
+    for _ in range(max_iter):
+        held = ((x <= lo) & (g > 0)) | ((x >= hi) & (g < 0))
+        pg = float(np.abs(np.where(held, 0.0, g)).max())
+        if pg < tol:
+            return x
+        free = ~held
+        step = np.zeros(n)
+        while mu < 1e12:
+            A = H[np.ix_(free, free)] + mu * np.eye(int(free.sum()))
+            step[free] = -np.linalg.solve(A, g[free])
+            xn = np.clip(x + step, lo, hi)
+            fn = value(xn)
+            if fn <= f + 1e-4 * float(g @ (xn - x)) and fn <= f:
+                mu = max(mu / 4.0, 1e-12)
+                break
+            mu *= 4.0
+        else:
+            break
+        x = xn
+        f, g, H = value_grad_hess(x)
+    raise AssertionError(f"the MAP solve did not converge: projected gradient {pg}")
+
+
+def _binding_steps(cp, theta):
+    """Steps where the plan's chance constraint binds, read from the plan itself:
+    its hinge rows are positive there (the soft constraint's mode sits just past
+    the wall, by softness² × the multiplier), zero where the bound is slack."""
+    Y = cp.forward(theta[None])[0]
+    lay = cp.residual_layout()
+    return (Y[lay["risk_lower"]] > 0) | (Y[lay["risk_upper"]] > 0)
 
 
 def _realised(cp, room, hist, fc, u, seed):
@@ -310,16 +358,21 @@ def _realised(cp, room, hist, fc, u, seed):
 @pytest.mark.slow
 @pytest.mark.parametrize("eps", [0.05, 0.2])
 def test_chance_constraint_binds_at_epsilon(eps):
-    """The MAP plan's violation probability under the true predictive is ε.
+    """The MAP plan's violation probability under the true predictive is ε
+    where its constraint binds.
 
-    Where it binds (every step here: heat costs, the room cools), the
-    t-prediction bound makes P(outside) = ε on average over scenario sets. For
-    one set of S scenarios the realised probability at a step varies by about
-    φ(z_ε) sqrt((1 + z²/2)/S); R independent sets average that down, the
-    20,000 fresh rollouts add a binomial error. Tolerance: 4 of those standard
-    errors together (each set counted as one draw, though its steps average
-    some of it out). Negative control: scenarios shrunk to a tenth of the
-    model's spread (an overconfident predictive) leave the band far more often.
+    Where it binds (read from the plan's own hinge rows, never from the
+    outcome: in the interior of the horizon, as heat costs and the room
+    cools; not near its end, where heating a step ahead is cheaper and the
+    last control sits at 0), the t-prediction bound makes P(outside) = ε on
+    average over scenario sets. For one set of S scenarios the realised
+    probability at a step varies by about φ(z_ε) sqrt((1 + z²/2)/S); R
+    independent sets average that down, the 20,000 fresh rollouts add a
+    binomial error. Tolerance: 4 of those standard errors together (each set
+    counted as one draw whatever its number of binding steps, though its
+    steps average some of it out). Negative control: scenarios shrunk to a
+    tenth of the model's spread (an overconfident predictive) leave the band
+    far more often at their own binding steps.
     """
     from scipy import stats
 
@@ -330,12 +383,18 @@ def test_chance_constraint_binds_at_epsilon(eps):
     means, shrunk = [], []
     for r in range(R):
         cp, room, hist, fc = _binding_problem(seeded(100 + r), eps=eps)
-        u = _map(cp)
-        means.append(_realised(cp, room, hist, fc, u, seeded(200 + r))[2:-2].mean())
-        # the same plan on shrunk scenarios: overconfident
+        theta = _map(cp)
+        binds = _binding_steps(cp, theta)
+        assert binds.sum() >= cp.horizon // 2, binds  # the check has steps to see
+        real = _realised(cp, room, hist, fc, cp.expand(theta)[0], seeded(200 + r))
+        means.append(real[binds].mean())
+        # the same problem on shrunk scenarios: overconfident
         cq, *_ = _binding_problem(seeded(100 + r), eps=eps, shrink=0.1)
-        uq = _map(cq)
-        shrunk.append(_realised(cq, room, hist, fc, uq, seeded(300 + r))[2:-2].mean())
+        tq = _map(cq)
+        bq = _binding_steps(cq, tq)
+        assert bq.sum() >= cq.horizon // 2, bq
+        real_q = _realised(cq, room, hist, fc, cq.expand(tq)[0], seeded(300 + r))
+        shrunk.append(real_q[bq].mean())
     assert abs(np.mean(means) - eps) < tol, (means, tol)
     assert np.mean(shrunk) - eps > tol, (shrunk, tol)
 
