@@ -275,11 +275,11 @@ def _map(cp, *, tol=1e-6, max_iter=500):
     A tight solve: the check is of the objective, not of an optimiser's
     defaults. L-BFGS-B (from 1.5 kW, as this test had it) does not get there:
     over base seeds 0-9 none of the 160 solves of this test reached a
-    projected gradient below 1e-5; every shrunk one, and at base seed 5 the
-    first set at ε = 0.2, stopped in the line search at the chance wall's
-    edge, a flat plan with no hinge active (gradient 2.25, the energy's,
-    at every step): the hinge wall (curvature 1/softness²) meets the linear
-    energy term. Here the Hessian is exact where
+    projected gradient below 1e-5; every shrunk one, and all four sets of
+    base seed 5 at ε = 0.2, stopped in the line search at the chance wall's
+    edge, a flat plan with no hinge active (gradient 2.25, the energy's, at
+    every step; realised 0.05-0.12 for ε = 0.2): the hinge wall (curvature
+    1/softness²) meets the linear energy term. Here the Hessian is exact where
     it matters, J^T J of every row but the energy's (a residual sqrt(w P):
     ½ r² is linear in P, its Hessian 0), with a Levenberg damping μ adapted
     to the steps accepted. The lower control bound is raised by 1e-8 kW:
@@ -397,6 +397,54 @@ def test_chance_constraint_binds_at_epsilon(eps):
         shrunk.append(real_q[bq].mean())
     assert abs(np.mean(means) - eps) < tol, (means, tol)
     assert np.mean(shrunk) - eps > tol, (shrunk, tol)
+
+
+@pytest.mark.parametrize("eps", [0.05, 0.2])
+def test_binding_problem_map_sits_on_the_chance_wall(eps):
+    """The slow test's premise, checked fast: the MAP solve converges (``_map``
+    raises otherwise), the constraint binds at every step but the last two
+    (the second-to-last control heats the last step more cheaply than the
+    last: 0.8 b + c = 0.7 against b = 0.5 per kW, so that step may be slack),
+    and the plan promises ε where it binds, less where it does not. Negative
+    control: the flat plan at the wall's edge (where L-BFGS-B stopped) fails."""
+    from bayes_ccr.control.decisions import promised_probability
+
+    cp, *_ = _binding_problem(seeded(100), eps=eps)
+    sc = cp.scenarios()
+
+    def on_the_wall(theta):
+        binds = _binding_steps(cp, theta)
+        u = np.broadcast_to(cp.expand(theta)[0], (sc.n, cp.horizon, 1))
+        T = rollout(
+            cp.model,
+            cp.spec,
+            cp.hist,
+            sc.exog,
+            u,
+            sample=False,
+            with_var=False,
+            innovations=sc.innovations,
+        ).y
+        p_lo, p_hi = promised_probability(T, *cp.band_path, cp.risk)
+        p = p_lo + p_hi
+        # the hinges overshoot the wall by softness² x the multiplier (< 0.002
+        # K measured, against a scenario spread of 0.1-0.17 K): within 0.01
+        return bool(
+            binds[: cp.horizon - 2].all()
+            and np.all(np.abs(p[binds] - eps) < 0.01)
+            and np.all(p[~binds] < eps)
+        )
+
+    assert on_the_wall(_map(cp))
+    lo, hi = 0.0, 3.0  # the flat plan whose tightest step just meets the wall
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (
+            (lo, mid)
+            if not _binding_steps(cp, np.full(cp.n_params, mid)).any()
+            else (mid, hi)
+        )
+    assert not on_the_wall(np.full(cp.n_params, hi))
 
 
 # ------------------------------------------------------- decision rules
