@@ -23,7 +23,9 @@ them: ∂L/∂u_t = Σ_{j=0..L} a_{t+j}[u lag j]. Only the recursion loops over
 time; the rest is vectorised over members and steps.
 
 numpy calls per step, all on (n_members,) or (n_members, n_features) arrays:
-forward, one lag assignment, one ``mean_and_grad``, one gradient store and
+forward, one lag assignment, one ``mean_and_grad`` (or the predictor's
+``step_kernel``, which writes the step's mean and gradient in place), one
+gradient store and
 two for the divergence guard every ``CHECK_EVERY`` steps (minimum and maximum
 over the block; a block where a member leaves the range is redone step by
 step, with five more calls from that step); backward, three for K >= 2 lags (two for
@@ -172,6 +174,9 @@ def rollout_mean_vjp(
     alive = np.ones(n, dtype=bool)
     dead_any = False
     t, guard_until = 0, 0
+    # The one-GP step kernel writes into out[s] and grads[s] (no allocation).
+    kernel = getattr(predictor, "step_kernel", None)
+    into = kernel(n, X.dtype) if kernel is not None else None
     while t < h:
         if not dead_any and t >= guard_until:
             # The common case: CHECK_EVERY steps unguarded, then two reductions
@@ -186,8 +191,13 @@ def rollout_mean_vjp(
                     x = X[s]
                     if K:
                         x[:, yc:] = y_all[s : s + K][::-1].T  # lag 1 (newest) first
-                    m, grads[s] = predictor.mean_and_grad(x)
-                    out[s] = m if innov is None else m + innov[:, s]
+                    if into is not None:
+                        into(x, out[s], grads[s])
+                        if innov is not None:
+                            out[s] += innov[:, s]
+                    else:
+                        m, grads[s] = predictor.mean_and_grad(x)
+                        out[s] = m if innov is None else m + innov[:, s]
                     if K:
                         y_all[K + s] = out[s]
             block = out[t:t1]

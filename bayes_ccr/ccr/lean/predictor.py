@@ -7,6 +7,7 @@ See :mod:`bayes_ccr.ccr.lean` for the mixture it evaluates; the experts are in
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
@@ -278,6 +279,17 @@ class LeanCCR:
                 m, dm = self._mean_grads((X - self.x_min) / self.x_scale)
             return m[:, 0], dm[:, 0] / self.x_scale
         return self._general_mean_and_grad(X)
+
+    def step_kernel(
+        self, n_rows: int, dtype: Any
+    ) -> Callable[[np.ndarray, np.ndarray, np.ndarray], None] | None:
+        """``f(X, mean, grad)`` writing :meth:`mean_and_grad` of ``n_rows`` rows
+        of ``dtype`` into ``mean`` and ``grad``, where the one-GP step kernel
+        applies (else None); what a rollout calls once per step."""
+        step = self._direct_step if self._direct_block is not None else None
+        if step is None or n_rows > BLOCK_ROWS or np.dtype(dtype) != self.dtype:
+            return None
+        return step.mean_grad_into
 
     @functools.cached_property
     def _direct_step(self) -> GPStep | None:

@@ -89,6 +89,17 @@ class GPStep:
 
         The results are new arrays; only the intermediates are reused.
         """
+        n = X.shape[0]
+        mean, grad = np.empty(n, dtype=self.dtype), np.empty((n, self.d), self.dtype)
+        self.mean_grad_into(X, mean, grad)
+        return mean, grad
+
+    def mean_grad_into(self, X: np.ndarray, mean: np.ndarray, grad: np.ndarray) -> None:
+        """:meth:`mean_grad` written into ``mean`` (n,) and ``grad`` (n, d).
+
+        A rollout passes the rows of its own result arrays, so a step allocates
+        and copies nothing.
+        """
         d = self.d
         w = self._work(X.shape[0])
         A, D, S = w["A"], w["D"], w["S"]
@@ -102,7 +113,7 @@ class GPStep:
             np.minimum(D, 0.0, out=D)
             np.exp(D, out=D)
             np.matmul(D, self.wb_y, out=S)
-            mean = S[:, d] + self.mu0
+            np.add(S[:, d], self.mu0, out=mean)
         else:
             R, E = w["R"], w["E"]
             np.maximum(D, 0.0, out=D)
@@ -113,10 +124,9 @@ class GPStep:
             np.add(R, 1.0, out=R)
             np.multiply(R, E, out=R)  # q = e^{−r}(1 + r)
             np.matmul(R, self.wb_y, out=S)
-            mean = D @ self.w3_y
+            np.matmul(D, self.w3_y, out=mean)
             mean += S[:, d]
             mean += self.mu0
-        grad = a * S[:, d : d + 1]
+        np.multiply(a, S[:, d : d + 1], out=grad)
         grad -= S[:, :d]
         grad *= self.gcoef
-        return mean, grad
