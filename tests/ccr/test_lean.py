@@ -21,6 +21,7 @@ import torch
 from bayes_ccr.ccr import BayesianCCR, make_expert
 from bayes_ccr.ccr.experts.gp import LargeClusterWarning
 from bayes_ccr.ccr.lean import LeanCCR
+from bayes_ccr.ccr.lean.predictor import BLOCK_ROWS
 from bayes_ccr.control import DynamicModel, History, LagSpec, rollout, rollout_torch
 from tests.ccr.conftest import make_step
 from tests.seeds import seeded
@@ -565,6 +566,17 @@ def test_one_component_direct_path_equals_the_general_path(data):
             mean.reshape(-1), one.predict_dist(flat).mean, atol=1e-8, rtol=0
         )
     _check_grad(lean, _points(16) + rng.normal(0.0, 1e-3, (16, 2)))
+    # The rollout's in-place form: the same numbers, written where it is told.
+    into = lean.step_kernel(16, np.float64)
+    assert into is not None
+    Xt = _points(16)
+    m_out, g_out = np.full(16, np.nan), np.full((16, 2), np.nan)
+    into(Xt, m_out, g_out)
+    m_ref, g_ref = lean.mean_and_grad(Xt)
+    np.testing.assert_array_equal(m_out, m_ref)
+    np.testing.assert_array_equal(g_out, g_ref)
+    assert lean.step_kernel(BLOCK_ROWS + 1, np.float64) is None  # more than a block
+    assert lean.step_kernel(16, np.float32) is None  # another dtype
 
     two = BayesianCCR(
         gate="softmax",
@@ -577,6 +589,7 @@ def test_one_component_direct_path_equals_the_general_path(data):
     lean2 = two.lean()
     assert lean2.n_components == 2
     assert lean2._direct_block is None
+    assert lean2.step_kernel(16, np.float64) is None  # through gate and mixture
     Xt = _points(16)
     mean, grad = lean2.mean_and_grad(Xt)
     np.testing.assert_allclose(mean, two.predict_dist(Xt).mean, atol=1e-8, rtol=0)
