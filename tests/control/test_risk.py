@@ -355,7 +355,6 @@ def _realised(cp, room, hist, fc, u, seed):
     return violation_probability(T, lo, hi)
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("eps", [0.05, 0.2])
 def test_chance_constraint_binds_at_epsilon(eps):
     """The MAP plan's violation probability under the true predictive is ε
@@ -401,7 +400,7 @@ def test_chance_constraint_binds_at_epsilon(eps):
 
 @pytest.mark.parametrize("eps", [0.05, 0.2])
 def test_binding_problem_map_sits_on_the_chance_wall(eps):
-    """The slow test's premise, checked fast: the MAP solve converges (``_map``
+    """The binding test's premise, on its own: the MAP solve converges (``_map``
     raises otherwise), the constraint binds at every step but the last two
     (the second-to-last control heats the last step more cheaply than the
     last: 0.8 b + c = 0.7 against b = 0.5 per kW, so that step may be slack),
