@@ -67,7 +67,7 @@ def run_demo(
     members: int = 100,
     max_iter: int = 10,
     mcmc_chains: int = 16,
-    mcmc_draws: int = 400,
+    mcmc_draws: int = 600,
     mcmc_warmup: int = 100,
     mcmc_stop_rhat: float | None = 1.01,
     nuts_draws: int = 50,

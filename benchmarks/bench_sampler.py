@@ -33,7 +33,7 @@ fewer draws, ``--part a``, ``b`` or ``c`` for one part).
     the 4 calibration days): a second 24 h problem, of the same size as (b) but
     with several controls against their lower bound, solved as the demo and
     ``bayes-ccr control`` solve it, ``plan(problem, "chees")`` with the plan
-    defaults (16 chains, stop rule, at most 400 draws) from the LM-IES plan's
+    defaults (16 chains, stop rule, at most 600 draws) from the LM-IES plan's
     posterior. The 10 s target is for any such problem, so it is timed on both.
 
 Measured with the step kernel and the vectorised stop-rule R-hat

@@ -37,7 +37,7 @@ def demo(
     ] = 16,
     draws: Annotated[
         int, typer.Option(help="ChEES-HMC draws per chain, at most.")
-    ] = 400,
+    ] = 600,
     warmup: Annotated[int, typer.Option(help="ChEES-HMC warm-up iterations.")] = 100,
     stop_rhat: Annotated[
         float,

@@ -257,7 +257,7 @@ def control(
         int | None,
         typer.Option(
             help="Draws per chain (samplers; default: the method's own; chees "
-            "stops at R-hat < 1.01 and ESS >= 400, at most 400, unless given)."
+            "stops at R-hat < 1.01 and ESS >= 400, at most 600, unless given)."
         ),
     ] = None,
     chains: Annotated[

@@ -60,12 +60,13 @@ LOOP_SETTINGS: dict[str, dict[str, int]] = {
 #: Chains and draws of each sampler for one plan when the caller gives none of
 #: these keywords: what ``plan(problem, method)`` and ``bayes-ccr control`` use.
 #: ChEES runs until max R-hat < 1.01 and every bulk ESS >= 400 (its stop rule),
-#: at most 400 draws: on the 24 h problem (``benchmarks.bench_sampler --part b``)
-#: 16 chains converged in a median 8.6 s CPU over 5 seeds, where chees's own
-#: defaults (64 chains x 200 draws after 200 warm-up) took 31-38 s and stayed at
-#: R-hat 1.010-1.011 (seeds 0-1).
+#: at most 600 draws (a cap; with reflection at the walls the rule was met after
+#: 230-490 draws per chain on the two 24 h problems of
+#: ``benchmarks.bench_sampler``, parts b and c); chees's own defaults (64 chains
+#: x 200 draws after 200 warm-up) took 31-38 s on the 24 h problem and stayed at
+#: R-hat 1.010-1.011 (seeds 0-1, before the walls).
 SAMPLER_DEFAULTS: dict[str, dict[str, Any]] = {
-    "chees": {"n_chains": 16, "n_draws": 400, "n_warmup": 100, "stop_rhat": 1.01},
+    "chees": {"n_chains": 16, "n_draws": 600, "n_warmup": 100, "stop_rhat": 1.01},
     "nuts": {"n_chains": 2, "n_draws": 200, "n_warmup": 200},
     "random_walk": {"n_chains": 4, "n_draws": 2000, "n_warmup": 2000},
 }

@@ -177,7 +177,7 @@ def plan(
         A sampler given none of the keywords of its
         :data:`~bayes_ccr.control.methods.SAMPLER_DEFAULTS` entry runs with
         that entry (ChEES: 16 chains until R-hat < 1.01 and ESS >= 400, at
-        most 400 draws); given any of them, the method's own defaults fill
+        most 600 draws); given any of them, the method's own defaults fill
         the rest.
 
     Returns

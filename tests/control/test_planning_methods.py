@@ -73,7 +73,7 @@ def test_chees_plans_on_the_probit_unless_told(room, history, forecast):  # type
 
 def test_chees_without_sizes_runs_the_plan_defaults(room, history, forecast):  # type: ignore[no-untyped-def]
     """plan(problem, "chees") given no chain or draw counts runs
-    SAMPLER_DEFAULTS' 16 chains under the stop rule (at most 400 draws), as
+    SAMPLER_DEFAULTS' 16 chains under the stop rule (at most 600 draws), as
     ``bayes-ccr control`` does; any size given leaves chees's own defaults."""
     from bayes_ccr.control.methods import SAMPLER_DEFAULTS
 
