@@ -275,11 +275,12 @@ def _map(cp, *, tol=1e-6, max_iter=500):
     A tight solve: the check is of the objective, not of an optimiser's
     defaults. L-BFGS-B (from 1.5 kW, as this test had it) does not get there:
     over base seeds 0-9 none of the 160 solves of this test reached a
-    projected gradient below 1e-5; every shrunk one, and all four sets of
-    base seed 5 at ε = 0.2, stopped in the line search at the chance wall's
-    edge, a flat plan with no hinge active (gradient 2.25, the energy's, at
-    every step; realised 0.05-0.12 for ε = 0.2): the hinge wall (curvature
-    1/softness²) meets the linear energy term. Here the Hessian is exact where
+    projected gradient below 0.18 (median 1.4 of the unshrunk); all 80 shrunk
+    ones and 20 of the 80 others (all four sets of base seed 5 at ε = 0.2
+    among them) stopped in the line search at the chance wall's edge, a flat
+    plan with no hinge active (gradient 2.25, the energy's, at every step;
+    realised 0.05-0.12 for ε = 0.2): the hinge wall (curvature 1/softness²)
+    meets the linear energy term. Here the Hessian is exact where
     it matters, J^T J of every row but the energy's (a residual sqrt(w P):
     ½ r² is linear in P, its Hessian 0), with a Levenberg damping μ adapted
     to the steps accepted. The lower control bound is raised by 1e-8 kW:
