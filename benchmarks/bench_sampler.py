@@ -36,6 +36,16 @@ fewer draws, ``--part a``, ``b`` or ``c`` for one part).
     defaults (16 chains, stop rule, at most 600 draws) from the LM-IES plan's
     posterior. The 10 s target is for any such problem, so it is timed on both.
 
+Measured with reflection at the walls (``chees(walls="auto")``, the default)
+and the step kernel writing in place (``--part b --quick --seeds 0,1,2,3,4``
+then ``--part c --seeds 0,1,2,3,4``, load about 1, CPU time): (b) probit
+6.6 / 6.6 / 8.3 / 6.3 / 10.1 s, median 6.6 s (1,720-2,668 calls, 250-490
+draws, 3.7-3.8 ms a call); (c) 9.6 / 9.5 / 9.6 / 8.6 / 11.1 s, median 9.6 s
+(2,227-2,898 calls, 230-350 draws, step size 0.24-0.28). Before the walls, in
+this session: (c) 18.0 / 14.7 / 17.7 / 12.4 / 15.6 s, median 15.6 s (3,127-4,491
+calls, step size 0.18-0.19). Warm-up of 75 or 60 iterations left one run in
+five unconverged after 600 draws, so it stays at 100.
+
 Measured with the step kernel and the vectorised stop-rule R-hat
 (``--part b --quick --seeds 0,1,2,3,4``, load 2-4.5 from two other jobs, CPU
 time): one gradient call at 16 / 32 / 64 chains 3.9 / 5.3 / 8.7 ms, against
