@@ -228,7 +228,8 @@ def chees(
     -------
     Posterior
         ``kind="mcmc"``, draws (n_chains, n_draws, n_params) in the bounded space.
-        ``sample_stats``: ``lp`` (free-space log density, Jacobian included),
+        ``sample_stats``: ``lp`` (log density in the sampler's coordinates: the
+        Jacobian of the mapped ones included, none for the reflected ones),
         ``acceptance_rate`` (Metropolis probability), ``diverging``, ``nonfinite``
         (proposal rejected because the forward failed), ``step_size`` and ``n_steps``
         (leapfrog steps of the iteration). ``n_forward_evals`` counts gradient
@@ -237,7 +238,9 @@ def chees(
         whose forward failed, warm-up included), ``n_divergent_warmup``,
         ``trajectory_length`` (final ``T``, whitened units), ``step_size`` (final
         ``ε``), ``n_grad_evals``, ``n_superchains``, ``metric`` (``"dense"`` /
-        ``"diag"``), ``gradient`` (``"vjp"`` / ``"torch"``), ``init``,
+        ``"diag"``), ``gradient`` (``"vjp"`` / ``"torch"``), ``walls`` (the
+        mode applied), ``reflected`` (indices of the reflected parameters),
+        ``init``,
         ``warmup_wall_time_s``, ``stopped_early`` (the stop rule ended sampling
         before ``n_draws``; the draws axis is then shorter). ``iterations``, per
         warm-up iteration:
