@@ -208,16 +208,20 @@ def test_forest_rows_in_any_order_give_the_same_probabilities():
     np.testing.assert_array_equal(forest_predict(nodes, Xt[:small], trees), P[:small])
 
 
-def test_forest_sort_feature_is_the_most_used_split():
+@pytest.mark.parametrize("informative", [2, 1])
+def test_forest_sort_feature_is_the_most_used_split(informative):
     rng = np.random.default_rng(seeded(11))
     X = rng.uniform(size=(500, 4))
-    # Only feature 2 carries the label: the trees split on it first and most.
-    rf = RandomForestClassifier(n_estimators=8, max_depth=4, random_state=0).fit(
-        X, (X[:, 2] > 0.4).astype(int)
-    )
+    # Only one feature carries the label and every split may use it
+    # (max_features=None), so every tree splits on it first. With sklearn's
+    # default max_features="sqrt" half the roots cannot see it, and at base
+    # seed 7 feature 0 came out first: that was not a test of the rule.
+    rf = RandomForestClassifier(
+        n_estimators=8, max_depth=4, max_features=None, random_state=0
+    ).fit(X, (X[:, informative] > 0.4).astype(int))
     trees = forest_trees(forest_arrays(rf, 2), 4)
     assert trees is not None
-    assert trees.sort_feature == 2
+    assert trees.sort_feature == informative
     assert len(trees) == 8
 
 
