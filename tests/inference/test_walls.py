@@ -147,19 +147,30 @@ def test_choose_walls_by_mode() -> None:
         prior_std=10.0,
     )
     rng = np.random.default_rng(seeded(2))
-    # bounded-space ensemble: coordinate 0 central, 1 pinned at 0, 3 just over
-    # PIN_SD sds from its lower wall; 2 has one bound only
-    x = np.column_stack(
-        [
-            rng.normal(1.5, 0.3, 400),
-            np.abs(rng.normal(0.0, 0.1, 400)) + 1e-4,
-            rng.normal(0.0, 0.3, 400),
-            rng.normal(1.0, 1.0 / (PIN_SD + 0.05), 400),
-        ]
-    )
-    lo, hi = pb.bounds
-    x = np.clip(x, lo + 1e-6, np.minimum(hi - 1e-6, 1e9))
-    ens = pb.to_free(x)
+
+    def ensemble(room: float) -> tuple[np.ndarray, np.ndarray]:
+        # Bounded-space ensemble: coordinate 0 central, 1 pinned at 0 (a
+        # half-normal: mean / sd = 1.32), 2 with one bound only, 3 at exactly
+        # ``room`` sds from its lower wall (a standardised uniform: it stays
+        # inside the box, so no clipping moves its mean or sd).
+        u = rng.uniform(size=400)
+        u = (u - u.mean()) / u.std()
+        x = np.column_stack(
+            [
+                rng.normal(1.5, 0.3, 400),
+                np.abs(rng.normal(0.0, 0.1, 400)) + 1e-4,
+                rng.normal(0.0, 0.3, 400),
+                1.0 + u / room,
+            ]
+        )
+        lo, hi = pb.bounds
+        x = np.clip(x, lo + 1e-6, np.minimum(hi - 1e-6, 1e9))
+        return x, pb.to_free(x)
+
+    # just below the threshold, coordinate 3 keeps the transform
+    low = choose_walls(pb, ensemble(0.95 * PIN_SD)[1], "auto")
+    np.testing.assert_array_equal(low.reflected, [True, False, False, False])
+    x, ens = ensemble(1.05 * PIN_SD)
     auto = choose_walls(pb, ens, "auto")
     np.testing.assert_array_equal(auto.reflected, [True, False, False, True])
     np.testing.assert_array_equal(auto.lo, [0.0, -np.inf, -np.inf, 0.0])
@@ -188,7 +199,9 @@ def test_chees_with_walls_recovers_truncated_normals(walls: str) -> None:
     post = _run(walls, seeded(3))
     mean, sd = _truncnorm_moments()
     check = moment_check(post.draws, mean, sd)
-    assert check.ess_bulk.min() > 400, check.ess_bulk
+    # Not sticky: over base seeds 0-11 the smallest bulk ESS was 1,615-3,435
+    # of the 4,800 draws; a fifth of them is the floor.
+    assert check.ess_bulk.min() > 0.2 * post.draws.shape[0] * post.draws.shape[1]
     assert check.ok, (check.z_mean, check.z_sd, check.z_crit)
     assert not moment_check(_shrunk(post.draws), mean, sd).ok
     assert not moment_check(post.draws, D, SD).ok  # the untruncated Gaussian
