@@ -162,20 +162,21 @@ def _vjp_route(
     lp = np.where(ok, lp, -np.inf)
     if not problem.has_bounds:
         return lp, gx
-    dxdz, dlogj = transforms.derivatives(
-        z, problem._lo, problem._hi, problem._kind, problem.transform
-    )
     if bounded is None:
+        dxdz, dlogj = transforms.derivatives(
+            z, problem._lo, problem._hi, problem._kind, problem.transform
+        )
         return lp + problem.log_det_jacobian(z), gx * dxdz + dlogj
     # Bounded coordinates map by the identity: no Jacobian term, dx/dz = 1.
     free = ~bounded
-    lo, hi, kind = problem._lo[free], problem._hi[free], problem._kind[free]
+    zf, lo, hi = z[:, free], problem._lo[free], problem._hi[free]
+    kind = problem._kind[free]
+    dxdz, dlogj = transforms.derivatives(zf, lo, hi, kind, problem.transform)
     terms = transforms.log_jacobian_terms(
-        z[:, free], transforms.box_constants(lo, hi, kind), NUMPY, problem.transform
+        zf, transforms.box_constants(lo, hi, kind), NUMPY, problem.transform
     )
-    g = gx.copy()
-    g[:, free] = gx[:, free] * dxdz[:, free] + dlogj[:, free]
-    return lp + terms.sum(-1), g
+    gx[:, free] = gx[:, free] * dxdz + dlogj
+    return lp + terms.sum(-1), gx
 
 
 def _gaussian_prior(problem: InverseProblem, x: Array) -> tuple[Array, Array]:

@@ -286,7 +286,7 @@ class LeanCCR:
         """``f(X, mean, grad)`` writing :meth:`mean_and_grad` of ``n_rows`` rows
         of ``dtype`` into ``mean`` and ``grad``, where the one-GP step kernel
         applies (else None); what a rollout calls once per step."""
-        step = self._direct_step if self._direct_block is not None else None
+        step = self._direct_step  # None unless one GP is the whole model
         if step is None or n_rows > BLOCK_ROWS or np.dtype(dtype) != self.dtype:
             return None
         return step.mean_grad_into
