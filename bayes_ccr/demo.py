@@ -22,12 +22,75 @@ import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import pandas as pd
 
-__all__ = ["run_demo"]
+__all__ = ["DemoModel", "fit_demo_model", "run_demo"]
+
+
+class DemoModel(NamedTuple):
+    """The demo's window and the closed loop's model fitted before it."""
+
+    weather: pd.DataFrame
+    start: str  # MM-DD of the window's first day
+    t0: pd.Timestamp
+    train: pd.DataFrame
+    held: pd.DataFrame  # the last ``calibration_days`` before the window
+    model: Any  # DynamicModel
+    estimator: Any  # its BayesianCCR
+    heat_pump: Any  # the house's (ground-source) heat pump
+    fit_s: float
+
+
+def fit_demo_model(
+    weather: str = "greensboro",
+    start: str | None = None,
+    *,
+    train_days: float = 28.0,
+    calibration_days: float = 4.0,
+    seed: int = 0,
+) -> DemoModel:
+    """Steps 1-2 of the demo: the weather, the window, the emulator data before it
+    and the closed loop's model (the defaults, softmax gate) fitted on all but its
+    last ``calibration_days``. ``start`` (MM-DD) defaults to the first day of the
+    site's peak-heating window."""
+    from bayes_ccr.ccr import BayesianCCR
+    from bayes_ccr.ccr.experts.gp import LargeClusterWarning
+    from bayes_ccr.control.closed_loop import (
+        PLANNING_GATE,
+        default_spec,
+        start_time,
+        with_previous_year,
+    )
+    from bayes_ccr.control.model import DynamicModel
+    from bayes_ccr.data.weather import load_weather
+    from bayes_ccr.plant import HeatPump, heating_windows
+    from bayes_ccr.plant.generator import generate_dataset
+
+    wx = load_weather(weather)
+    if start is None:
+        start = f"{heating_windows(wx)['peak_heating'].start:%m-%d}"
+    t0 = start_time(start, wx)
+    hp = HeatPump.gshp()
+    data = generate_dataset(
+        with_previous_year(wx),
+        days=train_days,
+        start=t0 - pd.Timedelta(days=train_days),
+        heat_pump=hp,
+        seed=seed,
+    ).set_index("time")
+    split = t0 - pd.Timedelta(days=calibration_days)
+    train, held = data.loc[data.index < split], data.loc[data.index >= split]
+    tic = time.perf_counter()
+    est = BayesianCCR(gate=PLANNING_GATE, random_state=seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LargeClusterWarning)  # the GP's default
+        model = DynamicModel(est, default_spec()).fit(train)
+    return DemoModel(
+        wx, start, t0, train, held, model, est, hp, time.perf_counter() - tic
+    )
 
 
 def forward_calibration(model: Any, data: pd.DataFrame) -> dict[str, Any]:
@@ -85,53 +148,35 @@ def run_demo(
     ``start`` (MM-DD) defaults to the first day of Greensboro's peak-heating
     window (the coldest two weeks of the TMY year, after a 7-day warm-up).
     """
-    from bayes_ccr.ccr import BayesianCCR
-    from bayes_ccr.ccr.experts.gp import LargeClusterWarning
     from bayes_ccr.control import plan
     from bayes_ccr.control.closed_loop import (
         PLANNING_GATE,
         ClosedLoopConfig,
         default_spec,
         run_closed_loop_experiment,
-        start_time,
-        with_previous_year,
     )
-    from bayes_ccr.control.model import DynamicModel
-    from bayes_ccr.data.weather import load_weather
-    from bayes_ccr.plant import HeatPump, heating_windows
-    from bayes_ccr.plant.generator import generate_dataset
     from bayes_ccr.report import build_report
     from inference.agreement import agreement
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
-    wx = load_weather(weather)
-    if start is None:
-        win = heating_windows(wx)["peak_heating"]
-        start = f"{win.start:%m-%d}"
-    t0 = start_time(start, wx)
+    # 1-2. The window; data before it, fitted on the first part, calibrated on
+    # the rest. The closed loop's model (fit_default_model): defaults, softmax.
+    dm = fit_demo_model(
+        weather,
+        start,
+        train_days=train_days,
+        calibration_days=calibration_days,
+        seed=seed,
+    )
+    start, t0, train, model, est = dm.start, dm.t0, dm.train, dm.model, dm.estimator
     log(f"[1/6] {weather} TMY weather; evaluation window {t0:%Y-%m-%d} + {days:g} days")
-
-    # 2. Data before the window; fit on the first part, calibrate on the rest.
-    hp = HeatPump.gshp()
-    begin = t0 - pd.Timedelta(days=train_days)
-    data = generate_dataset(
-        with_previous_year(wx), days=train_days, start=begin, heat_pump=hp, seed=seed
-    ).set_index("time")
-    split = t0 - pd.Timedelta(days=calibration_days)
-    train, held = data.loc[data.index < split], data.loc[data.index >= split]
-    tic = time.perf_counter()
-    # The closed loop's model (fit_default_model): the defaults, softmax gate.
-    est = BayesianCCR(gate=PLANNING_GATE, random_state=seed)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", LargeClusterWarning)  # the GP's default
-        model = DynamicModel(est, default_spec()).fit(train)
-    calib = forward_calibration(model, held)
+    calib = forward_calibration(model, dm.held)
     log(
         f"[2/6] BayesianCCR (defaults, softmax gate; chose "
         f"{est.structure_['chosen']}) on "
-        f"{len(train)} rows in {time.perf_counter() - tic:.0f} s; held-out "
+        f"{len(train)} rows in {dm.fit_s:.0f} s; held-out "
         f"{calibration_days:g} days: 90% coverage {calib['empirical'][2]:.2f}, "
         f"CRPS {calib['crps']:.3f} K"
     )
@@ -262,7 +307,7 @@ def run_demo(
         f"{est.gate_temperature_:.3g})",
         "lags": str(default_spec().to_dict()),
         "train_rows": len(train),
-        "heat_pump": f"GSHP, {hp.p_max} kW electric",
+        "heat_pump": f"GSHP, {dm.heat_pump.p_max} kW electric",
         "seed": seed,
     }
     path = build_report(

@@ -334,44 +334,16 @@ def part_b(quick: bool, seeds: tuple[int, ...] = (0,)) -> None:
 
 def _demo_plan_problem(seed: int = 0) -> tuple[Any, Posterior]:
     """The demo's first plan: its ControlProblem and the LM-IES posterior."""
-    import warnings
-
-    import pandas as pd
-
-    from bayes_ccr.ccr import BayesianCCR
-    from bayes_ccr.ccr.experts.gp import LargeClusterWarning
     from bayes_ccr.control.closed_loop import (
-        PLANNING_GATE,
         ClosedLoopConfig,
-        default_spec,
         run_closed_loop_experiment,
-        start_time,
-        with_previous_year,
     )
-    from bayes_ccr.control.model import DynamicModel
-    from bayes_ccr.data.weather import load_weather
-    from bayes_ccr.plant import HeatPump, heating_windows
-    from bayes_ccr.plant.generator import generate_dataset
+    from bayes_ccr.demo import fit_demo_model
 
-    # The settings of bayes_ccr.demo.run_demo's defaults.
-    wx = load_weather("greensboro")
-    start = f"{heating_windows(wx)['peak_heating'].start:%m-%d}"
-    t0 = start_time(start, wx)
-    data = generate_dataset(
-        with_previous_year(wx),
-        days=28,
-        start=t0 - pd.Timedelta(days=28),
-        heat_pump=HeatPump.gshp(),
-        seed=seed,
-    ).set_index("time")
-    train = data.loc[data.index < t0 - pd.Timedelta(days=4)]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", LargeClusterWarning)
-        est = BayesianCCR(gate=PLANNING_GATE, random_state=seed)
-        model = DynamicModel(est, default_spec()).fit(train)
+    dm = fit_demo_model(seed=seed)  # run_demo's defaults
     cfg = ClosedLoopConfig(
         weather="greensboro",
-        start=start,
+        start=dm.start,
         days=0.1,
         controller="ccr-ies",
         horizon=96,
@@ -381,7 +353,7 @@ def _demo_plan_problem(seed: int = 0) -> tuple[Any, Posterior]:
         keep_plans=True,
     )
     keep: dict[str, Any] = {}
-    run_closed_loop_experiment(cfg, model=model, keep=keep)
+    run_closed_loop_experiment(cfg, model=dm.model, keep=keep)
     first = keep["controller"].plans[0]
     return first.problem, first.posterior
 
