@@ -189,6 +189,26 @@ def _control_problem() -> tuple[Any, InverseProblem]:
     return cp, cp.to_inverse_problem()
 
 
+def _timed_run(run: Any) -> tuple[float, str, bool]:
+    """CPU s of ``run()`` (a stop-rule ChEES run), its table cells from "draws
+    kept" on, and whether the stop rule ended it."""
+    t, cpu = time.perf_counter(), time.process_time()
+    post = run()
+    cpu, wall = time.process_time() - cpu, time.perf_counter() - t
+    d = mcmc_diagnostics(post.draws)
+    warm = int(post.iterations["n_steps"].sum())
+    kept_calls = int(post.sample_stats["n_steps"][0].sum())
+    i, calls = post.info, warm + kept_calls
+    kept = post.n_draws if i["stopped_early"] else f"{post.n_draws} (not reached)"
+    cells = (
+        f"{kept} | {cpu:.1f} | {wall:.1f} | {np.max(d['r_hat']):.4f} | "
+        f"{np.min(d['ess_bulk']):.0f} | {calls} ({warm} + {kept_calls}) | "
+        f"{cpu / calls * 1e3:.2f} | {i['step_size']:.3f} | "
+        f"{i['trajectory_length']:.2f} |"
+    )
+    return cpu, cells, bool(i["stopped_early"])
+
+
 def _cpu_ms(fn: Any, reps: int = 5) -> float:
     """CPU milliseconds per call of ``fn()`` (one warm-up call first)."""
     fn()
@@ -298,33 +318,20 @@ def part_b(quick: bool, seeds: tuple[int, ...] = (0,)) -> None:
     # Real runs on the default gradient path, each ended by the stop rule
     # (R-hat < 1.01 and ESS >= 400, checked every 10 kept draws, its cost
     # included), both free-space transforms of the control box per chain count.
-    # One seed's run-to-convergence time is noisy (220-280 draws per chain for
+    # One seed's run-to-convergence time is noisy (250-490 draws per chain for
     # seeds 0-4), so --seeds gives the spread and the median per setting.
-    n_max = 600
     cpu_s: dict[tuple[str, int], list[float]] = {}
     for c, transform, seed in itertools.product(
         chains[:1] if quick else chains, ("logit", "probit"), seeds
     ):
         p = dataclasses.replace(pb, transform=transform)
-        t, cpu = time.perf_counter(), time.process_time()
-        post = chees(
-            p, n_chains=c, n_draws=n_max, n_warmup=100, seed=seed, stop_rhat=1.01
+        cpu, cells, stopped = _timed_run(
+            lambda p=p, c=c, seed=seed: chees(
+                p, n_chains=c, n_draws=600, n_warmup=100, seed=seed, stop_rhat=1.01
+            )
         )
-        cpu, wall = time.process_time() - cpu, time.perf_counter() - t
-        d = mcmc_diagnostics(post.draws)
-        warm = int(post.iterations["n_steps"].sum())
-        kept_calls = int(post.sample_stats["n_steps"][0].sum())
-        i = post.info
-        kept = post.n_draws if i["stopped_early"] else f"{n_max} (not reached)"
-        print(
-            f"| {transform} | {c} | {seed} | 100 | {kept} | {cpu:.1f} | {wall:.1f} | "
-            f"{np.max(d['r_hat']):.4f} | {np.min(d['ess_bulk']):.0f} | "
-            f"{warm + kept_calls} ({warm} + {kept_calls}) | "
-            f"{cpu / (warm + kept_calls) * 1e3:.2f} | {i['step_size']:.3f} | "
-            f"{i['trajectory_length']:.2f} |",
-            flush=True,
-        )
-        if i["stopped_early"]:
+        print(f"| {transform} | {c} | {seed} | 100 | {cells}", flush=True)
+        if stopped:
             cpu_s.setdefault((transform, c), []).append(cpu)
     if len(seeds) > 1:
         print("\nmedian CPU s to convergence over seeds (runs that converged):")
@@ -379,22 +386,11 @@ def part_c(seeds: tuple[int, ...] = (0,)) -> None:
     print("|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     cpu_s = []
     for seed in seeds:
-        t, cpu = time.perf_counter(), time.process_time()
-        post = plan(problem, "chees", seed=seed, init=init).posterior
-        cpu, wall = time.process_time() - cpu, time.perf_counter() - t
-        d = mcmc_diagnostics(post.draws)
-        warm = int(post.iterations["n_steps"].sum())
-        kept_calls = int(post.sample_stats["n_steps"][0].sum())
-        i = post.info
-        kept = post.n_draws if i["stopped_early"] else f"{post.n_draws} (not reached)"
-        print(
-            f"| {seed} | {kept} | {cpu:.1f} | {wall:.1f} | {np.max(d['r_hat']):.4f} "
-            f"| {np.min(d['ess_bulk']):.0f} | {warm + kept_calls} ({warm} + "
-            f"{kept_calls}) | {cpu / (warm + kept_calls) * 1e3:.2f} | "
-            f"{i['step_size']:.3f} | {i['trajectory_length']:.2f} |",
-            flush=True,
+        cpu, cells, stopped = _timed_run(
+            lambda seed=seed: plan(problem, "chees", seed=seed, init=init).posterior
         )
-        if i["stopped_early"]:
+        print(f"| {seed} | {cells}", flush=True)
+        if stopped:
             cpu_s.append(cpu)
     if cpu_s:
         print(
