@@ -118,14 +118,16 @@ FORMAT3 = Path(__file__).parent / "data" / "format3"
 )
 def test_format_3_models_load_with_the_same_mixture(name) -> None:  # type: ignore[no-untyped-def]
     """Models written by the code before ``state()`` (data/format3/make_format3.py)
-    give the mixture they gave when saved (the weights bit for bit)."""
+    give the mixture they gave when saved (to rounding: another CPU's exp and
+    BLAS kernels move the last bits, 7e-15 relative measured on a second machine;
+    a parameter loaded wrongly moves them by far more)."""
     path = FORMAT3 / f"v3_{name}"
     est = BayesianCCR.load(path)
     ref = np.load(path / "expected.npz")
     d = est.predict_dist(ref["X"])
-    np.testing.assert_array_equal(d.weights, ref["weights"])
-    # To rounding: the sparse GP's numpy path reorders its arithmetic (issue 15,
-    # 2e-13 relative); a parameter loaded wrongly moves them far more.
+    np.testing.assert_allclose(d.weights, ref["weights"], rtol=1e-12, atol=1e-300)
+    # The sparse GP's numpy path also reorders its arithmetic (issue 15, 2e-13
+    # relative).
     np.testing.assert_allclose(d.means, ref["means"], rtol=1e-11, atol=0)
     np.testing.assert_allclose(d.variances, ref["variances"], rtol=1e-11, atol=0)
 

@@ -10,6 +10,7 @@ import pytest
 
 from bayes_ccr.control import ClosedLoopConfig, run_closed_loop_experiment
 from bayes_ccr.control.closed_loop import DISCOMFORT_PRICE
+from tests.seeds import seeded
 
 FAST = {"horizon": 16, "blocking": 4, "train_days": 7.0, "forecast": "perfect"}
 
@@ -24,14 +25,25 @@ def _run(controller, tmp_path, model=None, days=0.5, **kw):
     return res, keep
 
 
-WARM = {"n_members": 40, "max_iter": 12}
+# max_iter well above what a warm start needs: at 12, cold and warm plans both
+# stopped at the cap on most steps and their counts differed by noise (492
+# against 489 evaluations per step on one machine); at 40, warm 536-580 against
+# cold 752-798 (config seeds 0-2).
+WARM = {"n_members": 40, "max_iter": 40}
 
 
 @pytest.fixture(scope="module")
 def warm_run(tmp_path_factory, poly_model):
     """One warm-started CCR-IES run, shared by the KPI and warm-start tests."""
     out = tmp_path_factory.mktemp("warm")
-    res, keep = _run("ccr-ies", out, model=poly_model, days=0.2, method_settings=WARM)
+    res, keep = _run(
+        "ccr-ies",
+        out,
+        model=poly_model,
+        days=0.2,
+        method_settings=WARM,
+        seed=seeded(0),
+    )
     return res, keep, out / "ccr-ies"
 
 
@@ -86,6 +98,7 @@ def test_warm_start_lowers_forward_evaluations(warm_run, poly_model):
         controller="ccr-ies",
         method_settings=WARM,
         warm_start=False,
+        seed=seeded(0),
         **FAST,
     )
     keep = {}
@@ -97,7 +110,8 @@ def test_warm_start_lowers_forward_evaluations(warm_run, poly_model):
             [r["n_forward_evals"] for r in recs if r["mode"] == "lm_ies"][1:]
         )
 
-    assert evals(kw["controller"].records) < evals(keep["controller"].records)
+    # Measured ratios 0.69-0.75; equal counts (no warm start) give 1.
+    assert evals(kw["controller"].records) < 0.9 * evals(keep["controller"].records)
 
 
 def test_bad_configurations(tmp_path, poly_model):
