@@ -234,7 +234,9 @@ def test_format_2_models_still_load_and_sample(name, method) -> None:  # type: i
     ref = np.load(path / "expected.npz")
     d = est.predict_dist(ref["X"])
     assert type(d) is MixturePredictive
-    np.testing.assert_array_equal(d.mean, ref["mean"])
+    # To rounding: the fixture was written on another machine (its exp and BLAS
+    # kernels move the last bits; a wrongly loaded parameter moves far more).
+    np.testing.assert_allclose(d.mean, ref["mean"], rtol=1e-12, atol=0)
     assert est.calibration == method
     assert d.sample(3, seed=0).shape == (3, ref["X"].shape[0])
     lo, hi = d.interval(0.9)
