@@ -27,11 +27,16 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/bayes-ccr demo --out reports/demo
 
+# Two pytest workers, one per core, each test file on one worker (its
+# module-scoped fixtures fitted once); every test single-threaded as above.
+# Measured on 2 cores: 314 s against 652-737 s in one process.
+TEST_WORKERS ?= 2
+
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not slow"
 
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks
