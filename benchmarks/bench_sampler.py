@@ -46,6 +46,17 @@ this session: (c) 18.0 / 14.7 / 17.7 / 12.4 / 15.6 s, median 15.6 s (3,127-4,491
 calls, step size 0.18-0.19). Warm-up of 75 or 60 iterations left one run in
 five unconverged after 600 draws, so it stays at 100.
 
+The same two commands on a second machine (AMD EPYC, 2 cores, quiet,
+2026-12-25, same code): (b) probit 11.6 / 10.9 / 10.4 / 10.6 / 12.0 s, median
+10.9 s (2,000-2,332 calls at 5.1-5.6 ms; the one-call row said 3.7 ms, but
+calls timed back to back for 12 s took 4.0-5.3 ms); (c) 10.6 / 13.6 / 15.8 /
+10.7 / 12.7 s, median 12.7 s (2,074-3,343 calls; its model, fitted there,
+differs in the last bits, so the seeds' paths differ too). On that machine the
+10 s target is missed. Fusing the Matérn step's two products into one
+([q | r² e^{-r}] @ [[wb, 0], [0, w3]]) was 11 % faster per step in isolation
+but made a whole gradient call slower (5.9 against 4.5 ms, interleaved), so it
+is not used.
+
 Measured with the step kernel and the vectorised stop-rule R-hat
 (``--part b --quick --seeds 0,1,2,3,4``, load 2-4.5 from two other jobs, CPU
 time): one gradient call at 16 / 32 / 64 chains 3.9 / 5.3 / 8.7 ms, against
