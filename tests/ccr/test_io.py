@@ -125,11 +125,17 @@ def test_format_3_models_load_with_the_same_mixture(name) -> None:  # type: igno
     est = BayesianCCR.load(path)
     ref = np.load(path / "expected.npz")
     d = est.predict_dist(ref["X"])
-    np.testing.assert_allclose(d.weights, ref["weights"], rtol=1e-12, atol=1e-300)
+    np.testing.assert_allclose(d.weights, ref["weights"], rtol=1e-12, atol=0)
     # The sparse GP's numpy path also reorders its arithmetic (issue 15, 2e-13
     # relative).
     np.testing.assert_allclose(d.means, ref["means"], rtol=1e-11, atol=0)
     np.testing.assert_allclose(d.variances, ref["variances"], rtol=1e-11, atol=0)
+    # Negative control: a gate temperature loaded 1e-9 off fails the tolerance.
+    est.gate_temperature_ *= 1.0 + 1e-9
+    with pytest.raises(AssertionError):
+        np.testing.assert_allclose(
+            est.predict_dist(ref["X"]).weights, ref["weights"], rtol=1e-12, atol=0
+        )
 
 
 def test_format_1_model_loads_like_its_format_2_twin(tmp_path) -> None:  # type: ignore[no-untyped-def]
