@@ -27,8 +27,7 @@ def _run(controller, tmp_path, model=None, days=0.5, **kw):
 
 # max_iter well above what a warm start needs: at 12, cold and warm plans both
 # stopped at the cap on most steps and their counts differed by noise (492
-# against 489 evaluations per step on one machine); at 40, warm 536-580 against
-# cold 752-798 (config seeds 0-2).
+# against 489 evaluations per step on one machine).
 WARM = {"n_members": 40, "max_iter": 40}
 
 
@@ -90,28 +89,30 @@ def test_oracle_is_not_beaten_by_the_baselines(tmp_path):
 
 
 @pytest.mark.slow
-def test_warm_start_lowers_forward_evaluations(warm_run, poly_model):
-    _, kw, _ = warm_run
-    cold_cfg = ClosedLoopConfig(
-        start="01-20",
-        days=0.2,
-        controller="ccr-ies",
-        method_settings=WARM,
-        warm_start=False,
-        seed=seeded(0),
-        **FAST,
-    )
-    keep = {}
-    run_closed_loop_experiment(cold_cfg, model=poly_model, keep=keep)
-
-    def evals(recs):
-        # Mean forward evaluations per planned step, the first (cold) plan left out.
-        return np.mean(
-            [r["n_forward_evals"] for r in recs if r["mode"] == "lm_ies"][1:]
+def test_warm_start_lowers_forward_evaluations(poly_model):
+    # Half a day (39 plans after the first): with the 10 plans of a 0.2-day run
+    # the warm/cold ratio of mean evaluations scattered 0.53-0.99 over base
+    # seeds 0-15; over 39 plans it was 0.61-0.83 (seeds 0-9, sd 0.07), so
+    # "warm < cold" sits about 4 sds inside its measured spread.
+    def evals(warm: bool) -> float:
+        cfg = ClosedLoopConfig(
+            start="01-20",
+            days=0.5,
+            controller="ccr-ies",
+            method_settings=WARM,
+            warm_start=warm,
+            seed=seeded(0),
+            **FAST,
         )
+        keep = {}
+        run_closed_loop_experiment(cfg, model=poly_model, keep=keep)
+        recs = keep["controller"].records
+        # Mean forward evaluations per planned step, the first (cold) plan left out.
+        planned = [r["n_forward_evals"] for r in recs if r["mode"] == "lm_ies"][1:]
+        assert len(planned) >= 30
+        return float(np.mean(planned))
 
-    # Measured ratios 0.69-0.75; equal counts (no warm start) give 1.
-    assert evals(kw["controller"].records) < 0.9 * evals(keep["controller"].records)
+    assert evals(True) < evals(False)
 
 
 def test_bad_configurations(tmp_path, poly_model):
