@@ -43,16 +43,16 @@ then ``--part c --seeds 0,1,2,3,4``, load about 1, CPU time): (b) probit
 draws, 3.7-3.8 ms a call); (c) 9.6 / 9.5 / 9.6 / 8.6 / 11.1 s, median 9.6 s
 (2,227-2,898 calls, 230-350 draws, step size 0.24-0.28). Before the walls, in
 this session: (c) 18.0 / 14.7 / 17.7 / 12.4 / 15.6 s, median 15.6 s (3,127-4,491
-calls, step size 0.18-0.19). Warm-up of 75 or 60 iterations left one run in
-five unconverged after 600 draws, so it stays at 100.
+calls, step size 0.18-0.19). Warm-up of 75 iterations left 1 of 10 runs
+unconverged after 600 draws, and 60 left 2 of 9, so it stays at 100.
 
 The same two commands on a second machine (AMD EPYC, 2 cores, quiet,
 2026-12-25, same code): (b) probit 11.6 / 10.9 / 10.4 / 10.6 / 12.0 s, median
 10.9 s (2,000-2,332 calls at 5.1-5.6 ms; the one-call row said 3.7 ms, but
 calls timed back to back for 12 s took 4.0-5.3 ms); (c) 10.6 / 13.6 / 15.8 /
-10.7 / 12.7 s, median 12.7 s (2,074-3,343 calls; its model, fitted there,
-differs in the last bits, so the seeds' paths differ too). On that machine the
-10 s target is missed. Fusing the Matérn step's two products into one
+10.7 / 12.7 s, median 12.7 s (2,074-3,343 calls; the model is fitted anew on
+each machine, and seed 0 took 2,266 calls there against 2,521 on the first).
+On that machine the 10 s target is missed. Fusing the Matérn step's two products into one
 ([q | r² e^{-r}] @ [[wb, 0], [0, w3]]) was 11 % faster per step in isolation
 but made a whole gradient call slower (5.9 against 4.5 ms, interleaved), so it
 is not used.
@@ -331,17 +331,20 @@ def part_b(quick: bool, seeds: tuple[int, ...] = (0,)) -> None:
     # included), both free-space transforms of the control box per chain count.
     # One seed's run-to-convergence time is noisy (250-490 draws per chain for
     # seeds 0-4), so --seeds gives the spread and the median per setting.
+    from bayes_ccr.control.methods import SAMPLER_DEFAULTS
+
+    defaults = SAMPLER_DEFAULTS["chees"]
     cpu_s: dict[tuple[str, int], list[float]] = {}
     for c, transform, seed in itertools.product(
         chains[:1] if quick else chains, ("logit", "probit"), seeds
     ):
         p = dataclasses.replace(pb, transform=transform)
+        # The plan defaults (draw cap, warm-up, stop rule), at c chains.
+        kw = {**defaults, "n_chains": c}
         cpu, cells, stopped = _timed_run(
-            lambda p=p, c=c, seed=seed: chees(
-                p, n_chains=c, n_draws=600, n_warmup=100, seed=seed, stop_rhat=1.01
-            )
+            lambda p=p, kw=kw, seed=seed: chees(p, seed=seed, **kw)
         )
-        print(f"| {transform} | {c} | {seed} | 100 | {cells}", flush=True)
+        print(f"| {transform} | {c} | {seed} | {kw['n_warmup']} | {cells}", flush=True)
         if stopped:
             cpu_s.setdefault((transform, c), []).append(cpu)
     if len(seeds) > 1:
