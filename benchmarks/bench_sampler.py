@@ -52,8 +52,9 @@ The same two commands on a second machine (AMD EPYC, 2 cores, quiet,
 calls timed back to back for 12 s took 4.0-5.3 ms); (c) 10.6 / 13.6 / 15.8 /
 10.7 / 12.7 s, median 12.7 s (2,074-3,343 calls; the model is fitted anew on
 each machine, and seed 0 took 2,266 calls there against 2,521 on the first).
-On that machine the 10 s target is missed. Fusing the Matérn step's two products into one
-([q | r² e^{-r}] @ [[wb, 0], [0, w3]]) was 11 % faster per step in isolation
+On that machine the 10 s target is missed. Fusing the Matérn step's two
+products into one ([q | r² e^{-r}] @ [[wb, 0], [0, w3]]) was 11 % faster per
+step in isolation
 but made a whole gradient call slower (5.9 against 4.5 ms, interleaved), so it
 is not used.
 
