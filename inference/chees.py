@@ -62,7 +62,15 @@ Where this departs from the paper
   problems of ``benchmarks/bench_sampler.py`` (parts b and c) the mapped
   posterior's skewed tails held the step size at 0.18-0.19 on one of them;
   with ``"auto"`` it adapts to 0.24-0.28 there and converges in 2,200-2,900
-  gradient calls instead of 3,100-4,500.
+  gradient calls instead of 3,100-4,500. The LM-IES ensemble is narrower than
+  the posterior, so it puts pinned controls more sds from their wall than they
+  are, and reflected they mixed slowly (the last parameter to reach R-hat 1.01,
+  or none by 600 draws). So ``"auto"`` applies its rule again to the chains'
+  pooled states at the end of each metric window, before the metric is
+  estimated from them; where the choice changes, the chains' states move to the
+  new coordinates (one extra gradient call). On the same two problems, seeds
+  0-9, that cut the median gradient calls to the stop rule from 1,909 to 1,367
+  and from 2,291 to 1,734, and all 20 runs converged (one did not before).
 * Starting trajectory length ``T = 1`` (one standard deviation of the starting ensemble,
   in whitened units) instead of one step, so a short warm-up suffices.
 * Divergences: a chain whose energy error exceeds 1000 (checked at every leapfrog step)
@@ -133,7 +141,13 @@ from inference.hmc import (
 from inference.posterior import Posterior
 from inference.potential import gradient_route, log_density_and_grad
 from inference.problem import InverseProblem
-from inference.walls import check_mode, choose_walls
+from inference.walls import (
+    Walls,
+    change_coordinates,
+    check_mode,
+    choose_walls,
+    inside,
+)
 
 Array = npt.NDArray[np.floating[Any]]
 
@@ -217,7 +231,9 @@ def chees(
         problem's ``transform``; ``"reflect"`` in the bounded space, the
         trajectories reflected at the walls; ``"auto"``: reflected where the
         starting ensemble's mean lies at least ``inference.walls.PIN_SD`` sds
-        from both walls, transformed elsewhere. Reflection needs
+        from both walls, transformed elsewhere, and chosen again from the
+        chains' pooled states at the end of each metric window (with
+        ``adapt_mass``). Reflection needs
         ``forward_vjp`` and a metric from the ensemble: with only
         ``torch_forward``, or with ``init_cov`` (a free-space covariance),
         ``"auto"`` reflects nothing and ``"reflect"`` is an error.
@@ -239,8 +255,9 @@ def chees(
         ``trajectory_length`` (final ``T``, whitened units), ``step_size`` (final
         ``ε``), ``n_grad_evals``, ``n_superchains``, ``metric`` (``"dense"`` /
         ``"diag"``), ``gradient`` (``"vjp"`` / ``"torch"``), ``walls`` (the
-        mode applied), ``reflected`` (indices of the reflected parameters),
-        ``init``,
+        mode applied), ``reflected`` (indices of the reflected parameters at
+        the end; ``reflected_start``, those of the start), ``wall_changes``
+        (metric windows where ``"auto"`` changed them), ``init``,
         ``warmup_wall_time_s``, ``stopped_early`` (the stop rule ended sampling
         before ``n_draws``; the draws axis is then shorter). ``iterations``, per
         warm-up iteration:
@@ -314,6 +331,8 @@ def chees(
         }
         n_nonfinite = 0
         n_div_warm = 0
+        n_wall_changes = 0
+        reflected_start = np.flatnonzero(box.reflected).tolist()
         trace: dict[str, list[float]] = {
             "step_size": [],
             "trajectory_length": [],
@@ -355,7 +374,20 @@ def chees(
             if windows and windows[0][0] <= it < windows[0][1]:
                 window.append(z.copy())
             if windows and it == windows[0][1] - 1:
-                metric = Metric.from_samples(np.concatenate(window))
+                pooled = np.concatenate(window)
+                new_box = _rechoose_walls(problem, box, pooled, mode, route)
+                if new_box is not None:
+                    old_box, old_bounded = box, bounded
+                    box, bounded = new_box, new_box.reflected if new_box.any else None
+                    z_new = change_coordinates(problem, z, old_box, box)
+                    lp_new, grad_new, bad = potential(z_new)
+                    if np.any(bad):  # keep the old coordinates
+                        box, bounded = old_box, old_bounded
+                    else:
+                        z, lp, grad = z_new, lp_new, grad_new
+                        pooled = change_coordinates(problem, pooled, old_box, box)
+                        n_wall_changes += 1
+                metric = Metric.from_samples(pooled)
                 window = []
                 windows.pop(0)
                 traj = TrajectoryAdam(traj.current, learning_rate)
@@ -415,12 +447,27 @@ def chees(
             "transform": problem.transform,
             "walls": mode,
             "reflected": np.flatnonzero(box.reflected).tolist(),
+            "reflected_start": reflected_start,
+            "wall_changes": n_wall_changes,
             "init": init_kind,
             "warmup_wall_time_s": float(t_warm - t0),
             "stopped_early": bool(n_kept < n_draws),
         },
         problem=problem,
     )
+
+
+# ----------------------------------------------------------------- walls
+def _rechoose_walls(
+    problem: InverseProblem, box: Walls, pooled: Array, mode: str, route: str
+) -> Walls | None:
+    """``walls="auto"``'s choice made again from warm-up states (sampler
+    coordinates), or None when it is unchanged or the mode is not "auto"."""
+    if mode != "auto":
+        return None
+    free = problem.to_free(inside(problem, box.to_bounded(problem, pooled)))
+    new = choose_walls(problem, free, mode, route)
+    return None if np.array_equal(new.reflected, box.reflected) else new
 
 
 # ----------------------------------------------------------------- starting
@@ -464,7 +511,7 @@ def _starting_points(
                 )
             kind = "posterior"
             flat = init.flat_draws()
-        ensemble = problem.to_free(_inside(problem, flat))
+        ensemble = problem.to_free(inside(problem, flat))
         if init is None:
             rows = np.arange(k) % ensemble.shape[0]
         else:
@@ -492,13 +539,6 @@ def _starting_points(
         )
     z0 = problem.to_free(x0)
     return z0.copy(), z0.copy(), k, "array", 0
-
-
-def _inside(problem: InverseProblem, x: Array) -> Array:
-    """Points moved strictly inside the box, so that the free map stays finite."""
-    lo, hi = problem.bounds
-    span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
-    return np.clip(x, lo + 1e-6 * span, hi - 1e-6 * span)
 
 
 def _check_int(name: str, value: Any, minimum: int) -> None:

@@ -19,7 +19,11 @@ mixes better depends on where the posterior mass lies:
 ``walls="auto"`` therefore reflects a two-sided coordinate when its starting
 ensemble's mean lies at least :data:`PIN_SD` standard deviations from both walls
 (a Gaussian there has about 5 % of its mass beyond the nearer wall) and keeps the
-transform for the others. The sampler's coordinates ``w`` are then mixed: ``w_i =
+transform for the others. :func:`inference.chees` applies the rule again to the
+chains' pooled states at the end of each metric window of its warm-up: a
+starting ensemble narrower than the posterior (LM-IES is under-dispersed) puts
+a pinned control more sds from its wall than it is, and reflected it mixes
+slowly. The sampler's coordinates ``w`` are then mixed: ``w_i =
 x_i`` (bounded) where reflected, ``w_i = z_i`` (free) elsewhere.
 
 The reflection. With inverse mass matrix ``Σ`` the velocity is ``v = Σ p``; when
@@ -47,7 +51,16 @@ if TYPE_CHECKING:
 Array = npt.NDArray[np.floating[Any]]
 BoolArray = npt.NDArray[np.bool_]
 
-__all__ = ["MODES", "PIN_SD", "Walls", "check_mode", "choose_walls", "reflect_drift"]
+__all__ = [
+    "MODES",
+    "PIN_SD",
+    "Walls",
+    "change_coordinates",
+    "check_mode",
+    "choose_walls",
+    "inside",
+    "reflect_drift",
+]
 
 #: How a sampler treats two-sided bounds.
 MODES = ("auto", "reflect", "transform")
@@ -136,6 +149,30 @@ def choose_walls(
         np.where(reflected, lo, -np.inf),
         np.where(reflected, hi, np.inf),
     )
+
+
+def inside(problem: InverseProblem, x: Array) -> Array:
+    """Points moved strictly inside the box, so that the free map stays finite."""
+    lo, hi = problem.bounds
+    span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+    return np.clip(x, lo + 1e-6 * span, hi - 1e-6 * span)
+
+
+def change_coordinates(
+    problem: InverseProblem, w: Array, old: Walls, new: Walls
+) -> Array:
+    """Points in ``old``'s sampler coordinates, written in ``new``'s.
+
+    A coordinate whose treatment changes goes through the bounded space (moved
+    :func:`inside` the box first, so a point on a wall gets a finite free
+    image); the others are returned as they are.
+    """
+    moved = old.reflected != new.reflected
+    out = np.array(w, dtype=float)
+    if moved.any():
+        x = inside(problem, old.to_bounded(problem, out))
+        out[..., moved] = new.to_sampler(problem, problem.to_free(x))[..., moved]
+    return out
 
 
 def reflect_drift(

@@ -20,7 +20,13 @@ from inference import InverseProblem, chees
 from inference.hmc import Metric
 from inference.potential import log_density_and_grad
 from inference.testing import moment_check
-from inference.walls import PIN_SD, Walls, choose_walls, reflect_drift
+from inference.walls import (
+    PIN_SD,
+    Walls,
+    change_coordinates,
+    choose_walls,
+    reflect_drift,
+)
 from tests.seeds import seeded
 
 D = np.array([1.5, -0.2, 0.5])  # data = posterior centre before truncation
@@ -211,6 +217,67 @@ def test_chees_with_walls_recovers_truncated_normals(walls: str) -> None:
         assert post.info["reflected"] == [0, 1, 2]
     else:  # the central coordinate reflects (the rule: test_choose_walls_by_mode)
         assert 0 in post.info["reflected"]
+
+
+def test_auto_walls_are_chosen_again_from_the_chains() -> None:
+    """A start far narrower than the posterior (sd 0.01 at an interior point)
+    puts the pinned coordinate 1 a hundred sds from its wall, so the start
+    reflects it. The chains' pooled states at the first metric window show its
+    mass against the wall (mean about 1.3 sds from it), so it is mapped from
+    then on, and the draws keep the exact moments."""
+    rng = np.random.default_rng(seeded(4))
+    init = np.array([1.5, 1.0, 0.5]) + 0.01 * rng.standard_normal((16, 3))
+    post = chees(
+        _box_problem(),
+        n_chains=16,
+        n_draws=300,
+        n_warmup=150,
+        seed=seeded(5),
+        init=init,
+    )
+    assert post.info["reflected_start"] == [0, 1, 2]
+    assert 0 in post.info["reflected"]
+    assert 1 not in post.info["reflected"]
+    assert post.info["wall_changes"] >= 1
+    mean, sd = _truncnorm_moments()
+    check = moment_check(post.draws, mean, sd)
+    assert check.ok, (check.z_mean, check.z_sd, check.z_crit)
+    assert not moment_check(_shrunk(post.draws), mean, sd).ok
+    # Without "auto" nothing is chosen again.
+    fixed = chees(
+        _box_problem(),
+        n_chains=16,
+        n_draws=20,
+        n_warmup=40,
+        seed=seeded(5),
+        init=init,
+        walls="reflect",
+    )
+    assert fixed.info["reflected"] == [0, 1, 2]
+    assert fixed.info["wall_changes"] == 0
+
+
+def test_change_coordinates_keeps_the_point() -> None:
+    pb = _box_problem()
+    rng = np.random.default_rng(seeded(6))
+    old = choose_walls(pb, pb.to_free(np.full((4, 3), 1.0)), "reflect")
+    new = Walls(
+        np.array([True, False, False]),
+        np.r_[LO[0], -np.inf, -np.inf],
+        np.r_[HI[0], np.inf, np.inf],
+    )
+    w = np.column_stack(
+        [rng.uniform(0, 3, 6), rng.uniform(0, 3, 6), rng.uniform(0, 2, 6)]
+    )
+    w[0, 1] = 0.0  # on a wall: moved inside, so its free image is finite
+    out = change_coordinates(pb, w, old, new)
+    np.testing.assert_array_equal(out[:, 0], w[:, 0])  # unchanged coordinate
+    assert np.all(np.isfinite(out))
+    np.testing.assert_allclose(new.to_bounded(pb, out)[1:], w[1:], rtol=1e-12)
+    np.testing.assert_allclose(new.to_bounded(pb, out)[0, 1], 3e-6, rtol=1e-9)
+    back = change_coordinates(pb, out, new, old)
+    np.testing.assert_allclose(back[1:], w[1:], rtol=1e-12)
+    np.testing.assert_array_equal(change_coordinates(pb, w, old, old), w)
 
 
 def test_a_drift_that_stops_at_the_wall_is_caught(monkeypatch) -> None:  # type: ignore[no-untyped-def]
