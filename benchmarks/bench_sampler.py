@@ -36,6 +36,15 @@ fewer draws, ``--part a``, ``b`` or ``c`` for one part).
     defaults (16 chains, stop rule, at most 600 draws) from the LM-IES plan's
     posterior. The 10 s target is for any such problem, so it is timed on both.
 
+Measured with the walls chosen again from the chains at each metric window
+(the same two commands, second machine below, quiet, 2026-12-25, CPU time):
+(b) probit 8.1 / 7.1 / 10.6 / 8.4 / 8.4 s, median 8.4 s (1,184-1,814 calls at
+5.3-7.1 ms, 190-310 draws; logit median 11.6 s, all five converged); (c)
+11.4 / 8.0 / 6.7 / 6.8 / 7.9 s, median 7.9 s (1,394-2,640 calls at 3.8-4.9
+ms). Seeds 0-9 of both, counting calls only: median 1,909 -> 1,367 and 2,291
+-> 1,734, 20 of 20 converged (19 before). Restarting the step size's iterate
+average at each metric window instead: 1,957 and 2,229, 2 unconverged.
+
 Measured with reflection at the walls (``chees(walls="auto")``, the default)
 and the step kernel writing in place (``--part b --quick --seeds 0,1,2,3,4``
 then ``--part c --seeds 0,1,2,3,4``, load about 1, CPU time): (b) probit
@@ -52,7 +61,8 @@ The same two commands on a second machine (AMD EPYC, 2 cores, quiet,
 calls timed back to back for 12 s took 4.0-5.3 ms); (c) 10.6 / 13.6 / 15.8 /
 10.7 / 12.7 s, median 12.7 s (2,074-3,343 calls; the model is fitted anew on
 each machine, and seed 0 took 2,266 calls there against 2,521 on the first).
-On that machine the 10 s target is missed. Fusing the Matérn step's two
+On that machine the 10 s target was missed before the walls were chosen
+again (above). Fusing the Matérn step's two
 products into one ([q | r² e^{-r}] @ [[wb, 0], [0, w3]]) was 11 % faster per
 step in isolation
 but made a whole gradient call slower (5.9 against 4.5 ms, interleaved), so it

@@ -98,7 +98,7 @@ loop and the starting points), :mod:`inference.hmc` (metric and leapfrog) and
 Where the time goes (24 h control problem, 24 block controls, 16-32 chains, 100
 warm-up iterations; ``benchmarks/bench_sampler.py --part b``): nearly all of it in
 the batched gradient calls (about 4 ms each at 16 chains, the numpy rollout and
-its adjoint), 550-1000 of them in warm-up and 5-13 per kept iteration; the stop
+its adjoint), 500-800 of them in warm-up and 3-7 per kept iteration; the stop
 rule's checks (:func:`inference.diagnostics.rank_rhat`) about 3 %. The free-space
 shape depends on the
 problem's ``transform``: under the logit, the marginals of controls near a bound are
@@ -108,8 +108,9 @@ rule in 9-38 % fewer gradient calls (``plan(problem, "chees")`` uses it). Even
 under the probit, controls whose mass sits one or two sds from a bound keep a
 skewed free-space marginal (skew -1.1 to -1.4, kurtosis 2-6 on the demo's first
 plan); ``walls="auto"`` samples those in the bounded space instead. The folded
-(tail) R-hat is the last check to pass 1.01, after 200-350 kept iterations per
-chain. The stop rule ends a run there instead of at ``n_draws``.
+(tail) R-hat is the last check to pass 1.01, after 180-310 kept iterations per
+chain (seeds 0-4 of both problems). The stop rule ends a run there instead of
+at ``n_draws``.
 """
 
 from __future__ import annotations
