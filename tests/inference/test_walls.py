@@ -11,6 +11,8 @@ that stops at a wall instead of reflecting (not volume-preserving) must fail.
 
 from __future__ import annotations
 
+import importlib
+
 import numpy as np
 import pytest
 from scipy import stats
@@ -255,6 +257,34 @@ def test_auto_walls_are_chosen_again_from_the_chains() -> None:
     )
     assert fixed.info["reflected"] == [0, 1, 2]
     assert fixed.info["wall_changes"] == 0
+
+
+def test_a_new_wall_choice_that_breaks_the_density_is_not_taken(monkeypatch) -> None:  # type: ignore[no-untyped-def]
+    """Where the chains' states are not finite in the new coordinates, the
+    sampler keeps the old ones (and still samples the right moments)."""
+    # the module: ``inference.chees`` itself names the function
+    chees_module = importlib.import_module("inference.chees")
+
+    def broken(problem, w, old, new):  # type: ignore[no-untyped-def]
+        out = np.array(w, dtype=float)
+        out[0] = np.nan
+        return out
+
+    monkeypatch.setattr(chees_module, "change_coordinates", broken)
+    rng = np.random.default_rng(seeded(4))
+    init = np.array([1.5, 1.0, 0.5]) + 0.01 * rng.standard_normal((16, 3))
+    post = chees(
+        _box_problem(),
+        n_chains=16,
+        n_draws=300,
+        n_warmup=150,
+        seed=seeded(5),
+        init=init,
+    )
+    assert post.info["wall_changes"] == 0
+    assert post.info["reflected"] == post.info["reflected_start"] == [0, 1, 2]
+    mean, sd = _truncnorm_moments()
+    assert moment_check(post.draws, mean, sd).ok
 
 
 def test_change_coordinates_keeps_the_point() -> None:
