@@ -221,22 +221,24 @@ def test_chees_with_walls_recovers_truncated_normals(walls: str) -> None:
         assert 0 in post.info["reflected"]
 
 
-def test_auto_walls_are_chosen_again_from_the_chains() -> None:
-    """A start far narrower than the posterior (sd 0.01 at an interior point)
-    puts the pinned coordinate 1 a hundred sds from its wall, so the start
-    reflects it. The chains' pooled states at the first metric window show its
-    mass against the wall (mean about 1.3 sds from it), so it is mapped from
-    then on, and the draws keep the exact moments."""
+def _narrow_start(walls: str = "auto", **sizes: int):  # type: ignore[no-untyped-def]
+    """ChEES from a start far narrower than the posterior: sd 0.01 around an
+    interior point, which puts the pinned coordinate 1 a hundred sds from its
+    wall."""
     rng = np.random.default_rng(seeded(4))
     init = np.array([1.5, 1.0, 0.5]) + 0.01 * rng.standard_normal((16, 3))
-    post = chees(
-        _box_problem(),
-        n_chains=16,
-        n_draws=300,
-        n_warmup=150,
-        seed=seeded(5),
-        init=init,
+    kw = {"n_draws": 300, "n_warmup": 150, **sizes}
+    return chees(
+        _box_problem(), n_chains=16, seed=seeded(5), init=init, walls=walls, **kw
     )
+
+
+def test_auto_walls_are_chosen_again_from_the_chains() -> None:
+    """The narrow start reflects every coordinate. The chains' pooled states at
+    the first metric window show coordinate 1's mass against its wall (mean
+    about 1.3 sds from it), so it is mapped from then on, and the draws keep
+    the exact moments."""
+    post = _narrow_start()
     assert post.info["reflected_start"] == [0, 1, 2]
     assert 0 in post.info["reflected"]
     assert 1 not in post.info["reflected"]
@@ -246,15 +248,7 @@ def test_auto_walls_are_chosen_again_from_the_chains() -> None:
     assert check.ok, (check.z_mean, check.z_sd, check.z_crit)
     assert not moment_check(_shrunk(post.draws), mean, sd).ok
     # Without "auto" nothing is chosen again.
-    fixed = chees(
-        _box_problem(),
-        n_chains=16,
-        n_draws=20,
-        n_warmup=40,
-        seed=seeded(5),
-        init=init,
-        walls="reflect",
-    )
+    fixed = _narrow_start("reflect", n_draws=20, n_warmup=40)
     assert fixed.info["reflected"] == [0, 1, 2]
     assert fixed.info["wall_changes"] == 0
 
@@ -271,16 +265,7 @@ def test_a_new_wall_choice_that_breaks_the_density_is_not_taken(monkeypatch) -> 
         return out
 
     monkeypatch.setattr(chees_module, "change_coordinates", broken)
-    rng = np.random.default_rng(seeded(4))
-    init = np.array([1.5, 1.0, 0.5]) + 0.01 * rng.standard_normal((16, 3))
-    post = chees(
-        _box_problem(),
-        n_chains=16,
-        n_draws=300,
-        n_warmup=150,
-        seed=seeded(5),
-        init=init,
-    )
+    post = _narrow_start()
     assert post.info["wall_changes"] == 0
     assert post.info["reflected"] == post.info["reflected_start"] == [0, 1, 2]
     mean, sd = _truncnorm_moments()
