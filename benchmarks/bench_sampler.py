@@ -34,16 +34,20 @@ fewer draws, ``--part a``, ``b`` or ``c`` for one part).
     with several controls against their lower bound, solved as the demo and
     ``bayes-ccr control`` solve it, ``plan(problem, "chees")`` with the plan
     defaults (16 chains, stop rule, at most 600 draws) from the LM-IES plan's
-    posterior. The 10 s target is for any such problem, so it is timed on both.
+    posterior. The 10 s target is for any such problem, so it is timed on both;
+    ``--weather`` and ``--start`` give the same recipe at another site and window.
 
 Measured with the walls chosen again from the chains at each metric window
 (the same two commands, second machine below, quiet, 2026-12-25, CPU time):
 (b) probit 8.1 / 7.1 / 10.6 / 8.4 / 8.4 s, median 8.4 s (1,184-1,814 calls at
 5.3-7.1 ms, 190-310 draws; logit median 11.6 s, all five converged); (c)
 11.4 / 8.0 / 6.7 / 6.8 / 7.9 s, median 7.9 s (1,394-2,640 calls at 3.8-4.9
-ms). Seeds 0-9 of both, counting calls only: median 1,909 -> 1,367 and 2,291
--> 1,734, 20 of 20 converged (19 before). Restarting the step size's iterate
-average at each metric window instead: 1,957 and 2,229, 2 unconverged.
+ms). ``--part c --weather sandpoint --start 01-10``: median 7.7 s (5.8-8.0 s,
+1,370-1,597 calls); ``--weather greensboro --start 12-20``: median 5.3 s
+(4.6-7.5 s, 1,306-1,622 calls). Seeds 0-9 of (b) and (c), counting calls
+only: median 1,909 -> 1,367 and 2,291 -> 1,734, 20 of 20 converged (19
+before). Restarting the step size's iterate average at each metric window
+instead: 1,957 and 2,229, 2 unconverged.
 
 Measured with reflection at the walls (``chees(walls="auto")``, the default)
 and the step kernel writing in place (``--part b --quick --seeds 0,1,2,3,4``
@@ -364,17 +368,20 @@ def part_b(quick: bool, seeds: tuple[int, ...] = (0,)) -> None:
             print(f"  {transform}, {c} chains: {np.median(v):.1f} s ({len(v)} runs)")
 
 
-def _demo_plan_problem(seed: int = 0) -> tuple[Any, Posterior]:
-    """The demo's first plan: its ControlProblem and the LM-IES posterior."""
+def _demo_plan_problem(
+    seed: int = 0, weather: str = "greensboro", start: str | None = None
+) -> tuple[Any, Posterior]:
+    """The demo's first plan: its ControlProblem and the LM-IES posterior
+    (another site or window's with ``weather`` and ``start``, MM-DD)."""
     from bayes_ccr.control.closed_loop import (
         ClosedLoopConfig,
         run_closed_loop_experiment,
     )
     from bayes_ccr.demo import fit_demo_model
 
-    dm = fit_demo_model(seed=seed)  # run_demo's defaults
+    dm = fit_demo_model(weather, start, seed=seed)  # run_demo's defaults
     cfg = ClosedLoopConfig(
-        weather="greensboro",
+        weather=weather,
         start=dm.start,
         days=0.1,
         controller="ccr-ies",
@@ -390,15 +397,18 @@ def _demo_plan_problem(seed: int = 0) -> tuple[Any, Posterior]:
     return first.problem, first.posterior
 
 
-def part_c(seeds: tuple[int, ...] = (0,)) -> None:
+def part_c(
+    seeds: tuple[int, ...] = (0,), weather: str = "greensboro", start: str | None = None
+) -> None:
     from bayes_ccr.control import plan
 
     t0 = time.perf_counter()
-    problem, init = _demo_plan_problem()
+    problem, init = _demo_plan_problem(weather=weather, start=start)
     pb = problem.to_inverse_problem(transform="probit")
+    where = "" if (weather, start) == ("greensboro", None) else f" ({weather}, {start})"
     print(
-        f"\n(c) the demo's first plan: {pb.n_params} block controls, {pb.n_obs} "
-        f"residuals (model, closed loop and problem in "
+        f"\n(c) the demo's first plan{where}: {pb.n_params} block controls, "
+        f"{pb.n_obs} residuals (model, closed loop and problem in "
         f"{time.perf_counter() - t0:.1f} s)"
     )
     z = pb.to_free(pb.sample_prior(16, np.random.default_rng(0)))
@@ -431,6 +441,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--seeds", default="0", help="parts b, c: comma-separated seeds (e.g. 0,1,2)"
     )
+    parser.add_argument(
+        "--weather", default="greensboro", help="part c: the site of the window"
+    )
+    parser.add_argument(
+        "--start",
+        default=None,
+        help="part c: the window's first day, MM-DD (default: the site's peak "
+        "heating, as the demo)",
+    )
     # parse_known_args: `python -m benchmarks sampler` leaves its own argv.
     args, _ = parser.parse_known_args(argv)
     import torch
@@ -446,7 +465,7 @@ def main(argv: list[str] | None = None) -> None:
         if args.part in ("b", "all"):
             part_b(args.quick, seeds)
         if args.part in ("c", "all"):
-            part_c(seeds)
+            part_c(seeds, args.weather, args.start)
 
 
 if __name__ == "__main__":
