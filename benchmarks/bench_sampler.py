@@ -287,7 +287,10 @@ def _gradient_paths(cp: Any, pb: InverseProblem) -> dict[str, InverseProblem]:
             try:
                 return cp.forward_vjp(x)
             finally:
+                # _direct_step is derived from _direct_block: if it was computed
+                # here (None), the default path would stay on the block path.
                 pred.__dict__.pop("_direct_block", None)
+                pred.__dict__.pop("_direct_step", None)
                 adjoint.CHECK_EVERY = every
 
         paths["numpy vjp, mixture path, range checked per step"] = dataclasses.replace(
