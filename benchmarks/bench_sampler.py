@@ -39,15 +39,19 @@ fewer draws, ``--part a``, ``b`` or ``c`` for one part).
 
 Measured with the walls chosen again from the chains at each metric window
 (the same two commands, second machine below, quiet, 2026-12-25, CPU time):
-(b) probit 8.1 / 7.1 / 10.6 / 8.4 / 8.4 s, median 8.4 s (1,184-1,814 calls at
-5.3-7.1 ms, 190-310 draws; logit median 11.6 s, all five converged); (c)
+(b) probit 6.4 / 5.1 / 6.9 / 6.0 / 8.1 s, median 6.4 s (1,285-1,667 calls at
+4.0-6.0 ms, 170-260 draws; logit median 8.2 s, all five converged); (c)
 11.4 / 8.0 / 6.7 / 6.8 / 7.9 s, median 7.9 s (1,394-2,640 calls at 3.8-4.9
 ms). ``--part c --weather sandpoint --start 01-10``: median 7.7 s (5.8-8.0 s,
 1,370-1,597 calls); ``--weather greensboro --start 12-20``: median 5.3 s
 (4.6-7.5 s, 1,306-1,622 calls). Seeds 0-9 of (b) and (c), counting calls
 only: median 1,909 -> 1,367 and 2,291 -> 1,734, 20 of 20 converged (19
 before). Restarting the step size's iterate average at each metric window
-instead: 1,957 and 2,229, 2 unconverged.
+instead: 1,957 and 2,229, 2 unconverged. Until then the mixture-path row of
+the one-call table left the lean model's ``_direct_step`` cached as None, so
+every (b) run after it went through the slower block path (a gradient call
+about a quarter dearer, and draws 1e-8 off those of a fresh process); the
+figures below were measured so.
 
 Measured with reflection at the walls (``chees(walls="auto")``, the default)
 and the step kernel writing in place (``--part b --quick --seeds 0,1,2,3,4``
