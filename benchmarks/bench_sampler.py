@@ -51,7 +51,7 @@ instead: 1,957 and 2,229, 2 unconverged. Until then the mixture-path row of
 the one-call table left the lean model's ``_direct_step`` cached as None, so
 every (b) run after it went through the slower block path (a gradient call
 about a quarter dearer, and draws 1e-8 off those of a fresh process); the
-figures below were measured so.
+figures below measured with the step kernel (GPStep) were taken so.
 
 Measured with reflection at the walls (``chees(walls="auto")``, the default)
 and the step kernel writing in place (``--part b --quick --seeds 0,1,2,3,4``
