@@ -294,7 +294,6 @@ def chees(
     )
     mode = "transform" if init_cov is not None else walls
     box = choose_walls(problem, ensemble, mode, route)
-    bounded = box.reflected if box.any else None
     # The sampler's coordinates: bounded where reflected, free elsewhere.
     z0 = box.to_sampler(problem, z0)
     metric = (
@@ -304,10 +303,15 @@ def chees(
     )
     counter = {"grad": 0}
 
-    def potential(z: Array) -> tuple[Array, Array, npt.NDArray[np.bool_]]:
+    def potential(
+        z: Array, walls: Walls | None = None
+    ) -> tuple[Array, Array, npt.NDArray[np.bool_]]:
+        """Log density and gradient in the coordinates of ``walls`` (default:
+        the current ``box``)."""
+        w = box if walls is None else walls
         counter["grad"] += z.shape[0]
         with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
-            return log_density_and_grad(problem, z, bounded)
+            return log_density_and_grad(problem, z, w.reflected if w.any else None)
 
     with blas_limit(blas_threads):
         z = z0.copy()
@@ -378,15 +382,11 @@ def chees(
                 pooled = np.concatenate(window)
                 new_box = _rechoose_walls(problem, box, pooled, mode, route)
                 if new_box is not None:
-                    old_box, old_bounded = box, bounded
-                    box, bounded = new_box, new_box.reflected if new_box.any else None
-                    z_new = change_coordinates(problem, z, old_box, box)
-                    lp_new, grad_new, bad = potential(z_new)
-                    if np.any(bad):  # keep the old coordinates
-                        box, bounded = old_box, old_bounded
-                    else:
-                        z, lp, grad = z_new, lp_new, grad_new
-                        pooled = change_coordinates(problem, pooled, old_box, box)
+                    z_new = change_coordinates(problem, z, box, new_box)
+                    lp_new, grad_new, bad = potential(z_new, new_box)
+                    if not np.any(bad):  # else keep the old coordinates
+                        pooled = change_coordinates(problem, pooled, box, new_box)
+                        box, z, lp, grad = new_box, z_new, lp_new, grad_new
                         n_wall_changes += 1
                 metric = Metric.from_samples(pooled)
                 window = []
