@@ -330,10 +330,10 @@ def part_b(quick: bool, seeds: tuple[int, ...] = (0,)) -> None:
         # The float32 lean form's lp at posterior-like points (LM-IES members):
         # its error against float64 is what a Metropolis step would see.
         from inference import lm_ies
+        from inference.walls import inside
 
         ens = lm_ies(pb, n_members=64, seed=0).flat_draws()
-        lo, hi = pb.bounds
-        z = pb.to_free(np.clip(ens, lo + 1e-6 * (hi - lo), hi - 1e-6 * (hi - lo)))
+        z = pb.to_free(inside(pb, ens))
         lp64 = log_density_and_grad(pb, z)[0]
         lp32 = log_density_and_grad(paths["numpy vjp, float32 lean"], z)[0]
         err = lp32 - lp64
